@@ -1,0 +1,87 @@
+"""Input checks shared by every stage.
+
+Each check raises ``ValueError`` or ``TypeError`` naming the argument and what
+was expected, so a user sees ``points: expected (...,3), got (4, 2)`` rather
+than a broadcasting error three calls deeper.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "check_tensor",
+    "check_shape",
+    "check_same_shape",
+    "check_finite",
+    "check_floating",
+]
+
+
+def check_tensor(name: str, x: object) -> Tensor:
+    """Raise ``TypeError`` unless ``x`` is a tensor; return it."""
+    if not isinstance(x, Tensor):
+        raise TypeError(f"{name}: expected a torch.Tensor, got {type(x).__name__}")
+    return x
+
+
+def _describe(pattern: Sequence[int | str | None]) -> str:
+    return "(" + ",".join("..." if p == "..." else ("*" if p is None else str(p)) for p in pattern) + ")"
+
+
+def check_shape(name: str, x: object, pattern: Sequence[int | str | None], expected: str | None = None) -> Tensor:
+    """Check the shape of ``x`` against ``pattern``.
+
+    ``pattern`` lists one entry per dimension: an int for a fixed size, a
+    string (a name such as ``"B"``) or ``None`` for any size, and ``"..."``
+    once, first, for any number of leading dimensions. ``expected`` is the
+    human form used in the message (default: derived from the pattern).
+    """
+    x = check_tensor(name, x)
+    pattern = list(pattern)
+    want = expected or _describe(pattern)
+    if pattern and pattern[0] == "...":
+        tail = pattern[1:]
+        if x.dim() < len(tail):
+            raise ValueError(f"{name}: expected {want}, got {tuple(x.shape)}")
+        dims = x.shape[x.dim() - len(tail) :]
+    else:
+        tail = pattern
+        if x.dim() != len(tail):
+            raise ValueError(f"{name}: expected {want}, got {tuple(x.shape)}")
+        dims = x.shape
+    for size, p in zip(dims, tail):
+        if isinstance(p, int) and not isinstance(p, bool) and size != p:
+            raise ValueError(f"{name}: expected {want}, got {tuple(x.shape)}")
+    return x
+
+
+def check_same_shape(expected: str | None = None, **tensors: object) -> None:
+    """Check that all keyword tensors share one shape (``expected`` names it)."""
+    items = [(k, check_tensor(k, v)) for k, v in tensors.items()]
+    if not items:
+        return
+    first_name, first = items[0]
+    for name, t in items[1:]:
+        if t.shape != first.shape:
+            hint = f" {expected}" if expected else ""
+            raise ValueError(
+                f"{name}: expected the same shape{hint} as {first_name} {tuple(first.shape)}, got {tuple(t.shape)}"
+            )
+
+
+def check_finite(name: str, x: Tensor) -> Tensor:
+    """Raise ``ValueError`` if ``x`` holds NaN or infinity."""
+    if x.is_floating_point() and not bool(torch.isfinite(x).all()):
+        raise ValueError(f"{name}: expected finite values, got NaN or inf")
+    return x
+
+
+def check_floating(name: str, x: Tensor) -> Tensor:
+    """Raise ``TypeError`` unless ``x`` has a floating dtype."""
+    if not x.is_floating_point():
+        raise TypeError(f"{name}: expected a floating-point tensor, got {x.dtype}")
+    return x

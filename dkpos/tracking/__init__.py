@@ -1,0 +1,1 @@
+"""dkpos.tracking"""
