@@ -1,0 +1,335 @@
+"""Denavit-Hartenberg chains (the paper's "Kinematics analysis", Table 1).
+
+Two conventions, per link:
+
+- standard (distal) DH: ``A_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``; joint ``i``
+  moves about/along the z axis of frame ``i-1``;
+- modified (proximal, Craig) DH: ``A_i = Tx(a_{i-1}) Rx(alpha_{i-1}) Rz(theta_i) Tz(d_i)``
+  (the link stores its own ``a``/``alpha``, i.e. those of the preceding
+  common normal); joint ``i`` moves about/along the z axis of frame ``i``.
+
+These are exactly roboticstoolbox-python's ``RevoluteDH``/``PrismaticDH`` and
+``RevoluteMDH``/``PrismaticMDH``. For a revolute joint ``theta_i = q_i +
+offset_i`` (plus the constant ``theta_i`` of the table, normally 0) and ``d_i``
+is constant; for a prismatic joint ``d_i = q_i + offset_i`` (plus the constant
+``d_i``) and ``theta_i`` is constant.
+
+A :class:`DHChain` composes ``T_world_ee = base @ A_1 @ ... @ A_n @ tool``.
+Units: metres and radians (prismatic joint values in metres). The table lives
+in float64 buffers (or ``nn.Parameter``\\ s, for calibration); every method
+casts it to the dtype and device of its input, so ``chain(q.float())`` returns
+float32 and gradients flow back to float64 parameters.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from dkpos._checks import check_floating, check_shape
+
+__all__ = ["DHLink", "DHChain", "dh_matrix", "DH_PARAMETERS"]
+
+#: Names of the per-link DH parameters, in the order they are stored.
+DH_PARAMETERS: tuple[str, ...] = ("a", "alpha", "d", "theta", "offset")
+
+
+@dataclass(frozen=True)
+class DHLink:
+    """One row of a DH table.
+
+    Attributes:
+        a: link length (m): standard DH, along x_i; modified DH, ``a_{i-1}`` along x_{i-1}.
+        alpha: link twist (rad), about the same x axis as ``a``.
+        d: link offset (m) along z (constant part for a prismatic joint).
+        theta: joint angle constant (rad) about z (constant part for a revolute joint, normally 0).
+        offset: joint zero offset: added to ``q`` before it enters ``theta`` (revolute) or ``d`` (prismatic).
+        prismatic: ``True`` for a sliding joint, ``False`` (default) for a revolute one.
+        qlim: ``(low, high)`` joint limits in rad (m for prismatic); default ``(-pi, pi)`` / ``(-1, 1)``.
+        modified: ``True`` for the modified (Craig) convention.
+        name: optional joint name (used by the pytorch-kinematics bridge).
+    """
+
+    a: float = 0.0
+    alpha: float = 0.0
+    d: float = 0.0
+    theta: float = 0.0
+    offset: float = 0.0
+    prismatic: bool = False
+    qlim: tuple[float, float] | None = None
+    modified: bool = False
+    name: str | None = None
+
+    def __post_init__(self) -> None:
+        for field in DH_PARAMETERS:
+            v = getattr(self, field)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"DHLink.{field}: expected a finite number, got {v!r}")
+        if self.qlim is not None:
+            lo, hi = self.qlim
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+                raise ValueError(f"DHLink.qlim: expected finite (low, high) with low <= high, got {self.qlim!r}")
+
+    @property
+    def limits(self) -> tuple[float, float]:
+        """The joint limits, with the defaults filled in."""
+        if self.qlim is not None:
+            return (float(self.qlim[0]), float(self.qlim[1]))
+        return (-1.0, 1.0) if self.prismatic else (-math.pi, math.pi)
+
+
+def dh_matrix(a: Tensor, alpha: Tensor, d: Tensor, theta: Tensor, modified: bool | Tensor = False) -> Tensor:
+    """Homogeneous transform ``(...,4,4)`` of DH links, from their full parameters.
+
+    Args:
+        a, alpha, d, theta: ``(...)`` broadcastable tensors (m, rad, m, rad); ``theta`` and ``d``
+            already include the joint value.
+        modified: ``False`` for standard DH ``Rz(theta) Tz(d) Tx(a) Rx(alpha)``, ``True`` for modified
+            DH ``Tx(a) Rx(alpha) Rz(theta) Tz(d)``, or a bool tensor broadcastable to the others to choose
+            per element.
+
+    Returns:
+        ``(...,4,4)`` with the broadcast leading shape. Differentiable in every argument.
+    """
+    a, alpha, d, theta = torch.broadcast_tensors(a, alpha, d, theta)
+    ct, st = torch.cos(theta), torch.sin(theta)
+    ca, sa = torch.cos(alpha), torch.sin(alpha)
+    zero = torch.zeros_like(ct)
+    one = torch.ones_like(ct)
+    std = None
+    mdh = None
+    if not (isinstance(modified, bool) and modified):
+        std = torch.stack(
+            [ct, -st * ca, st * sa, a * ct, st, ct * ca, -ct * sa, a * st, zero, sa, ca, d, zero, zero, zero, one],
+            dim=-1,
+        )
+    if not (isinstance(modified, bool) and not modified):
+        mdh = torch.stack(
+            [ct, -st, zero, a, st * ca, ct * ca, -sa, -sa * d, st * sa, ct * sa, ca, ca * d, zero, zero, zero, one],
+            dim=-1,
+        )
+    if std is None:
+        out = mdh
+    elif mdh is None:
+        out = std
+    else:
+        out = torch.where(torch.as_tensor(modified, device=ct.device)[..., None], mdh, std)
+    return out.reshape(*out.shape[:-1], 4, 4)
+
+
+def _as_transform(name: str, T: Tensor | None) -> Tensor:
+    if T is None:
+        return torch.eye(4, dtype=torch.float64)
+    T = torch.as_tensor(T)
+    check_shape(name, T, [4, 4])
+    check_floating(name, T)
+    if not bool(torch.isfinite(T).all()):
+        raise ValueError(f"{name}: expected finite values, got NaN or inf")
+    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=T.dtype)
+    if not torch.allclose(T[3].cpu(), bottom):
+        raise ValueError(f"{name}: expected a homogeneous transform with last row [0,0,0,1], got {T[3].tolist()}")
+    return T.detach().to(torch.float64).clone()
+
+
+class DHChain(nn.Module):
+    """A serial chain of DH links, batched and differentiable.
+
+    Args:
+        links: the DH table, one :class:`DHLink` per joint (conventions may be mixed).
+        base: ``(4,4)`` transform ``T_world_base`` applied before link 1 (default identity).
+        tool: ``(4,4)`` transform ``T_n_tool`` applied after link n (default identity).
+        learnable: if ``True``, the DH parameters ``a, alpha, d, theta, offset`` (each ``(n,)``) are
+            ``nn.Parameter``\\ s; otherwise buffers. See :meth:`requires_grad_dh`.
+        name: a label for reports.
+
+    Attributes (tensors, float64 unless moved):
+        a, alpha, d, theta, offset: ``(n,)`` DH parameters.
+        prismatic, modified: ``(n,)`` bool.
+        qlim: ``(n,2)`` joint limits (rad, or m for prismatic).
+        base, tool: ``(4,4)``.
+    """
+
+    def __init__(
+        self,
+        links: Sequence[DHLink],
+        base: Tensor | None = None,
+        tool: Tensor | None = None,
+        learnable: bool = False,
+        name: str = "dh_chain",
+    ) -> None:
+        super().__init__()
+        links = list(links)
+        if not links:
+            raise ValueError("links: expected at least one DHLink, got none")
+        for i, link in enumerate(links):
+            if not isinstance(link, DHLink):
+                raise TypeError(f"links[{i}]: expected a DHLink, got {type(link).__name__}")
+        self.name = name
+        self.links = tuple(links)
+        self.joint_names = tuple(link.name or f"joint{i + 1}" for i, link in enumerate(links))
+        for field in DH_PARAMETERS:
+            value = torch.tensor([float(getattr(link, field)) for link in links], dtype=torch.float64)
+            if learnable:
+                setattr(self, field, nn.Parameter(value))
+            else:
+                self.register_buffer(field, value)
+        self.register_buffer("prismatic", torch.tensor([link.prismatic for link in links], dtype=torch.bool))
+        self.register_buffer("modified", torch.tensor([link.modified for link in links], dtype=torch.bool))
+        self.register_buffer("qlim", torch.tensor([link.limits for link in links], dtype=torch.float64))
+        self.register_buffer("base", _as_transform("base", base))
+        self.register_buffer("tool", _as_transform("tool", tool))
+        self._any_prismatic = any(link.prismatic for link in links)
+        self._any_revolute = not all(link.prismatic for link in links)
+        mods = {link.modified for link in links}
+        self._modified: bool | None = mods.pop() if len(mods) == 1 else None  # None: mixed
+
+    # ------------------------------------------------------------------ table
+
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return len(self.links)
+
+    @property
+    def convention(self) -> str:
+        """``"standard"``, ``"modified"`` or ``"mixed"``."""
+        return {False: "standard", True: "modified", None: "mixed"}[self._modified]
+
+    def requires_grad_dh(self, requires_grad: bool = True, names: Sequence[str] = DH_PARAMETERS) -> DHChain:
+        """Make the DH parameters ``names`` learnable (``nn.Parameter``) or fixed; returns ``self``.
+
+        Buffers become parameters (with ``requires_grad``) the first time; afterwards only the flag
+        changes. Use it for calibration: ``chain.requires_grad_dh(names=("a", "d", "offset"))``.
+        """
+        for field in names:
+            if field not in DH_PARAMETERS:
+                raise ValueError(f"names: expected a subset of {DH_PARAMETERS}, got {field!r}")
+        for field in names:
+            value = getattr(self, field)
+            if not isinstance(value, nn.Parameter):
+                del self._buffers[field]
+                setattr(self, field, nn.Parameter(value.detach().clone(), requires_grad=requires_grad))
+            else:
+                value.requires_grad_(requires_grad)
+        return self
+
+    def dh_table(self) -> dict[str, Tensor]:
+        """The DH parameters as a dict of detached ``(n,)`` tensors."""
+        return {field: getattr(self, field).detach().clone() for field in DH_PARAMETERS}
+
+    def _params(self, like: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        kw = {"dtype": like.dtype, "device": like.device}
+        return tuple(getattr(self, f).to(**kw) for f in DH_PARAMETERS)  # type: ignore[return-value]
+
+    def _check_q(self, q: Tensor) -> Tensor:
+        check_shape("q", q, ["...", self.n], expected=f"(...,{self.n})")
+        check_floating("q", q)
+        return q
+
+    # ---------------------------------------------------------- kinematics
+
+    def link_transforms(self, q: Tensor) -> Tensor:
+        """The individual link transforms ``A_i`` ``(...,n,4,4)`` for joints ``q`` ``(...,n)``."""
+        self._check_q(q)
+        a, alpha, d, theta, offset = self._params(q)
+        qv = q + offset
+        if self._any_prismatic:
+            pr = self.prismatic.to(q.device)
+            theta_full = theta + torch.where(pr, torch.zeros_like(qv), qv)
+            d_full = d + torch.where(pr, qv, torch.zeros_like(qv))
+        else:
+            theta_full = theta + qv
+            d_full = d.expand_as(qv)
+        modified = self.modified.to(q.device) if self._modified is None else self._modified
+        return dh_matrix(a, alpha, d_full, theta_full, modified)
+
+    def link_frames(self, q: Tensor) -> Tensor:
+        """Frames of every link ``(...,n+1,4,4)`` in the world frame.
+
+        ``[..., 0, :, :]`` is the base frame (``base``), ``[..., i, :, :]`` the frame after link ``i``
+        (``base @ A_1 @ ... @ A_i``). The tool transform is NOT applied.
+
+        Args:
+            q: joint values ``(...,n)`` (rad, or m for prismatic joints).
+        """
+        A = self.link_transforms(q)
+        base = self.base.to(dtype=q.dtype, device=q.device).expand(*q.shape[:-1], 4, 4)
+        frames = [base]
+        T = base
+        for i in range(self.n):
+            T = T @ A[..., i, :, :]
+            frames.append(T)
+        return torch.stack(frames, dim=-3)
+
+    def forward_kinematics(self, q: Tensor) -> Tensor:
+        """End-effector pose ``T_world_tool`` ``(...,4,4)`` for joints ``q`` ``(...,n)``.
+
+        ``base @ A_1 @ ... @ A_n @ tool``; dtype and device follow ``q``.
+        """
+        A = self.link_transforms(q)
+        T = self.base.to(dtype=q.dtype, device=q.device) @ A[..., 0, :, :]
+        for i in range(1, self.n):
+            T = T @ A[..., i, :, :]
+        return T @ self.tool.to(dtype=q.dtype, device=q.device)
+
+    def forward(self, q: Tensor) -> Tensor:
+        """Same as :meth:`forward_kinematics`."""
+        return self.forward_kinematics(q)
+
+    def jacobian(self, q: Tensor) -> Tensor:
+        """Geometric Jacobian ``(...,6,n)`` at the tool point, in the world (base-transformed) frame.
+
+        Rows ``[v; w]``: linear velocity of the tool origin (m/s) and angular velocity (rad/s)
+        per unit joint rate, so ``[v; w] = J @ qdot``. Revolute joint ``i`` with axis ``z`` through
+        ``o``: ``[z x (p - o); z]``; prismatic: ``[z; 0]``. For standard DH the axis of joint ``i`` is
+        z of frame ``i-1``, for modified DH z of frame ``i``.
+        """
+        frames = self.link_frames(q)
+        p = (frames[..., -1, :, :] @ self.tool.to(dtype=q.dtype, device=q.device))[..., :3, 3]
+        if self._modified is None:
+            sel = self.modified.to(q.device)[:, None, None]
+            axes_frames = torch.where(sel, frames[..., 1:, :, :], frames[..., :-1, :, :])
+        elif self._modified:
+            axes_frames = frames[..., 1:, :, :]
+        else:
+            axes_frames = frames[..., :-1, :, :]
+        z = axes_frames[..., :3, 2]  # (...,n,3)
+        o = axes_frames[..., :3, 3]
+        jv_rev = torch.linalg.cross(z, p[..., None, :] - o)
+        if self._any_prismatic:
+            pr = self.prismatic.to(q.device)[:, None]
+            jv = torch.where(pr, z, jv_rev)
+            jw = torch.where(pr, torch.zeros_like(z), z)
+        else:
+            jv, jw = jv_rev, z
+        return torch.cat([jv, jw], dim=-1).transpose(-1, -2)
+
+    # ------------------------------------------------------------- helpers
+
+    def within_limits(self, q: Tensor, tol: float = 1e-9) -> Tensor:
+        """``(...)`` bool: every joint of ``q`` ``(...,n)`` within ``qlim`` (to ``tol``)."""
+        self._check_q(q)
+        lim = self.qlim.to(dtype=q.dtype, device=q.device)
+        return ((q >= lim[:, 0] - tol) & (q <= lim[:, 1] + tol)).all(dim=-1)
+
+    def clamp(self, q: Tensor) -> Tensor:
+        """``q`` ``(...,n)`` clamped into ``qlim``."""
+        self._check_q(q)
+        lim = self.qlim.to(dtype=q.dtype, device=q.device)
+        return torch.minimum(torch.maximum(q, lim[:, 0]), lim[:, 1])
+
+    def random_configurations(self, batch: int, generator: torch.Generator | None = None, dtype=None) -> Tensor:
+        """``(batch,n)`` joint values drawn uniformly within ``qlim`` (float64 by default)."""
+        if not isinstance(batch, int) or batch < 0:
+            raise ValueError(f"batch: expected a non-negative int, got {batch!r}")
+        lim = self.qlim.detach()
+        u = torch.rand(batch, self.n, generator=generator, dtype=torch.float64)
+        q = lim[:, 0].cpu() + u * (lim[:, 1] - lim[:, 0]).cpu()
+        return q.to(dtype=dtype or torch.float64, device=lim.device)
+
+    def extra_repr(self) -> str:
+        return f"name={self.name!r}, n={self.n}, convention={self.convention}"
