@@ -184,6 +184,7 @@ class DHChain(nn.Module):
         self.register_buffer("tool", _as_transform("tool", tool))
         self._any_prismatic = any(link.prismatic for link in links)
         self._any_revolute = not all(link.prismatic for link in links)
+        self._cache: dict = {}
         mods = {link.modified for link in links}
         self._modified: bool | None = mods.pop() if len(mods) == 1 else None  # None: mixed
 
@@ -247,6 +248,43 @@ class DHChain(nn.Module):
         modified = self.modified.to(q.device) if self._modified is None else self._modified
         return dh_matrix(a, alpha, d_full, theta_full, modified)
 
+    def _flat_q(self, q: Tensor) -> tuple[Tensor, tuple[int, ...]]:
+        self._check_q(q)
+        lead = tuple(q.shape[:-1])
+        return q.reshape(-1, self.n), lead
+
+    def _joint_values(self, q: Tensor) -> Tensor:
+        """``q`` with the joint offset folded in for revolute joints (prismatic ones go into ``pre``)."""
+        if not self._any_revolute:
+            return q
+        offset = self.offset.to(dtype=q.dtype, device=q.device)
+        theta = self.theta.to(dtype=q.dtype, device=q.device)
+        if self._any_prismatic:
+            return q + torch.where(self.prismatic.to(q.device), torch.zeros_like(offset), offset + theta)
+        return q + offset + theta
+
+    def _constants(self, like: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """``pre, post`` ``(n,4,4)``, base and tool ``(4,4)`` in ``like``'s dtype/device.
+
+        Cached while no DH parameter needs a gradient, keyed on the parameter tensors themselves and
+        their version counters: an in-place update (an optimiser step, ``copy_`` under ``no_grad``) or
+        ``.to()`` invalidates it. (Writing through ``.data`` bypasses version counters; don't.)
+        """
+        tensors = [getattr(self, f) for f in DH_PARAMETERS] + [self.base, self.tool]
+        needs_grad = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
+        key = (like.dtype, like.device, tuple(t._version for t in tensors))
+        if not needs_grad:
+            hit = self._cache.get("constants")
+            if hit is not None and hit[0] == key and all(a is b for a, b in zip(hit[2], tensors)):
+                return hit[1]
+        pre, post = dh_split(self, like, fold_joint_angle=True)
+        base = self.base.to(dtype=like.dtype, device=like.device)
+        tool = self.tool.to(dtype=like.dtype, device=like.device)
+        out = (pre, post, base, tool)
+        if not needs_grad:
+            self._cache["constants"] = (key, tuple(t.detach() for t in out), tensors)
+        return out
+
     def link_frames(self, q: Tensor) -> Tensor:
         """Frames of every link ``(...,n+1,4,4)`` in the world frame.
 
@@ -256,25 +294,40 @@ class DHChain(nn.Module):
         Args:
             q: joint values ``(...,n)`` (rad, or m for prismatic joints).
         """
-        A = self.link_transforms(q)
-        base = self.base.to(dtype=q.dtype, device=q.device).expand(*q.shape[:-1], 4, 4)
-        frames = [base]
-        T = base
+        qf, lead = self._flat_q(q)
+        pre, post, base, _ = self._constants(q)
+        qt = self._joint_values(qf).T  # (n,N): batch last, so every element-wise op is contiguous
+        N = qf.shape[0]
+        T = base[:3, :, None]  # (3,4,1), broadcast over the batch
+        out = q.new_empty(N, self.n + 1, 4, 4)
+        out[:, :, 3, :3] = 0.0
+        out[:, :, 3, 3] = 1.0
+        out[:, 0, :3, :] = base[:3]
         for i in range(self.n):
-            T = T @ A[..., i, :, :]
-            frames.append(T)
-        return torch.stack(frames, dim=-3)
+            T = torch.matmul(pre[i].T, T)
+            T = _apply_joint(T, qt[i], post[i], bool(self.prismatic[i]))
+            out[:, i + 1, :3, :] = T.permute(2, 0, 1)
+        return out.reshape(*lead, self.n + 1, 4, 4)
 
     def forward_kinematics(self, q: Tensor) -> Tensor:
         """End-effector pose ``T_world_tool`` ``(...,4,4)`` for joints ``q`` ``(...,n)``.
 
-        ``base @ A_1 @ ... @ A_n @ tool``; dtype and device follow ``q``.
+        ``base @ A_1 @ ... @ A_n @ tool``; dtype and device follow ``q``. Each link costs one small
+        GEMM with a constant matrix and two fused multiply-adds over the batch (the constant parts
+        of consecutive links are merged, see :func:`dh_split`), computed batch-last.
         """
-        A = self.link_transforms(q)
-        T = self.base.to(dtype=q.dtype, device=q.device) @ A[..., 0, :, :]
-        for i in range(1, self.n):
-            T = T @ A[..., i, :, :]
-        return T @ self.tool.to(dtype=q.dtype, device=q.device)
+        qf, lead = self._flat_q(q)
+        pre, post, base, tool = self._constants(q)
+        qt = self._joint_values(qf).T
+        T = (base @ pre[0])[:3, :, None]
+        for i in range(self.n):
+            M = post[i] @ pre[i + 1] if i + 1 < self.n else post[i] @ tool
+            T = _apply_joint(T, qt[i], M, bool(self.prismatic[i]))
+        out = q.new_empty(qf.shape[0], 4, 4)
+        out[:, :3, :] = T.permute(2, 0, 1)
+        out[:, 3, :3] = 0.0
+        out[:, 3, 3] = 1.0
+        return out.reshape(*lead, 4, 4)
 
     def forward(self, q: Tensor) -> Tensor:
         """Same as :meth:`forward_kinematics`."""
@@ -333,3 +386,56 @@ class DHChain(nn.Module):
 
     def extra_repr(self) -> str:
         return f"name={self.name!r}, n={self.n}, convention={self.convention}"
+
+
+def _apply_joint(T: Tensor, qv: Tensor, M: Tensor, prismatic: bool) -> Tensor:
+    """``T @ J(qv) @ M`` in batch-last layout: ``T`` ``(3,4,N|1)``, ``qv`` ``(N,)``, ``M`` ``(4,4)`` -> ``(3,4,N)``.
+
+    Revolute ``J = Rz(qv)``, with ``c, s = cos qv, sin qv``:
+    ``T Rz M = c (T[:, :2] M[:2]) + s (T[:, :2] [-M1; M0]) + T[:, 2:] M[2:]``, i.e. one GEMM with the
+    ``(4,12)`` block matrix ``W = [[M0, -M1, 0], [M1, M0, 0], [0, 0, M2], [0, 0, M3]]`` and two
+    multiply-adds. Prismatic ``J = Tz(qv)``: ``T M + qv * (T[:, 2] outer M3)``.
+    """
+    if prismatic:
+        return torch.addcmul(torch.matmul(M.T, T), qv, T[:, 2:3, :] * M[3][None, :, None])
+    z = torch.zeros_like(M[0])
+    W = torch.stack(
+        [
+            torch.cat([M[0], -M[1], z]),
+            torch.cat([M[1], M[0], z]),
+            torch.cat([z, z, M[2]]),
+            torch.cat([z, z, M[3]]),
+        ]
+    )
+    out = torch.matmul(W.T, T)  # (3,12,N)
+    return torch.addcmul(torch.addcmul(out[:, 8:12], torch.cos(qv), out[:, 0:4]), torch.sin(qv), out[:, 4:8])
+
+
+def dh_split(chain: DHChain, like: Tensor, fold_joint_angle: bool = False) -> tuple[Tensor, Tensor]:
+    """Split each link of ``chain`` as ``A_i = pre_i @ J_i(q_i) @ post_i`` (constant ``pre``, ``post``).
+
+    ``J_i`` is ``Rz(q_i)`` (revolute) or ``Tz(q_i)`` (prismatic). Standard DH:
+    ``pre = Rz(theta0) Tz(d0)``, ``post = Tx(a) Rx(alpha)``; modified DH:
+    ``pre = Tx(a) Rx(alpha) Rz(theta0) Tz(d0)``, ``post = I``; ``theta0 = theta + offset, d0 = d``
+    for a revolute joint, ``theta0 = theta, d0 = d + offset`` for a prismatic one. With
+    ``fold_joint_angle`` the revolute ``theta0`` is left out of ``pre`` (the caller adds it to ``q``).
+
+    Args:
+        chain: the chain; its parameters are cast to ``like``'s dtype and device (differentiably).
+        like: any tensor giving dtype and device.
+
+    Returns:
+        ``pre, post``: ``(n,4,4)`` each.
+    """
+    a, alpha, d, theta, offset = chain._params(like)
+    pr = chain.prismatic.to(like.device)
+    md = chain.modified.to(like.device)
+    zero = torch.zeros_like(a)
+    rev_theta = zero if fold_joint_angle else theta + offset
+    theta0 = torch.where(pr, theta, rev_theta)
+    d0 = torch.where(pr, d + offset, d)
+    a_pre = torch.where(md, a, zero)
+    alpha_pre = torch.where(md, alpha, zero)
+    pre = dh_matrix(a_pre, alpha_pre, d0, theta0, True)  # Tx(a) Rx(alpha) Rz(theta0) Tz(d0)
+    post = dh_matrix(torch.where(md, zero, a), torch.where(md, zero, alpha), zero, zero, False)
+    return pre, post
