@@ -1,0 +1,583 @@
+"""Batched particle filter for the end-effector centre (paper, "End-effector state estimation").
+
+The paper estimates the end-effector's image position ``x_t`` from the
+centroid of its moving region (three-frame differencing) with a sequential
+importance-resampling particle filter: ``M = 100`` particles, process noise
+covariance 10 and measurement noise covariance 1 (pixels^2), and takes the
+geometric centre of the particles as the end-effector centre (EEC, its
+Figure 9). This module runs that filter on ``B`` sequences at once: every
+operation is over the batch, the only loop is over time.
+
+Model (pixels, one frame per step):
+
+- ``"position"`` (the paper's): ``x_t = x_{t-1} + w``, ``w ~ N(0, q I)``.
+- ``"position_velocity"``: state ``(u, v, du, dv)``, ``p_t = p_{t-1} + v_{t-1} + w_p``,
+  ``v_t = v_{t-1} + w_v``, ``w_p ~ N(0, q I)``, ``w_v ~ N(0, q_v I)``; it tracks a
+  moving point without lag.
+- Observation ``y_t = p_t + e``, ``e ~ N(0, r I)``, when the frame has a motion
+  blob (``valid``); frames without one are predicted only.
+
+Per frame and sequence, in order: (re)initialise on the first valid
+observation (the cloud is drawn around it, as in Figure 9a); otherwise
+predict, weight by the likelihood (in log space, so weights that would all
+underflow stay defined), compute the weighted mean, resample when the
+effective sample size falls below ``resample_threshold * M`` and take the
+geometric centre of the resulting cloud. Before its first valid observation a
+sequence reports ``prior_position`` with ``tracked = False``; no output is
+ever NaN.
+
+Gradients: the process noise enters by reparameterisation (``x + sqrt(q) eps``),
+so the estimates are differentiable in the noise variances and the
+observations; through hard resampling only along the particles' paths, through
+``"soft"`` and ``"ot"`` resampling also through the weights.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Literal
+
+import torch
+from torch import Tensor, nn
+
+from dkpos._checks import check_floating, check_shape, check_tensor
+from dkpos.tracking.differentiable import ot_resample, soft_resample
+from dkpos.tracking.resampling import RESAMPLERS, _draw_indices
+
+__all__ = [
+    "ParticleFilterConfig",
+    "ParticleFilterState",
+    "TrackResult",
+    "ParticleFilter",
+    "initial_state",
+    "filter_step",
+    "run_filter",
+    "observations_from_masks",
+]
+
+ResamplingName = Literal["systematic", "stratified", "multinomial", "residual", "soft", "ot"]
+
+
+@dataclass
+class ParticleFilterConfig:
+    """Settings of the end-effector particle filter (pixels, one frame per step)."""
+
+    num_particles: int = 100  # paper, "End-effector state estimation" experiment: M = 100
+    process_noise_var: float = 10.0  # paper, same section: process noise covariance 10 (px^2)
+    measurement_noise_var: float = 1.0  # paper, same section: measurement noise covariance 1 (px^2)
+    motion_model: Literal["position", "position_velocity"] = "position"  # paper: the state is the EEC position
+    velocity_noise_var: float = 1.0  # not in the paper: velocity random walk of "position_velocity" (px^2/frame^2)
+    init_position_var: float = 10.0  # not in the paper: initial cloud around the first observation (Fig. 9a), = q
+    init_velocity_var: float = 25.0  # not in the paper: initial velocity spread of "position_velocity"
+    resampling: ResamplingName = "systematic"  # not in the paper: the lowest-variance standard scheme
+    resample_threshold: float = 0.5  # not in the paper: resample when ESS < threshold * M (the usual rule)
+    soft_alpha: float = 0.5  # Karkus et al. 2018: q = alpha w + (1 - alpha)/M
+    soft_method: Literal["systematic", "stratified", "multinomial", "residual"] = "systematic"
+    ot_epsilon: float = 0.1  # Corenflos et al. 2021: entropic regularisation (cost scaled to the cloud's spread)
+    ot_iterations: int = 50  # Sinkhorn iterations, unrolled
+    learnable_noise: bool = False  # make the noise variances nn.Parameters (trained in log space)
+    prior_position: tuple[float, float] = (319.5, 239.5)  # estimate before any observation: Kinect 640x480 centre
+
+    def __post_init__(self) -> None:
+        if self.num_particles < 1:
+            raise ValueError(f"num_particles: expected >= 1, got {self.num_particles}")
+        for name in ("process_noise_var", "measurement_noise_var", "velocity_noise_var"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: expected a positive variance, got {getattr(self, name)}")
+        for name in ("init_position_var", "init_velocity_var"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name}: expected a non-negative variance, got {getattr(self, name)}")
+        if self.motion_model not in ("position", "position_velocity"):
+            raise ValueError(f"motion_model: expected 'position' or 'position_velocity', got {self.motion_model!r}")
+        if self.resampling not in ("systematic", "stratified", "multinomial", "residual", "soft", "ot"):
+            raise ValueError(
+                f"resampling: expected one of systematic, stratified, multinomial, residual, soft, ot, "
+                f"got {self.resampling!r}"
+            )
+        if self.soft_method not in RESAMPLERS:
+            raise ValueError(f"soft_method: expected one of {sorted(RESAMPLERS)}, got {self.soft_method!r}")
+        if not 0.0 <= self.resample_threshold <= 1.0:
+            raise ValueError(f"resample_threshold: expected a value in [0, 1], got {self.resample_threshold}")
+        if not 0.0 <= self.soft_alpha <= 1.0:
+            raise ValueError(f"soft_alpha: expected a value in [0, 1], got {self.soft_alpha}")
+        if not self.ot_epsilon > 0:
+            raise ValueError(f"ot_epsilon: expected > 0, got {self.ot_epsilon}")
+        if self.ot_iterations < 1:
+            raise ValueError(f"ot_iterations: expected >= 1, got {self.ot_iterations}")
+        if len(self.prior_position) != 2:
+            raise ValueError(f"prior_position: expected (u, v), got {self.prior_position}")
+
+    @property
+    def state_dim(self) -> int:
+        """2 for ``"position"``, 4 for ``"position_velocity"``."""
+        return 2 if self.motion_model == "position" else 4
+
+
+@dataclass
+class ParticleFilterState:
+    """The filter's state after a frame, for ``B`` sequences.
+
+    Attributes:
+        particles: ``(B,M,D)`` particles, pixels (``D`` = 2 or 4: ``u, v[, du, dv]``).
+        log_weights: ``(B,M)`` normalised log-weights (``logsumexp = 0``).
+        tracked: ``(B,)`` bool, whether the sequence has had a valid observation.
+        center: ``(B,2)`` geometric centre of the particles (the paper's EEC estimate).
+        mean: ``(B,2)`` weighted mean of the particles before resampling.
+        ess: ``(B,)`` effective sample size before resampling.
+        resampled: ``(B,)`` bool, whether this frame resampled.
+        observed: ``(B,)`` bool, whether this frame's observation was used.
+        log_likelihood: ``(B,)`` running log marginal likelihood of the used observations.
+        generator: the random generator the next steps draw from (``None``: torch's global one).
+    """
+
+    particles: Tensor
+    log_weights: Tensor
+    tracked: Tensor
+    center: Tensor
+    mean: Tensor
+    ess: Tensor
+    resampled: Tensor
+    observed: Tensor
+    log_likelihood: Tensor
+    generator: torch.Generator | None = None
+
+
+@dataclass
+class TrackResult:
+    """Output of :class:`ParticleFilter` over whole sequences.
+
+    Attributes:
+        center: ``(B,T,2)`` geometric centre of the particles per frame (the paper's EEC), pixels.
+        mean: ``(B,T,2)`` weighted mean of the particles per frame (before resampling), pixels.
+        particles: ``(B,T,M,D)`` the particle clouds after each frame (for plots).
+        weights: ``(B,T,M)`` their normalised weights.
+        ess: ``(B,T)`` effective sample size before resampling.
+        observed: ``(B,T)`` bool, whether the frame's observation was used (valid and finite).
+        tracked: ``(B,T)`` bool, whether the sequence had been initialised by then.
+        resampled: ``(B,T)`` bool, whether the frame resampled.
+        log_likelihood: ``(B,)`` log marginal likelihood of the used observations.
+        observations: ``(B,T,2)`` the observations the filter saw (NaN where none).
+    """
+
+    center: Tensor
+    mean: Tensor
+    particles: Tensor
+    weights: Tensor
+    ess: Tensor
+    observed: Tensor
+    tracked: Tensor
+    resampled: Tensor
+    log_likelihood: Tensor
+    observations: Tensor
+
+
+# --------------------------------------------------------------------------- functional core
+
+
+def _var(name: str, value: float | Tensor, like: Tensor) -> Tensor:
+    v = torch.as_tensor(value, dtype=like.dtype, device=like.device)
+    if v.dim() != 0:
+        raise ValueError(f"{name}: expected a scalar variance, got shape {tuple(v.shape)}")
+    if not bool(v.detach() > 0):
+        raise ValueError(f"{name}: expected a positive variance, got {float(v.detach())}")
+    return v
+
+
+def _check_obs(obs: object, valid: object | None, batch: int | None = None) -> tuple[Tensor, Tensor]:
+    y = check_shape("obs", obs, ["B", 2], expected="(B,2)")
+    check_floating("obs", y)
+    if batch is not None and y.shape[0] != batch:
+        raise ValueError(f"obs: expected batch size {batch}, got {y.shape[0]}")
+    if valid is None:
+        v = torch.ones(y.shape[0], dtype=torch.bool, device=y.device)
+    else:
+        v = check_shape("valid", valid, ["B"], expected="(B,)")
+        if v.dtype != torch.bool:
+            raise TypeError(f"valid: expected a bool tensor, got {v.dtype}")
+        if v.shape[0] != y.shape[0]:
+            raise ValueError(f"valid: expected ({y.shape[0]},) to match obs, got {tuple(v.shape)}")
+    # a non-finite observation is a missing one (e.g. the centroid of an empty mask)
+    return y, v & torch.isfinite(y).all(dim=-1)
+
+
+def _draw_cloud(center: Tensor, cfg: ParticleFilterConfig, generator: torch.Generator | None) -> Tensor:
+    """``(B,M,D)`` initial particles around ``center (B,2)``."""
+    b, m = center.shape[0], cfg.num_particles
+    eps = torch.randn((b, m, cfg.state_dim), generator=generator, dtype=center.dtype, device=center.device)
+    pos = center[:, None, :] + math.sqrt(cfg.init_position_var) * eps[..., :2]
+    if cfg.state_dim == 2:
+        return pos
+    return torch.cat([pos, math.sqrt(cfg.init_velocity_var) * eps[..., 2:]], dim=-1)
+
+
+def initial_state(
+    cfg: ParticleFilterConfig,
+    batch_size: int,
+    first_obs: Tensor | None = None,
+    first_valid: Tensor | None = None,
+    generator: torch.Generator | None = None,
+    dtype: torch.dtype | None = None,
+    device: torch.device | str | None = None,
+) -> ParticleFilterState:
+    """State after the first frame: clouds drawn around the valid first observations.
+
+    Args:
+        cfg: the filter settings.
+        batch_size: ``B``.
+        first_obs: ``(B,2)`` first observations (pixels), or ``None`` for none.
+        first_valid: ``(B,)`` bool, or ``None`` for "all valid" (non-finite
+            observations count as missing either way).
+        generator: random generator kept in the state for the following steps.
+        dtype, device: of the state; default those of ``first_obs`` (float32/cpu without it).
+
+    Returns:
+        The state; sequences without a valid first observation sit at
+        ``cfg.prior_position`` with ``tracked = False`` until they get one.
+    """
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 0:
+        raise ValueError(f"batch_size: expected a non-negative int, got {batch_size!r}")
+    if first_obs is None:
+        dtype = dtype or torch.get_default_dtype()
+        first_obs = torch.full((batch_size, 2), float("nan"), dtype=dtype, device=device)
+        if first_valid is None:
+            first_valid = torch.zeros(batch_size, dtype=torch.bool, device=first_obs.device)
+    else:
+        check_tensor("first_obs", first_obs)
+        first_obs = first_obs.to(dtype=dtype or first_obs.dtype, device=device or first_obs.device)
+    y, v = _check_obs(first_obs, first_valid, batch_size)
+    if not y.is_floating_point():
+        raise TypeError(f"dtype: expected a floating dtype, got {y.dtype}")
+    b, m, d = batch_size, cfg.num_particles, cfg.state_dim
+    prior = torch.tensor(cfg.prior_position, dtype=y.dtype, device=y.device).expand(b, 2)
+    rest = torch.zeros((b, m, d), dtype=y.dtype, device=y.device)
+    rest[..., :2] = prior[:, None, :]
+    y_safe = torch.where(v[:, None], y, prior)
+    cloud = _draw_cloud(y_safe, cfg, generator) if bool(v.any()) else rest
+    particles = torch.where(v[:, None, None], cloud, rest)
+    lw = torch.full((b, m), -math.log(m), dtype=y.dtype, device=y.device)
+    center = particles[..., :2].mean(dim=1)
+    zeros_b = torch.zeros(b, dtype=torch.bool, device=y.device)
+    return ParticleFilterState(
+        particles=particles,
+        log_weights=lw,
+        tracked=v.clone(),
+        center=center,
+        mean=center,
+        ess=torch.full((b,), float(m), dtype=y.dtype, device=y.device),
+        resampled=zeros_b,
+        observed=v.clone(),
+        log_likelihood=torch.zeros(b, dtype=y.dtype, device=y.device),
+        generator=generator,
+    )
+
+
+def _resample(
+    x: Tensor, lw: Tensor, w: Tensor, cfg: ParticleFilterConfig, generator: torch.Generator | None
+) -> tuple[Tensor, Tensor]:
+    if cfg.resampling == "ot":
+        return ot_resample(x, lw, epsilon=cfg.ot_epsilon, iterations=cfg.ot_iterations)
+    if cfg.resampling == "soft":
+        return soft_resample(x, lw, alpha=cfg.soft_alpha, method=cfg.soft_method, generator=generator)
+    idx = _draw_indices(w.detach(), cfg.resampling, generator)
+    new_x = torch.gather(x, 1, idx.unsqueeze(-1).expand(-1, -1, x.shape[2]))
+    return new_x, torch.full_like(lw, -math.log(x.shape[1]))
+
+
+def filter_step(
+    state: ParticleFilterState,
+    obs: Tensor,
+    valid: Tensor | None,
+    cfg: ParticleFilterConfig,
+    process_noise_var: float | Tensor | None = None,
+    measurement_noise_var: float | Tensor | None = None,
+    velocity_noise_var: float | Tensor | None = None,
+) -> ParticleFilterState:
+    """Advance every sequence by one frame (predict, update, resample) and return the new state.
+
+    Args:
+        state: the state after the previous frame.
+        obs: ``(B,2)`` observations (pixels); entries with ``valid`` False or
+            non-finite values are ignored (predict only).
+        valid: ``(B,)`` bool, or ``None`` for all valid.
+        cfg: the filter settings.
+        process_noise_var, measurement_noise_var, velocity_noise_var: scalar
+            variances (px^2) overriding ``cfg``; tensors carry gradients.
+
+    Returns:
+        The new state (``state.center`` is the EEC estimate ``(B,2)``).
+    """
+    x_prev = check_shape("state.particles", state.particles, ["B", "M", "D"], expected="(B,M,D)")
+    b, m, d = x_prev.shape
+    if m != cfg.num_particles or d != cfg.state_dim:
+        raise ValueError(
+            f"state.particles: expected (B,{cfg.num_particles},{cfg.state_dim}) for this config, "
+            f"got {tuple(x_prev.shape)}"
+        )
+    check_tensor("obs", obs)
+    y, v = _check_obs(obs.to(x_prev.dtype), valid, b)
+    q = _var("process_noise_var", cfg.process_noise_var if process_noise_var is None else process_noise_var, x_prev)
+    r = _var(
+        "measurement_noise_var",
+        cfg.measurement_noise_var if measurement_noise_var is None else measurement_noise_var,
+        x_prev,
+    )
+    gen = state.generator
+    tracked = state.tracked
+    all_tracked = bool(tracked.all())
+
+    # predict (reparameterised, so gradients reach q)
+    eps = torch.randn((b, m, d), generator=gen, dtype=x_prev.dtype, device=x_prev.device)
+    if d == 2:
+        x_pred = x_prev + eps * torch.sqrt(q)
+    else:
+        qv = _var(
+            "velocity_noise_var", cfg.velocity_noise_var if velocity_noise_var is None else velocity_noise_var, x_prev
+        )
+        pos = x_prev[..., :2] + x_prev[..., 2:] + eps[..., :2] * torch.sqrt(q)
+        vel = x_prev[..., 2:] + eps[..., 2:] * torch.sqrt(qv)
+        x_pred = torch.cat([pos, vel], dim=-1)
+    if not all_tracked:  # untracked sequences stay put at the prior
+        x_pred = torch.where(tracked[:, None, None], x_pred, x_prev)
+
+    # update with the Gaussian likelihood, in log space: one exp pass gives the
+    # normalised weights, the log-normaliser and (below) the ESS
+    use = v & tracked
+    all_use = bool(use.all())
+    y_safe = y if bool(v.all()) else torch.where(v[:, None], y, torch.zeros_like(y))
+    diff = x_pred[..., :2] - y_safe[:, None, :]
+    joint = state.log_weights - (0.5 / r) * (diff * diff).sum(dim=-1)  # (B,M), log-normaliser of r added below
+    peak = joint.amax(dim=-1, keepdim=True).detach()
+    peak = torch.where(torch.isfinite(peak), peak, torch.zeros_like(peak))
+    e = torch.exp(joint - peak)
+    total = e.sum(dim=-1, keepdim=True)
+    ok = use & (total[:, 0] > 0) & torch.isfinite(total[:, 0])
+    all_ok = all_use and bool(ok.all())
+    if all_ok:
+        w = e / total
+        lw = joint - (peak + torch.log(total))
+        step_ll = (peak + torch.log(total))[:, 0] - torch.log(2 * math.pi * r)
+    else:
+        okc = ok[:, None]
+        total_safe = torch.where(okc, total, torch.ones_like(total))
+        w = torch.where(okc, e / total_safe, torch.exp(state.log_weights))
+        lw = torch.where(okc, joint - (peak + torch.log(total_safe)), state.log_weights)
+        step_ll = torch.where(ok, (peak + torch.log(total_safe))[:, 0] - torch.log(2 * math.pi * r), 0.0)
+
+    mean = torch.bmm(w[:, None, :], x_pred[..., :2])[:, 0]
+    ess = 1.0 / (w * w).sum(dim=-1)
+
+    # resample where the cloud has degenerated
+    need = tracked & (ess < cfg.resample_threshold * m)
+    if bool(need.any()):
+        x_res, lw_res = _resample(x_pred, lw, w, cfg, gen)
+        if bool(need.all()):
+            x_new, lw_new = x_res, lw_res
+        else:
+            x_new = torch.where(need[:, None, None], x_res, x_pred)
+            lw_new = torch.where(need[:, None], lw_res, lw)
+    else:
+        x_new, lw_new = x_pred, lw
+
+    # (re)initialise sequences whose first valid observation is this one
+    start = v & ~tracked
+    any_start = not all_tracked and bool(start.any())
+    if any_start:
+        cloud = _draw_cloud(torch.where(start[:, None], y, torch.zeros_like(y)), cfg, gen)
+        x_new = torch.where(start[:, None, None], cloud, x_new)
+        lw_new = torch.where(start[:, None], torch.full_like(lw_new, -math.log(m)), lw_new)
+    center = x_new[..., :2].mean(dim=1)
+    if any_start:
+        mean = torch.where(start[:, None], center, mean)
+        ess = torch.where(start, torch.full_like(ess, float(m)), ess)
+    return ParticleFilterState(
+        particles=x_new,
+        log_weights=lw_new,
+        tracked=tracked | start,
+        center=center,
+        mean=mean,
+        ess=ess,
+        resampled=need,
+        observed=v,
+        log_likelihood=state.log_likelihood + step_ll,
+        generator=gen,
+    )
+
+
+def run_filter(
+    observations: Tensor,
+    valid: Tensor | None,
+    cfg: ParticleFilterConfig,
+    generator: torch.Generator | None = None,
+    process_noise_var: float | Tensor | None = None,
+    measurement_noise_var: float | Tensor | None = None,
+    velocity_noise_var: float | Tensor | None = None,
+) -> TrackResult:
+    """Filter whole sequences: :func:`initial_state` on frame 0, then :func:`filter_step` per frame.
+
+    Args:
+        observations: ``(B,T,2)`` motion-blob centroids ``(u, v)``, pixels; ``T >= 1``.
+        valid: ``(B,T)`` bool (frame has a motion blob), or ``None`` for all
+            valid; non-finite observations count as missing.
+        cfg: the filter settings.
+        generator: random generator (``None``: torch's global one).
+        process_noise_var, measurement_noise_var, velocity_noise_var: see :func:`filter_step`.
+
+    Returns:
+        A :class:`TrackResult`.
+    """
+    y = check_shape("observations", observations, ["B", "T", 2], expected="(B,T,2)")
+    check_floating("observations", y)
+    b, t = y.shape[:2]
+    if t < 1:
+        raise ValueError("observations: expected at least one frame (T >= 1), got T = 0")
+    if valid is None:
+        valid = torch.ones((b, t), dtype=torch.bool, device=y.device)
+    v = check_shape("valid", valid, [b, t], expected=f"(B,T) = ({b},{t})")
+    if v.dtype != torch.bool:
+        raise TypeError(f"valid: expected a bool tensor, got {v.dtype}")
+    v = v & torch.isfinite(y).all(dim=-1)
+    state = initial_state(cfg, b, y[:, 0], v[:, 0], generator=generator)
+    states = [state]
+    for k in range(1, t):
+        state = filter_step(state, y[:, k], v[:, k], cfg, process_noise_var, measurement_noise_var, velocity_noise_var)
+        states.append(state)
+
+    def stack(attr: str) -> Tensor:
+        return torch.stack([getattr(s, attr) for s in states], dim=1)
+
+    return TrackResult(
+        center=stack("center"),
+        mean=stack("mean"),
+        particles=stack("particles"),
+        weights=torch.exp(stack("log_weights")),
+        ess=stack("ess"),
+        observed=stack("observed"),
+        tracked=stack("tracked"),
+        resampled=stack("resampled"),
+        log_likelihood=state.log_likelihood,
+        observations=torch.where(v[..., None], y, torch.full_like(y, float("nan"))),
+    )
+
+
+def observations_from_masks(masks: Tensor) -> tuple[Tensor, Tensor]:
+    """Observation per frame: the centroid of the largest motion blob.
+
+    Args:
+        masks: ``(B,T,1,H,W)`` motion masks (bool, or float in [0,1] read as ``> 0.5``).
+
+    Returns:
+        ``(uv (B,T,2) float pixels (u = column, v = row), valid (B,T) bool)``;
+        ``valid`` is False for frames without motion.
+    """
+    from dkpos.vision import largest_component, mask_centroid
+
+    mk = check_shape("masks", masks, ["B", "T", 1, "H", "W"], expected="(B,T,1,H,W)")
+    b, t, _, h, w = mk.shape
+    if mk.dtype != torch.bool:
+        if not mk.is_floating_point():
+            raise TypeError(f"masks: expected a bool or floating tensor, got {mk.dtype}")
+        mk = mk > 0.5
+    flat = mk.reshape(b * t, 1, h, w)
+    uv, ok = mask_centroid(largest_component(flat))
+    dtype = masks.dtype if masks.is_floating_point() else torch.get_default_dtype()
+    return uv.to(dtype).reshape(b, t, 2), ok.reshape(b, t)
+
+
+# --------------------------------------------------------------------------- module
+
+
+def _log_param(value: float, learnable: bool) -> Tensor:
+    t = torch.tensor(math.log(value), dtype=torch.float64)
+    return nn.Parameter(t) if learnable else t
+
+
+class ParticleFilter(nn.Module):
+    """The paper's particle filter over ``B`` sequences (see the module docstring).
+
+    With ``cfg.learnable_noise`` the three noise variances are parameters
+    (stored as logs: ``log_process_noise_var``, ...), trainable through the
+    reparameterised prediction, the likelihood and ``"soft"``/``"ot"``
+    resampling, e.g. by :func:`~dkpos.tracking.mixture_likelihood_loss` or by
+    ``-TrackResult.log_likelihood``.
+
+    Example:
+        >>> pf = ParticleFilter(ParticleFilterConfig())
+        >>> res = pf(obs, valid, generator=torch.Generator().manual_seed(0))
+        >>> res.center  # (B,T,2)
+    """
+
+    def __init__(self, cfg: ParticleFilterConfig | None = None):
+        super().__init__()
+        self.cfg = cfg if cfg is not None else ParticleFilterConfig()
+        for name in ("process_noise_var", "measurement_noise_var", "velocity_noise_var"):
+            p = _log_param(getattr(self.cfg, name), self.cfg.learnable_noise)
+            if isinstance(p, nn.Parameter):
+                self.register_parameter("log_" + name, p)
+            else:
+                self.register_buffer("log_" + name, p)
+
+    @property
+    def process_noise_var(self) -> Tensor:
+        """Scalar process noise variance (px^2)."""
+        return torch.exp(self.log_process_noise_var)
+
+    @property
+    def measurement_noise_var(self) -> Tensor:
+        """Scalar measurement noise variance (px^2)."""
+        return torch.exp(self.log_measurement_noise_var)
+
+    @property
+    def velocity_noise_var(self) -> Tensor:
+        """Scalar velocity noise variance of ``"position_velocity"`` (px^2/frame^2)."""
+        return torch.exp(self.log_velocity_noise_var)
+
+    def _noise(self, like: Tensor) -> dict[str, Tensor]:
+        return {
+            "process_noise_var": self.process_noise_var.to(like.dtype),
+            "measurement_noise_var": self.measurement_noise_var.to(like.dtype),
+            "velocity_noise_var": self.velocity_noise_var.to(like.dtype),
+        }
+
+    def forward(
+        self, observations: Tensor, valid: Tensor | None = None, generator: torch.Generator | None = None
+    ) -> TrackResult:
+        """Filter ``observations (B,T,2)`` with validity ``valid (B,T)``; see :func:`run_filter`."""
+        check_tensor("observations", observations)
+        return run_filter(observations, valid, self.cfg, generator=generator, **self._noise(observations))
+
+    def track_masks(self, masks: Tensor, generator: torch.Generator | None = None) -> TrackResult:
+        """Filter motion masks ``(B,T,1,H,W)``: the observation is the largest blob's centroid."""
+        uv, ok = observations_from_masks(masks)
+        return self.forward(uv, ok, generator=generator)
+
+    def initial_state(
+        self,
+        batch_size: int,
+        first_obs: Tensor | None = None,
+        first_valid: Tensor | None = None,
+        generator: torch.Generator | None = None,
+        dtype: torch.dtype | None = None,
+        device: torch.device | str | None = None,
+    ) -> ParticleFilterState:
+        """State after the first frame, for the incremental form; see :func:`initial_state`."""
+        return initial_state(self.cfg, batch_size, first_obs, first_valid, generator, dtype, device)
+
+    def step(
+        self, state: ParticleFilterState, obs: Tensor, valid: Tensor | None = None
+    ) -> tuple[ParticleFilterState, Tensor]:
+        """One frame for every sequence: ``(new state, EEC estimate (B,2))`` (the particle centre)."""
+        check_tensor("obs", obs)
+        new = filter_step(state, obs, valid, self.cfg, **self._noise(state.particles))
+        return new, new.center
+
+    def with_config(self, **changes) -> ParticleFilter:
+        """A new filter with some settings changed (``pf.with_config(resampling="ot")``)."""
+        return ParticleFilter(replace(self.cfg, **changes))
+
+    def extra_repr(self) -> str:
+        c = self.cfg
+        return (
+            f"M={c.num_particles}, model={c.motion_model}, q={c.process_noise_var}, r={c.measurement_noise_var}, "
+            f"resampling={c.resampling}, threshold={c.resample_threshold}, learnable={c.learnable_noise}"
+        )
