@@ -1,0 +1,250 @@
+"""Shared by the writers and readers: sequence -> arrays, the dkpos manifest, folder checks.
+
+The manifest is the JSON file in which dkpos keeps what an image folder cannot
+hold: exact timestamps, camera model, frame rate, ground truth and meta. It is
+the whole index of the native format (``sequence.json``) and a sidecar
+(``dkpos.json``) of the libfreenect and TUM folders dkpos writes, which other
+tools ignore. Its schema (version 1)::
+
+    {"format": "dkpos", "version": 1, "layout": "native" | "freenect" | "tum",
+     "num_frames": T, "height": H, "width": W, "fps": 30.0,
+     "timestamps": [T floats] | null,          # null: arange(T) / fps
+     "camera": {fx, fy, cx, cy, width, height, rgb_offset, depth: {kind, H, K, O, L, a, b, min_depth, max_depth}},
+     "frames": [[rgb file, depth file], ...],  # relative to the folder, in time order
+     "ground_truth": {name: {"dtype", "shape" (without B), "data": [...] | "file": "ground_truth/<name>.npy",
+                             "per_frame": bool}},
+     "meta": {...}, "meta_dropped": [keys that could not be stored]}
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from dkpos.geometry.camera import KinectV1
+from dkpos.io._serialize import (
+    camera_from_dict,
+    camera_to_dict,
+    decode_tensor,
+    encode_tensor,
+    from_jsonable,
+    is_per_frame,
+    jsonable,
+    read_json,
+    write_json,
+)
+from dkpos.io.errors import RecordingError
+from dkpos.io.images import RAW_DEPTH_MAX
+from dkpos.types import RGBDSequence
+
+MANIFEST_VERSION = 1
+GT_DIR = "ground_truth"
+
+
+def check_folder(path) -> Path:
+    """``path`` as a Path to an existing folder, else :class:`RecordingError`."""
+    if not isinstance(path, (str, Path)):
+        raise TypeError(f"path: expected a str or Path, got {type(path).__name__}")
+    p = Path(path)
+    if not p.exists():
+        raise RecordingError(f"{p}: recording folder does not exist")
+    if not p.is_dir():
+        raise RecordingError(f"{p}: expected a recording folder, got a file")
+    return p
+
+
+def check_index(seq: RGBDSequence, index: int) -> int:
+    if not isinstance(seq, RGBDSequence):
+        raise TypeError(f"seq: expected an RGBDSequence, got {type(seq).__name__}")
+    if not isinstance(index, int) or isinstance(index, bool):
+        raise TypeError(f"index: expected an int, got {type(index).__name__}")
+    B = seq.batch_size
+    if not -B <= index < B:
+        raise ValueError(f"index: {index} out of range for a batch of {B}")
+    return index % B
+
+
+def sequence_arrays(seq: RGBDSequence, index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Sequence ``index`` of ``seq`` as ``(T,H,W,3)`` uint8 RGB, ``(T,H,W)`` uint16 raw depth and ``(T,)`` times.
+
+    Float RGB in [0,1] is quantised to uint8 (``round(255 x)``); raw depth must
+    be 11-bit (0..2047). Times are ``None`` when ``seq.timestamps`` is.
+    """
+    b = check_index(seq, index)
+    rgb = seq.rgb[b].detach().cpu()
+    if rgb.is_floating_point():
+        if not bool(torch.isfinite(rgb).all()):
+            raise ValueError("seq.rgb: expected finite float values in [0,1], got NaN or inf")
+        rgb = (rgb.clamp(0, 1) * 255).round().to(torch.uint8)
+    elif rgb.dtype != torch.uint8:
+        raise TypeError(f"seq.rgb: expected uint8 or float in [0,1], got {rgb.dtype}")
+    raw = seq.raw_depth[b, :, 0].detach().cpu()
+    if raw.numel() and (int(raw.min()) < 0 or int(raw.max()) > RAW_DEPTH_MAX):
+        raise ValueError(
+            f"seq.raw_depth: expected 11-bit raw readings in [0, {RAW_DEPTH_MAX}], "
+            f"got values in [{int(raw.min())}, {int(raw.max())}]"
+        )
+    rgb_np = rgb.permute(0, 2, 3, 1).contiguous().numpy()
+    raw_np = raw.to(torch.int32).numpy().astype(np.uint16)
+    ts = None if seq.timestamps is None else seq.timestamps[b].detach().cpu().to(torch.float64).numpy()
+    if ts is not None and not np.isfinite(ts).all():
+        raise ValueError("seq.timestamps: expected finite times")
+    return rgb_np, raw_np, ts
+
+
+def frame_times(seq: RGBDSequence, index: int) -> np.ndarray:
+    """``(T,)`` float64 seconds of sequence ``index`` (from fps when none were recorded)."""
+    b = check_index(seq, index)
+    return seq.times()[b].detach().cpu().to(torch.float64).numpy()
+
+
+def build_manifest(seq: RGBDSequence, index: int, folder: Path, layout: str, frames: list[tuple[str, str]]) -> dict:
+    """The manifest dict for sequence ``index`` (ground-truth arrays too large to inline are saved now)."""
+    b = check_index(seq, index)
+    T = seq.num_frames
+    H, W = seq.image_size
+    gt = {}
+    for name, value in seq.ground_truth.items():
+        if not isinstance(value, Tensor):
+            raise TypeError(f"seq.ground_truth[{name!r}]: expected a tensor, got {type(value).__name__}")
+        if value.dim() == 0 or value.shape[0] != seq.batch_size:
+            raise ValueError(
+                f"seq.ground_truth[{name!r}]: expected a leading batch dimension {seq.batch_size}, "
+                f"got {tuple(value.shape)}"
+            )
+        if not name or "/" in name or "\\" in name or name.startswith("."):
+            raise ValueError(f"seq.ground_truth: key {name!r} cannot name a file")
+        entry = encode_tensor(value[b], folder, f"{GT_DIR}/{name}.npy")
+        entry["per_frame"] = is_per_frame(name, value, T)
+        gt[name] = entry
+    meta, dropped = {}, []
+    for key, value in seq.meta.items():
+        if not isinstance(key, str) or "/" in key:
+            dropped.append(str(key))
+            continue
+        j, ok = jsonable(value, folder, f"{GT_DIR}/meta.{key}")
+        if ok:
+            meta[key] = j
+        else:
+            dropped.append(key)
+    ts = None if seq.timestamps is None else [float(t) for t in seq.timestamps[b].detach().cpu().to(torch.float64)]
+    return {
+        "format": "dkpos",
+        "version": MANIFEST_VERSION,
+        "layout": layout,
+        "num_frames": T,
+        "height": H,
+        "width": W,
+        "fps": float(seq.fps),
+        "timestamps": ts,
+        "camera": camera_to_dict(seq.camera),
+        "frames": [list(f) for f in frames],
+        "ground_truth": gt,
+        "meta": meta,
+        "meta_dropped": dropped,
+    }
+
+
+@dataclass
+class Manifest:
+    """A parsed manifest (see the module doc); tensors without the batch dimension."""
+
+    path: Path
+    layout: str
+    num_frames: int
+    height: int
+    width: int
+    fps: float
+    timestamps: list[float] | None
+    camera: KinectV1
+    frames: list[tuple[str, str]]
+    ground_truth: dict[str, Tensor] = field(default_factory=dict)
+    per_frame: set[str] = field(default_factory=set)
+    meta: dict = field(default_factory=dict)
+
+
+def _need(d: dict, key: str, types, where: Path):
+    if key not in d:
+        raise RecordingError(f"{where}: missing key {key!r}")
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, types):
+        raise RecordingError(f"{where}: key {key!r} has the wrong type ({type(v).__name__})")
+    return v
+
+
+def load_manifest(path: Path) -> Manifest:
+    """Read and validate a manifest; every problem is a :class:`RecordingError` naming ``path``."""
+    d = read_json(path)
+    if not isinstance(d, dict):
+        raise RecordingError(f"{path}: expected a JSON object")
+    if d.get("format") != "dkpos":
+        raise RecordingError(f"{path}: not a dkpos manifest (format {d.get('format')!r})")
+    version = d.get("version")
+    if version != MANIFEST_VERSION:
+        raise RecordingError(f"{path}: unsupported manifest version {version!r} (this dkpos reads {MANIFEST_VERSION})")
+    T = _need(d, "num_frames", int, path)
+    H = _need(d, "height", int, path)
+    W = _need(d, "width", int, path)
+    fps = float(_need(d, "fps", (int, float), path))
+    if T < 1 or H < 1 or W < 1 or not fps > 0:
+        raise RecordingError(f"{path}: bad num_frames/height/width/fps {T}/{H}/{W}/{fps}")
+    ts = d.get("timestamps")
+    if ts is not None:
+        if not isinstance(ts, list) or len(ts) != T or not all(isinstance(t, (int, float)) for t in ts):
+            raise RecordingError(f"{path}: 'timestamps' must be null or {T} numbers")
+        ts = [float(t) for t in ts]
+    camera = camera_from_dict(_need(d, "camera", dict, path), f"{path} (camera)")
+    frames = _need(d, "frames", list, path)
+    if len(frames) != T:
+        raise RecordingError(f"{path}: {len(frames)} frames listed, num_frames says {T}")
+    pairs = []
+    for i, f in enumerate(frames):
+        if not (isinstance(f, list) and len(f) == 2 and all(isinstance(s, str) and s for s in f)):
+            raise RecordingError(f"{path}: frames[{i}] must be [rgb file, depth file], got {f!r:.80}")
+        pairs.append((f[0], f[1]))
+    gt, per_frame = {}, set()
+    folder = path.parent
+    for name, entry in _need(d, "ground_truth", dict, path).items():
+        t = decode_tensor(entry, folder, f"{path} (ground_truth[{name!r}])")
+        if entry.get("per_frame"):
+            if t.dim() == 0 or t.shape[0] != T:
+                raise RecordingError(
+                    f"{path}: per-frame ground_truth[{name!r}] has {tuple(t.shape)}, expected T={T} rows"
+                )
+            per_frame.add(name)
+        gt[name] = t
+    meta = from_jsonable(d.get("meta", {}), folder, f"{path} (meta)")
+    if not isinstance(meta, dict):
+        raise RecordingError(f"{path}: 'meta' must be an object")
+    return Manifest(path, str(d.get("layout", "")), T, H, W, fps, ts, camera, pairs, gt, per_frame, meta)
+
+
+def save_manifest(path: Path, manifest: dict) -> None:
+    write_json(path, manifest)
+
+
+def remove_listed(folder: Path, names) -> None:
+    """Delete the files ``names`` (relative to ``folder``), only inside ``folder``; missing ones are fine."""
+    root = folder.resolve()
+    for name in names:
+        p = (folder / name).resolve()
+        if root in p.parents and p.is_file():
+            p.unlink()
+
+
+def ensure_writable_folder(folder, manifest_names: tuple[str, ...], overwrite: bool) -> Path:
+    """Create ``folder``; refuse (unless ``overwrite``) when it already holds a recording."""
+    if not isinstance(folder, (str, Path)):
+        raise TypeError(f"folder: expected a str or Path, got {type(folder).__name__}")
+    p = Path(folder)
+    if p.exists() and not p.is_dir():
+        raise RecordingError(f"{p}: exists and is not a folder")
+    existing = [n for n in manifest_names if (p / n).exists()]
+    if existing and not overwrite:
+        raise RecordingError(f"{p / existing[0]}: a recording is already there (pass overwrite=True to replace it)")
+    p.mkdir(parents=True, exist_ok=True)
+    return p

@@ -1,0 +1,194 @@
+"""JSON (+ .npy) encoding of what a recording carries besides its frames:
+camera model, ground-truth tensors, free-form meta.
+
+Small finite tensors are stored inline in the JSON (``float`` values written
+with ``repr``, so float32/float64 round-trip exactly); large or non-finite ones
+go to ``.npy`` files beside it. Every decode error is a
+:class:`~dkpos.io.errors.RecordingError` naming the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from dkpos.geometry.camera import DepthModel, KinectV1
+from dkpos.io.errors import RecordingError
+
+#: Ground-truth keys indexed by frame (second dimension T), from ``dkpos.types.RGBDSequence``.
+PER_FRAME_KEYS = frozenset({"q", "eec_base", "eec_px", "depth", "instance"})
+#: Ground-truth keys that hold one value per sequence.
+PER_SEQUENCE_KEYS = frozenset({"tc_base", "tc_px", "target_class", "T_base_cam"})
+
+#: Tensors with more elements than this are written to .npy files rather than inline.
+INLINE_LIMIT = 4096
+
+_DTYPES: dict[str, torch.dtype] = {
+    "bool": torch.bool,
+    "uint8": torch.uint8,
+    "int8": torch.int8,
+    "int16": torch.int16,
+    "int32": torch.int32,
+    "int64": torch.int64,
+    "float16": torch.float16,
+    "bfloat16": torch.bfloat16,
+    "float32": torch.float32,
+    "float64": torch.float64,
+}
+_DTYPE_NAMES = {v: k for k, v in _DTYPES.items()}
+
+
+def is_per_frame(key: str, value: Tensor, num_frames: int) -> bool:
+    """Whether ground-truth tensor ``value`` ``(B,...)`` is indexed by frame.
+
+    Known keys follow :class:`~dkpos.types.RGBDSequence`'s list; an unknown key
+    counts as per-frame when its second dimension equals ``num_frames``.
+    """
+    if key in PER_FRAME_KEYS:
+        return True
+    if key in PER_SEQUENCE_KEYS:
+        return False
+    return value.dim() >= 2 and value.shape[1] == num_frames
+
+
+def encode_tensor(x: Tensor, folder: Path, relname: str, inline_limit: int = INLINE_LIMIT) -> dict:
+    """Describe tensor ``x`` for the JSON file; large or non-finite data go to ``folder/relname``."""
+    x = x.detach().cpu()
+    if x.dtype not in _DTYPE_NAMES:
+        raise TypeError(f"{relname}: cannot store dtype {x.dtype}")
+    entry: dict[str, Any] = {"dtype": _DTYPE_NAMES[x.dtype], "shape": list(x.shape)}
+    finite = not x.is_floating_point() or bool(torch.isfinite(x).all())
+    if x.numel() <= inline_limit and finite:
+        flat = x.to(torch.float64) if x.dtype in (torch.float16, torch.bfloat16) else x
+        entry["data"] = flat.reshape(-1).tolist()
+    else:
+        path = folder / relname
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arr = (x.to(torch.float32) if x.dtype == torch.bfloat16 else x).numpy()
+        np.save(path, arr, allow_pickle=False)
+        entry["file"] = relname
+    return entry
+
+
+def decode_tensor(entry: Any, folder: Path, where: str) -> Tensor:
+    """Inverse of :func:`encode_tensor`; ``where`` names the JSON file and key for messages."""
+    if not isinstance(entry, dict) or "dtype" not in entry or "shape" not in entry:
+        raise RecordingError(f"{where}: expected {{'dtype', 'shape', 'data' or 'file'}}, got {entry!r:.80}")
+    dtype = _DTYPES.get(entry["dtype"])
+    if dtype is None:
+        raise RecordingError(f"{where}: unknown dtype {entry['dtype']!r}")
+    shape = entry["shape"]
+    if not isinstance(shape, list) or not all(isinstance(s, int) and s >= 0 for s in shape):
+        raise RecordingError(f"{where}: bad shape {shape!r}")
+    if "data" in entry:
+        data = entry["data"]
+        if not isinstance(data, list) or len(data) != math.prod(shape):
+            raise RecordingError(f"{where}: expected {math.prod(shape)} values for shape {shape}")
+        try:
+            src = torch.tensor(data, dtype=torch.float64 if dtype in (torch.float16, torch.bfloat16) else dtype)
+        except (TypeError, ValueError, RuntimeError) as e:
+            raise RecordingError(f"{where}: bad values ({e})") from None
+        return src.to(dtype).reshape(shape)
+    if "file" in entry:
+        path = folder / str(entry["file"])
+        try:
+            arr = np.load(path, allow_pickle=False)
+        except FileNotFoundError:
+            raise RecordingError(f"{path}: missing (named by {where})") from None
+        except (OSError, ValueError, EOFError) as e:
+            raise RecordingError(f"{path}: unreadable .npy ({e})") from None
+        if list(arr.shape) != shape:
+            raise RecordingError(f"{path}: expected shape {shape} (from {where}), got {list(arr.shape)}")
+        t = torch.from_numpy(np.ascontiguousarray(arr))
+        want = torch.float32 if dtype == torch.bfloat16 else dtype
+        if t.dtype != want:
+            raise RecordingError(f"{path}: expected dtype {entry['dtype']} (from {where}), got {t.dtype}")
+        return t.to(dtype)
+    raise RecordingError(f"{where}: neither 'data' nor 'file' given")
+
+
+def camera_to_dict(camera: KinectV1) -> dict:
+    return dataclasses.asdict(camera)
+
+
+def camera_from_dict(d: Any, where: str) -> KinectV1:
+    """A :class:`KinectV1` from its ``dataclasses.asdict`` form."""
+    if not isinstance(d, dict):
+        raise RecordingError(f"{where}: expected a mapping for the camera, got {d!r:.80}")
+    d = dict(d)
+    depth = d.pop("depth", {})
+    if not isinstance(depth, dict):
+        raise RecordingError(f"{where}: expected a mapping for camera.depth, got {depth!r:.80}")
+    try:
+        return KinectV1(**d, depth=DepthModel(**depth))
+    except TypeError as e:
+        raise RecordingError(f"{where}: bad camera ({e})") from None
+
+
+def jsonable(value: Any, folder: Path, relname: str) -> tuple[Any, bool]:
+    """``(JSON form, ok)`` of a meta value; tensors are encoded like ground truth, unknown objects fail."""
+    if value is None or isinstance(value, (bool, int, str)):
+        return value, True
+    if isinstance(value, float):
+        return (value, True) if math.isfinite(value) else (repr(value), True)
+    if isinstance(value, Path):
+        return str(value), True
+    if isinstance(value, Tensor):
+        return {"__tensor__": encode_tensor(value, folder, relname + ".npy")}, True
+    if isinstance(value, np.ndarray) and value.dtype.kind in "biuf":
+        return {"__tensor__": encode_tensor(torch.from_numpy(value.copy()), folder, relname + ".npy")}, True
+    if isinstance(value, (list, tuple)):
+        out = []
+        for i, v in enumerate(value):
+            j, ok = jsonable(v, folder, f"{relname}.{i}")
+            if not ok:
+                return None, False
+            out.append(j)
+        return out, True
+    if isinstance(value, dict):
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                return None, False
+            j, ok = jsonable(v, folder, f"{relname}.{k}")
+            if not ok:
+                return None, False
+            out[k] = j
+        return out, True
+    return None, False
+
+
+def from_jsonable(value: Any, folder: Path, where: str) -> Any:
+    if isinstance(value, dict):
+        if set(value) == {"__tensor__"}:
+            return decode_tensor(value["__tensor__"], folder, where)
+        return {k: from_jsonable(v, folder, f"{where}.{k}") for k, v in value.items()}
+    if isinstance(value, list):
+        return [from_jsonable(v, folder, f"{where}[{i}]") for i, v in enumerate(value)]
+    return value
+
+
+def write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1, allow_nan=False))
+    tmp.replace(path)
+
+
+def read_json(path: Path) -> Any:
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise RecordingError(f"{path}: missing") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise RecordingError(f"{path}: unreadable ({e})") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise RecordingError(f"{path}: not valid JSON ({e})") from None

@@ -1,0 +1,342 @@
+"""The format-independent entry points: detect, open (lazy), read, stream, batch, write."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Literal
+
+import torch
+from torch import Tensor
+
+from dkpos.geometry.camera import KinectV1
+from dkpos.io._common import check_folder
+from dkpos.io._serialize import is_per_frame
+from dkpos.io.errors import RecordingError
+from dkpos.io.recording import Frame, Recording
+from dkpos.types import RGBDSequence
+
+__all__ = [
+    "FORMATS",
+    "detect_format",
+    "open_recording",
+    "read_recording",
+    "iter_frames",
+    "write_recording",
+    "read_batch",
+    "stack_sequences",
+]
+
+FORMATS = ("native", "freenect", "tum")
+Format = Literal["auto", "native", "freenect", "tum"]
+
+
+def detect_format(path: str | Path) -> str:
+    """The format of the recording folder ``path``: ``"native"``, ``"freenect"`` or ``"tum"``.
+
+    ``sequence.json`` means native, ``INDEX.txt`` libfreenect, ``rgb.txt`` /
+    ``depth.txt`` or ``rgb/`` + ``depth/`` folders TUM.
+
+    Raises:
+        RecordingError: missing folder; libfreenect frames without ``INDEX.txt``;
+            nothing recognisable.
+    """
+    p = check_folder(path)
+    if (p / "sequence.json").is_file():
+        return "native"
+    if (p / "INDEX.txt").is_file():
+        return "freenect"
+    if (p / "rgb.txt").is_file() or (p / "depth.txt").is_file() or ((p / "rgb").is_dir() and (p / "depth").is_dir()):
+        return "tum"
+    names = [f.name for f in p.iterdir()]
+    if any(n.startswith(("r-", "d-")) and n.endswith((".ppm", ".pgm")) for n in names):
+        raise RecordingError(f"{p / 'INDEX.txt'}: missing (the folder holds libfreenect frames but no index)")
+    raise RecordingError(
+        f"{p}: cannot tell the recording format (no sequence.json, INDEX.txt, rgb.txt/depth.txt or rgb/+depth/)"
+    )
+
+
+def _opener(format: str):
+    if format == "native":
+        from dkpos.io.native import open_native
+
+        return open_native
+    if format == "freenect":
+        from dkpos.io.freenect import open_freenect
+
+        return open_freenect
+    if format == "tum":
+        from dkpos.io.tum import open_tum
+
+        return open_tum
+    raise ValueError(f"format: expected one of 'auto', {', '.join(map(repr, FORMATS))}, got {format!r}")
+
+
+def _options(config, options: dict) -> dict:
+    """Options from a RecordingConfig, overridden by explicitly passed ones."""
+    if config is None:
+        return options
+    from dkpos.io.config import RecordingConfig
+
+    if not isinstance(config, RecordingConfig):
+        raise TypeError(f"config: expected a RecordingConfig, got {type(config).__name__}")
+    merged = config.options()
+    merged.update(options)
+    return merged
+
+
+def open_recording(
+    path: str | Path,
+    format: Format = "auto",
+    camera: KinectV1 | None = None,
+    *,
+    config=None,
+    **options,
+) -> Recording:
+    """Open a recording folder lazily: its index is scanned now, frames are decoded when read.
+
+    Args:
+        path: the recording folder.
+        format: ``"auto"`` (:func:`detect_format`) or a format name.
+        camera: camera model (intrinsics, depth model) overriding what the
+            folder says (or the format's default when it says nothing).
+        config: a :class:`~dkpos.io.config.RecordingConfig`; its settings are
+            the defaults of ``options``.
+        **options: passed to the format's opener: ``on_error`` ("skip" or
+            "raise"), ``num_workers``, ``fps`` (freenect/tum), ``max_time_difference``
+            (freenect/tum), ``byteorder`` (freenect), ``depth_scale`` (tum).
+
+    Raises:
+        RecordingError: see each format's opener.
+    """
+    opts = _options(config, options)
+    if config is not None and camera is None:
+        camera = config.camera
+    fmt = detect_format(path) if format == "auto" else format
+    opener = _opener(fmt)
+    if fmt == "native":
+        opts.pop("fps", None)
+        opts.pop("max_time_difference", None)
+        opts.pop("byteorder", None)
+        opts.pop("depth_scale", None)
+    elif fmt == "freenect":
+        opts.pop("depth_scale", None)
+    elif fmt == "tum":
+        opts.pop("byteorder", None)
+    return opener(path, camera, **opts)
+
+
+def read_recording(
+    path: str | Path,
+    format: Format = "auto",
+    start: int = 0,
+    stop: int | None = None,
+    camera: KinectV1 | None = None,
+    **options,
+) -> RGBDSequence:
+    """Read frames ``start:stop`` of a recording into an :class:`~dkpos.types.RGBDSequence` with ``B = 1``.
+
+    See :func:`open_recording` for the arguments and
+    :meth:`Recording.read <dkpos.io.recording.Recording.read>` for ``meta``.
+    """
+    return open_recording(path, format, camera, **options).read(start, stop)
+
+
+def iter_frames(
+    path: str | Path,
+    format: Format = "auto",
+    start: int = 0,
+    stop: int | None = None,
+    camera: KinectV1 | None = None,
+    **options,
+) -> Iterator[Frame]:
+    """Stream the frames of a recording one by one (:class:`~dkpos.io.recording.Frame`), decoding ahead
+    on a few threads and never holding more than a handful in memory."""
+    return open_recording(path, format, camera, **options).frames(start, stop)
+
+
+def write_recording(
+    seq: RGBDSequence,
+    folder: str | Path,
+    format: Literal["native", "freenect", "tum"] = "native",
+    index: int = 0,
+    **options,
+) -> Path:
+    """Write sequence ``index`` of ``seq`` as a recording folder in ``format``.
+
+    ``options`` go to :func:`~dkpos.io.native.write_sequence`,
+    :func:`~dkpos.io.freenect.write_freenect` or :func:`~dkpos.io.tum.write_tum`
+    (``overwrite``, ``compress_level``, ...). Returns the folder.
+    """
+    if format == "native":
+        from dkpos.io.native import write_sequence
+
+        return write_sequence(seq, folder, index, **options)
+    if format == "freenect":
+        from dkpos.io.freenect import write_freenect
+
+        return write_freenect(seq, folder, index, **options)
+    if format == "tum":
+        from dkpos.io.tum import write_tum
+
+        return write_tum(seq, folder, index, **options)
+    raise ValueError(f"format: expected one of {', '.join(map(repr, FORMATS))}, got {format!r}")
+
+
+Length = Literal["equal", "min", "max"] | int
+
+
+def _fit_time(x: Tensor, T_out: int) -> Tensor:
+    """Trim or pad (repeating the last frame) dimension 1 of ``x`` to ``T_out``."""
+    T = x.shape[1]
+    if T >= T_out:
+        return x[:, :T_out]
+    return torch.cat([x, x[:, -1:].expand(-1, T_out - T, *x.shape[2:])], dim=1)
+
+
+def stack_sequences(seqs: Sequence[RGBDSequence], length: Length = "equal") -> RGBDSequence:
+    """Concatenate sequences along the batch into one ``(B,T,...)`` :class:`~dkpos.types.RGBDSequence`.
+
+    Args:
+        seqs: sequences with the same image size, camera and fps (any batch size each).
+        length: the common ``T``:
+
+            - ``"equal"``: all must already have the same ``T`` (else ``ValueError``);
+            - ``"min"``: trim to the shortest;
+            - ``"max"``: pad to the longest;
+            - an int: trim or pad each to it.
+
+            Padding repeats a sequence's last frame (so frame differencing sees
+            no motion there) and its last per-frame ground-truth row; padded
+            timestamps continue at ``1/fps`` steps.
+
+    Returns:
+        The batch. ``meta["frame_valid"]`` ``(B,T)`` bool is ``False`` on padded
+        frames; ``meta["sequences"]`` holds each input's meta (one entry per
+        input sequence, repeated for inputs with ``B > 1``); ground-truth keys
+        missing from some input are dropped and named in
+        ``meta["dropped_ground_truth"]``. ``timestamps`` is ``None`` when every
+        input's is and nothing was padded.
+    """
+    seqs = list(seqs)
+    if not seqs:
+        raise ValueError("seqs: expected at least one sequence, got none")
+    for i, s in enumerate(seqs):
+        if not isinstance(s, RGBDSequence):
+            raise TypeError(f"seqs[{i}]: expected an RGBDSequence, got {type(s).__name__}")
+    first = seqs[0]
+    for i, s in enumerate(seqs[1:], 1):
+        where = s.meta.get("source", f"seqs[{i}]")
+        if s.image_size != first.image_size:
+            raise ValueError(f"seqs[{i}] ({where}): image size {s.image_size} differs from {first.image_size}")
+        if s.camera != first.camera:
+            raise ValueError(f"seqs[{i}] ({where}): camera differs from seqs[0]'s ({s.camera} vs {first.camera})")
+        if s.fps != first.fps:
+            raise ValueError(f"seqs[{i}] ({where}): fps {s.fps} differs from seqs[0]'s {first.fps}")
+        if s.rgb.dtype != first.rgb.dtype:
+            raise ValueError(f"seqs[{i}] ({where}): rgb dtype {s.rgb.dtype} differs from {first.rgb.dtype}")
+    lengths = [s.num_frames for s in seqs]
+    if length == "equal":
+        if len(set(lengths)) > 1:
+            raise ValueError(f"seqs: expected equal lengths (length='equal'), got T = {lengths}; use 'min' or 'max'")
+        T = lengths[0]
+    elif length == "min":
+        T = min(lengths)
+    elif length == "max":
+        T = max(lengths)
+    elif isinstance(length, int) and not isinstance(length, bool):
+        if length < 1:
+            raise ValueError(f"length: expected >= 1, got {length}")
+        T = length
+    else:
+        raise ValueError(f"length: expected 'equal', 'min', 'max' or an int, got {length!r}")
+
+    rgb = torch.cat([_fit_time(s.rgb, T) for s in seqs])
+    raw = torch.cat([_fit_time(s.raw_depth, T) for s in seqs])
+    valid = torch.cat([(torch.arange(T) < s.num_frames).expand(s.batch_size, T) for s in seqs])
+    padded = bool((~valid).any())
+    if all(s.timestamps is None for s in seqs) and not padded:
+        ts = None
+    else:
+        parts = []
+        for s in seqs:
+            t = s.times().to(torch.float64)
+            if s.num_frames < T:
+                extra = t[:, -1:] + torch.arange(1, T - s.num_frames + 1, dtype=torch.float64) / s.fps
+                t = torch.cat([t, extra], dim=1)
+            parts.append(t[:, :T])
+        ts = torch.cat(parts)
+    common = set(first.ground_truth)
+    for s in seqs[1:]:
+        common &= set(s.ground_truth)
+    dropped = sorted(set().union(*(set(s.ground_truth) for s in seqs)) - common)
+    gt: dict[str, Tensor] = {}
+    for name in first.ground_truth:
+        if name not in common:
+            continue
+        parts = []
+        for s in seqs:
+            v = s.ground_truth[name]
+            parts.append(_fit_time(v, T) if is_per_frame(name, v, s.num_frames) else v)
+        tail = {tuple(p.shape[1:]) for p in parts}
+        if len(tail) > 1:
+            raise ValueError(f"seqs: ground_truth[{name!r}] shapes differ between sequences: {sorted(tail)}")
+        dtypes = {p.dtype for p in parts}
+        if len(dtypes) > 1:
+            raise ValueError(
+                f"seqs: ground_truth[{name!r}] dtypes differ between sequences: {sorted(map(str, dtypes))}"
+            )
+        gt[name] = torch.cat(parts)
+    meta = {
+        "frame_valid": valid,
+        "sequences": [dict(s.meta) for s in seqs for _ in range(s.batch_size)],
+    }
+    if dropped:
+        meta["dropped_ground_truth"] = dropped
+    return RGBDSequence(rgb, raw, first.camera, first.fps, ts, gt, meta)
+
+
+def read_batch(
+    paths: Sequence[str | Path],
+    format: Format = "auto",
+    length: Length = "equal",
+    start: int = 0,
+    stop: int | None = None,
+    camera: KinectV1 | None = None,
+    **options,
+) -> RGBDSequence:
+    """Read several recordings into one ``(B,T,...)`` batch, ``B = len(paths)``.
+
+    Each recording is read with :func:`read_recording` (``start:stop``, the
+    same ``camera`` and ``options``), then stacked with
+    :func:`stack_sequences` (``length`` says how unequal lengths are handled,
+    ``meta["frame_valid"]`` marks padded frames).
+
+    Raises:
+        RecordingError: a recording cannot be read (the message names it).
+        ValueError: recordings of different image size, camera or fps, or of
+            unequal length with ``length="equal"``.
+    """
+    if isinstance(paths, (str, Path)):
+        raise TypeError("paths: expected a sequence of paths, got a single path (wrap it in a list)")
+    paths = list(paths)
+    if not paths:
+        raise ValueError("paths: expected at least one recording, got none")
+    seqs = [read_recording(p, format, start, stop, camera, **options) for p in paths]
+    return stack_sequences(seqs, length)
+
+
+def replace_camera(camera: KinectV1, height: int, width: int) -> KinectV1:
+    """``camera`` rescaled to an image of ``height x width`` (a resized Kinect image: focal lengths scale,
+    and the principal point keeps its place relative to pixel centres)."""
+    sx, sy = width / camera.width, height / camera.height
+    return dataclasses.replace(
+        camera,
+        fx=camera.fx * sx,
+        fy=camera.fy * sy,
+        cx=(camera.cx + 0.5) * sx - 0.5,
+        cy=(camera.cy + 0.5) * sy - 0.5,
+        width=width,
+        height=height,
+    )

@@ -1,0 +1,282 @@
+"""Image files of a recording, as NumPy arrays: binary netpbm (PPM/PGM) and PNG.
+
+The netpbm codec is written here (exact and small); PNG goes through Pillow,
+which ships with matplotlib, so reading recordings needs no OpenCV. Every
+reader raises :class:`~dkpos.io.errors.FrameError` naming the file for
+anything it cannot decode exactly: a truncated or over-long file, a bad
+header, an unexpected bit depth or channel count.
+
+Arrays are ``(H,W,3)`` uint8 for colour and ``(H,W)`` uint16 for depth, the
+layout the files hold; the recording readers turn them into ``(3,H,W)`` /
+``(1,H,W)`` tensors.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from dkpos.io.errors import FrameError
+
+__all__ = [
+    "read_netpbm",
+    "write_netpbm",
+    "read_ppm_rgb",
+    "read_pgm_raw_depth",
+    "read_png_rgb",
+    "read_png_u16",
+    "write_png_rgb",
+    "write_png_u16",
+    "RAW_DEPTH_MAX",
+]
+
+#: Largest valid Kinect v1 raw reading (11 bits; 2047 itself means "no reading").
+RAW_DEPTH_MAX = 2047
+
+_WHITESPACE = b" \t\n\r\v\f"
+
+
+def _read_bytes(path: str | os.PathLike) -> bytes:
+    try:
+        with open(path, "rb") as f:
+            return f.read()
+    except FileNotFoundError:
+        raise FrameError(path, "file is missing") from None
+    except OSError as e:
+        raise FrameError(path, f"cannot be read ({e.strerror or e})") from None
+
+
+def _parse_header(data: bytes, path) -> tuple[bytes, int, int, int, int]:
+    """Parse a binary netpbm header: (magic, width, height, maxval, offset of the pixel data)."""
+    if len(data) < 2 or data[:1] != b"P":
+        raise FrameError(path, "not a netpbm file (no 'P5'/'P6' magic number)")
+    magic = data[:2]
+    if magic not in (b"P5", b"P6"):
+        raise FrameError(path, f"unsupported netpbm type {magic.decode('latin-1')!r} (expected binary P5 or P6)")
+    pos = 2
+    fields: list[int] = []
+    n = len(data)
+    while len(fields) < 3:
+        # whitespace and '#' comments (to the end of the line) may separate the header fields
+        while pos < n and (data[pos] in _WHITESPACE or data[pos] == ord("#")):
+            if data[pos] == ord("#"):
+                end = data.find(b"\n", pos)
+                pos = n if end < 0 else end + 1
+            else:
+                pos += 1
+        start = pos
+        while pos < n and 48 <= data[pos] <= 57:
+            pos += 1
+        if pos == start:
+            what = ("width", "height", "maxval")[len(fields)]
+            raise FrameError(path, f"truncated or malformed header (no {what})")
+        if pos - start > 9:
+            raise FrameError(path, "malformed header (number too long)")
+        fields.append(int(data[start:pos]))
+    if pos >= n or data[pos] not in _WHITESPACE:
+        raise FrameError(path, "truncated or malformed header (no whitespace after maxval)")
+    width, height, maxval = fields
+    if width <= 0 or height <= 0:
+        raise FrameError(path, f"bad image size {width}x{height}")
+    if not 0 < maxval <= 65535:
+        raise FrameError(path, f"bad maxval {maxval} (expected 1..65535)")
+    return magic, width, height, maxval, pos + 1
+
+
+def read_netpbm(path: str | os.PathLike, byteorder: Literal["big", "little"] = "big") -> np.ndarray:
+    """Read a binary PGM (P5) or PPM (P6) file.
+
+    Args:
+        path: the file.
+        byteorder: byte order of 16-bit samples (maxval > 255). The netpbm
+            standard says ``"big"``; libfreenect's ``record`` writes the
+            host's order (``"little"`` on x86 and ARM).
+
+    Returns:
+        ``(H,W)`` (P5) or ``(H,W,3)`` (P6) array, uint8 when maxval < 256,
+        else uint16 in native byte order.
+
+    Raises:
+        FrameError: missing, unreadable, malformed, truncated, or with bytes
+            after the pixel data, or samples above maxval.
+    """
+    if byteorder not in ("big", "little"):
+        raise ValueError(f"byteorder: expected 'big' or 'little', got {byteorder!r}")
+    data = _read_bytes(path)
+    return _decode_netpbm(data, path, byteorder)
+
+
+def _decode_netpbm(data: bytes, path, byteorder: str) -> np.ndarray:
+    magic, width, height, maxval, offset = _parse_header(data, path)
+    channels = 3 if magic == b"P6" else 1
+    itemsize = 1 if maxval < 256 else 2
+    need = width * height * channels * itemsize
+    have = len(data) - offset
+    if have < need:
+        raise FrameError(path, f"truncated: {have} bytes of pixel data, expected {need} for {width}x{height}")
+    if have > need:
+        raise FrameError(path, f"{have - need} unexpected bytes after the {width}x{height} pixel data")
+    dtype = np.dtype(np.uint8) if itemsize == 1 else np.dtype(">u2" if byteorder == "big" else "<u2")
+    arr = np.frombuffer(data, dtype=dtype, count=width * height * channels, offset=offset)
+    arr = arr.astype(np.uint8 if itemsize == 1 else np.uint16)  # a writeable native-order copy
+    if maxval not in (255, 65535) and int(arr.max(initial=0)) > maxval:
+        raise FrameError(path, f"sample values above the header's maxval {maxval}")
+    shape = (height, width, 3) if channels == 3 else (height, width)
+    return arr.reshape(shape)
+
+
+def write_netpbm(
+    path: str | os.PathLike, image: np.ndarray, maxval: int | None = None, byteorder: Literal["big", "little"] = "big"
+) -> None:
+    """Write ``(H,W)`` as binary PGM or ``(H,W,3)`` as binary PPM.
+
+    Args:
+        image: uint8 or uint16 array.
+        maxval: header maxval (default 255 for uint8, 65535 for uint16).
+        byteorder: byte order of 16-bit samples (see :func:`read_netpbm`).
+    """
+    image = np.asarray(image)
+    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
+        raise ValueError(f"image: expected (H,W) or (H,W,3), got {image.shape}")
+    if image.dtype not in (np.uint8, np.uint16):
+        raise TypeError(f"image: expected uint8 or uint16, got {image.dtype}")
+    if byteorder not in ("big", "little"):
+        raise ValueError(f"byteorder: expected 'big' or 'little', got {byteorder!r}")
+    if maxval is None:
+        maxval = 255 if image.dtype == np.uint8 else 65535
+    if (image.dtype == np.uint8) != (maxval < 256):
+        raise ValueError(f"maxval: {maxval} does not fit {image.dtype} samples")
+    magic = "P6" if image.ndim == 3 else "P5"
+    h, w = image.shape[:2]
+    if image.dtype == np.uint16:
+        image = image.astype(">u2" if byteorder == "big" else "<u2", copy=False)
+    with open(path, "wb") as f:
+        f.write(f"{magic} {w} {h} {maxval}\n".encode("ascii"))
+        f.write(np.ascontiguousarray(image).tobytes())
+
+
+def read_ppm_rgb(path: str | os.PathLike) -> np.ndarray:
+    """An 8-bit binary PPM as ``(H,W,3)`` uint8 (libfreenect's ``r-*.ppm``)."""
+    data = _read_bytes(path)
+    magic, *_ = _parse_header(data, path)
+    if magic != b"P6":
+        raise FrameError(path, "expected a colour PPM (P6), got a grey PGM (P5)")
+    arr = _decode_netpbm(data, path, "big")
+    if arr.dtype != np.uint8:
+        raise FrameError(path, "wrong bit depth: 16-bit PPM, expected 8-bit RGB (maxval 255)")
+    return arr
+
+
+def read_pgm_raw_depth(
+    path: str | os.PathLike, byteorder: Literal["auto", "big", "little"] = "auto"
+) -> tuple[np.ndarray, str]:
+    """A 16-bit binary PGM of raw Kinect depth (libfreenect's ``d-*.pgm``).
+
+    libfreenect's ``record`` writes the raw 11-bit readings in the host's byte
+    order behind a ``P5 640 480 65535`` header, so the files are little-endian
+    on x86 although netpbm says big-endian. With ``byteorder="auto"`` the order
+    is the one under which every sample fits 11 bits (little when both do,
+    which needs every byte below 8: a frame of readings 0..7 only).
+
+    Returns:
+        ``(H,W)`` uint16 raw readings (0..2047) and the byte order used.
+
+    Raises:
+        FrameError: as :func:`read_netpbm`; an 8-bit PGM; a PPM; samples above
+            2047 (not 11-bit raw depth: for instance depth in millimetres).
+    """
+    if byteorder not in ("auto", "big", "little"):
+        raise ValueError(f"byteorder: expected 'auto', 'big' or 'little', got {byteorder!r}")
+    data = _read_bytes(path)
+    magic, _, _, maxval, _ = _parse_header(data, path)
+    if magic != b"P5":
+        raise FrameError(path, "expected a grey PGM (P5) of raw depth, got a colour PPM (P6)")
+    if maxval < 256:
+        raise FrameError(path, f"wrong bit depth: 8-bit PGM (maxval {maxval}), expected 16-bit raw depth")
+    orders = ("little", "big") if byteorder == "auto" else (byteorder,)
+    arr = None
+    for order in orders:
+        arr = _decode_netpbm(data, path, order)
+        if int(arr.max(initial=0)) <= RAW_DEPTH_MAX:
+            return arr, order
+    hint = "in either byte order " if byteorder == "auto" else f"({byteorder}-endian) "
+    raise FrameError(
+        path, f"wrong bit depth: samples up to {int(arr.max())} {hint}exceed 11-bit raw depth (max {RAW_DEPTH_MAX})"
+    )
+
+
+def _open_png(path):
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        img = Image.open(path)
+        img.load()
+    except FileNotFoundError:
+        raise FrameError(path, "file is missing") from None
+    except UnidentifiedImageError:
+        raise FrameError(path, "not an image file Pillow can identify") from None
+    except (OSError, SyntaxError, ValueError) as e:  # truncated / corrupt data
+        raise FrameError(path, f"unreadable image ({e})") from None
+    if img.format != "PNG":
+        raise FrameError(path, f"expected a PNG file, got {img.format}")
+    return img
+
+
+def read_png_rgb(path: str | os.PathLike) -> np.ndarray:
+    """An 8-bit RGB PNG as ``(H,W,3)`` uint8.
+
+    Raises:
+        FrameError: missing/unreadable/truncated file, or not 8-bit RGB
+            (grey, palette, alpha and 16-bit PNGs are rejected, not converted).
+    """
+    img = _open_png(path)
+    if img.mode != "RGB":
+        raise FrameError(path, f"wrong image type: PNG mode {img.mode!r}, expected 8-bit RGB")
+    return np.array(img)  # a writeable copy
+
+
+def read_png_u16(path: str | os.PathLike) -> np.ndarray:
+    """A 16-bit grey PNG as ``(H,W)`` uint16.
+
+    Raises:
+        FrameError: missing/unreadable/truncated file, or not a 16-bit grey PNG
+            (an 8-bit PNG is "wrong bit depth").
+    """
+    img = _open_png(path)
+    if img.mode in ("I;16", "I;16B", "I;16L"):
+        return np.array(img, dtype=np.uint16)
+    if img.mode == "I":  # older Pillow opens 16-bit grey PNGs as 32-bit ints
+        arr = np.asarray(img)
+        if arr.size and (int(arr.min()) < 0 or int(arr.max()) > 65535):
+            raise FrameError(path, "wrong bit depth: values outside 16 bits")
+        return arr.astype(np.uint16)
+    if img.mode in ("L", "P", "1", "LA"):
+        raise FrameError(path, f"wrong bit depth: 8-bit PNG (mode {img.mode!r}), expected 16-bit grey")
+    raise FrameError(path, f"wrong image type: PNG mode {img.mode!r}, expected 16-bit grey")
+
+
+def write_png_rgb(path: str | os.PathLike, image: np.ndarray, compress_level: int = 1) -> None:
+    """Write ``(H,W,3)`` uint8 as an 8-bit RGB PNG (``compress_level`` 0-9, zlib)."""
+    from PIL import Image
+
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"image: expected (H,W,3), got {image.shape}")
+    if image.dtype != np.uint8:
+        raise TypeError(f"image: expected uint8, got {image.dtype}")
+    Image.fromarray(np.ascontiguousarray(image)).save(Path(path), format="PNG", compress_level=compress_level)
+
+
+def write_png_u16(path: str | os.PathLike, image: np.ndarray, compress_level: int = 1) -> None:
+    """Write ``(H,W)`` uint16 as a 16-bit grey PNG (``compress_level`` 0-9, zlib)."""
+    from PIL import Image
+
+    image = np.asarray(image)
+    if image.ndim != 2:
+        raise ValueError(f"image: expected (H,W), got {image.shape}")
+    if image.dtype != np.uint16:
+        raise TypeError(f"image: expected uint16, got {image.dtype}")
+    Image.fromarray(np.ascontiguousarray(image)).save(Path(path), format="PNG", compress_level=compress_level)

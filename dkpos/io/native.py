@@ -1,0 +1,199 @@
+"""dkpos's own recording format: what ``dkpos render`` writes.
+
+One sequence per folder::
+
+    folder/
+      sequence.json          manifest: camera, fps, timestamps, frame list, ground truth, meta
+                             (schema in dkpos/io/_common.py)
+      rgb/000000.png ...     8-bit RGB PNG, one per frame
+      depth/000000.png ...   16-bit grey PNG holding the raw 11-bit Kinect readings (2047 = none)
+      ground_truth/*.npy     ground-truth arrays too big (or non-finite) for the JSON, e.g. "depth", "instance"
+
+Everything round-trips exactly: ``read_sequence(write_sequence(seq, f, i))``
+gives sequence ``i`` of ``seq`` with identical ``rgb`` (uint8; float RGB is
+quantised to uint8 on writing), ``raw_depth``, ``timestamps`` (``None`` stays
+``None``), camera, fps and ground-truth tensors (dtype and values); meta
+values that are JSON-able or tensors come back, others are listed in the
+manifest's ``meta_dropped``. The manifest is written last, so an interrupted
+write leaves no readable recording rather than a partial one.
+"""
+
+from __future__ import annotations
+
+import re
+import warnings
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from dkpos.geometry.camera import KinectV1
+from dkpos.io._common import (
+    GT_DIR,
+    build_manifest,
+    check_folder,
+    ensure_writable_folder,
+    load_manifest,
+    save_manifest,
+    sequence_arrays,
+)
+from dkpos.io.errors import FrameError, RecordingError, RecordingWarning
+from dkpos.io.images import RAW_DEPTH_MAX, read_png_rgb, read_png_u16, write_png_rgb, write_png_u16
+from dkpos.io.recording import FrameRef, OnError, Recording, default_workers
+from dkpos.types import RGBDSequence
+
+__all__ = ["write_sequence", "read_sequence", "open_native", "MANIFEST_NAME"]
+
+MANIFEST_NAME = "sequence.json"
+_FRAME_RE = re.compile(r"^\d{6,}\.png$")
+
+
+def write_sequence(
+    seq: RGBDSequence,
+    folder: str | Path,
+    index: int = 0,
+    *,
+    overwrite: bool = False,
+    compress_level: int = 1,
+    num_workers: int | None = None,
+) -> Path:
+    """Write sequence ``index`` of the batch ``seq`` to ``folder`` in the native format.
+
+    Args:
+        seq: the batch ``(B,T,...)``; rgb uint8 (or float in [0,1], quantised),
+            raw depth 11-bit.
+        folder: created if missing (parents too).
+        index: which sequence of the batch.
+        overwrite: replace a native recording already in ``folder`` (its frame
+            and ground-truth files are deleted first); otherwise that is an error.
+        compress_level: PNG zlib level 0-9 (1: fast, about 10% larger than 9).
+        num_workers: encoding threads (default: up to 4).
+
+    Returns:
+        the folder.
+
+    Raises:
+        RecordingError: ``folder`` is a file, or already holds a recording.
+        TypeError, ValueError: bad ``seq`` / ``index`` / raw depth outside 11 bits.
+    """
+    rgb, raw, _ = sequence_arrays(seq, index)
+    if not isinstance(compress_level, int) or not 0 <= compress_level <= 9:
+        raise ValueError(f"compress_level: expected an int in 0..9, got {compress_level!r}")
+    out = ensure_writable_folder(folder, (MANIFEST_NAME,), overwrite)
+    if (out / MANIFEST_NAME).exists():
+        (out / MANIFEST_NAME).unlink()
+    for sub in ("rgb", "depth"):
+        d = out / sub
+        d.mkdir(exist_ok=True)
+        if overwrite:
+            for f in d.iterdir():
+                if _FRAME_RE.match(f.name):
+                    f.unlink()
+    if overwrite and (out / GT_DIR).is_dir():
+        for f in (out / GT_DIR).glob("*.npy"):
+            f.unlink()
+    T = rgb.shape[0]
+    width = max(6, len(str(T - 1)))
+    names = [(f"rgb/{t:0{width}d}.png", f"depth/{t:0{width}d}.png") for t in range(T)]
+
+    def write(t: int) -> None:
+        write_png_rgb(out / names[t][0], rgb[t], compress_level)
+        write_png_u16(out / names[t][1], raw[t], compress_level)
+
+    workers = default_workers() if num_workers is None else num_workers
+    if workers > 1 and T > 1:
+        with ThreadPoolExecutor(workers) as pool:
+            list(pool.map(write, range(T)))
+    else:
+        for t in range(T):
+            write(t)
+    save_manifest(out / MANIFEST_NAME, build_manifest(seq, index, out, "native", names))
+    return out
+
+
+def _read_raw_png(path: Path) -> np.ndarray:
+    arr = read_png_u16(path)
+    if arr.size and int(arr.max()) > RAW_DEPTH_MAX:
+        raise FrameError(path, f"wrong bit depth: values up to {int(arr.max())} exceed 11-bit raw depth")
+    return arr
+
+
+def open_native(
+    folder: str | Path,
+    camera: KinectV1 | None = None,
+    *,
+    on_error: OnError = "skip",
+    num_workers: int | None = None,
+) -> Recording:
+    """Open a native recording lazily (nothing but the manifest is read now).
+
+    Args:
+        folder: a folder written by :func:`write_sequence`.
+        camera: overrides the stored camera model (the frame size stays the stored one).
+        on_error: ``"skip"`` corrupt frames (listed in meta) or ``"raise"``;
+            with ``"raise"`` files in ``rgb/``/``depth/`` that the manifest does
+            not list are an error too (otherwise they are listed in
+            ``meta["extra_files"]`` and ignored).
+        num_workers: decoding threads.
+
+    Raises:
+        RecordingError: missing folder or manifest, malformed manifest,
+            missing/corrupt ground-truth file; extra files with ``on_error="raise"``.
+    """
+    path = check_folder(folder)
+    mpath = path / MANIFEST_NAME
+    if not mpath.is_file():
+        raise RecordingError(f"{mpath}: missing (not a dkpos native recording)")
+    m = load_manifest(mpath)
+    if camera is not None and not isinstance(camera, KinectV1):
+        raise TypeError(f"camera: expected a KinectV1 or None, got {type(camera).__name__}")
+    listed = {path / f for pair in m.frames for f in pair}
+    extra = sorted(
+        str(f) for sub in ("rgb", "depth") if (path / sub).is_dir() for f in (path / sub).iterdir() if f not in listed
+    )
+    meta = dict(m.meta)
+    if extra:
+        if on_error == "raise":
+            raise RecordingError(f"{extra[0]}: not listed in {mpath} ({len(extra)} extra file(s))")
+        meta["extra_files"] = extra
+        warnings.warn(
+            f"{path}: ignoring {len(extra)} file(s) not in the manifest: {extra[0]}, ...",
+            RecordingWarning,
+            stacklevel=2,
+        )
+    refs_ts = m.timestamps if m.timestamps is not None else [i / m.fps for i in range(m.num_frames)]
+    refs = [FrameRef(path / r, path / d, float(t), i) for i, ((r, d), t) in enumerate(zip(m.frames, refs_ts))]
+    return Recording(
+        path,
+        "native",
+        refs,
+        read_png_rgb,
+        _read_raw_png,
+        camera if camera is not None else m.camera,
+        m.fps,
+        size=(m.height, m.width),
+        implicit_timestamps=m.timestamps is None,
+        ground_truth=m.ground_truth,
+        per_frame=m.per_frame,
+        meta=meta,
+        on_error=on_error,
+        num_workers=num_workers,
+    )
+
+
+def read_sequence(
+    folder: str | Path,
+    camera: KinectV1 | None = None,
+    *,
+    start: int = 0,
+    stop: int | None = None,
+    on_error: OnError = "skip",
+    num_workers: int | None = None,
+) -> RGBDSequence:
+    """Read a native recording into an :class:`~dkpos.types.RGBDSequence` with ``B = 1``.
+
+    ``start:stop`` selects frames (Python slice semantics). See
+    :func:`open_native` for the arguments and errors and
+    :meth:`~dkpos.io.recording.Recording.read` for what ``meta`` holds.
+    """
+    return open_native(folder, camera, on_error=on_error, num_workers=num_workers).read(start, stop)

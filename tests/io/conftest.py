@@ -1,0 +1,8 @@
+import pytest
+
+from tests.io.helpers import make_sequence
+
+
+@pytest.fixture
+def seq():
+    return make_sequence()
