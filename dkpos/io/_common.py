@@ -18,6 +18,7 @@ tools ignore. Its schema (version 1)::
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -248,3 +249,100 @@ def ensure_writable_folder(folder, manifest_names: tuple[str, ...], overwrite: b
         raise RecordingError(f"{p / existing[0]}: a recording is already there (pass overwrite=True to replace it)")
     p.mkdir(parents=True, exist_ok=True)
     return p
+
+
+def rescale_camera(camera: KinectV1, height: int, width: int) -> KinectV1:
+    """``camera`` rescaled to an image of ``height x width`` (a resized Kinect image: focal lengths scale,
+    and the principal point keeps its place relative to pixel centres)."""
+    sx, sy = width / camera.width, height / camera.height
+    return dataclasses.replace(
+        camera,
+        fx=camera.fx * sx,
+        fy=camera.fy * sy,
+        cx=(camera.cx + 0.5) * sx - 0.5,
+        cy=(camera.cy + 0.5) * sy - 0.5,
+        width=width,
+        height=height,
+    )
+
+
+SIDECAR_NAME = "dkpos.json"
+
+
+def estimate_fps(times: list[float], default: float = 30.0) -> float:
+    """``1 / median(frame interval)``, or ``default`` with fewer than two distinct times."""
+    if len(times) < 2:
+        return default
+    dt = np.diff(np.asarray(times, dtype=np.float64))
+    dt = dt[dt > 0]
+    return float(1.0 / np.median(dt)) if dt.size else default
+
+
+def scan_result(
+    path: Path,
+    matched: list[tuple[str, str, float]],
+    camera: KinectV1 | None,
+    fps: float | None,
+    default_camera: KinectV1,
+    peek_size,
+    meta: dict,
+) -> dict:
+    """Keyword arguments for :class:`~dkpos.io.recording.Recording` from a scanned folder.
+
+    Args:
+        matched: ``(rgb file, depth file, time)`` per frame, relative to ``path``, in time order.
+        camera, fps: the caller's overrides (``None``: from the sidecar, else the defaults).
+        default_camera: the format's camera when neither the caller nor a sidecar gives one;
+            rescaled (:func:`rescale_camera`) when the frames have another size.
+        peek_size: ``(rgb file) -> (H, W) | None``, reading only a header.
+        meta: what the scan found (copied into the recording's meta).
+    """
+    from dkpos.io.recording import FrameRef
+
+    if camera is not None and not isinstance(camera, KinectV1):
+        raise TypeError(f"camera: expected a KinectV1 or None, got {type(camera).__name__}")
+    if fps is not None and (isinstance(fps, bool) or not isinstance(fps, (int, float)) or not fps > 0):
+        raise ValueError(f"fps: expected a positive number or None, got {fps!r}")
+    meta = dict(meta)
+    sidecar = path / SIDECAR_NAME
+    m = load_manifest(sidecar) if sidecar.is_file() else None
+    refs, gt, per_frame = [], {}, set()
+    if m is not None:
+        rows = {d: k for k, (_, d) in enumerate(m.frames)}
+        for rgb, depth, t in matched:
+            k = rows.get(depth, -1)
+            exact = t if k < 0 else (m.timestamps[k] if m.timestamps is not None else k / m.fps)
+            refs.append(FrameRef(path / rgb, path / depth, float(exact), k))
+        gt, per_frame = m.ground_truth, m.per_frame
+        meta = {**m.meta, **meta}
+        implicit = m.timestamps is None and all(r.source_index == i for i, r in enumerate(refs))
+        size = (m.height, m.width)
+        cam = camera or m.camera
+        rate = fps or m.fps
+    else:
+        refs = [FrameRef(path / rgb, path / depth, float(t), -1) for rgb, depth, t in matched]
+        implicit = False
+        rate = fps or estimate_fps([r.timestamp for r in refs])
+        if fps is None:
+            meta.setdefault("notes", []).append(f"fps {rate:.4g} estimated from the frame times")
+        if camera is not None:
+            cam, size = camera, (camera.height, camera.width)
+        else:
+            size = peek_size(refs[0].rgb) if refs else None
+            cam = default_camera
+            if size is not None and size != (cam.height, cam.width):
+                cam = rescale_camera(cam, *size)
+                meta.setdefault("notes", []).append(
+                    f"no camera given: default intrinsics rescaled from {default_camera.width}x"
+                    f"{default_camera.height} to {size[1]}x{size[0]}"
+                )
+    return dict(
+        refs=refs,
+        camera=cam,
+        fps=rate,
+        size=size,
+        implicit_timestamps=implicit,
+        ground_truth=gt,
+        per_frame=per_frame,
+        meta=meta,
+    )

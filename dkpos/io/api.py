@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Literal
@@ -325,18 +324,3 @@ def read_batch(
         raise ValueError("paths: expected at least one recording, got none")
     seqs = [read_recording(p, format, start, stop, camera, **options) for p in paths]
     return stack_sequences(seqs, length)
-
-
-def replace_camera(camera: KinectV1, height: int, width: int) -> KinectV1:
-    """``camera`` rescaled to an image of ``height x width`` (a resized Kinect image: focal lengths scale,
-    and the principal point keeps its place relative to pixel centres)."""
-    sx, sy = width / camera.width, height / camera.height
-    return dataclasses.replace(
-        camera,
-        fx=camera.fx * sx,
-        fy=camera.fy * sy,
-        cx=(camera.cx + 0.5) * sx - 0.5,
-        cy=(camera.cy + 0.5) * sy - 0.5,
-        width=width,
-        height=height,
-    )

@@ -1,0 +1,460 @@
+"""TUM RGB-D benchmark folders (Sturm et al., IROS 2012; the freiburg Kinect v1 sequences).
+
+A folder holds::
+
+    rgb/<time>.png        8-bit RGB, 640x480
+    depth/<time>.png      16-bit grey: depth in metres x 5000 (0 = no reading)
+    rgb.txt, depth.txt    "timestamp filename" per line, '#' comments
+    groundtruth.txt       optional: "timestamp tx ty tz qx qy qz qw", the colour
+                          camera's optical centre in the world (motion capture)
+
+Colour and depth are associated like the benchmark's ``associate.py``
+(:func:`~dkpos.io.associate.associate`, ``max_time_difference`` 0.02 s by
+default); the sequence's timestamps are the depth frames'.
+
+TUM depth is metric, dkpos's is raw: the reader converts with the camera's
+depth model, ``raw = depth_to_raw(png / depth_scale)`` (a 65536-entry lookup
+table, so exact and fast). What is lost: (1) metric depth between raw steps is
+rounded to the nearest step (half a step: about 1.5 mm at 1 m, 14 mm at 3 m);
+(2) depth outside the model's ``[min_depth, max_depth]`` or past its pole
+becomes 2047 ("no reading"). A dkpos-written TUM folder reads back to the
+identical raw readings for every raw value whose depth the model maps inside
+``[min_depth, max_depth]`` (the writer's 0.2 mm quantisation is far below half a
+raw step there); readings outside come back as 2047. Reading it with another
+depth model than it was written with changes the raw values.
+
+dkpos's writer also writes ``dkpos.json`` (manifest: exact times, camera,
+fps, ground truth) and, when the ground truth has ``"T_base_cam"``, a
+``groundtruth.txt`` with that pose at every frame. Without a ``dkpos.json``,
+``groundtruth.txt`` is read into ``ground_truth["T_world_cam"]`` ``(1,T,4,4)``:
+the pose nearest in time to each depth frame (within ``max_time_difference``),
+NaN where there is none.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from dkpos.geometry.camera import RAW_INVALID, KinectV1, depth_to_raw, raw_to_depth
+from dkpos.io._common import (
+    GT_DIR,
+    SIDECAR_NAME,
+    build_manifest,
+    check_folder,
+    ensure_writable_folder,
+    frame_times,
+    remove_listed,
+    save_manifest,
+    scan_result,
+    sequence_arrays,
+)
+from dkpos.io.associate import associate
+from dkpos.io.errors import RecordingError, RecordingWarning
+from dkpos.io.images import read_png_rgb, read_png_u16, write_png_rgb, write_png_u16
+from dkpos.io.recording import FrameRef, OnError, Recording, default_workers
+from dkpos.types import RGBDSequence
+
+__all__ = [
+    "write_tum",
+    "open_tum",
+    "read_tum",
+    "parse_list",
+    "depth_to_tum_lut",
+    "tum_to_raw_lut",
+    "matrix_to_quaternion",
+    "quaternion_to_matrix",
+    "TUM_DEPTH_SCALE",
+]
+
+#: TUM's depth PNG scale: a value of 5000 is one metre.
+TUM_DEPTH_SCALE = 5000.0
+_LISTS = ("rgb.txt", "depth.txt")
+
+
+# ---- depth conversion -------------------------------------------------------------------------------------
+
+
+def depth_to_tum_lut(camera: KinectV1, depth_scale: float = TUM_DEPTH_SCALE) -> np.ndarray:
+    """``(2048,)`` uint16: TUM PNG value of each raw reading (0 where the model gives no depth)."""
+    d = raw_to_depth(torch.arange(RAW_INVALID + 1, dtype=torch.float64), camera).numpy()
+    v = np.round(np.where(np.isfinite(d), d, 0.0) * depth_scale)
+    if v.max() > 65535:
+        raise ValueError(f"depth_scale: {depth_scale} puts depth up to {d[np.isfinite(d)].max():.3f} m past 16 bits")
+    return v.astype(np.uint16)
+
+
+def tum_to_raw_lut(camera: KinectV1, depth_scale: float = TUM_DEPTH_SCALE) -> np.ndarray:
+    """``(65536,)`` int64: raw reading of each TUM PNG value (2047 for 0 and out-of-range depth)."""
+    depth = torch.arange(65536, dtype=torch.float64) / depth_scale
+    depth[0] = float("nan")
+    return depth_to_raw(depth, camera).numpy()
+
+
+# ---- quaternions (TUM order: qx qy qz qw) ------------------------------------------------------------------
+
+
+def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
+    """``(...,3,3)`` rotation matrices -> ``(...,4)`` unit quaternions ``(x, y, z, w)``, ``w >= 0``.
+
+    Shepperd's method: the largest of ``w, x, y, z`` is computed from the trace
+    first, so the result is accurate for every rotation.
+    """
+    R = np.asarray(R, dtype=np.float64)
+    if R.shape[-2:] != (3, 3):
+        raise ValueError(f"R: expected (...,3,3), got {R.shape}")
+    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    cand = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
+    k = np.argmax(cand, -1)
+    s = np.sqrt(np.maximum(np.take_along_axis(cand, k[..., None], -1)[..., 0], 1e-300)) * 2  # 4 * |largest|
+    q = np.empty(R.shape[:-2] + (4,))
+    r = R  # the four candidates (w, x, y, z), each divided by the one it computes from the diagonal
+    w_ = np.stack(
+        [
+            s / 4,
+            (r[..., 2, 1] - r[..., 1, 2]) / s,
+            (r[..., 0, 2] - r[..., 2, 0]) / s,
+            (r[..., 1, 0] - r[..., 0, 1]) / s,
+        ],
+        -1,
+    )
+    x_ = np.stack(
+        [
+            (r[..., 2, 1] - r[..., 1, 2]) / s,
+            s / 4,
+            (r[..., 0, 1] + r[..., 1, 0]) / s,
+            (r[..., 0, 2] + r[..., 2, 0]) / s,
+        ],
+        -1,
+    )
+    y_ = np.stack(
+        [
+            (r[..., 0, 2] - r[..., 2, 0]) / s,
+            (r[..., 0, 1] + r[..., 1, 0]) / s,
+            s / 4,
+            (r[..., 1, 2] + r[..., 2, 1]) / s,
+        ],
+        -1,
+    )
+    z_ = np.stack(
+        [
+            (r[..., 1, 0] - r[..., 0, 1]) / s,
+            (r[..., 0, 2] + r[..., 2, 0]) / s,
+            (r[..., 1, 2] + r[..., 2, 1]) / s,
+            s / 4,
+        ],
+        -1,
+    )
+    wxyz = np.select([k[..., None] == 0, k[..., None] == 1, k[..., None] == 2], [w_, x_, y_], z_)
+    q[..., :3], q[..., 3] = wxyz[..., 1:], wxyz[..., 0]
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., 3:] < 0, -q, q)
+
+
+def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
+    """``(...,4)`` quaternions ``(x, y, z, w)`` (normalised here) -> ``(...,3,3)`` rotation matrices."""
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape[-1] != 4:
+        raise ValueError(f"q: expected (...,4), got {q.shape}")
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+# ---- writing ----------------------------------------------------------------------------------------------
+
+
+def _list_text(kind: str, entries: list[str]) -> str:
+    head = f"# {kind}\n# file: 'written by dkpos'\n# timestamp filename\n"
+    return head + "".join(f"{e}\n" for e in entries)
+
+
+def write_tum(
+    seq: RGBDSequence,
+    folder: str | Path,
+    index: int = 0,
+    *,
+    overwrite: bool = False,
+    depth_scale: float = TUM_DEPTH_SCALE,
+    compress_level: int = 1,
+    sidecar: bool = True,
+    num_workers: int | None = None,
+) -> Path:
+    """Write sequence ``index`` of ``seq`` as a TUM RGB-D folder.
+
+    Frame ``t`` becomes ``rgb/<time>.png`` and ``depth/<time>.png`` (``%.6f``
+    of its timestamp, as TUM names files); raw depth is converted to metres
+    with ``seq.camera``'s depth model, times ``depth_scale``, rounded (0 for
+    no reading). See the module doc for what this loses.
+
+    Args:
+        depth_scale: PNG units per metre (TUM: 5000).
+        compress_level: PNG zlib level 0-9.
+        sidecar: also write ``dkpos.json`` (exact times, camera, ground truth).
+        overwrite: replace a TUM recording in ``folder`` (the files its lists
+            name are deleted first); otherwise an existing ``rgb.txt`` /
+            ``depth.txt`` is an error.
+        num_workers: encoding threads.
+
+    Raises:
+        RecordingError: the folder holds a recording already.
+        ValueError: two frames closer than 1 us (same file name), bad ``seq``.
+    """
+    rgb, raw, _ = sequence_arrays(seq, index)
+    if not isinstance(depth_scale, (int, float)) or not depth_scale > 0:
+        raise ValueError(f"depth_scale: expected a positive number, got {depth_scale!r}")
+    if not isinstance(compress_level, int) or not 0 <= compress_level <= 9:
+        raise ValueError(f"compress_level: expected an int in 0..9, got {compress_level!r}")
+    times = frame_times(seq, index)
+    stamps = [f"{t:.6f}" for t in times]
+    if len(set(stamps)) != len(stamps):
+        raise ValueError("seq.timestamps: two frames print the same %.6f time (TUM names files by time)")
+    lut = depth_to_tum_lut(seq.camera, depth_scale)
+    out = ensure_writable_folder(folder, _LISTS, overwrite)
+    if overwrite:
+        for name in _LISTS:
+            if (out / name).is_file():
+                entries, _ = parse_list(out / name, "skip")
+                remove_listed(out, [e for _, e in entries])
+                (out / name).unlink()
+        if (out / GT_DIR).is_dir():
+            remove_listed(out, [f"{GT_DIR}/{f.name}" for f in (out / GT_DIR).glob("*.npy")])
+    for stale in (SIDECAR_NAME, "groundtruth.txt"):
+        if (out / stale).exists():
+            (out / stale).unlink()
+    (out / "rgb").mkdir(exist_ok=True)
+    (out / "depth").mkdir(exist_ok=True)
+    names = [(f"rgb/{s}.png", f"depth/{s}.png") for s in stamps]
+
+    def write(t: int) -> None:
+        write_png_rgb(out / names[t][0], rgb[t], compress_level)
+        write_png_u16(out / names[t][1], lut[raw[t]], compress_level)
+
+    workers = default_workers() if num_workers is None else num_workers
+    if workers > 1 and len(names) > 1:
+        with ThreadPoolExecutor(workers) as pool:
+            list(pool.map(write, range(len(names))))
+    else:
+        for t in range(len(names)):
+            write(t)
+    pose = seq.ground_truth.get("T_base_cam")
+    if isinstance(pose, Tensor) and pose.shape[1:] == (4, 4):
+        T = pose[index % seq.batch_size].detach().cpu().to(torch.float64).numpy()
+        q = matrix_to_quaternion(T[:3, :3])
+        row = " ".join(f"{v:.9f}" for v in (*T[:3, 3], *q))
+        (out / "groundtruth.txt").write_text(
+            "# ground truth trajectory\n# file: 'written by dkpos' (T_base_cam, static)\n"
+            "# timestamp tx ty tz qx qy qz qw\n" + "".join(f"{s} {row}\n" for s in stamps)
+        )
+    if sidecar:
+        save_manifest(out / SIDECAR_NAME, build_manifest(seq, index, out, "tum", names))
+    (out / "depth.txt").write_text(_list_text("depth maps", [f"{s} {d}" for s, (_, d) in zip(stamps, names)]))
+    (out / "rgb.txt").write_text(_list_text("color images", [f"{s} {r}" for s, (r, _) in zip(stamps, names)]))
+    return out
+
+
+# ---- reading ----------------------------------------------------------------------------------------------
+
+
+def parse_list(path: Path, on_error: OnError = "skip", columns: int = 2) -> tuple[list[tuple[float, str]], list[str]]:
+    """Parse a TUM list file (``rgb.txt``, ``depth.txt``): ``(time, file)`` per line, and bad-line messages.
+
+    ``'#'`` lines and blank lines are skipped. With ``on_error="raise"`` a bad
+    line raises :class:`RecordingError` naming ``path:line``.
+    """
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise RecordingError(f"{path}: unreadable ({e})") from None
+    entries, bad = [], []
+    for lineno, line in enumerate(text.splitlines(), 1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = s.split()
+        try:
+            if len(parts) != columns:
+                raise ValueError
+            t = float(parts[0])
+            if not np.isfinite(t):
+                raise ValueError
+        except ValueError:
+            msg = f"{path}:{lineno}: cannot parse {s!r:.80} (expected 'timestamp filename')"
+            if on_error == "raise":
+                raise RecordingError(msg) from None
+            bad.append(msg)
+            continue
+        entries.append((t, parts[1]))
+    return entries, bad
+
+
+def _list_folder(path: Path, sub: str) -> tuple[list[tuple[float, str]], list[str]]:
+    """Entries of a folder without its list file: files named ``<time>.png``."""
+    entries, bad = [], []
+    for f in sorted((path / sub).iterdir()):
+        try:
+            entries.append((float(f.stem), f"{sub}/{f.name}"))
+        except ValueError:
+            bad.append(f"{f}: not named <timestamp>.png")
+    return entries, bad
+
+
+def _parse_groundtruth(path: Path, on_error: OnError) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    times, poses, bad = [], [], []
+    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        try:
+            v = [float(x) for x in s.split()]
+            if len(v) != 8 or not np.isfinite(v).all():
+                raise ValueError
+        except ValueError:
+            msg = f"{path}:{lineno}: cannot parse {s!r:.80} (expected 'timestamp tx ty tz qx qy qz qw')"
+            if on_error == "raise":
+                raise RecordingError(msg) from None
+            bad.append(msg)
+            continue
+        times.append(v[0])
+        poses.append(v[1:])
+    return np.asarray(times), np.asarray(poses).reshape(-1, 7), bad
+
+
+def _peek_png_size(path: Path) -> tuple[int, int] | None:
+    from PIL import Image
+
+    try:
+        with Image.open(path) as img:
+            return img.size[1], img.size[0]
+    except Exception:  # any unreadable file: the frame itself will report it
+        return None
+
+
+def open_tum(
+    folder: str | Path,
+    camera: KinectV1 | None = None,
+    *,
+    fps: float | None = None,
+    max_time_difference: float = 0.02,
+    depth_scale: float = TUM_DEPTH_SCALE,
+    on_error: OnError = "skip",
+    num_workers: int | None = None,
+) -> Recording:
+    """Open a TUM RGB-D folder lazily (lists parsed and streams associated now).
+
+    Args:
+        folder: the recording folder.
+        camera: overrides the camera (else ``dkpos.json``'s, else the PrimeSense
+            default 525/525/319.5/239.5 that TUM documents for its raw data,
+            rescaled if the frames are not 640x480). Its depth model converts
+            metric depth to raw.
+        fps: overrides the frame rate (else ``dkpos.json``'s, else ``1 / median``
+            depth interval).
+        max_time_difference: largest RGB-depth time gap paired (s); also for
+            matching ``groundtruth.txt`` poses.
+        depth_scale: PNG units per metre.
+        on_error: ``"skip"`` (corrupt frames and bad list lines reported in
+            meta) or ``"raise"``; with ``"raise"``, files in ``rgb/``/``depth/``
+            the lists do not name are an error too.
+        num_workers: decoding threads.
+
+    Raises:
+        RecordingError: missing folder, no list file and no ``rgb/``+``depth/``
+            folders, no RGB-depth pair, malformed ``dkpos.json``.
+    """
+    if on_error not in ("skip", "raise"):
+        raise ValueError(f"on_error: expected 'skip' or 'raise', got {on_error!r}")
+    if not isinstance(depth_scale, (int, float)) or not depth_scale > 0:
+        raise ValueError(f"depth_scale: expected a positive number, got {depth_scale!r}")
+    path = check_folder(folder)
+    streams, bad, notes = {}, [], []
+    for sub in ("rgb", "depth"):
+        lst = path / f"{sub}.txt"
+        if lst.is_file():
+            entries, b = parse_list(lst, on_error)
+        elif (path / sub).is_dir():
+            entries, b = _list_folder(path, sub)
+            notes.append(f"no {lst.name}: frames taken from {sub}/ file names")
+        else:
+            raise RecordingError(f"{lst}: missing, and no {sub}/ folder either (not a TUM RGB-D recording)")
+        streams[sub] = sorted(entries)
+        bad += b
+    rgb, depth = streams["rgb"], streams["depth"]
+    listed = {name for _, name in rgb + depth}
+    extra = sorted(
+        str(f)
+        for sub in ("rgb", "depth")
+        if (path / sub).is_dir()
+        for f in (path / sub).iterdir()
+        if f"{sub}/{f.name}" not in listed
+    )
+    if extra and on_error == "raise":
+        raise RecordingError(f"{extra[0]}: not listed in rgb.txt/depth.txt ({len(extra)} extra file(s))")
+    if not rgb or not depth:
+        raise RecordingError(f"{path}: {len(rgb)} RGB and {len(depth)} depth frames listed; need both")
+    pairs = associate([t for t, _ in depth], [t for t, _ in rgb], max_time_difference).tolist()
+    if not pairs:
+        raise RecordingError(f"{path}: no RGB frame within {max_time_difference} s of any depth frame")
+    used_d, used_r = {i for i, _ in pairs}, {j for _, j in pairs}
+    unmatched = [n for i, (_, n) in enumerate(depth) if i not in used_d] + [
+        n for j, (_, n) in enumerate(rgb) if j not in used_r
+    ]
+    meta: dict = {}
+    for key, value in (("unmatched", unmatched), ("extra_files", extra), ("bad_list_lines", bad), ("notes", notes)):
+        if value:
+            meta[key] = value
+    if unmatched or extra or bad:
+        first = (unmatched or extra or bad)[0]
+        warnings.warn(
+            f"{path}: ignoring {len(unmatched)} unpaired frame(s), {len(extra)} unlisted file(s), "
+            f"{len(bad)} bad line(s); first: {first}",
+            RecordingWarning,
+            stacklevel=2,
+        )
+    matched = [(rgb[j][1], depth[i][1], depth[i][0]) for i, j in pairs]
+    kw = scan_result(path, matched, camera, fps, KinectV1.primesense_default(), _peek_png_size, meta)
+    gt_file = path / "groundtruth.txt"
+    if not (path / SIDECAR_NAME).is_file() and gt_file.is_file():
+        times, poses, bad_gt = _parse_groundtruth(gt_file, on_error)
+        if bad_gt:
+            kw["meta"].setdefault("bad_list_lines", []).extend(bad_gt)
+        T_world_cam = np.full((len(matched), 4, 4), np.nan)
+        for i, j in associate([t for *_, t in matched], times, max_time_difference).tolist():
+            T_world_cam[i] = np.eye(4)
+            T_world_cam[i, :3, :3] = quaternion_to_matrix(poses[j, 3:])
+            T_world_cam[i, :3, 3] = poses[j, :3]
+        kw["ground_truth"] = {"T_world_cam": torch.from_numpy(T_world_cam)}
+        kw["per_frame"] = {"T_world_cam"}
+        kw["refs"] = [FrameRef(r.rgb, r.depth, r.timestamp, i) for i, r in enumerate(kw["refs"])]
+    lut = tum_to_raw_lut(kw["camera"], depth_scale)
+    read_depth: Callable[[Path], np.ndarray] = lambda p: lut[read_png_u16(p)]  # noqa: E731
+    refs = kw.pop("refs")
+    return Recording(path, "tum", refs, read_png_rgb, read_depth, on_error=on_error, num_workers=num_workers, **kw)
+
+
+def read_tum(
+    folder: str | Path,
+    camera: KinectV1 | None = None,
+    *,
+    start: int = 0,
+    stop: int | None = None,
+    **options,
+) -> RGBDSequence:
+    """Read a TUM RGB-D folder (frames ``start:stop`` after association) as a ``B = 1`` sequence.
+
+    ``options`` as :func:`open_tum`.
+    """
+    return open_tum(folder, camera, **options).read(start, stop)
