@@ -1,6 +1,28 @@
 """Geometry: SE(3) transforms, the Kinect v1 camera model, point clouds, surfaces."""
 
-from dkpos.geometry.camera import DepthModel, KinectV1, backproject, depth_to_raw, project, raw_to_depth
+from dkpos.geometry.camera import (
+    DepthModel,
+    KinectV1,
+    backproject,
+    depth_step,
+    depth_to_raw,
+    pixel_to_point,
+    project,
+    raw_to_depth,
+    register_depth,
+)
+from dkpos.geometry.cloud import (
+    average_distance_simplify,
+    camera_pose_on_arm,
+    cloud_centroid,
+    neighbour_mean_distance,
+    sor_threshold,
+    statistical_outlier_removal,
+    statistical_outlier_removal_organized,
+    target_cloud,
+    transform_cloud,
+)
+from dkpos.geometry.neighbors import knn, knn_self
 from dkpos.geometry.transforms import (
     axis_angle_to_matrix,
     compose,
@@ -25,6 +47,20 @@ __all__ = [
     "depth_to_raw",
     "project",
     "raw_to_depth",
+    "depth_step",
+    "pixel_to_point",
+    "register_depth",
+    "knn",
+    "knn_self",
+    "neighbour_mean_distance",
+    "sor_threshold",
+    "statistical_outlier_removal",
+    "statistical_outlier_removal_organized",
+    "average_distance_simplify",
+    "target_cloud",
+    "cloud_centroid",
+    "transform_cloud",
+    "camera_pose_on_arm",
     "axis_angle_to_matrix",
     "compose",
     "invert",

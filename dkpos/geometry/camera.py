@@ -24,7 +24,17 @@ from torch import Tensor
 
 from dkpos._checks import check_shape, check_tensor
 
-__all__ = ["DepthModel", "KinectV1", "raw_to_depth", "depth_to_raw", "project", "backproject"]
+__all__ = [
+    "DepthModel",
+    "KinectV1",
+    "raw_to_depth",
+    "depth_to_raw",
+    "project",
+    "backproject",
+    "pixel_to_point",
+    "register_depth",
+    "depth_step",
+]
 
 RAW_INVALID = 2047  # the Kinect's "no reading" code
 
@@ -190,3 +200,129 @@ def backproject(depth: Tensor, camera: KinectV1 = KinectV1()) -> Tensor:
     x = (u - camera.cx) / camera.fx * z
     y = (v - camera.cy) / camera.fy * z
     return torch.stack([x, y, z], dim=-1)
+
+
+def depth_step(depth: Tensor, model: DepthModel | KinectV1 = DepthModel()) -> Tensor:
+    """Depth change (m) for one raw step at ``depth`` (m): ``|d depth / d raw|``.
+
+    For the tan model ``H (K^2 + (d + O)^2) / K``; for the inverse model
+    ``|a| d^2``. About 0.0031 z^2 with Burrus's constants (REFERENCE.md).
+    """
+    check_tensor("depth", depth)
+    if not depth.is_floating_point():
+        raise TypeError(f"depth: expected a floating-point tensor, got {depth.dtype}")
+    m = _model(model)
+    if m.kind == "tan":
+        return m.H * (m.K**2 + (depth + m.O) ** 2) / m.K
+    return abs(m.a) * depth.square()
+
+
+def pixel_to_point(depth: Tensor, uv: Tensor, camera: KinectV1 = KinectV1(), window: int = 5) -> tuple[Tensor, Tensor]:
+    """3-D camera-frame point of image pixels (the EEC and TC lookup), robust to holes and noise.
+
+    The depth at a pixel is the median of the valid (finite) depths in the
+    ``window x window`` neighbourhood of the nearest pixel (the lower median
+    when their number is even, as ``torch.nanmedian``); the point is that
+    depth back-projected through the sub-pixel ``uv``.
+
+    Args:
+        depth: ``(B,1,H,W)`` metric depth (m), NaN invalid.
+        uv: ``(B,2)`` or ``(B,K,2)`` pixel coordinates (u = column, v = row).
+        camera: intrinsics of the depth image.
+        window: odd window side in pixels (1 = the pixel itself).
+
+    Returns:
+        ``points`` ``(B,3)`` / ``(B,K,3)`` (m, NaN where invalid) and
+        ``valid`` ``(B,)`` / ``(B,K)`` bool: False when ``uv`` is NaN, outside
+        the image, or its window holds no valid depth. Differentiable with
+        respect to ``uv`` and the selected depth.
+    """
+    check_shape("depth", depth, ["B", 1, "H", "W"], expected="(B,1,H,W)")
+    if not depth.is_floating_point():
+        raise TypeError(f"depth: expected metric float depth, got {depth.dtype}")
+    check_tensor("uv", uv)
+    single = uv.dim() == 2
+    if single:
+        check_shape("uv", uv, [depth.shape[0], 2], expected=f"({depth.shape[0]},2) or (B,K,2)")
+        uv = uv[:, None]
+    check_shape("uv", uv, [depth.shape[0], None, 2], expected=f"({depth.shape[0]},2) or ({depth.shape[0]},K,2)")
+    if not uv.is_floating_point():
+        uv = uv.to(depth.dtype)
+    if not isinstance(window, int) or window < 1 or window % 2 == 0:
+        raise ValueError(f"window: expected an odd int >= 1, got {window!r}")
+    B, _, H, W = depth.shape
+    r = window // 2
+    finite_uv = torch.isfinite(uv).all(-1)
+    uv_safe = torch.where(finite_uv[..., None], uv, torch.zeros_like(uv))
+    ui = torch.round(uv_safe[..., 0]).to(torch.int64)
+    vi = torch.round(uv_safe[..., 1]).to(torch.int64)
+    inside = finite_uv & (ui >= 0) & (ui < W) & (vi >= 0) & (vi < H)
+    off = torch.arange(-r, r + 1, device=depth.device)
+    uu = ui[..., None, None] + off[None, None, None, :]  # (B,K,1,w)
+    vv = vi[..., None, None] + off[None, None, :, None]  # (B,K,w,1)
+    ok = (uu >= 0) & (uu < W) & (vv >= 0) & (vv < H)
+    lin = (vv.clamp(0, H - 1) * W + uu.clamp(0, W - 1)).reshape(B, uv.shape[1], -1)
+    vals = torch.gather(depth.reshape(B, 1, H * W).expand(-1, uv.shape[1], -1), 2, lin)
+    vals = torch.where(ok.reshape(B, uv.shape[1], -1), vals, torch.full_like(vals, math.nan))
+    z = torch.nanmedian(vals, dim=-1).values
+    valid = inside & torch.isfinite(z)
+    z = torch.where(valid, z, torch.full_like(z, math.nan))
+    x = (uv_safe[..., 0] - camera.cx) / camera.fx * z
+    y = (uv_safe[..., 1] - camera.cy) / camera.fy * z
+    pts = torch.stack([x, y, z], dim=-1)
+    if single:
+        return pts[:, 0], valid[:, 0]
+    return pts, valid
+
+
+def register_depth(
+    depth: Tensor,
+    depth_camera: KinectV1 = KinectV1(),
+    rgb_camera: KinectV1 | None = None,
+    T_rgb_depth: Tensor | None = None,
+) -> Tensor:
+    """RGB-depth registration: the depth image resampled onto the RGB camera's pixel grid.
+
+    Each valid depth pixel is back-projected, moved into the RGB camera's
+    frame and projected; where several land on one RGB pixel the nearest
+    wins (a z-buffer), pixels that receive none are NaN. Nearest-pixel
+    splatting, so small holes appear where the views differ (as with the
+    Kinect's hardware registration).
+
+    Args:
+        depth: ``(B,1,H,W)`` metric depth (m) of the depth (IR) camera.
+        depth_camera: its intrinsics.
+        rgb_camera: the RGB camera (default :meth:`KinectV1.rgb`); its
+            ``width``/``height`` set the output size.
+        T_rgb_depth: ``(4,4)`` or ``(B,4,4)`` transform from the depth
+            camera's frame to the RGB camera's (default: a translation of
+            ``-depth_camera.rgb_offset`` along x, the Kinect's baseline).
+
+    Returns:
+        ``(B,1,h,w)`` depth (m) in the RGB camera's frame and pixel grid, NaN
+        where unknown. Not differentiable (a z-buffer).
+    """
+    check_shape("depth", depth, ["B", 1, "H", "W"], expected="(B,1,H,W)")
+    if not depth.is_floating_point():
+        raise TypeError(f"depth: expected metric float depth, got {depth.dtype}")
+    rgb_camera = KinectV1.rgb() if rgb_camera is None else rgb_camera
+    B = depth.shape[0]
+    if T_rgb_depth is None:
+        T_rgb_depth = torch.eye(4, dtype=depth.dtype, device=depth.device)
+        T_rgb_depth[0, 3] = -depth_camera.rgb_offset
+    check_shape("T_rgb_depth", T_rgb_depth, ["...", 4, 4])
+    T = T_rgb_depth.to(depth.dtype).expand(B, 4, 4)
+    pts = backproject(depth.detach(), depth_camera).reshape(B, -1, 3)
+    pts = (T[:, None, :3, :3] @ pts[..., None])[..., 0] + T[:, None, :3, 3]
+    uv = project(pts, rgb_camera)
+    h, w = rgb_camera.height, rgb_camera.width
+    ui = torch.round(uv[..., 0].nan_to_num(-1.0))
+    vi = torch.round(uv[..., 1].nan_to_num(-1.0))
+    z = pts[..., 2]
+    ok = torch.isfinite(z) & (z > 0) & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+    lin = (vi.clamp(0, h - 1) * w + ui.clamp(0, w - 1)).to(torch.int64)
+    lin = lin + torch.arange(B, device=depth.device)[:, None] * (h * w)
+    out = torch.full((B * h * w,), math.inf, dtype=depth.dtype, device=depth.device)
+    out = out.scatter_reduce(0, lin[ok], z[ok], "amin", include_self=True)
+    out = torch.where(torch.isfinite(out), out, torch.full_like(out, math.nan))
+    return out.view(B, 1, h, w)

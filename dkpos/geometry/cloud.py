@@ -1,0 +1,491 @@
+"""Point-cloud processing: statistical outlier removal, average-distance simplification, the TPC.
+
+The paper's "Point cloud processing" (statistical outlier removal with m = 25
+neighbours and n = 4 standard deviations), "TPC data compression" (the
+average-distance simplification over a cube grid) and the target point cloud
+(TPC) of a segmented region with its centroid, as batched torch code.
+
+Unorganized clouds are ``(B,N,3)`` with a ``(B,N)`` bool validity mask;
+organized clouds are ``(B,H,W,3)`` with NaN where invalid (DESIGN.md).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from dkpos._checks import check_floating, check_shape
+from dkpos.geometry.neighbors import knn_self
+from dkpos.geometry.transforms import transform_points
+
+__all__ = [
+    "neighbour_mean_distance",
+    "sor_threshold",
+    "statistical_outlier_removal",
+    "statistical_outlier_removal_organized",
+    "average_distance_simplify",
+    "target_cloud",
+    "cloud_centroid",
+    "transform_cloud",
+    "camera_pose_on_arm",
+]
+
+Semantics = Literal["pcl", "open3d"]
+
+
+def _check_cloud(points: Tensor, valid: Tensor | None, name: str = "points") -> Tensor:
+    check_shape(name, points, ["B", "N", 3], expected="(B,N,3)")
+    check_floating(name, points)
+    finite = torch.isfinite(points).all(-1)
+    if valid is None:
+        return finite
+    check_shape("valid", valid, [points.shape[0], points.shape[1]], expected=f"({points.shape[0]},{points.shape[1]})")
+    if valid.dtype != torch.bool:
+        raise TypeError(f"valid: expected a bool mask, got {valid.dtype}")
+    return valid & finite
+
+
+def _check_sor_args(k: int, std_mul: float) -> None:
+    if not isinstance(k, int) or isinstance(k, bool) or k < 1:
+        raise ValueError(f"k: expected an int >= 1 (PCL's setMeanK), got {k!r}")
+    if not (isinstance(std_mul, (int, float)) and math.isfinite(std_mul)):
+        raise ValueError(f"std_mul: expected a finite number, got {std_mul!r}")
+
+
+def neighbour_mean_distance(points: Tensor, valid: Tensor | None = None, k: int = 25) -> Tensor:
+    """The paper's neighbourhood average distance (NAD) of each point, exact.
+
+    Args:
+        points: ``(B,N,3)`` metres. valid: ``(B,N)`` bool (default: finite points).
+        k: neighbours, the point itself excluded (PCL's ``setMeanK``).
+
+    Returns:
+        ``(B,N)``: mean distance to the ``min(k, n_valid - 1)`` nearest other
+        points; NaN for invalid points and where a sample has no other point.
+    """
+    valid = _check_cloud(points, valid)
+    _check_sor_args(k, 1.0)
+    dist, _ = knn_self(points, k, valid)
+    finite = torch.isfinite(dist)
+    n = finite.sum(-1)
+    s = torch.where(finite, dist, torch.zeros_like(dist)).sum(-1) / n.clamp_min(1).to(dist.dtype)
+    return torch.where(valid & (n > 0), s, torch.full_like(s, math.nan))
+
+
+def sor_threshold(
+    scores: Tensor, std_mul: float = 4.0, semantics: Semantics = "pcl", flatten_from: int = 1
+) -> tuple[Tensor, Tensor]:
+    """Keep mask and threshold ``mu + std_mul * sigma`` from per-point NAD scores.
+
+    Args:
+        scores: ``(B,...)`` scores; NaN marks points that take no part (invalid
+            or no neighbours); ``+inf`` marks points that are outliers by
+            construction (no neighbour found in an organized window) and are
+            left out of the statistics.
+        std_mul: the paper's n.
+        semantics: ``"pcl"``: mean and sample std (n-1) over the scored
+            points, keep ``score <= threshold``. ``"open3d"``: Open3D's
+            ``remove_statistical_outlier``: points with score 0 (all
+            neighbours duplicates) count in the mean's denominator but not in
+            its sum and are dropped, keep ``0 < score < threshold``.
+        flatten_from: dims from here on are one sample.
+
+    Returns:
+        ``keep`` (same shape as ``scores``, bool) and ``threshold`` ``(B,)``
+        (float64; NaN when a sample has fewer than two scored points, in
+        which case all its scored points are kept).
+    """
+    if semantics not in ("pcl", "open3d"):
+        raise ValueError(f"semantics: expected 'pcl' or 'open3d', got {semantics!r}")
+    s = scores.flatten(flatten_from).to(torch.float64)
+    part = torch.isfinite(s)
+    n = part.sum(-1).to(torch.float64)
+    s0 = torch.where(part, s, torch.zeros_like(s))
+    if semantics == "pcl":
+        mu = s0.sum(-1) / n.clamp_min(1)
+        dev = torch.where(part, s - mu[:, None], torch.zeros_like(s))
+    else:
+        pos = part & (s > 0)
+        mu = torch.where(pos, s, torch.zeros_like(s)).sum(-1) / n.clamp_min(1)
+        dev = torch.where(pos, s - mu[:, None], torch.zeros_like(s))
+    var = dev.square().sum(-1) / (n - 1).clamp_min(1)
+    thr = mu + std_mul * var.sqrt()
+    thr = torch.where(n >= 2, thr, torch.full_like(thr, math.nan))
+    few = (n < 2)[:, None]
+    if semantics == "pcl":
+        keep = part & ((s <= thr[:, None]) | few)
+    else:
+        keep = part & (s > 0) & ((s < thr[:, None]) | few)
+    return keep.view(scores.shape), thr
+
+
+def statistical_outlier_removal(
+    points: Tensor,
+    valid: Tensor | None = None,
+    k: int = 25,
+    std_mul: float = 4.0,
+    semantics: Semantics = "pcl",
+    return_scores: bool = False,
+) -> Tensor | tuple[Tensor, Tensor]:
+    """Statistical outlier removal (paper, "Point cloud processing"), exact kNN.
+
+    PCL's ``StatisticalOutlierRemoval`` with ``setMeanK(k)`` and
+    ``setStddevMulThresh(std_mul)``: the mean distance ``s_i`` of each point to
+    its k nearest other points; mean ``mu`` and sample standard deviation
+    ``sigma`` of ``s`` over the sample's valid points; outliers have
+    ``s_i > mu + std_mul * sigma``. Equals Open3D's
+    ``remove_statistical_outlier(nb_neighbors=k + 1, std_ratio=std_mul)``
+    (which counts the point itself), exactly so with ``semantics="open3d"``.
+    Paper: k = 25, std_mul = 4.
+
+    Args:
+        points: ``(B,N,3)`` metres (any frame). valid: ``(B,N)`` bool
+            (default: finite points).
+        k, std_mul: see above. semantics: see :func:`sor_threshold`.
+        return_scores: also return the scores ``s`` ``(B,N)`` (NaN invalid).
+
+    Returns:
+        ``keep`` ``(B,N)`` bool (False for invalid points), and the scores if
+        asked. The kNN is exact (grid search, linear memory).
+    """
+    scores = neighbour_mean_distance(points, valid, k)
+    _check_sor_args(k, std_mul)
+    keep, _ = sor_threshold(scores, std_mul, semantics)
+    return (keep, scores) if return_scores else keep
+
+
+def _window_offsets(window: int) -> list[tuple[int, int]]:
+    r = window // 2
+    return [(dy, dx) for dy in range(-r, r + 1) for dx in range(-r, r + 1) if (dy, dx) != (0, 0)]
+
+
+def organized_neighbour_distances(cloud: Tensor, window: int = 7) -> Tensor:
+    """Distances from each pixel's point to the points of its ``window x window`` image neighbourhood.
+
+    Args:
+        cloud: ``(B,H,W,3)`` organized cloud, NaN where invalid.
+        window: odd window side (pixels).
+
+    Returns:
+        ``(B,H,W,window^2-1)`` distances (m), ``inf`` for invalid or
+        off-image neighbours (and for every neighbour of an invalid point).
+    """
+    check_shape("cloud", cloud, ["B", "H", "W", 3], expected="(B,H,W,3)")
+    check_floating("cloud", cloud)
+    if not isinstance(window, int) or window < 3 or window % 2 == 0:
+        raise ValueError(f"window: expected an odd int >= 3, got {window!r}")
+    B, H, W, _ = cloud.shape
+    r = window // 2
+    c = cloud.permute(0, 3, 1, 2)
+    pad = F.pad(c, (r, r, r, r), value=math.nan)
+    offs = _window_offsets(window)
+    out = cloud.new_empty((B, H, W, len(offs)))
+    for i, (dy, dx) in enumerate(offs):
+        nb = pad[:, :, r + dy : r + dy + H, r + dx : r + dx + W]
+        d2 = (c - nb).square().sum(1)
+        out[..., i] = d2
+    out.nan_to_num_(nan=math.inf)
+    return out.sqrt_()
+
+
+def statistical_outlier_removal_organized(
+    cloud: Tensor,
+    k: int = 25,
+    std_mul: float = 4.0,
+    window: int = 7,
+    semantics: Semantics = "pcl",
+    return_scores: bool = False,
+) -> Tensor | tuple[Tensor, Tensor]:
+    """Statistical outlier removal on an organized (Kinect) cloud, neighbours from an image window.
+
+    Like :func:`statistical_outlier_removal` but the k nearest neighbours of
+    a pixel's point are searched among the ``window^2 - 1`` points of its
+    image window (PCL's organized neighbour search, bounded), by 3-D
+    distance. It is exact wherever the true k nearest points project inside
+    the window (smooth surfaces at Kinect resolution), and differs at depth
+    edges and around isolated pixels; ``tests/geometry`` and
+    ``benchmarks/bench_geometry.py`` measure the agreement with the exact
+    mode. A point with no valid neighbour in its window is an outlier (score
+    inf) and is left out of the statistics; with fewer than k, the mean is
+    over those found.
+
+    Args:
+        cloud: ``(B,H,W,3)`` camera-frame points (m), NaN invalid.
+        k: neighbours (paper 25); must be ``<= window^2 - 1``.
+        std_mul: paper 4. window: odd window side (default 7: 48 candidates).
+        semantics, return_scores: as in :func:`statistical_outlier_removal`.
+
+    Returns:
+        ``keep`` ``(B,H,W)`` bool, and the scores ``(B,H,W)`` if asked.
+    """
+    _check_sor_args(k, std_mul)
+    if not isinstance(window, int) or window < 3 or window % 2 == 0:
+        raise ValueError(f"window: expected an odd int >= 3, got {window!r}")
+    if k > window * window - 1:
+        raise ValueError(f"k: expected at most window^2 - 1 = {window * window - 1} for window {window}, got {k}")
+    d = organized_neighbour_distances(cloud, window)
+    vals = torch.topk(d, k, dim=-1, largest=False, sorted=False).values
+    finite = torch.isfinite(vals)
+    n = finite.sum(-1)
+    s = torch.where(finite, vals, torch.zeros_like(vals)).sum(-1) / n.clamp_min(1).to(vals.dtype)
+    valid = torch.isfinite(cloud).all(-1)
+    s = torch.where(n > 0, s, torch.full_like(s, math.inf))
+    s = torch.where(valid, s, torch.full_like(s, math.nan))
+    keep, _ = sor_threshold(s, std_mul, semantics)
+    return (keep, s) if return_scores else keep
+
+
+def _cell_keys(points: Tensor, valid: Tensor, cell_size: Tensor) -> tuple[Tensor, Tensor]:
+    """Flat cube-grid keys ``(B,N)`` over each sample's bounding cube (invalid points: key -1) and cells per side."""
+    big = torch.finfo(points.dtype).max
+    lo = torch.where(valid[..., None], points, torch.full_like(points, big)).amin(1)  # (B,3)
+    hi = torch.where(valid[..., None], points, torch.full_like(points, -big)).amax(1)
+    any_valid = valid.any(1)
+    lo = torch.where(any_valid[:, None], lo, torch.zeros_like(lo))
+    hi = torch.where(any_valid[:, None], hi, torch.zeros_like(hi))
+    side = (hi - lo).amax(-1)  # the bounding cube's side: the largest coordinate difference
+    n = (torch.floor(side / cell_size) + 1).clamp(1, 2**20).to(torch.int64)  # cells per side, (B,)
+    c = torch.floor((points - lo[:, None]) / cell_size[:, None, None]).nan_to_num(0).to(torch.int64)
+    c = torch.minimum(c.clamp_min(0), (n - 1)[:, None, None])
+    nn = n[:, None]
+    key = (c[..., 0] * nn + c[..., 1]) * nn + c[..., 2]
+    size = n**3
+    base = torch.cumsum(size, 0) - size
+    key = key + base[:, None]
+    return torch.where(valid, key, torch.full_like(key, -1)), n
+
+
+def _in_cell_mean_distance(xyz: Tensor, counts: Tensor, starts: Tensor, budget: int = 1 << 22) -> Tensor:
+    """Mean distance of each point to the other points of its cell (points sorted by cell); inf if alone."""
+    M = counts.numel()
+    out = torch.full((xyz.shape[0],), math.inf, dtype=xyz.dtype, device=xyz.device)
+    order = torch.argsort(counts)
+    cs_sorted = counts[order]
+    s = 0
+    while s < M:
+        n = int(cs_sorted[s])
+        # cells with up to 2x this occupancy share one padded chunk
+        hi_n = 2 * n
+        e_lim = int(torch.searchsorted(cs_sorted, torch.tensor(hi_n, device=counts.device), right=True))
+        nmax = int(cs_sorted[e_lim - 1])
+        per = max(1, budget // max(nmax * nmax, 1))
+        e = min(e_lim, s + per)
+        cells = order[s:e]
+        nmax = int(cs_sorted[e - 1])
+        j = torch.arange(nmax, device=xyz.device)
+        ok = j < counts[cells, None]
+        pos = torch.where(ok, starts[cells, None] + j, torch.zeros_like(j))
+        p = xyz[pos]  # (C,n,3)
+        d = torch.cdist(p, p) if nmax > 1 else p.new_zeros((p.shape[0], 1, 1))
+        pair = ok[:, :, None] & ok[:, None, :]
+        d = torch.where(pair, d, torch.zeros_like(d))
+        nc = counts[cells].to(xyz.dtype)
+        mean = d.sum(-1) / (nc[:, None] - 1).clamp_min(1)
+        mean = torch.where((nc > 1)[:, None], mean, torch.full_like(mean, math.inf))
+        out[pos[ok]] = mean[ok]
+        s = e
+    return out
+
+
+def _largest_remainder(quota: Tensor, cell_b: Tensor, target: Tensor, B: int) -> Tensor:
+    """Integer per-cell counts from real quotas, summing exactly to ``target`` ``(B,)`` per sample."""
+    base = torch.floor(quota)
+    frac = quota - base
+    short = target - torch.zeros(B, dtype=quota.dtype, device=quota.device).index_add_(0, cell_b, base)
+    # rank cells inside each sample by decreasing remainder (ties: cell order)
+    order = torch.argsort(cell_b.to(quota.dtype) * 4.0 - frac, stable=True)
+    rank = torch.empty_like(order)
+    counts = torch.bincount(cell_b, minlength=B)
+    first = torch.cumsum(counts, 0) - counts
+    rank[order] = torch.arange(order.numel(), device=order.device) - first[cell_b[order]]
+    return (base + (rank < short[cell_b]).to(quota.dtype)).to(torch.int64)
+
+
+def average_distance_simplify(
+    points: Tensor,
+    valid: Tensor | None = None,
+    cell_size: float | Tensor = 0.01,
+    keep_ratio: float = 0.5,
+    allocation: Literal["proportional", "equalize"] = "proportional",
+) -> Tensor:
+    """The paper's average-distance simplification ("TPC data compression"), batched.
+
+    A cube grid of side ``cell_size`` (the paper's L) covers each sample's
+    bounding cube (side: the largest coordinate difference of its points).
+    In each cube, the average distance of every point to the other points of
+    the cube is computed (step III), and the points with the smallest average
+    distance (the most surrounded ones) are dropped first (step IV) until
+    the cube holds its quota. Quotas keep ``round(keep_ratio * n_valid)``
+    points per sample exactly:
+
+    - ``"proportional"`` (the paper): each cube keeps ``keep_ratio`` of its
+      points (largest-remainder rounding), so a dense cube loses more points
+      than a sparse one in proportion to its size.
+    - ``"equalize"``: every cube keeps at most a common cap ``t`` (solved so
+      the total is met), so dense cubes lose a larger *fraction* and sparse
+      cubes keep everything: the output density evens out.
+
+    Args:
+        points: ``(B,N,3)`` metres. valid: ``(B,N)`` bool (default: finite).
+        cell_size: L in metres, scalar or ``(B,)``.
+        keep_ratio: the paper's xi in ``[0, 1]``.
+        allocation: see above.
+
+    Returns:
+        ``keep`` ``(B,N)`` bool (False for invalid points).
+    """
+    valid = _check_cloud(points, valid)
+    if not (0.0 <= float(keep_ratio) <= 1.0):
+        raise ValueError(f"keep_ratio: expected a value in [0, 1], got {keep_ratio!r}")
+    if allocation not in ("proportional", "equalize"):
+        raise ValueError(f"allocation: expected 'proportional' or 'equalize', got {allocation!r}")
+    B, N, _ = points.shape
+    L = torch.as_tensor(cell_size, dtype=points.dtype, device=points.device)
+    if L.dim() == 0:
+        L = L.expand(B)
+    check_shape("cell_size", L, [B], expected=f"a scalar or ({B},)")
+    if not bool((L > 0).all()) or not bool(torch.isfinite(L).all()):
+        raise ValueError("cell_size: expected positive finite cube sides (m)")
+    with torch.no_grad():
+        key, _ = _cell_keys(points.detach(), valid, L)
+        flat = key.reshape(-1)
+        sel = (flat >= 0).nonzero().squeeze(1)
+        keep = torch.zeros(B * N, dtype=torch.bool, device=points.device)
+        if sel.numel() == 0:
+            return keep.view(B, N)
+        order = sel[torch.argsort(flat[sel], stable=True)]
+        _, counts = torch.unique_consecutive(flat[order], return_counts=True)
+        starts = torch.cumsum(counts, 0) - counts
+        xyz = points.detach().reshape(-1, 3)[order]
+        avg = _in_cell_mean_distance(xyz, counts, starts)
+        cell_b = torch.div(order[starts], N, rounding_mode="floor")
+        n_valid = valid.sum(1).to(points.dtype)
+        target = torch.round(keep_ratio * n_valid)
+        cf = counts.to(points.dtype)
+        if allocation == "proportional":
+            quota = cf * keep_ratio
+        else:
+            # water-filling: find t_b with sum_c min(n_c, t_b) = target_b (bisection, vectorized over samples)
+            lo_t = torch.zeros(B, dtype=points.dtype, device=points.device)
+            hi_t = torch.zeros(B, dtype=points.dtype, device=points.device).scatter_reduce(
+                0, cell_b, cf, "amax", include_self=True
+            )
+            for _ in range(60):
+                mid = 0.5 * (lo_t + hi_t)
+                tot = torch.zeros_like(mid).index_add_(0, cell_b, torch.minimum(cf, mid[cell_b]))
+                below = tot < target
+                lo_t = torch.where(below, mid, lo_t)
+                hi_t = torch.where(below, hi_t, mid)
+            quota = torch.minimum(cf, hi_t[cell_b])
+            # the cap can overshoot by round-off; the largest-remainder step fixes the total
+            quota = quota * (target / torch.zeros_like(target).index_add_(0, cell_b, quota).clamp_min(1e-12))[cell_b]
+            quota = torch.minimum(quota, cf)
+        q_int = _largest_remainder(quota, cell_b, target, B)
+        # within each cell, rank by decreasing average distance: the ones with the smallest go first
+        cell_id = torch.repeat_interleave(torch.arange(counts.numel(), device=points.device), counts)
+        big = float(avg[torch.isfinite(avg)].max()) + 1.0 if bool(torch.isfinite(avg).any()) else 1.0
+        avg_f = torch.where(torch.isfinite(avg), avg, torch.full_like(avg, big))
+        span = 2.0 * big + 1.0
+        o2 = torch.argsort(cell_id.to(torch.float64) * span - avg_f.to(torch.float64), stable=True)
+        rank = torch.empty_like(o2)
+        rank[o2] = torch.arange(o2.numel(), device=o2.device) - starts[cell_id[o2]]
+        kept = rank < q_int[cell_id]
+        keep[order[kept]] = True
+    return keep.view(B, N)
+
+
+def target_cloud(cloud: Tensor, mask: Tensor, max_points: int | None = None) -> tuple[Tensor, Tensor]:
+    """The target point cloud (TPC): the valid points of a segmented region, packed.
+
+    Args:
+        cloud: ``(B,H,W,3)`` organized cloud (m), NaN invalid.
+        mask: ``(B,1,H,W)`` bool region (the recognised target, or the
+            end-effector blob).
+        max_points: cap on N (the first points in raster order are kept).
+
+    Returns:
+        ``points`` ``(B,N,3)`` (raster order; padding rows are 0) and
+        ``valid`` ``(B,N)`` bool, N the largest count in the batch (at least
+        1). Differentiable with respect to ``cloud``.
+    """
+    check_shape("cloud", cloud, ["B", "H", "W", 3], expected="(B,H,W,3)")
+    check_floating("cloud", cloud)
+    B, H, W, _ = cloud.shape
+    check_shape("mask", mask, [B, 1, H, W], expected=f"({B},1,{H},{W})")
+    if mask.dtype != torch.bool:
+        raise TypeError(f"mask: expected a bool mask, got {mask.dtype}")
+    sel = mask[:, 0] & torch.isfinite(cloud).all(-1)
+    flat = sel.reshape(B, H * W)
+    counts = flat.sum(1)
+    n = max(int(counts.max()) if B else 0, 1)
+    if max_points is not None:
+        if max_points < 1:
+            raise ValueError(f"max_points: expected >= 1, got {max_points}")
+        n = min(n, max_points)
+    order = torch.sort((~flat).to(torch.uint8), dim=1, stable=True).indices[:, :n]
+    valid = torch.gather(flat, 1, order)
+    pts = torch.gather(cloud.reshape(B, H * W, 3), 1, order[..., None].expand(-1, -1, 3))
+    pts = torch.where(valid[..., None], pts, torch.zeros_like(pts))
+    return pts, valid
+
+
+def cloud_centroid(points: Tensor, valid: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """Centroid of the valid (or weighted) points of each cloud.
+
+    Args:
+        points: ``(B,N,3)`` (or organized ``(B,H,W,3)``) metres.
+        valid: bool ``(B,N)`` / ``(B,H,W)`` mask, or float weights of that
+            shape (a soft mask, differentiable). Default: finite points.
+
+    Returns:
+        ``centroid`` ``(B,3)`` (NaN where ``ok`` is False) and ``ok`` ``(B,)``
+        bool: the sample had at least one valid point (positive weight).
+    """
+    check_floating("points", points)
+    if points.dim() == 4:
+        points = points.flatten(1, 2)
+        if valid is not None:
+            valid = valid.flatten(1, 2)
+    check_shape("points", points, ["B", "N", 3], expected="(B,N,3) or (B,H,W,3)")
+    finite = torch.isfinite(points).all(-1)
+    if valid is None:
+        w = finite.to(points.dtype)
+    else:
+        check_shape("valid", valid, list(points.shape[:2]), expected=str(tuple(points.shape[:2])))
+        w = valid.to(points.dtype) if valid.dtype == torch.bool else valid
+        w = torch.where(finite, w, torch.zeros_like(w))
+    p = torch.where(finite[..., None], points, torch.zeros_like(points))
+    s = w.sum(1)
+    ok = s > 0
+    c = (w[..., None] * p).sum(1) / torch.where(ok, s, torch.ones_like(s))[:, None]
+    return torch.where(ok[:, None], c, torch.full_like(c, math.nan)), ok
+
+
+def transform_cloud(points: Tensor, T: Tensor) -> Tensor:
+    """Map a cloud into another frame (paper, "Coordinate frames transforming").
+
+    Args:
+        points: ``(B,N,3)`` or organized ``(B,H,W,3)`` in frame b (NaN stays NaN).
+        T: ``(B,4,4)`` ``T_a_b`` (e.g. ``T_base_cam``).
+
+    Returns:
+        the points in frame a, same shape.
+    """
+    check_shape("T", T, ["B", 4, 4], expected="(B,4,4)")
+    if points.dim() not in (3, 4) or points.shape[-1] != 3:
+        raise ValueError(f"points: expected (B,N,3) or (B,H,W,3), got {tuple(points.shape)}")
+    if points.shape[0] != T.shape[0]:
+        raise ValueError(f"T: expected batch {points.shape[0]} like points, got {T.shape[0]}")
+    Tb = T.reshape(T.shape[0], *([1] * (points.dim() - 2)), 4, 4)
+    return transform_points(Tb, points)
+
+
+def camera_pose_on_arm(T_base_ee: Tensor, T_ee_cam: Tensor) -> Tensor:
+    """``T_base_cam = T_base_ee @ T_ee_cam`` for an eye-in-hand camera (``(...,4,4)`` each, broadcast)."""
+    check_shape("T_base_ee", T_base_ee, ["...", 4, 4])
+    check_shape("T_ee_cam", T_ee_cam, ["...", 4, 4])
+    return T_base_ee @ T_ee_cam
