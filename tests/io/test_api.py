@@ -1,0 +1,209 @@
+import threading
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dkpos.config import load_config
+from dkpos.geometry.camera import KinectV1
+from dkpos.io import (
+    FORMATS,
+    Recording,
+    RecordingError,
+    RecordingWarning,
+    detect_format,
+    iter_frames,
+    open_recording,
+    read_batch,
+    read_recording,
+    stack_sequences,
+    write_recording,
+)
+from dkpos.io.config import RecordingConfig
+from dkpos.io.recording import FrameRef
+from dkpos.types import RGBDSequence
+from tests.io.helpers import make_sequence
+
+CONFIG = Path(__file__).resolve().parents[2] / "configs" / "io.yaml"
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_write_then_read_any_format(tmp_path, fmt):
+    seq = make_sequence(B=1)
+    seq.raw_depth = seq.raw_depth.clamp(400, 1000)  # expressible in TUM's metric depth too
+    write_recording(seq, tmp_path, fmt)
+    assert detect_format(tmp_path) == fmt
+    for back in (read_recording(tmp_path), read_recording(tmp_path, fmt)):
+        assert torch.equal(back.rgb, seq.rgb) and torch.equal(back.raw_depth, seq.raw_depth)
+    with pytest.raises(ValueError, match="format: expected one of"):
+        write_recording(seq, tmp_path / "x", "bag")
+    with pytest.raises(ValueError, match="format: expected one of"):
+        read_recording(tmp_path, "bag")
+
+
+def test_iter_frames_streams_what_read_returns(tmp_path, seq):
+    write_recording(seq, tmp_path, "freenect")
+    frames = list(iter_frames(tmp_path, start=1, stop=4))
+    assert [f.index for f in frames] == [1, 2, 3]
+    for f in frames:
+        assert f.rgb.shape == (3, 12, 16) and f.raw_depth.shape == (1, 12, 16) and f.raw_depth.dtype == torch.int64
+        assert torch.equal(f.rgb, seq.rgb[0, f.index]) and torch.equal(f.raw_depth, seq.raw_depth[0, f.index])
+        assert torch.equal(f.ground_truth["q"], seq.ground_truth["q"][0, f.index])
+        assert f.timestamp == pytest.approx(f.index / 30)
+
+
+def test_streaming_decodes_only_a_bounded_window_ahead():
+    """A 1000-frame recording streamed lazily: the decoder runs only a few frames ahead of the consumer."""
+    decoded = []
+    lock = threading.Lock()
+
+    def rgb(path):
+        with lock:
+            decoded.append(int(path.stem))
+        return np.full((2, 3, 3), int(path.stem) % 256, np.uint8)
+
+    def depth(path):
+        return np.full((2, 3), int(path.stem) % 2048, np.uint16)
+
+    refs = [FrameRef(Path(f"{i}.x"), Path(f"{i}.y"), i / 30.0) for i in range(1000)]
+    rec = Recording(Path("mem"), "native", refs, rgb, depth, KinectV1(width=3, height=2), 30.0, num_workers=2)
+    it = rec.frames()
+    first = [next(it) for _ in range(3)]
+    assert [f.index for f in first] == [0, 1, 2]
+    assert len(decoded) <= 3 + 2 * rec.num_workers
+    it.close()
+    windows = list(rec.chunks(4, step=2, stop=11))
+    assert [w.meta["frame_indices"].tolist() for w in windows] == [
+        [0, 1, 2, 3],
+        [2, 3, 4, 5],
+        [4, 5, 6, 7],
+        [6, 7, 8, 9],
+        [8, 9, 10],
+    ]
+    for w in windows:
+        idx = w.meta["frame_indices"]
+        assert torch.equal(w.raw_depth[0, :, 0, 0, 0], idx)
+        assert torch.equal(w.timestamps[0], idx.double() / 30)
+    assert [w.num_frames for w in rec.chunks(5, stop=10)] == [5, 5]
+    assert [w.meta["frame_indices"].tolist() for w in rec.chunks(2, step=3, stop=7)] == [[0, 1], [3, 4], [6]]
+    with pytest.raises(ValueError, match="length"):
+        next(rec.chunks(0))
+
+
+def test_chunks_skip_corrupt_frames(tmp_path, seq):
+    write_recording(seq, tmp_path, "native")
+    (tmp_path / "rgb" / "000002.png").write_bytes(b"")
+    rec = open_recording(tmp_path)
+    with pytest.warns(RecordingWarning):
+        windows = list(rec.chunks(2))
+    assert [w.meta["frame_indices"].tolist() for w in windows] == [[0, 1], [3, 4]]
+    assert torch.equal(windows[1].ground_truth["q"], seq.ground_truth["q"][:1, 3:5])
+    assert rec.skipped[0]["frame"] == 2
+
+
+def test_read_batch_equal_lengths(tmp_path):
+    seq = make_sequence(B=3, timestamps=True)
+    paths = [write_recording(seq, tmp_path / str(b), "native", b) for b in range(3)]
+    batch = read_batch(paths)
+    assert batch.rgb.shape == (3, 5, 3, 12, 16)
+    assert torch.equal(batch.rgb, seq.rgb) and torch.equal(batch.raw_depth, seq.raw_depth)
+    assert torch.equal(batch.timestamps, seq.timestamps)
+    for k, v in seq.ground_truth.items():
+        assert torch.equal(batch.ground_truth[k].nan_to_num(-1), v.nan_to_num(-1)), k
+    assert batch.meta["frame_valid"].all() and batch.meta["frame_valid"].shape == (3, 5)
+    assert [m["source"] for m in batch.meta["sequences"]] == [str(p) for p in paths]
+    with pytest.raises(TypeError, match="single path"):
+        read_batch(paths[0])
+
+
+def test_read_batch_unequal_lengths(tmp_path):
+    a, b = make_sequence(B=1, T=5, seed=1), make_sequence(B=1, T=3, seed=2)
+    pa, pb = write_recording(a, tmp_path / "a"), write_recording(b, tmp_path / "b")
+    with pytest.raises(ValueError, match=r"T = \[5, 3\]"):
+        read_batch([pa, pb])
+    trimmed = read_batch([pa, pb], length="min")
+    assert trimmed.num_frames == 3 and torch.equal(trimmed.rgb[0], a.rgb[0, :3])
+    assert trimmed.timestamps is None and trimmed.meta["frame_valid"].all()
+    padded = read_batch([pa, pb], length="max")
+    assert padded.num_frames == 5
+    valid = padded.meta["frame_valid"]
+    assert valid.tolist() == [[True] * 5, [True, True, True, False, False]]
+    assert torch.equal(padded.rgb[1, :3], b.rgb[0]) and torch.equal(padded.rgb[1, 3], b.rgb[0, 2])
+    assert torch.equal(padded.raw_depth[1, 4], b.raw_depth[0, 2])
+    assert torch.equal(padded.ground_truth["q"][1, 3:], b.ground_truth["q"][0, [2, 2]])
+    assert torch.equal(padded.ground_truth["tc_base"][1], b.ground_truth["tc_base"][0])
+    torch.testing.assert_close(padded.timestamps[1], torch.arange(5, dtype=torch.float64) / 30)
+    fixed = read_batch([pa, pb], length=4)
+    assert fixed.num_frames == 4 and fixed.meta["frame_valid"].sum().item() == 7
+
+
+def test_stack_sequences_checks():
+    a = make_sequence(B=1)
+    with pytest.raises(ValueError, match="image size"):
+        stack_sequences([a, make_sequence(B=1, H=8)])
+    with pytest.raises(ValueError, match="camera differs"):
+        stack_sequences([a, make_sequence(B=1, camera=KinectV1(fx=1.0, width=16, height=12))])
+    c = make_sequence(B=1)
+    c.fps = 15.0
+    with pytest.raises(ValueError, match="fps 15.0 differs"):
+        stack_sequences([a, c])
+    with pytest.raises(ValueError, match="at least one"):
+        stack_sequences([])
+    with pytest.raises(ValueError, match="length"):
+        stack_sequences([a], length="longest")
+    d = make_sequence(B=1)
+    del d.ground_truth["q"]
+    out = stack_sequences([a, d])
+    assert "q" not in out.ground_truth and out.meta["dropped_ground_truth"] == ["q"]
+    e = RGBDSequence(a.rgb, a.raw_depth, a.camera, ground_truth={"q": torch.zeros(1, 5, 7)})
+    with pytest.raises(ValueError, match=r"ground_truth\['q'\] shapes differ"):
+        stack_sequences([make_sequence(B=1), e])
+
+
+def test_config_drives_the_reader(tmp_path, seq):
+    write_recording(seq, tmp_path, "freenect", sidecar=False)
+    cfg = load_config(RecordingConfig, CONFIG, ["fps=12.5", "camera.fx=100.0", "camera.width=16", "camera.height=12"])
+    rec = open_recording(tmp_path, config=cfg)
+    assert rec.fps == 12.5 and rec.camera.fx == 100.0 and rec.format == "freenect"
+    assert open_recording(tmp_path, config=cfg, fps=7.0).fps == 7.0  # explicit wins
+    cfg.on_error = "raise"
+    (tmp_path / "d-9.000000-9.pgm").write_bytes(b"")
+    with pytest.raises(RecordingError, match="not listed"):
+        open_recording(tmp_path, config=cfg)
+    with pytest.raises(TypeError, match="config"):
+        open_recording(tmp_path, config={"fps": 3})
+
+
+def test_unknown_folder(tmp_path):
+    with pytest.raises(RecordingError, match="cannot tell the recording format"):
+        read_recording(tmp_path)
+    (tmp_path / "d-1.0-1.pgm").write_bytes(b"")
+    with pytest.raises(RecordingError, match="INDEX.txt: missing"):
+        read_recording(tmp_path)
+
+
+def test_recording_argument_checks(tmp_path, seq):
+    write_recording(seq, tmp_path)
+    rec = open_recording(tmp_path)
+    with pytest.raises(IndexError):
+        rec[5]
+    with pytest.raises(TypeError, match="start"):
+        rec.read(start=1.5)
+    with pytest.raises(RecordingError, match="no frames in"):
+        rec.read(start=5)
+    with pytest.raises(ValueError, match="on_error"):
+        open_recording(tmp_path, on_error="ignore")
+    with pytest.raises(ValueError, match="num_workers"):
+        open_recording(tmp_path, num_workers=0)
+    assert "frames=5" in repr(rec)
+
+
+def test_warnings_are_recording_warnings(tmp_path, seq):
+    write_recording(seq, tmp_path)
+    (tmp_path / "depth" / "000000.png").write_bytes(b"junk")
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        read_recording(tmp_path)
+    assert any(issubclass(x.category, RecordingWarning) and "000000.png" in str(x.message) for x in w)
