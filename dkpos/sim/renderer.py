@@ -1,0 +1,653 @@
+"""The batched ray-cast Kinect v1 renderer.
+
+One ray per pixel, cast from the depth camera through the pixel centre:
+``d = ((u - cx)/fx, (v - cy)/fy, 1)`` in the camera frame, so the ray parameter
+of a hit is its depth ``z`` (what the Kinect measures). Surfaces are the
+analytic primitives of :mod:`dkpos.sim.primitives`; shading is Lambertian
+with ambient light (plus a Blinn-Phong highlight on the metal arm), albedos
+modulated by the solid textures of :mod:`dkpos.sim.texture`.
+
+Speed comes from splitting the scene in two:
+
+- the *static layer* (floor, wall, table, target, arm mount) is rendered once
+  per :class:`~dkpos.sim.scene.SceneBatch` and cached;
+- per frame only the arm is cast, and only where it can be: each arm capsule's
+  exact screen-space bounding box (tangent planes of its end spheres) selects
+  the 16x16 pixel tiles it may cover, and each (tile, capsule) pair is
+  intersected, reduced per pixel with ``scatter_reduce``, and composited over
+  the static layer by depth.
+
+No Python loop runs over the batch or the pixels; loops run over the few
+primitives and, in :meth:`Renderer.render_sequence`, over chunks of frames.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from dkpos._checks import check_floating, check_shape
+from dkpos.geometry.camera import KinectV1, project, raw_to_depth
+from dkpos.geometry.transforms import invert, transform_points
+from dkpos.sim.primitives import (
+    capsule_normal,
+    capsule_t,
+    intersect_box,
+    intersect_cylinder,
+    intersect_plane,
+    intersect_sphere,
+)
+from dkpos.sim.scene import GRIPPER_RADIUS, LINK_RADII, Instance, SceneBatch
+from dkpos.sim.sensor import SensorModel
+from dkpos.sim.texture import checker, value_noise
+from dkpos.types import RGBDSequence
+
+__all__ = ["ArmStyle", "RenderedFrame", "Renderer", "arm_segments", "camera_rays"]
+
+
+@dataclass(frozen=True)
+class ArmStyle:
+    """How the arm is drawn: capsule radii (m) and colours (linear RGB in [0,1])."""
+
+    link_radii: tuple[float, ...] = LINK_RADII  # waist, upper arm, forearm, wrist
+    gripper_radius: float = GRIPPER_RADIUS  # the end-effector sphere, centred on the EEC
+    link_color: tuple[float, float, float] = (0.74, 0.75, 0.78)  # light metallic gray
+    gripper_color: tuple[float, float, float] = (0.98, 0.45, 0.05)  # orange
+    base_color: tuple[float, float, float] = (0.55, 0.56, 0.60)
+    base_radius: float = 0.09
+    base_height: float = 0.05
+    specular: float = 0.25
+    shininess: float = 24.0
+
+
+def arm_segments(chain, q: Tensor, style: ArmStyle = ArmStyle()) -> tuple[Tensor, Tensor, Tensor]:
+    """Capsules drawing the arm at joints ``q (...,n)``, base frame.
+
+    The segments join consecutive distinct link-frame origins (zero-length links, e.g. a wrist
+    whose pitch and roll axes meet, are skipped) up to the tool point (the EEC), where the
+    gripper sphere (a zero-length capsule) sits.
+
+    Returns:
+        ``a (...,S,3)``, ``b (...,S,3)`` end points (m) and ``radius (S,)`` (m); the last segment is
+        the gripper.
+    """
+    check_floating("q", q)
+    frames = chain.link_frames(q)  # (...,n+1,4,4)
+    tool = chain.forward_kinematics(q)[..., :3, 3]
+    pts = torch.cat([frames[..., :3, 3], tool[..., None, :]], dim=-2)  # (...,n+2,3)
+    keep = _distinct_points(chain)
+    pts = pts[..., keep, :]
+    a = pts[..., :-1, :]
+    b = pts[..., 1:, :]
+    S = a.shape[-2]
+    radii = list(style.link_radii)
+    if len(radii) < S:
+        radii = radii + [radii[-1]] * (S - len(radii))
+    radii = radii[:S]
+    eec = pts[..., -1:, :]
+    a = torch.cat([a, eec], dim=-2)
+    b = torch.cat([b, eec], dim=-2)
+    r = torch.tensor([*radii, style.gripper_radius], dtype=q.dtype, device=q.device)
+    return a, b, r
+
+
+_DISTINCT_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _distinct_points(chain) -> list[int]:
+    """Indices of the link-frame origins (plus the tool point) that are not on top of the previous one.
+
+    For a DH chain the distance between consecutive frame origins does not depend on ``q``, so it is
+    measured once at ``q = 0``.
+    """
+    try:
+        return _DISTINCT_CACHE[chain]
+    except (KeyError, TypeError):
+        pass
+    with torch.no_grad():
+        q0 = torch.zeros(1, chain.n, dtype=torch.float64)
+        frames = chain.link_frames(q0)[0, :, :3, 3]
+        tool = chain.forward_kinematics(q0)[0, :3, 3]
+        pts = torch.cat([frames, tool[None]], 0)
+    keep = [0]
+    for i in range(1, pts.shape[0]):
+        if float((pts[i] - pts[keep[-1]]).norm()) > 1e-6:
+            keep.append(i)
+    if keep[-1] != pts.shape[0] - 1:  # the tool point coincides with the last frame: keep the tool point
+        keep[-1] = pts.shape[0] - 1
+    try:
+        _DISTINCT_CACHE[chain] = keep
+    except TypeError:
+        pass
+    return keep
+
+
+def camera_rays(camera: KinectV1, dtype: torch.dtype = torch.float32, device=None) -> Tensor:
+    """``(H,W,3)`` pixel ray directions ``((u-cx)/fx, (v-cy)/fy, 1)`` in the camera frame."""
+    v, u = torch.meshgrid(
+        torch.arange(camera.height, dtype=dtype, device=device),
+        torch.arange(camera.width, dtype=dtype, device=device),
+        indexing="ij",
+    )
+    return torch.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, torch.ones_like(u)], -1)
+
+
+@dataclass
+class RenderedFrame:
+    """One frame for each of B scenes.
+
+    Attributes:
+        rgb: ``(B,3,H,W)`` uint8.
+        raw_depth: ``(B,1,H,W)`` int64 11-bit raw readings, 2047 = none.
+        ground_truth: ``"q" (B,n)``, ``"eec_base" (B,3)``, ``"eec_px" (B,2)``, ``"tc_base" (B,3)``,
+            ``"tc_px" (B,2)``, ``"target_class" (B,)``, ``"T_base_cam" (B,4,4)``, ``"depth"
+            (B,1,H,W)`` true metres (NaN where no surface), ``"instance" (B,1,H,W)`` int64
+            (:class:`~dkpos.sim.scene.Instance`).
+        camera: the depth camera.
+    """
+
+    rgb: Tensor
+    raw_depth: Tensor
+    ground_truth: dict[str, Tensor]
+    camera: KinectV1 = field(default_factory=KinectV1)
+
+    def rgb_float(self, dtype: torch.dtype = torch.float32) -> Tensor:
+        """``rgb`` as float in [0,1]."""
+        return self.rgb.to(dtype) / 255.0
+
+    def depth(self) -> Tensor:
+        """Measured metric depth ``(B,1,H,W)`` (m) from the raw readings, NaN where none."""
+        return raw_to_depth(self.raw_depth, self.camera)
+
+
+@dataclass
+class _Layers:
+    """Per-pixel buffers of B rendered views (static layer or a frame)."""
+
+    z: Tensor  # (B,H*W) depth, inf = nothing
+    color: Tensor  # (B,H*W,3) shaded linear RGB in [0,1]
+    instance: Tensor  # (B,H*W) int64
+    cos: Tensor  # (B,H*W) |cos| of the incidence angle (1 where nothing)
+
+
+class Renderer:
+    """Batched ray-cast renderer of the simulated Kinect v1 scenes.
+
+    Args:
+        camera: the depth camera (intrinsics, image size, depth model); the RGB image is
+            registered to it unless ``sensor.rgb_offset``.
+        sensor: the sensor effects (:class:`~dkpos.sim.sensor.SensorModel`).
+        arm: a :class:`~dkpos.kinematics.DHChain`; default :func:`dkpos.kinematics.paper_arm`.
+        style: how the arm is drawn.
+        tile: tile size (pixels) of the arm pass.
+
+    The static layer of a :class:`SceneBatch` is cached (weakly, keyed by the batch object and
+    the camera), so rendering the same batch frame after frame re-casts only the arm.
+    """
+
+    def __init__(
+        self,
+        camera: KinectV1 | None = None,
+        sensor: SensorModel | None = None,
+        arm=None,
+        style: ArmStyle | None = None,
+        tile: int = 16,
+    ) -> None:
+        camera = camera if camera is not None else KinectV1()
+        sensor = sensor if sensor is not None else SensorModel()
+        style = style if style is not None else ArmStyle()
+        if not isinstance(camera, KinectV1):
+            raise TypeError(f"camera: expected a KinectV1, got {type(camera).__name__}")
+        if not isinstance(sensor, SensorModel):
+            raise TypeError(f"sensor: expected a SensorModel, got {type(sensor).__name__}")
+        if not isinstance(tile, int) or tile < 1:
+            raise ValueError(f"tile: expected an int >= 1, got {tile!r}")
+        if arm is None:
+            from dkpos.kinematics import paper_arm
+
+            arm = paper_arm()
+        self.camera = camera
+        self.sensor = sensor
+        self.arm = arm
+        self.style = style
+        self.tile = tile
+        self._rays: dict = {}
+        self._static: dict = {}
+
+    # ------------------------------------------------------------------ cameras and rays
+
+    def _camera_for(self, which: str) -> KinectV1:
+        return self.camera
+
+    def _rays_for(self, dtype, device) -> Tensor:
+        key = (dtype, str(device))
+        if key not in self._rays:
+            self._rays[key] = camera_rays(self.camera, dtype, device)
+        return self._rays[key]
+
+    def _rgb_offset_transform(self, batch: SceneBatch) -> Tensor:
+        """``T_base_rgbcam (B,4,4)``: the RGB camera displaced along the depth camera's x axis."""
+        off = torch.eye(4, dtype=batch.dtype, device=batch.device)
+        off[0, 3] = self.camera.rgb_offset
+        return batch.T_base_cam @ off
+
+    # ------------------------------------------------------------------ static layer
+
+    def static_layers(self, batch: SceneBatch, T_base_cam: Tensor | None = None) -> _Layers:
+        """The cached static layer of ``batch`` (rendered on first use)."""
+        if not isinstance(batch, SceneBatch):
+            raise TypeError(f"batch: expected a SceneBatch, got {type(batch).__name__}")
+        which = "depth" if T_base_cam is None else "rgb"
+        key = (id(batch), which)
+        hit = self._static.get(key)
+        if hit is not None and hit[0]() is batch:
+            return hit[1]
+        layers = self._render_static(batch, batch.T_base_cam if T_base_cam is None else T_base_cam)
+        self._static[key] = (weakref.ref(batch), layers)
+        weakref.finalize(batch, self._static.pop, key, None)
+        return layers
+
+    def _render_static(self, batch: SceneBatch, T_base_cam: Tensor) -> _Layers:
+        dt, dev = batch.dtype, batch.device
+        B = len(batch)
+        d = self._rays_for(dt, dev).reshape(1, -1, 3)  # (1,P,3)
+        o = torch.zeros_like(d)
+        T_cam_base = invert(T_base_cam)  # (B,4,4)
+        R_cb = T_cam_base[:, :3, :3]
+        t_cb = T_cam_base[:, :3, 3]
+
+        P = d.shape[1]
+        z = torch.full((B, P), float("inf"), dtype=dt, device=dev)
+        normal = torch.zeros(B, P, 3, dtype=dt, device=dev)
+        instance = torch.zeros(B, P, dtype=torch.int64, device=dev)
+        all_pix = torch.arange(P, device=dev)
+        cam = self.camera
+        signs = torch.tensor(
+            [[sx, sy, sz] for sx in (-1.0, 1.0) for sy in (-1.0, 1.0) for sz in (-1.0, 1.0)], dtype=dt, device=dev
+        )
+
+        def crop(T_base_obj: Tensor, half: Tensor) -> Tensor:
+            """Pixel indices of the union (over the batch) of the object's projected bounding box."""
+            corners = transform_points(T_base_obj[:, None], signs * half[:, None, :])  # (B,8,3)
+            c = transform_points(T_cam_base[:, None], corners)
+            if bool((c[..., 2] < 0.05).any()):
+                return all_pix
+            u = cam.fx * c[..., 0] / c[..., 2] + cam.cx
+            v = cam.fy * c[..., 1] / c[..., 2] + cam.cy
+            u0 = int(max(0, math.floor(float(u.min())) - 1))
+            u1 = int(min(cam.width - 1, math.ceil(float(u.max())) + 1))
+            v0 = int(max(0, math.floor(float(v.min())) - 1))
+            v1 = int(min(cam.height - 1, math.ceil(float(v.max())) + 1))
+            if u0 > u1 or v0 > v1:
+                return all_pix[:0]
+            vv, uu = torch.meshgrid(
+                torch.arange(v0, v1 + 1, device=dev), torch.arange(u0, u1 + 1, device=dev), indexing="ij"
+            )
+            return (vv * cam.width + uu).reshape(-1)
+
+        def merge(pix: Tensor, t: Tensor, n: Tensor, inst: int) -> None:
+            t = t.expand(B, pix.numel())
+            closer = t < z[:, pix]
+            z[:, pix] = torch.where(closer, t, z[:, pix])
+            normal[:, pix] = torch.where(closer[..., None], n.expand(B, pix.numel(), 3), normal[:, pix])
+            instance[:, pix] = torch.where(closer, torch.full_like(instance[:, pix], int(inst)), instance[:, pix])
+
+        def plane(n_base: Tensor, off: Tensor, inst: int) -> None:
+            n_cam = (R_cb @ n_base[..., None])[..., 0]  # (B,3)
+            off_cam = off + (n_cam * t_cb).sum(-1)
+            merge(all_pix, *intersect_plane(o, d, n_cam[:, None], off_cam[:, None]), inst)
+
+        def oriented(T_base_obj: Tensor) -> Tensor:
+            return (invert(T_base_obj) @ T_base_cam)[:, None]  # T_obj_cam (B,1,4,4)
+
+        ez = torch.tensor([0.0, 0.0, 1.0], dtype=dt, device=dev).expand(B, 3)
+        ey = torch.tensor([0.0, 1.0, 0.0], dtype=dt, device=dev).expand(B, 3)
+        zeros = torch.zeros(B, dtype=dt, device=dev)
+        plane(ez, zeros, Instance.FLOOR)
+        plane(ey, batch.wall_y, Instance.WALL)
+        plane(torch.tensor([1.0, 0.0, 0.0], dtype=dt, device=dev).expand(B, 3), batch.wall_x, Instance.WALL)
+        # table: top slab and four legs
+        x0, x1, y0, y1 = batch.table_extent.unbind(-1)
+        top, th = batch.table_top, batch.table_thickness
+        eye4 = torch.eye(4, dtype=dt, device=dev).expand(B, 4, 4)
+
+        def box_at(center: Tensor, half: Tensor, inst: int) -> None:
+            T = eye4.clone()
+            T[:, :3, 3] = center
+            pix = crop(T, half)
+            if pix.numel():
+                merge(pix, *intersect_box(o[:, pix], d[:, pix], oriented(T), half[:, None]), inst)
+
+        box_at(
+            torch.stack([(x0 + x1) / 2, (y0 + y1) / 2, top - th / 2], -1),
+            torch.stack([(x1 - x0) / 2, (y1 - y0) / 2, th / 2], -1),
+            Instance.TABLE,
+        )
+        leg = 0.025
+        leg_h = (top - th) / 2
+        for lx, ly in ((x0 + 0.05, y0 + 0.05), (x0 + 0.05, y1 - 0.05), (x1 - 0.05, y0 + 0.05), (x1 - 0.05, y1 - 0.05)):
+            box_at(torch.stack([lx, ly, leg_h], -1), torch.stack([zeros + leg, zeros + leg, leg_h], -1), Instance.TABLE)
+        # arm mount
+        T_mount = eye4.clone()
+        T_mount[:, 2, 3] = self.style.base_height / 2
+        rb, hb = self.style.base_radius, self.style.base_height / 2
+        pix = crop(T_mount, torch.tensor([rb, rb, hb], dtype=dt, device=dev).expand(B, 3))
+        if pix.numel():
+            op, dp = o[:, pix], d[:, pix]
+            t_m, n_m = intersect_cylinder(op, dp, oriented(T_mount), zeros[:, None] + rb, zeros[:, None] + hb)
+            merge(pix, t_m, n_m, Instance.ARM_BASE)
+        # target: one of three shapes per scene
+        size = batch.target_size
+        pix = crop(batch.T_base_target, size / 2)
+        if pix.numel():
+            T_ot = oriented(batch.T_base_target)
+            op, dp = o[:, pix], d[:, pix]
+            t_c, n_c = intersect_cylinder(op, dp, T_ot, size[:, None, 0] / 2, size[:, None, 2] / 2)
+            t_b, n_b = intersect_box(op, dp, T_ot, size[:, None] / 2)
+            c_cam = transform_points(T_cam_base, batch.tc_base)
+            t_s, n_s = intersect_sphere(op, dp, c_cam[:, None], size[:, None, 0] / 2)
+            k = batch.target_class[:, None]
+            t_t = torch.where(k == 0, t_c, torch.where(k == 1, t_b, t_s))
+            n_t = torch.where((k == 0)[..., None], n_c, torch.where((k == 1)[..., None], n_b, n_s))
+            merge(pix, t_t, n_t, Instance.TARGET)
+
+        # albedo from the object and its texture, at the base-frame hit point
+        p_cam = d * torch.where(torch.isfinite(z), z, torch.zeros_like(z))[..., None]
+        p_base = transform_points(T_base_cam[:, None], p_cam)
+        albedo = torch.zeros(B, d.shape[1], 3, dtype=dt, device=dev)
+        T_target_base = invert(batch.T_base_target)
+        wood = torch.tensor([1.0, 12.0, 1.0], dtype=dt, device=dev)  # grain stretched along x
+
+        def paint(inst: int, color: Tensor, texture) -> None:
+            # texture only where this object is seen: (b, pixel) index lists, no batch loop
+            bi, pi = (instance == inst).nonzero(as_tuple=True)
+            if bi.numel() == 0:
+                return
+            pts = p_base[bi, pi]
+            seed = batch.texture_seed[bi]
+            albedo[bi, pi] = color[bi] * texture(pts, seed, bi)[:, None]
+
+        paint(
+            Instance.FLOOR,
+            batch.floor_color,
+            lambda p, s, b: 1.0 + 0.05 * (checker(p, 0.30) - 0.5) + 0.06 * (value_noise(p, 0.08, s) - 0.5),
+        )
+        paint(Instance.WALL, batch.wall_color, lambda p, s, b: 1.0 + 0.08 * (value_noise(p, 0.20, s + 1) - 0.5))
+        paint(
+            Instance.TABLE, batch.table_color, lambda p, s, b: 1.0 + 0.10 * (value_noise(p * wood, 0.25, s + 2) - 0.5)
+        )
+        paint(
+            Instance.TARGET,
+            batch.target_color,
+            lambda p, s, b: 1.0 + 0.06 * (value_noise(transform_points(T_target_base[b], p), 0.02, s + 3) - 0.5),
+        )
+        base_col = torch.tensor(self.style.base_color, dtype=dt, device=dev).expand(B, 3)
+        paint(Instance.ARM_BASE, base_col, lambda p, s, b: torch.ones_like(p[:, 0]))
+
+        light_cam = (R_cb @ batch.light_direction[..., None])[..., 0]  # (B,3)
+        lam = (normal * light_cam[:, None]).sum(-1).clamp(min=0)
+        shade = batch.ambient[:, None] + batch.diffuse[:, None] * lam
+        color = (albedo * shade[..., None]).clamp(0.0, 1.0)
+        dn = d / d.norm(dim=-1, keepdim=True)
+        cos = (normal * dn).sum(-1).abs()
+        cos = torch.where(torch.isfinite(z), cos, torch.ones_like(cos))
+        return _Layers(z=z, color=color, instance=instance, cos=cos)
+
+    # ------------------------------------------------------------------ arm pass
+
+    def _sphere_extent(self, c: Tensor, r: Tensor, f: float, cc: float, size: int, axis: int) -> tuple[Tensor, Tensor]:
+        """Exact pixel range along one image axis of spheres ``c (...,3)`` radius ``r`` (camera frame)."""
+        X, Z = c[..., axis], c[..., 2]
+        rho = torch.sqrt(X * X + Z * Z)
+        inside = rho <= r
+        phi = torch.atan2(X, Z)
+        half = torch.asin((r / torch.where(inside, r, rho)).clamp(max=1.0))
+        lim = math.pi / 2 - 1e-6
+        lo = (phi - half).clamp(-lim, lim)
+        hi = (phi + half).clamp(-lim, lim)
+        lo_px = cc + f * torch.tan(lo)
+        hi_px = cc + f * torch.tan(hi)
+        behind = Z + r <= 0
+        big = float(size + 10)
+        lo_px = torch.where(inside, torch.full_like(lo_px, -big), lo_px.clamp(-big, big))
+        hi_px = torch.where(inside, torch.full_like(hi_px, big), hi_px.clamp(-big, big))
+        # a sphere entirely behind the camera covers nothing
+        lo_px = torch.where(behind, torch.full_like(lo_px, big), lo_px)
+        hi_px = torch.where(behind, torch.full_like(hi_px, -big), hi_px)
+        return lo_px, hi_px
+
+    def _cast_arm(self, layers: _Layers, T_base_cam: Tensor, q: Tensor, light_base: Tensor, ambient, diffuse) -> None:
+        """Cast the arm of every view ``n`` at joints ``q (N,n)`` and composite it into ``layers`` in place."""
+        cam = self.camera
+        H, W, ts = cam.height, cam.width, self.tile
+        N = q.shape[0]
+        dt, dev = layers.z.dtype, layers.z.device
+        a, b, r = arm_segments(self.arm, q.to(dt), self.style)  # (N,S,3)
+        S = a.shape[1]
+        T_cam_base = invert(T_base_cam)
+        a_c = transform_points(T_cam_base[:, None], a)
+        b_c = transform_points(T_cam_base[:, None], b)
+        rr = r.expand(N, S)
+        # screen-space bounding boxes of the capsules (union of their end spheres)
+        ends = torch.stack([a_c, b_c], 2)  # (N,S,2,3)
+        re = rr[..., None].expand(N, S, 2) * 1.001 + 1e-4
+        u_lo, u_hi = self._sphere_extent(ends, re, cam.fx, cam.cx, W, 0)
+        v_lo, v_hi = self._sphere_extent(ends, re, cam.fy, cam.cy, H, 1)
+        u_lo, u_hi = u_lo.min(-1).values - 1, u_hi.max(-1).values + 1
+        v_lo, v_hi = v_lo.min(-1).values - 1, v_hi.max(-1).values + 1
+        TY, TX = -(-H // ts), -(-W // ts)
+        tx0 = torch.arange(TX, dtype=dt, device=dev) * ts
+        ty0 = torch.arange(TY, dtype=dt, device=dev) * ts
+        cov_u = (u_hi[..., None] >= tx0 - 0.5) & (u_lo[..., None] <= tx0 + ts - 0.5)  # (N,S,TX)
+        cov_v = (v_hi[..., None] >= ty0 - 0.5) & (v_lo[..., None] <= ty0 + ts - 0.5)  # (N,S,TY)
+        cover = cov_v[..., :, None] & cov_u[..., None, :]  # (N,S,TY,TX)
+        pn, ps, pty, ptx = cover.nonzero(as_tuple=True)
+        if pn.numel() == 0:
+            return
+        tile_id = (pn * TY + pty) * TX + ptx
+        tiles, inv = torch.unique(tile_id, return_inverse=True)
+        K = tiles.numel()
+        tn = tiles // (TY * TX)
+        tty = (tiles // TX) % TY
+        ttx = tiles % TX
+        iy, ix = torch.meshgrid(torch.arange(ts, device=dev), torch.arange(ts, device=dev), indexing="ij")
+        pv = tty[:, None] * ts + iy.reshape(1, -1)  # (K,ts*ts)
+        pu = ttx[:, None] * ts + ix.reshape(1, -1)
+        valid = (pv < H) & (pu < W)
+        pix = pv.clamp(max=H - 1) * W + pu.clamp(max=W - 1)  # (K,ts*ts)
+        rays = self._rays_for(dt, dev).reshape(-1, 3)
+        d_tile = rays[pix]  # (K,ts*ts,3)
+        # intersect each (tile, capsule) pair
+        d_pair = d_tile[inv]  # (P,ts*ts,3)
+        o = torch.zeros(1, 1, 3, dtype=dt, device=dev)
+        t_pair = capsule_t(o, d_pair, a_c[pn, ps][:, None], b_c[pn, ps][:, None], rr[pn, ps][:, None])
+        t_min = torch.full((K, ts * ts), float("inf"), dtype=dt, device=dev)
+        idx = inv[:, None].expand_as(t_pair)
+        t_min.scatter_reduce_(0, idx, t_pair, reduce="amin")
+        win = torch.where(t_pair == t_min[inv], (ps + 1)[:, None].expand_as(t_pair), torch.zeros_like(idx))
+        winner = torch.zeros((K, ts * ts), dtype=torch.int64, device=dev)
+        winner.scatter_reduce_(0, idx, win, reduce="amax")
+        # composite: nearer than the static surface
+        z_flat = layers.z.reshape(-1)
+        lin = tn[:, None] * (H * W) + pix
+        take = valid & torch.isfinite(t_min) & (t_min < z_flat[lin])
+        kk, jj = take.nonzero(as_tuple=True)
+        if kk.numel() == 0:
+            return
+        n_idx = tn[kk]
+        s_idx = winner[kk, jj] - 1
+        t_hit = t_min[kk, jj]
+        d_hit = d_tile[kk, jj]
+        p = d_hit * t_hit[:, None]
+        nrm = capsule_normal(p, a_c[n_idx, s_idx], b_c[n_idx, s_idx], rr[n_idx, s_idx])
+        R_cb = T_cam_base[:, :3, :3]
+        l_cam = (R_cb[n_idx] @ light_base[n_idx][..., None])[..., 0]
+        lam = (nrm * l_cam).sum(-1).clamp(min=0)
+        view = -d_hit / d_hit.norm(dim=-1, keepdim=True)
+        h = l_cam + view
+        h = h / h.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+        spec = (nrm * h).sum(-1).clamp(min=0) ** self.style.shininess
+        is_grip = s_idx == (S - 1)
+        link_col = torch.tensor(self.style.link_color, dtype=dt, device=dev)
+        grip_col = torch.tensor(self.style.gripper_color, dtype=dt, device=dev)
+        albedo = torch.where(is_grip[:, None], grip_col, link_col)
+        shade = ambient[n_idx] + diffuse[n_idx] * lam
+        col = (albedo * shade[:, None] + self.style.specular * spec[:, None]).clamp(0.0, 1.0)
+        lin_hit = lin[kk, jj]
+        z_flat[lin_hit] = t_hit
+        layers.color.reshape(-1, 3)[lin_hit] = col
+        inst = torch.where(is_grip, int(Instance.GRIPPER), int(Instance.ARM))
+        layers.instance.reshape(-1)[lin_hit] = inst
+        layers.cos.reshape(-1)[lin_hit] = (nrm * view).sum(-1).abs()
+
+    # ------------------------------------------------------------------ frames
+
+    def _check_q(self, batch: SceneBatch, q: Tensor, lead: tuple[int, ...]) -> Tensor:
+        n = self.arm.n
+        want = (*lead, n)
+        check_shape("q", q, [*lead, n], expected="(" + ",".join(str(v) for v in want) + ")")
+        check_floating("q", q)
+        if not bool(torch.isfinite(q).all()):
+            raise ValueError("q: expected finite joint angles, got NaN or inf")
+        return q.to(dtype=batch.dtype, device=batch.device)
+
+    def _frames(
+        self, batch: SceneBatch, scene_idx: Tensor, q: Tensor, generator: torch.Generator | None
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Render views ``(N,)`` of scenes ``scene_idx`` at joints ``q (N,n)``; returns rgb, raw, depth, instance."""
+        cam = self.camera
+        H, W = cam.height, cam.width
+        st = self.static_layers(batch)
+        layers = _Layers(
+            z=st.z[scene_idx].clone(),
+            color=st.color[scene_idx].clone(),
+            instance=st.instance[scene_idx].clone(),
+            cos=st.cos[scene_idx].clone(),
+        )
+        T = batch.T_base_cam[scene_idx]
+        light, amb, dif = batch.light_direction[scene_idx], batch.ambient[scene_idx], batch.diffuse[scene_idx]
+        self._cast_arm(layers, T, q, light, amb, dif)
+        if self.sensor.rgb_offset:
+            T_rgb = self._rgb_offset_transform(batch)
+            st_rgb = self.static_layers(batch, T_rgb)
+            rgb_layers = _Layers(
+                z=st_rgb.z[scene_idx].clone(),
+                color=st_rgb.color[scene_idx].clone(),
+                instance=st_rgb.instance[scene_idx].clone(),
+                cos=st_rgb.cos[scene_idx].clone(),
+            )
+            self._cast_arm(rgb_layers, T_rgb[scene_idx], q, light, amb, dif)
+            color = rgb_layers.color
+        else:
+            color = layers.color
+        N = q.shape[0]
+        depth = torch.where(torch.isfinite(layers.z), layers.z, torch.full_like(layers.z, float("nan")))
+        depth = depth.reshape(N, 1, H, W)
+        raw = self.sensor.raw_depth(depth, cam.depth, layers.cos.reshape(N, 1, H, W), generator)
+        rgb = self.sensor.rgb(color.reshape(N, H, W, 3).permute(0, 3, 1, 2), generator)
+        return rgb, raw, depth, layers.instance.reshape(N, 1, H, W)
+
+    def _ground_truth(self, batch: SceneBatch, scene_idx: Tensor, q: Tensor) -> dict[str, Tensor]:
+        T = batch.T_base_cam[scene_idx]
+        eec = self.arm.forward_kinematics(q)[:, :3, 3]
+        T_cb = invert(T)
+        tc = batch.tc_base[scene_idx]
+        return {
+            "q": q,
+            "eec_base": eec,
+            "eec_px": project(transform_points(T_cb, eec), self.camera),
+            "tc_base": tc,
+            "tc_px": project(transform_points(T_cb, tc), self.camera),
+            "target_class": batch.target_class[scene_idx],
+            "T_base_cam": T,
+        }
+
+    def render(self, batch: SceneBatch, q: Tensor, generator: torch.Generator | None = None) -> RenderedFrame:
+        """One frame of each scene with the arm at joints ``q (B,n)`` (rad).
+
+        The static layer is cached on first use, so a closed loop calling ``render`` once per step
+        pays only for the arm and the sensor.
+        """
+        if not isinstance(batch, SceneBatch):
+            raise TypeError(f"batch: expected a SceneBatch, got {type(batch).__name__}")
+        q = self._check_q(batch, q, (len(batch),))
+        idx = torch.arange(len(batch), device=batch.device)
+        rgb, raw, depth, inst = self._frames(batch, idx, q, generator)
+        gt = self._ground_truth(batch, idx, q)
+        gt["depth"] = depth
+        gt["instance"] = inst
+        return RenderedFrame(rgb=rgb, raw_depth=raw, ground_truth=gt, camera=self.camera)
+
+    def render_sequence(
+        self,
+        batch: SceneBatch,
+        q: Tensor | None = None,
+        generator: torch.Generator | None = None,
+        chunk: int = 8,
+        fps: float = 30.0,
+    ) -> RGBDSequence:
+        """B sequences of T frames: the arm following ``q (B,T,n)`` (default: each scene's trajectory).
+
+        Args:
+            batch: the scenes.
+            q: joint angles per frame (rad), or ``None`` for ``batch.trajectory``.
+            generator: the random source of the sensor noise.
+            chunk: frames rendered together (memory: about ``chunk * B * 20`` MB at 640x480).
+            fps: frame rate stored in the sequence (the Kinect v1 streams at 30 Hz).
+
+        Returns:
+            :class:`~dkpos.types.RGBDSequence` with rgb uint8, raw depth and the ground truth of
+            :class:`RenderedFrame` stacked over T (``"tc_base"``, ``"tc_px"``, ``"target_class"``,
+            ``"T_base_cam"`` once per sequence).
+        """
+        if not isinstance(batch, SceneBatch):
+            raise TypeError(f"batch: expected a SceneBatch, got {type(batch).__name__}")
+        if q is None:
+            if batch.trajectory is None:
+                raise ValueError("q: the batch has no trajectories; pass joint angles (B,T,n)")
+            q = batch.trajectory
+        B = len(batch)
+        check_shape("q", q, [B, "T", self.arm.n], expected=f"({B},T,{self.arm.n})")
+        if q.shape[1] == 0:
+            raise ValueError("q: expected at least one frame, got T = 0")
+        q = self._check_q(batch, q, (B, q.shape[1]))
+        if not isinstance(chunk, int) or chunk < 1:
+            raise ValueError(f"chunk: expected an int >= 1, got {chunk!r}")
+        T = q.shape[1]
+        H, W = self.camera.height, self.camera.width
+        dev = batch.device
+        rgb = torch.empty(B, T, 3, H, W, dtype=torch.uint8, device=dev)
+        raw = torch.empty(B, T, 1, H, W, dtype=torch.int64, device=dev)
+        depth = torch.empty(B, T, 1, H, W, dtype=batch.dtype, device=dev)
+        inst = torch.empty(B, T, 1, H, W, dtype=torch.int64, device=dev)
+        arange = torch.arange(B, device=dev)
+        for t0 in range(0, T, chunk):
+            t1 = min(T, t0 + chunk)
+            qc = q[:, t0:t1].reshape(-1, q.shape[-1])  # (B*c,n), scene-major
+            idx = arange.repeat_interleave(t1 - t0)
+            r, w, dp, ins = self._frames(batch, idx, qc, generator)
+            c = t1 - t0
+            rgb[:, t0:t1] = r.reshape(B, c, 3, H, W)
+            raw[:, t0:t1] = w.reshape(B, c, 1, H, W)
+            depth[:, t0:t1] = dp.reshape(B, c, 1, H, W)
+            inst[:, t0:t1] = ins.reshape(B, c, 1, H, W)
+        qf = q.reshape(-1, q.shape[-1])
+        eec = self.arm.forward_kinematics(qf)[:, :3, 3].reshape(B, T, 3)
+        T_cb = invert(batch.T_base_cam)
+        gt = {
+            "q": q,
+            "eec_base": eec,
+            "eec_px": project(transform_points(T_cb[:, None], eec), self.camera),
+            "tc_base": batch.tc_base,
+            "tc_px": project(transform_points(T_cb, batch.tc_base), self.camera),
+            "target_class": batch.target_class,
+            "T_base_cam": batch.T_base_cam,
+            "depth": depth,
+            "instance": inst,
+        }
+        meta = {"source": "dkpos.sim", "scenes": [s.name for s in batch.scenes]}
+        return RGBDSequence(rgb=rgb, raw_depth=raw, camera=self.camera, fps=fps, ground_truth=gt, meta=meta)
