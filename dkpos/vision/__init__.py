@@ -1,1 +1,45 @@
-"""dkpos.vision"""
+"""dkpos.vision: the paper's image stages as batched torch code.
+
+Hard mode (bool / uint8, exact against OpenCV and SciPy) and, where a step
+thresholds, a soft mode (``temperature=``) that is differentiable and tends to
+the hard one as the temperature goes to 0.
+
+- colour: :func:`to_gray`
+- filters: :func:`median_blur`, :func:`canny`, :func:`fuse_edges`
+- motion: :func:`three_frame_difference`, :func:`motion_masks`
+- morphology: :func:`erode`, :func:`dilate`, :func:`opening`, :func:`closing`
+- segmentation: :func:`threshold`, :func:`otsu_threshold`, :func:`adaptive_threshold`,
+  :func:`connected_components`, :func:`largest_component`
+- shape: :func:`shape_features`, :func:`region_properties` (contour and the 7 features)
+- centroids: :func:`mask_centroid`, :func:`target_centroid`
+- modules: :class:`MotionDetector`, :class:`TargetSegmenter`, :class:`ShapeFeatures`
+"""
+
+from dkpos.vision.centroid import bounding_box, mask_centroid, target_centroid
+from dkpos.vision.color import to_gray
+from dkpos.vision.components import connected_components, largest_component
+from dkpos.vision.filters import median_blur
+from dkpos.vision.morphology import closing, dilate, erode, morphology, opening
+from dkpos.vision.motion import frame_difference_mask, motion_masks, three_frame_difference
+from dkpos.vision.segment import adaptive_threshold, otsu_threshold, threshold
+
+__all__ = [
+    "to_gray",
+    "median_blur",
+    "three_frame_difference",
+    "motion_masks",
+    "frame_difference_mask",
+    "erode",
+    "dilate",
+    "opening",
+    "closing",
+    "morphology",
+    "threshold",
+    "otsu_threshold",
+    "adaptive_threshold",
+    "connected_components",
+    "largest_component",
+    "bounding_box",
+    "mask_centroid",
+    "target_centroid",
+]

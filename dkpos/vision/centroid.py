@@ -1,0 +1,165 @@
+"""Centroids: of a mask (motion blobs) and the paper's grey-weighted target centroid (TC).
+
+The paper's TC equation (section "Target centroid") sums, over the bounding
+rows ``ib..ie`` and columns ``jb..je`` of the target region, the pixel
+coordinates weighted by their grey values ``p_ij`` above an adaptive
+threshold ``T``. We use the usual thresholded grey-centroid form
+
+    u = sum_ij j * w_ij / sum_ij w_ij,   v = sum_ij i * w_ij / sum_ij w_ij,
+    w_ij = max(s * (p_ij - T), 0)
+
+with ``T`` the Otsu threshold of the grey values inside the box (adaptive
+per image; placed half a grey level above Otsu's last background level) and
+``s = +1`` for a target brighter than its surroundings, ``-1`` for a darker
+one (``polarity="auto"`` compares the region's mean with the rest of the box). The soft mode replaces ``max(., 0)`` by
+``tau * softplus(. / tau)``, differentiable in the grey values.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from dkpos._checks import check_same_shape
+from dkpos.vision._util import as_hard_mask, check_image, check_mask, check_temperature
+from dkpos.vision.segment import otsu_from_histogram
+
+__all__ = ["mask_centroid", "target_centroid", "bounding_box"]
+
+
+def _float_dtype(*xs: Tensor) -> torch.dtype:
+    for x in xs:
+        if x.is_floating_point():
+            return x.dtype
+    return torch.get_default_dtype()
+
+
+def mask_centroid(mask: Tensor) -> tuple[Tensor, Tensor]:
+    """Centroid of each mask, weighted by the mask values.
+
+    Args:
+        mask: ``(B,1,H,W)`` bool (hard) or floating weights >= 0 (soft; differentiable).
+
+    Returns:
+        ``(uv, valid)``: ``uv`` ``(B,2)`` pixels, ``u`` = column, ``v`` = row
+        (pixel centres at integer coordinates); ``valid`` ``(B,)`` bool, False
+        for an empty mask, whose ``uv`` is 0 (never NaN).
+    """
+    mask = check_mask("mask", mask)
+    dt = _float_dtype(mask)
+    w = mask.to(dt)[:, 0]
+    h, wd = w.shape[-2:]
+    rows = torch.arange(h, dtype=dt, device=w.device)
+    cols = torch.arange(wd, dtype=dt, device=w.device)
+    total = w.sum(dim=(-2, -1))
+    su = (w.sum(dim=-2) * cols).sum(-1)
+    sv = (w.sum(dim=-1) * rows).sum(-1)
+    valid = total > 0
+    safe = torch.where(valid, total, torch.ones_like(total))
+    uv = torch.stack([su / safe, sv / safe], dim=-1) * valid[:, None]
+    return uv, valid
+
+
+def bounding_box(mask: Tensor) -> tuple[Tensor, Tensor]:
+    """Bounding rows and columns of each hard mask.
+
+    Args:
+        mask: ``(B,1,H,W)`` bool (floating: ``> 0.5``).
+
+    Returns:
+        ``(box, valid)``: ``box`` ``(B,4)`` int64 ``(row_min, row_max, col_min, col_max)``
+        inclusive (the paper's ``ib, ie, jb, je``; zeros when empty); ``valid`` ``(B,)``.
+    """
+    mask = check_mask("mask", mask)
+    m = as_hard_mask(mask)[:, 0]
+    h, w = m.shape[-2:]
+    rows_any = m.any(dim=-1)  # (B,H)
+    cols_any = m.any(dim=-2)  # (B,W)
+    valid = rows_any.any(dim=-1)
+    ar_h = torch.arange(h, device=m.device)
+    ar_w = torch.arange(w, device=m.device)
+    big = max(h, w) + 1
+    r0 = torch.where(rows_any, ar_h, big).amin(-1)
+    r1 = torch.where(rows_any, ar_h, -1).amax(-1)
+    c0 = torch.where(cols_any, ar_w, big).amin(-1)
+    c1 = torch.where(cols_any, ar_w, -1).amax(-1)
+    box = torch.stack([r0, r1, c0, c1], dim=-1) * valid[:, None]
+    return box, valid
+
+
+def target_centroid(
+    gray: Tensor,
+    mask: Tensor,
+    threshold: float | Tensor | None = None,
+    polarity: str = "auto",
+    temperature: float | None = None,
+) -> tuple[Tensor, Tensor]:
+    """The paper's grey-weighted target centroid TC inside the region's bounding box.
+
+    Args:
+        gray: ``(B,1,H,W)`` grey image: uint8 in [0,255] or floating in [0,1]
+            (floating input is differentiable).
+        mask: ``(B,1,H,W)`` target region (bool, or floating taken as ``> 0.5``);
+            only its bounding rows/columns are used, as in the paper.
+        threshold: ``None`` (default) for the adaptive threshold T, the Otsu
+            threshold of the grey values inside each box; or a fixed T (float
+            or ``(B,)``) in the units of ``gray``.
+        polarity: ``"bright"`` (weights ``p - T``), ``"dark"`` (``T - p``), or
+            ``"auto"`` (bright iff the region's mean grey is at least the mean of
+            the rest of its box).
+        temperature: ``None`` for the hard weights ``max(., 0)``; otherwise the
+            softplus temperature, in the units of ``gray``.
+
+    Returns:
+        ``(uv, valid)``: ``uv`` ``(B,2)`` pixels (u = column, v = row); ``valid``
+        ``(B,)`` bool, False when the mask is empty or no pixel of the box has
+        a positive weight (then ``uv`` is 0).
+    """
+    gray = check_image("gray", gray, 1)
+    mask = check_mask("mask", mask)
+    check_same_shape(expected="(B,1,H,W)", gray=gray, mask=mask)
+    if polarity not in ("auto", "bright", "dark"):
+        raise ValueError(f"polarity: expected 'auto', 'bright' or 'dark', got {polarity!r}")
+    tau = check_temperature(temperature)
+    if gray.dtype == torch.bool:
+        raise TypeError("gray: expected a numeric image, got bool")
+    dt = _float_dtype(gray)
+    g = gray.to(dt)[:, 0]
+    b, h, w = g.shape
+    box, valid = bounding_box(mask)
+    rows = torch.arange(h, device=g.device)
+    cols = torch.arange(w, device=g.device)
+    in_r = (rows[None] >= box[:, 0:1]) & (rows[None] <= box[:, 1:2])
+    in_c = (cols[None] >= box[:, 2:3]) & (cols[None] <= box[:, 3:4])
+    inbox = (in_r[:, :, None] & in_c[:, None, :]) & valid[:, None, None]
+    scale = 255.0 if gray.is_floating_point() else 1.0
+    if threshold is None:
+        q = (g.detach() * scale).round().clamp(0, 255).long()
+        hist = torch.zeros(b, 256, dtype=torch.float64, device=g.device)
+        hist.scatter_add_(1, q.reshape(b, -1), inbox.reshape(b, -1).to(torch.float64))
+        # half a level above Otsu's last background level: x > t <=> x > otsu on grey levels, and both
+        # classes get non-zero weights (bright: p - t, dark: t - p)
+        t = (otsu_from_histogram(hist).to(dt) + 0.5) / scale
+    else:
+        t = torch.as_tensor(threshold, dtype=dt, device=g.device).expand(b)
+    m = as_hard_mask(mask)[:, 0] & inbox
+    if polarity == "auto":
+        n_in = m.sum((-2, -1)).clamp(min=1)
+        rest = inbox & ~m
+        n_out = rest.sum((-2, -1))
+        mean_in = (g.detach() * m).sum((-2, -1)) / n_in
+        mean_out = (g.detach() * rest).sum((-2, -1)) / n_out.clamp(min=1)
+        sign = torch.where((n_out == 0) | (mean_in >= mean_out), 1.0, -1.0).to(dt)
+    else:
+        sign = torch.full((b,), 1.0 if polarity == "bright" else -1.0, dtype=dt, device=g.device)
+    z = sign[:, None, None] * (g - t[:, None, None])
+    wgt = torch.relu(z) if tau is None else tau * F.softplus(z / tau)
+    wgt = wgt * inbox
+    total = wgt.sum((-2, -1))
+    su = (wgt.sum(-2) * cols.to(dt)).sum(-1)
+    sv = (wgt.sum(-1) * rows.to(dt)).sum(-1)
+    ok = valid & (total > 0)
+    safe = torch.where(ok, total, torch.ones_like(total))
+    uv = torch.stack([su / safe, sv / safe], -1) * ok[:, None]
+    return uv, ok

@@ -1,0 +1,192 @@
+"""Connected components of binary masks, batched (paper, "threshold segmentation" -> target region).
+
+Algorithm: label equivalence over horizontal runs. Every row of every image
+is cut into runs of foreground pixels (trivially connected); two runs in
+neighbouring rows touch iff one of them has a start pixel whose upper or
+lower neighbours (three of them for 8-connectivity, one for 4) hit the other,
+so scanning the run starts enumerates every touching pair. Each run starts
+as its own root (its raster index over the whole batch); each round hooks,
+for every touching pair, the larger of the two roots onto the smaller
+(``scatter_reduce`` amin) and compresses every pointer to its root (pointer
+jumping until stable); rounds repeat until every pair shares a root. There is
+no fixed iteration count, so long thin shapes (spirals, one-pixel lines) come
+out whole; the rounds grow with the logarithm of a component's run count in
+practice, not with its length.
+
+The root of a component is its first run in raster order, so numbering the
+roots of each image in raster order gives exactly ``scipy.ndimage.label``'s
+labels (and ``cv2.connectedComponents``'s).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from dkpos.vision._util import as_hard_mask, check_mask
+
+__all__ = ["connected_components", "largest_component", "component_runs", "paint_runs", "Runs"]
+
+
+def _check_connectivity(connectivity: object) -> int:
+    if connectivity not in (4, 8) or isinstance(connectivity, bool):
+        raise ValueError(f"connectivity: expected 4 or 8, got {connectivity!r}")
+    return int(connectivity)
+
+
+class Runs(NamedTuple):
+    """Runs of a batch of masks and their components (see :func:`component_runs`)."""
+
+    start: Tensor  #: ``(R,)`` int64 flat index (into ``mask.reshape(-1)``) of each run's first pixel, raster order
+    end: Tensor  #: ``(R,)`` int64 flat index of each run's last pixel
+    image: Tensor  #: ``(R,)`` int64 image of each run
+    root: Tensor  #: ``(R,)`` int64 first run of each run's component
+
+    @property
+    def length(self) -> Tensor:
+        """``(R,)`` int64 pixels per run."""
+        return self.end - self.start + 1
+
+
+def paint_runs(runs: Runs, values: Tensor, numel: int) -> Tensor:
+    """Dense ``(numel,)`` tensor holding ``values[k]`` on the pixels of run ``k`` and 0 elsewhere.
+
+    Difference painting: ``+v`` at each run start, ``-v`` after each run end, then one cumulative sum.
+    """
+    d = torch.zeros(numel + 1, dtype=values.dtype, device=values.device)
+    d.index_put_((runs.start,), values, accumulate=True)
+    d.index_put_((runs.end + 1,), -values, accumulate=True)
+    return torch.cumsum(d[:numel], 0, dtype=values.dtype)
+
+
+def _union_find(parent: Tensor, u: Tensor, v: Tensor) -> Tensor:
+    while u.numel():
+        pu, pv = parent[u], parent[v]
+        differ = pu != pv
+        if not bool(differ.any()):
+            break
+        pu, pv = pu[differ], pv[differ]
+        u, v = u[differ], v[differ]  # pairs already joined stay joined: drop them
+        parent.scatter_reduce_(0, torch.maximum(pu, pv), torch.minimum(pu, pv), reduce="amin")
+        while True:  # pointer jumping to the roots
+            gp = parent[parent]
+            if torch.equal(gp, parent):
+                break
+            parent = gp
+    return parent
+
+
+def component_runs(mask: Tensor, connectivity: int = 8) -> Runs:
+    """Horizontal runs of a batch of hard masks and the component root of each run.
+
+    Args:
+        mask: ``(B,1,H,W)`` bool (a floating mask is taken as ``> 0.5``).
+        connectivity: 8 (default) or 4.
+
+    Returns:
+        :class:`Runs` over ``mask.reshape(-1)``.
+    """
+    mask = check_mask("mask", mask)
+    conn = _check_connectivity(connectivity)
+    m = as_hard_mask(mask)
+    b, _, h, w = m.shape
+    rows = m.reshape(b * h, w)
+    starts = torch.empty_like(rows)
+    starts[:, 0] = rows[:, 0]
+    torch.gt(rows[:, 1:], rows[:, :-1], out=starts[:, 1:])  # on bool: a & ~b
+    ends = torch.empty_like(rows)
+    ends[:, -1] = rows[:, -1]
+    torch.gt(rows[:, :-1], rows[:, 1:], out=ends[:, :-1])
+    flat_m = rows.reshape(-1)
+    sp = starts.reshape(-1).nonzero().squeeze(1)
+    ep = ends.reshape(-1).nonzero().squeeze(1)
+    r = sp.numel()
+    image = sp // (h * w)
+    col = sp % w
+    y = (sp // w) % h
+    ds = (-1, 0, 1) if conn == 8 else (0,)
+    us, qs = [], []
+    for d in ds:
+        okc = (col + d >= 0) & (col + d < w)
+        for dy, ok_row in ((w, y < h - 1), (-w, y > 0)):
+            q = (sp + (dy + d)).clamp_(0, max(flat_m.numel() - 1, 0))
+            k = (okc & ok_row & flat_m[q]).nonzero().squeeze(1)
+            us.append(k)
+            qs.append(q[k])
+    parent = torch.arange(r, device=m.device)
+    if r:
+        q = torch.cat(qs)
+        v = torch.searchsorted(sp, q, right=True) - 1  # the run holding pixel q
+        parent = _union_find(parent, torch.cat(us), v)
+    return Runs(start=sp, end=ep, image=image, root=parent)
+
+
+def connected_components(
+    mask: Tensor, connectivity: int = 8, return_num: bool = False
+) -> Tensor | tuple[Tensor, Tensor]:
+    """Label the connected components of each mask of a batch.
+
+    Args:
+        mask: ``(B,1,H,W)`` bool (hard) or floating (soft, taken as ``> 0.5``).
+        connectivity: 8 (default, the paper's contour connectivity) or 4.
+        return_num: also return the number of components per image.
+
+    Returns:
+        ``labels`` ``(B,1,H,W)`` int64, 0 on the background and ``1..K_b`` on the
+        components of image ``b``, numbered in raster order of their first
+        pixel (identical to ``scipy.ndimage.label``); with ``return_num``,
+        ``(labels, num)`` with ``num`` ``(B,)`` int64.
+    """
+    runs = component_runs(mask, connectivity)
+    b, _, h, w = mask.shape
+    num = torch.zeros(b, dtype=torch.int64, device=mask.device)
+    r = runs.start.numel()
+    if r == 0:
+        labels = torch.zeros((b, 1, h, w), dtype=torch.int64, device=mask.device)
+        return (labels, num) if return_num else labels
+    is_root = runs.root == torch.arange(r, device=mask.device)
+    rank = torch.cumsum(is_root, 0)  # 1-based global rank of each root
+    num = torch.bincount(runs.image[is_root], minlength=b)
+    before = torch.cumsum(num, 0) - num  # roots in earlier images
+    run_label = rank[runs.root] - before[runs.image]
+    labels = paint_runs(runs, run_label, b * h * w).view(b, 1, h, w)
+    return (labels, num) if return_num else labels
+
+
+def largest_component(mask: Tensor, connectivity: int = 8) -> Tensor:
+    """Keep only the largest connected component of each mask.
+
+    Ties go to the component that comes first in raster order. An empty mask
+    stays empty.
+
+    Args:
+        mask: ``(B,1,H,W)`` bool (hard) or floating (soft: components of
+            ``mask > 0.5``; the soft values are kept on the chosen component
+            and zeroed elsewhere, so gradients flow through them).
+        connectivity: 8 (default) or 4.
+
+    Returns:
+        ``(B,1,H,W)`` of the dtype of ``mask``.
+    """
+    runs = component_runs(mask, connectivity)
+    b, _, h, w = mask.shape
+    r = runs.start.numel()
+    if r == 0:
+        keep = torch.zeros(b * h * w, dtype=torch.bool, device=mask.device)
+    else:
+        size = torch.zeros(r, dtype=torch.int64, device=mask.device)
+        size.scatter_add_(0, runs.root, runs.length)  # nonzero only at roots
+        pos = torch.arange(r, device=mask.device)
+        # key: larger size first, then earlier root; only roots compete
+        key = torch.where(size > 0, size * (r + 1) + (r - pos), torch.zeros_like(size))
+        best = torch.zeros(b, dtype=torch.int64, device=mask.device)
+        best.scatter_reduce_(0, runs.image, key, reduce="amax")
+        best_root = r - (best % (r + 1))
+        run_keep = runs.root == best_root[runs.image]
+        keep = paint_runs(runs, run_keep.to(torch.uint8), b * h * w).view(torch.bool)
+    keep = keep.view(b, 1, h, w)
+    if mask.dtype == torch.bool:
+        return keep
+    return mask * keep
