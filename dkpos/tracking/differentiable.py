@@ -99,15 +99,16 @@ def soft_resample(
 def sinkhorn_plan(
     particles: Tensor,
     log_weights: Tensor,
-    epsilon: float = 0.1,
+    epsilon: float = 0.5,
     iterations: int = 50,
     scale: Tensor | None = None,
 ) -> Tensor:
     """Log of the entropy-regularised transport plan from the weighted cloud to the uniform one.
 
-    The cost is ``|x_i - x_j|^2 / s^2`` with ``s`` the (detached) largest
-    per-dimension standard deviation of the cloud, so ``epsilon`` is
-    dimensionless and the same setting works for any pixel scale.
+    The cost is ``|x_i - x_j|^2 / s^2`` with ``s`` the largest per-dimension
+    standard deviation of the cloud (differentiated through, so the whole map
+    is one smooth function of the particles), so ``epsilon`` is dimensionless
+    and the same setting works for any pixel scale.
 
     Args:
         particles: ``(B,M,D)``.
@@ -115,7 +116,7 @@ def sinkhorn_plan(
         epsilon: entropic regularisation (> 0); smaller is closer to exact OT
             and needs more iterations.
         iterations: Sinkhorn iterations (fixed count, unrolled for autograd).
-        scale: optional ``(B,)`` cost scale ``s`` overriding the default.
+        scale: optional ``(B,)`` cost scale ``s`` (> 0) overriding the default.
 
     Returns:
         ``(B,M,M)`` log-plan ``log P_ij`` whose row sums are ``w_i`` and column
@@ -130,11 +131,11 @@ def sinkhorn_plan(
     log_a = normalize_log_weights(lw)
     log_b = torch.full_like(log_a, -math.log(m))
     if scale is None:
-        with torch.no_grad():
-            s = x.std(dim=1, unbiased=False).amax(dim=-1) if m > 1 else torch.ones(b, dtype=x.dtype, device=x.device)
-            s = torch.where(torch.isfinite(s) & (s > 0), s, torch.ones_like(s))
+        s = x.std(dim=1, unbiased=False).amax(dim=-1) if m > 1 else torch.ones(b, dtype=x.dtype, device=x.device)
+        good = torch.isfinite(s) & (s > 0)
+        s = torch.where(good, s, torch.ones_like(s))
     else:
-        s = check_shape("scale", scale, ["B"], expected="(B,)").detach().to(x.dtype)
+        s = check_shape("scale", scale, ["B"], expected="(B,)").to(x.dtype)
     xs = x / s[:, None, None]
     diff = xs[:, :, None, :] - xs[:, None, :, :]
     cost = (diff * diff).sum(dim=-1)  # (B,M,M)
@@ -151,7 +152,7 @@ def sinkhorn_plan(
 def ot_resample(
     particles: Tensor,
     log_weights: Tensor,
-    epsilon: float = 0.1,
+    epsilon: float = 0.5,
     iterations: int = 50,
 ) -> tuple[Tensor, Tensor]:
     """Optimal-transport resampling (Corenflos et al. 2021), differentiable and deterministic.

@@ -69,12 +69,12 @@ class ParticleFilterConfig:
     motion_model: Literal["position", "position_velocity"] = "position"  # paper: the state is the EEC position
     velocity_noise_var: float = 1.0  # not in the paper: velocity random walk of "position_velocity" (px^2/frame^2)
     init_position_var: float = 10.0  # not in the paper: initial cloud around the first observation (Fig. 9a), = q
-    init_velocity_var: float = 25.0  # not in the paper: initial velocity spread of "position_velocity"
+    init_velocity_var: float = 4.0  # not in the paper: initial velocity spread of "position_velocity" (px^2/frame^2)
     resampling: ResamplingName = "systematic"  # not in the paper: the lowest-variance standard scheme
     resample_threshold: float = 0.5  # not in the paper: resample when ESS < threshold * M (the usual rule)
     soft_alpha: float = 0.5  # Karkus et al. 2018: q = alpha w + (1 - alpha)/M
     soft_method: Literal["systematic", "stratified", "multinomial", "residual"] = "systematic"
-    ot_epsilon: float = 0.1  # Corenflos et al. 2021: entropic regularisation (cost scaled to the cloud's spread)
+    ot_epsilon: float = 0.5  # Corenflos et al. 2021: entropic regularisation (cost scaled to the cloud spread)
     ot_iterations: int = 50  # Sinkhorn iterations, unrolled
     learnable_noise: bool = False  # make the noise variances nn.Parameters (trained in log space)
     prior_position: tuple[float, float] = (319.5, 239.5)  # estimate before any observation: Kinect 640x480 centre
