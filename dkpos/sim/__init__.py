@@ -9,6 +9,7 @@
 - :mod:`~dkpos.sim.datasets`: torch datasets (sequences; the paper's 1000-sample shape protocol).
 """
 
+from dkpos.sim.datasets import SequenceDataset, ShapeSampleConfig, ShapeSampleDataset, shape_kinds
 from dkpos.sim.renderer import ArmStyle, RenderedFrame, Renderer, arm_segments, camera_rays
 from dkpos.sim.scene import (
     DEFAULT_CAMERA_EYE,
@@ -33,6 +34,9 @@ __all__ = [
     "Scene",
     "SceneBatch",
     "SensorModel",
+    "SequenceDataset",
+    "ShapeSampleConfig",
+    "ShapeSampleDataset",
     "approach_trajectory",
     "arm_segments",
     "camera_rays",
@@ -40,5 +44,6 @@ __all__ = [
     "default_scene",
     "place_camera",
     "sample_scenes",
+    "shape_kinds",
     "solve_pose",
 ]

@@ -455,7 +455,9 @@ def sample_scenes(
     eye = torch.tensor(DEFAULT_CAMERA_EYE, dtype=torch.float64) + torch.stack(
         [_uniform(g, n, -0.12, 0.12), _uniform(g, n, -0.10, 0.10), _uniform(g, n, -0.10, 0.10)], -1
     )
-    pixel = torch.stack([_uniform(g, n, 440.0, 540.0), _uniform(g, n, 260.0, 330.0)], -1)
+    # where the TC lands: the paper's (507, 306) of 640x480, +-8% of the image size
+    W, H = camera.width, camera.height
+    pixel = torch.stack([_uniform(g, n, 0.71 * W, 0.87 * W), _uniform(g, n, 0.56 * H, 0.72 * H)], -1)
     T_cam = place_camera(eye, goal, pixel, camera)
     light = torch.stack([_uniform(g, n, -0.6, 0.2), _uniform(g, n, -0.6, 0.1), torch.ones(n, dtype=torch.float64)], -1)
     ambient = _uniform(g, n, 0.38, 0.52)
