@@ -255,7 +255,7 @@ class Recording:
         ref = self.refs[i]
         return Frame(
             index=i,
-            rgb=torch.from_numpy(rgb).permute(2, 0, 1).contiguous(),
+            rgb=torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))),
             raw_depth=torch.from_numpy(depth.astype(np.int64, copy=False))[None],
             timestamp=ref.timestamp,
             ground_truth=self._frame_truth(i),
@@ -299,30 +299,64 @@ class Recording:
         if len(indices) == 0:
             raise RecordingError(f"{self.path}: no frames in [{start}:{stop}] of a recording of {len(self)} frames")
         before = len(self.skipped)
-        kept: list[int] = []
-        rgbs: list[np.ndarray] = []
-        depths: list[np.ndarray] = []
-        for i, result in self._decoded(indices, window=len(indices)):
-            ok = self._accept(i, result)
-            if ok is not None:
-                kept.append(i)
-                rgbs.append(ok[0])
-                depths.append(ok[1])
+        n = len(indices)
+        status: list[FrameError | None] = [None] * n
+        first = None
+        if self.size is None:  # the first readable frame fixes the size
+            for k, i in enumerate(indices):
+                res = self._try(i)
+                if isinstance(res, FrameError):
+                    status[k] = res
+                    continue
+                self.size = tuple(res[0].shape[:2])
+                first = (k, res)
+                break
+        kept_k: list[int] = []
+        if self.size is not None:
+            H, W = self.size
+            rgb = np.empty((n, 3, H, W), np.uint8)
+            raw = np.empty((n, 1, H, W), np.int64)
+
+            def put(k: int, res: tuple[np.ndarray, np.ndarray]) -> None:
+                np.copyto(rgb[k], res[0].transpose(2, 0, 1))  # (H,W,3) -> (3,H,W), in the worker thread
+                np.copyto(raw[k, 0], res[1])
+
+            def work(k: int) -> None:
+                res = self._try(indices[k])  # checks the size too
+                if isinstance(res, FrameError):
+                    status[k] = res
+                else:
+                    put(k, res)
+
+            start_k = 0
+            if first is not None:
+                put(*first)
+                start_k = first[0] + 1
+            todo = range(start_k, n)
+            if self.num_workers > 1 and len(todo) > 1:
+                with ThreadPoolExecutor(self.num_workers) as pool:
+                    list(pool.map(work, todo))
+            else:
+                for k in todo:
+                    work(k)
+            kept_k = [k for k in range(n) if status[k] is None]
+        for k, err in enumerate(status):
+            if err is not None:
+                self._handle(indices[k], err)
         new = self.skipped[before:]
-        if not kept:
-            first = new[0] if new else {"file": self.path, "reason": "no frames"}
+        if not kept_k:
+            first_err = new[0] if new else {"file": self.path, "reason": "no frames"}
             raise RecordingError(
                 f"{self.path}: no readable frame in [{start}:{stop}] ({len(new)} corrupt; first: "
-                f"{first['file']}: {first['reason']})"
+                f"{first_err['file']}: {first_err['reason']})"
             )
         self._warn(new)
-        return self._assemble(kept, rgbs, depths, new)
+        if len(kept_k) < n:
+            rgb, raw = rgb[kept_k], raw[kept_k]
+        return self._assemble([indices[k] for k in kept_k], torch.from_numpy(rgb), torch.from_numpy(raw), new)
 
-    def _assemble(self, kept: list[int], rgbs: list, depths: list, skipped: list[dict]) -> RGBDSequence:
+    def _assemble(self, kept: list[int], rgb: Tensor, raw: Tensor, skipped: list[dict]) -> RGBDSequence:
         T = len(kept)
-        H, W = rgbs[0].shape[:2]
-        rgb = torch.from_numpy(np.stack(rgbs)).permute(0, 3, 1, 2).contiguous()
-        raw = torch.from_numpy(np.stack(depths).astype(np.int64, copy=False)).reshape(T, 1, H, W)
         idx = torch.tensor(kept, dtype=torch.int64)
         contiguous_from_zero = kept == list(range(T))
         if self.implicit_timestamps and contiguous_from_zero:
@@ -338,7 +372,7 @@ class Recording:
                     continue
                 gt[name] = value[torch.tensor(src, dtype=torch.int64)][None]
             else:
-                gt[name] = value[None]
+                gt[name] = value[None].clone()
         meta = dict(self.meta)
         meta.update(
             source=str(self.path),
@@ -347,7 +381,7 @@ class Recording:
             skipped_frames=list(skipped),
         )
         if self.per_frame and not have_rows and self.ground_truth:
-            meta.setdefault("notes", []).append("per-frame ground truth dropped: some frames have no stored row")
+            meta["notes"] = [*meta.get("notes", []), "per-frame ground truth dropped: some frames have no stored row"]
         return RGBDSequence(rgb[None], raw[None], self.camera, self.fps, ts, gt, meta)
 
     def chunks(self, length: int, step: int | None = None, start: int = 0, stop: int | None = None):
