@@ -1,0 +1,645 @@
+"""Inverse kinematics: the paper arm's closed form and a batched damped-least-squares solver.
+
+The paper maps the positioning error to joint angles "by inverse kinematics
+modeling". Two solvers:
+
+- :func:`paper_arm_ik`: closed form for the 5-DOF arm of :func:`~dkpos.kinematics.robots.paper_arm`
+  (waist yaw, three parallel pitch joints, wrist roll), target position plus tool pitch and roll ->
+  all four branches (front/over the back x elbow up/down) with validity masks;
+  :func:`paper_arm_ik_position` picks the pitch (the reachable one closest to a preferred pitch) and
+  the branch (closest to the current joints), for the closed loop.
+- :func:`dls_ik`: Levenberg-Marquardt damped least squares for any :class:`DHChain`, position or
+  full pose, joint limits, per-sample convergence flags and random restarts.
+
+Geometry of the closed form (DH angles ``theta_i = q_i + offset_i``): in the vertical plane of the
+arm at azimuth ``theta1``, with radial coordinate ``R`` and height ``Z`` above the J2 axis, the wrist
+point (J4 axis) is ``(R - r3 cos phi, Z - r3 sin phi)`` for the approach elevation
+``phi = theta2 + theta3 + theta4 - pi/2``; the planar two-link solution gives ``theta2, theta3``.
+The over-the-back branches use ``theta1 + pi``, ``R -> -R`` and ``phi -> pi - phi``, and
+``theta5 + pi`` so that the full tool pose is the same. Unreachable targets never give NaN: the
+elbow cosine is clamped, which yields the reachable wrist point closest to the asked one (arm
+stretched towards it, or folded), flagged ``valid = False``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from dkpos._checks import check_finite, check_floating, check_shape
+from dkpos.geometry.transforms import invert, matrix_to_axis_angle, transform_points
+from dkpos.kinematics.dh import DHChain
+
+__all__ = [
+    "IKSolutions",
+    "IKResult",
+    "DLSResult",
+    "PaperArmGeometry",
+    "paper_arm_geometry",
+    "paper_arm_ik",
+    "paper_arm_ik_position",
+    "dls_ik",
+    "wrap_angle",
+    "BRANCHES",
+]
+
+#: Branch order of :func:`paper_arm_ik`: (over the back?, elbow up?).
+BRANCHES: tuple[tuple[str, str], ...] = (("front", "up"), ("front", "down"), ("back", "up"), ("back", "down"))
+
+
+def wrap_angle(x: Tensor) -> Tensor:
+    """Angles wrapped to ``[-pi, pi)``, element-wise (differentiable, gradient 1)."""
+    return x - 2 * math.pi * torch.floor((x + math.pi) / (2 * math.pi))
+
+
+def _wrap_into_limits(q: Tensor, lim: Tensor) -> tuple[Tensor, Tensor]:
+    """Shift each angle of ``q`` ``(...,n)`` by a multiple of 2 pi to the smallest value ``>= low``;
+    return it and whether it is ``<= high`` (with a 1e-9 tolerance on both ends)."""
+    lo, hi = lim[:, 0], lim[:, 1]
+    tol = 1e-9
+    shifted = q - 2 * math.pi * torch.floor((q - lo + tol) / (2 * math.pi))
+    return shifted, shifted <= hi + tol
+
+
+@dataclass
+class IKSolutions:
+    """All branches of the closed form.
+
+    Attributes:
+        q: ``(B,K,5)`` joint values (rad), branch order :data:`BRANCHES` (K = 4), wrapped into the
+            joint limits where possible; never NaN.
+        valid: ``(B,K)`` bool: reachable and within the joint limits.
+        reachable: ``(B,K)`` bool: the wrist point is within the arm's reach (ignoring limits).
+        within_limits: ``(B,K)`` bool.
+    """
+
+    q: Tensor
+    valid: Tensor
+    reachable: Tensor
+    within_limits: Tensor
+
+
+@dataclass
+class IKResult:
+    """One solution per target (position-only closed form).
+
+    Attributes:
+        q: ``(B,5)`` joint values (rad), always within the joint limits, never NaN.
+        valid: ``(B,)`` bool: ``q`` reaches the target exactly (reachable, within limits).
+        position_error: ``(B,)`` metres, ``|FK(q) - target|`` (0 up to round-off where valid).
+        pitch: ``(B,)`` the tool pitch (approach elevation, rad) of ``q``.
+        branch: ``(B,)`` long, index into :data:`BRANCHES`.
+    """
+
+    q: Tensor
+    valid: Tensor
+    position_error: Tensor
+    pitch: Tensor
+    branch: Tensor
+
+
+@dataclass
+class DLSResult:
+    """Result of :func:`dls_ik`.
+
+    Attributes:
+        q: ``(B,n)`` the best joint values found (within limits when ``joint_limits``).
+        converged: ``(B,)`` bool: errors within the tolerances.
+        position_error: ``(B,)`` metres.
+        orientation_error: ``(B,)`` radians (zeros for position-only targets).
+        iterations: ``(B,)`` long, iterations spent on each sample (all attempts).
+        restarts_used: ``(B,)`` long, random restarts used on each sample.
+    """
+
+    q: Tensor
+    converged: Tensor
+    position_error: Tensor
+    orientation_error: Tensor
+    iterations: Tensor
+    restarts_used: Tensor
+
+
+# --------------------------------------------------------------------------- closed form
+
+
+@dataclass(frozen=True)
+class PaperArmGeometry:
+    """What the closed form needs from a chain of the paper arm's structure (metres, radians)."""
+
+    d1: float
+    r1: float
+    r2: float
+    r3: float
+    offsets: tuple[float, float, float, float, float]
+    roll_offset: float
+
+
+def paper_arm_geometry(chain: DHChain, tol: float = 1e-9) -> PaperArmGeometry:
+    """Check that ``chain`` has the structure of :func:`paper_arm` and extract its lengths.
+
+    Required (standard DH, all revolute, ``theta`` constants 0): ``alpha = [pi/2, 0, 0, pi/2, 0]``,
+    ``a = [0, r1, r2, 0, 0]``, ``d = [d1, 0, 0, 0, r3]``; any joint offsets; any base transform; a tool
+    transform of the form ``Rz(gamma) Tz(t)`` (then ``r3 -> r3 + t`` and the roll shifts by ``gamma``).
+    Raises ``ValueError`` naming what differs.
+    """
+    if not isinstance(chain, DHChain):
+        raise TypeError(f"chain: expected a DHChain, got {type(chain).__name__}")
+    if chain.n != 5:
+        raise ValueError(f"chain: the closed form needs the paper arm's 5 joints, got {chain.n}")
+    if bool(chain.prismatic.any()) or bool(chain.modified.any()):
+        raise ValueError("chain: the closed form needs 5 revolute joints in standard DH")
+    t = {k: v.detach().double().cpu() for k, v in chain.dh_table().items()}
+    h = math.pi / 2
+    want = {
+        "alpha": [h, 0.0, 0.0, h, 0.0],
+        "theta": [0.0] * 5,
+    }
+    for key, values in want.items():
+        if (t[key] - torch.tensor(values, dtype=torch.float64)).abs().max() > tol:
+            raise ValueError(f"chain: {key} = {t[key].tolist()} does not have the paper arm's structure {values}")
+    a, d = t["a"], t["d"]
+    if abs(a[0]) > tol or abs(a[3]) > tol or abs(a[4]) > tol or (d[1:4].abs() > tol).any():
+        raise ValueError(
+            f"chain: a = {a.tolist()}, d = {d.tolist()} do not have the structure a = [0, r1, r2, 0, 0], "
+            "d = [d1, 0, 0, 0, r3]"
+        )
+    tool = chain.tool.detach().double().cpu()
+    R = tool[:3, :3]
+    gamma = math.atan2(float(R[1, 0]), float(R[0, 0]))
+    c, s = math.cos(gamma), math.sin(gamma)
+    Rz = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    if (R - Rz).abs().max() > 1e-9 or tool[:2, 3].abs().max() > 1e-12:
+        raise ValueError("chain: the closed form needs a tool transform Rz(gamma) Tz(t) (roll and approach offset)")
+    r1, r2 = float(a[1]), float(a[2])
+    if r1 <= 0 or r2 <= 0:
+        raise ValueError(f"chain: the closed form needs positive arm and forearm lengths, got r1={r1}, r2={r2}")
+    return PaperArmGeometry(
+        d1=float(d[0]),
+        r1=r1,
+        r2=r2,
+        r3=float(d[4]) + float(tool[2, 3]),
+        offsets=tuple(float(v) for v in t["offset"]),  # type: ignore[arg-type]
+        roll_offset=gamma,
+    )
+
+
+def _default_chain(chain: DHChain | None) -> DHChain:
+    if chain is None:
+        from dkpos.kinematics.robots import paper_arm
+
+        return paper_arm()
+    return chain
+
+
+def _check_position(position: Tensor) -> Tensor:
+    check_shape("position", position, ["B", 3], expected="(B,3)")
+    check_floating("position", position)
+    check_finite("position", position)
+    return position
+
+
+def _as_batch(name: str, x: Tensor | float, like: Tensor) -> Tensor:
+    x = torch.as_tensor(x, dtype=like.dtype, device=like.device)
+    if x.dim() == 0:
+        x = x.expand(like.shape[0])
+    check_shape(name, x, [like.shape[0]], expected=f"() or ({like.shape[0]},)")
+    check_finite(name, x)
+    return x
+
+
+def _planar(geo: PaperArmGeometry, R: Tensor, Z: Tensor, phi: Tensor, elbow_up: Tensor):
+    """Planar solve: radial ``R``, height ``Z`` above J2, approach elevation ``phi`` (broadcast).
+
+    Returns DH angles ``theta2, theta3, theta4`` and the reachability flag; never NaN.
+    """
+    rw = R - geo.r3 * torch.cos(phi)
+    zw = Z - geo.r3 * torch.sin(phi)
+    c3 = (rw * rw + zw * zw - geo.r1**2 - geo.r2**2) / (2 * geo.r1 * geo.r2)
+    eps = torch.finfo(c3.dtype).eps
+    reachable = c3.abs() <= 1 + 64 * eps
+    c3c = c3.clamp(-1.0, 1.0)
+    s3 = torch.sqrt((1 - c3c * c3c).clamp_min(eps * eps))
+    s3 = torch.where(elbow_up, -s3, s3)
+    th3 = torch.atan2(s3, c3c)
+    # atan2 at the origin (wrist point on the J2 axis) has no gradient: nudge it.
+    tiny = torch.finfo(rw.dtype).tiny ** 0.5
+    at_origin = (rw.abs() < tiny) & (zw.abs() < tiny)
+    rw_s = torch.where(at_origin, torch.ones_like(rw), rw)
+    th2 = torch.atan2(zw, rw_s) - torch.atan2(geo.r2 * s3, geo.r1 + geo.r2 * c3c)
+    th4 = phi - th2 - th3 + math.pi / 2
+    return th2, th3, th4, reachable
+
+
+def _azimuth(x: Tensor, y: Tensor, fallback: Tensor) -> tuple[Tensor, Tensor]:
+    """``atan2(y, x)``, or ``fallback`` on the base axis (where the azimuth is free); and the radius."""
+    rxy2 = x * x + y * y
+    on_axis = rxy2 < 1e-24
+    xs = torch.where(on_axis, torch.ones_like(x), x)
+    ys = torch.where(on_axis, torch.zeros_like(y), y)
+    psi = torch.where(on_axis, fallback, torch.atan2(ys, xs))
+    rxy = torch.sqrt(torch.where(on_axis, torch.ones_like(rxy2), rxy2))
+    return psi, torch.where(on_axis, torch.zeros_like(rxy), rxy)
+
+
+def _local(chain: DHChain, position: Tensor) -> Tensor:
+    base = chain.base.to(dtype=position.dtype, device=position.device)
+    return transform_points(invert(base), position)
+
+
+def _assemble(geo, th1, th2, th3, th4, th5, lim) -> tuple[Tensor, Tensor]:
+    off = torch.tensor(geo.offsets, dtype=th1.dtype, device=th1.device)
+    q = torch.stack(torch.broadcast_tensors(th1, th2, th3, th4, th5), dim=-1) - off
+    return _wrap_into_limits(q, lim)
+
+
+def paper_arm_ik(
+    position: Tensor,
+    pitch: Tensor | float,
+    roll: Tensor | float = 0.0,
+    chain: DHChain | None = None,
+    azimuth_ref: Tensor | float = 0.0,
+) -> IKSolutions:
+    """All closed-form solutions of the paper arm for a tool position, pitch and roll.
+
+    Args:
+        position: ``(B,3)`` target of the tool point (the EEC), metres, in the world frame
+            (``chain.base`` is undone first).
+        pitch: ``()`` or ``(B,)`` approach elevation above the base's horizontal plane (rad, positive
+            up; ``-pi/2`` points straight down).
+        roll: ``()`` or ``(B,)`` rotation of the tool about its approach axis (rad); 0 puts the tool x axis
+            in the arm's vertical plane, on the upper side. Equal to ``q5`` on the front branches of
+            :func:`paper_arm` (``q5 + pi`` over the back), so every branch gives the same tool pose.
+        chain: a chain with the paper arm's structure (default :func:`paper_arm`), see
+            :func:`paper_arm_geometry`.
+        azimuth_ref: ``()`` or ``(B,)`` waist angle to use when the target is on the base axis, where
+            the azimuth is free.
+
+    Returns:
+        :class:`IKSolutions` with ``K = 4`` branches in :data:`BRANCHES` order. Batched, no loop;
+        differentiable where valid.
+    """
+    chain = _default_chain(chain)
+    geo = paper_arm_geometry(chain)
+    _check_position(position)
+    pitch = _as_batch("pitch", pitch, position)
+    roll = _as_batch("roll", roll, position)
+    az_ref = _as_batch("azimuth_ref", azimuth_ref, position)
+    p = _local(chain, position)
+    psi, rxy = _azimuth(p[:, 0], p[:, 1], az_ref)
+    Z = p[:, 2] - geo.d1
+    back = torch.tensor([False, False, True, True], device=p.device)
+    up = torch.tensor([True, False, True, False], device=p.device)
+    sign = torch.where(back, -1.0, 1.0).to(p.dtype)
+    R = sign * rxy[:, None]
+    phi = torch.where(back, math.pi - pitch[:, None], pitch[:, None])
+    th2, th3, th4, reachable = _planar(geo, R, Z[:, None], phi, up)
+    th1 = psi[:, None] + back.to(p.dtype) * math.pi
+    th5 = roll[:, None] - geo.roll_offset + back.to(p.dtype) * math.pi
+    lim = chain.qlim.to(dtype=p.dtype, device=p.device)
+    q, ok = _assemble(geo, th1, th2, th3, th4, th5, lim)
+    within = ok.all(dim=-1)
+    return IKSolutions(q=q, valid=reachable & within, reachable=reachable, within_limits=within)
+
+
+def _pitch_interval(geo: PaperArmGeometry, R: Tensor, Z: Tensor, c3_min: float):
+    """Centre ``beta`` and half-widths ``[lo, hi]`` of the pitches whose wrist point is reachable.
+
+    With ``(R, Z) = rho (cos beta, sin beta)``, the wrist distance is
+    ``D^2 = rho^2 + r3^2 - 2 rho r3 cos(phi - beta)`` and must lie in ``[L^2, U^2]``,
+    ``U = r1 + r2``, ``L^2 = r1^2 + r2^2 + 2 r1 r2 c3_min``. Returns also ``feasible``.
+    """
+    rho = torch.sqrt(R * R + Z * Z)
+    beta = torch.atan2(Z, R)
+    U2 = (geo.r1 + geo.r2) ** 2
+    L2 = geo.r1**2 + geo.r2**2 + 2 * geo.r1 * geo.r2 * c3_min
+    denom = (2 * rho * geo.r3).clamp_min(1e-300)
+    cmin = (rho * rho + geo.r3**2 - U2) / denom
+    cmax = (rho * rho + geo.r3**2 - L2) / denom
+    feasible = (cmin <= 1) & (cmax >= -1) & (cmin <= cmax)
+    lo = torch.acos(cmax.clamp(-1.0, 1.0))
+    hi = torch.acos(cmin.clamp(-1.0, 1.0))
+    return beta, lo, hi, feasible
+
+
+def paper_arm_ik_position(
+    position: Tensor,
+    preferred_pitch: Tensor | float = 0.0,
+    q_ref: Tensor | None = None,
+    chain: DHChain | None = None,
+    pitch_samples: int = 72,
+    over_the_back: bool = True,
+) -> IKResult:
+    """Position-only closed form: one joint vector per target, for the closed loop.
+
+    The pitch is free (a 5-DOF arm with a roll joint reaches a point with a one-parameter family of
+    approach elevations). Among the candidates -- for each plane (front/back) the reachable pitch
+    closest to ``preferred_pitch`` (analytic projection onto the reachable interval), and a grid of
+    ``pitch_samples`` pitches as a fall-back when joint limits cut that interval -- times both elbows,
+    the valid one (reachable, within limits) with the smallest pitch deviation wins, ties (all four
+    branches share the preferred pitch) going to the one nearest ``q_ref`` (wrapped joint distance).
+    ``q5`` is kept from ``q_ref`` (the roll does not move the EEC).
+
+    Args:
+        position: ``(B,3)`` EEC targets (m), world frame.
+        preferred_pitch: ``()`` or ``(B,)`` rad (0: horizontal approach).
+        q_ref: ``(B,5)`` current joints; default the home configuration
+            :data:`~dkpos.kinematics.robots.PAPER_ARM_HOME` (so the front, elbow-up branch wins).
+        chain: a chain of the paper arm's structure (default :func:`paper_arm`).
+        pitch_samples: size of the fall-back pitch grid (>= 0).
+        over_the_back: allow the over-the-back branches (waist turned by pi); ``False`` keeps the arm
+            facing the target.
+
+    Returns:
+        :class:`IKResult`. Unreachable targets come back with ``valid = False`` and the candidate
+        (clamped into the limits) whose EEC is closest to the target; never NaN, never an exception
+        for a bad sample.
+    """
+    chain = _default_chain(chain)
+    geo = paper_arm_geometry(chain)
+    _check_position(position)
+    if not isinstance(pitch_samples, int) or pitch_samples < 0:
+        raise ValueError(f"pitch_samples: expected an int >= 0, got {pitch_samples!r}")
+    B = position.shape[0]
+    dtype, device = position.dtype, position.device
+    pref = _as_batch("preferred_pitch", preferred_pitch, position)
+    if q_ref is None:
+        from dkpos.kinematics.robots import PAPER_ARM_HOME
+
+        q_ref = torch.tensor(PAPER_ARM_HOME, dtype=dtype, device=device).expand(B, 5)
+    check_shape("q_ref", q_ref, [B, 5], expected=f"({B},5)")
+    check_floating("q_ref", q_ref)
+    check_finite("q_ref", q_ref)
+    q_ref = q_ref.to(dtype)
+    lim = chain.qlim.to(dtype=dtype, device=device)
+    off = torch.tensor(geo.offsets, dtype=dtype, device=device)
+
+    p = _local(chain, position)
+    psi, rxy = _azimuth(p[:, 0], p[:, 1], q_ref[:, 0] + off[0])
+    Z = p[:, 2] - geo.d1
+    # elbow cosine bound from the J3 limits (both elbows must fit): |theta3| <= max reachable angle
+    lo3, hi3 = (float(v) + geo.offsets[2] for v in chain.qlim[2])
+    c3_min = math.cos(min(math.pi, max(abs(lo3), abs(hi3))))
+
+    # Stage 1, candidates: planes (front, back) x {the projected pitch} x elbows (up, down).
+    plane_sign = torch.tensor([1.0, -1.0], dtype=dtype, device=device)  # (2,)
+    R = plane_sign[None, :] * rxy[:, None]  # (B,2)
+    pref_plane = torch.stack([pref, math.pi - pref], dim=-1)  # (B,2) preferred pitch in each plane
+    beta, lo, hi, feasible = _pitch_interval(geo, R, Z[:, None], c3_min)
+    delta = wrap_angle(pref_plane - beta)
+    sgn = torch.where(delta >= 0, 1.0, -1.0).to(dtype)
+    proj = beta + sgn * torch.minimum(torch.maximum(delta.abs(), lo), hi)
+    proj = torch.where(feasible, proj, beta)  # unreachable: stretch towards the target
+    allow_back = torch.tensor(bool(over_the_back), device=device).expand(B)
+    ctx = (geo, lim, off, psi, R, Z, p, pref, q_ref, allow_back)
+    q_best, valid_best, pitch_best, branch = _best_candidate(ctx, proj[:, :, None])
+    # Stage 2, only where joint limits rejected every stage-1 candidate: add a grid of pitches.
+    if pitch_samples > 0 and not bool(valid_best.all()):
+        idx = torch.nonzero(~valid_best).flatten()
+        grid = torch.arange(pitch_samples, dtype=dtype, device=device) * (2 * math.pi / pitch_samples) - math.pi
+        phi = torch.cat([proj[idx, :, None], grid.expand(idx.numel(), 2, pitch_samples)], dim=-1)
+        sub = tuple(t if isinstance(t, PaperArmGeometry) or t is lim or t is off else t[idx] for t in ctx)
+        q2, v2, p2, b2 = _best_candidate(sub, phi)
+        q_best, valid_best, pitch_best, branch = (
+            q_best.index_copy(0, idx, q2),
+            valid_best.index_copy(0, idx, v2),
+            pitch_best.index_copy(0, idx, p2),
+            branch.index_copy(0, idx, b2),
+        )
+    fk = chain.forward_kinematics(q_best)[:, :3, 3]
+    position_error = (fk - position).norm(dim=-1)
+    return IKResult(q=q_best, valid=valid_best, position_error=position_error, pitch=pitch_best, branch=branch)
+
+
+def _best_candidate(ctx, phi: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Evaluate pitches ``phi`` ``(B,2,P)`` (per plane) x both elbows; pick one per sample."""
+    geo, lim, off, psi, R, Z, p, pref, q_ref, allow_back = ctx
+    B, _, P = phi.shape
+    dtype, device = phi.dtype, phi.device
+    phi = phi[:, :, :, None].expand(B, 2, P, 2)  # (B,plane,P,elbow)
+    up = torch.tensor([True, False], device=device)
+    th2, th3, th4, reachable = _planar(geo, R[:, :, None, None], Z[:, None, None, None], phi, up)
+    back = torch.tensor([False, True], device=device)[None, :, None, None]
+    th1 = (psi[:, None, None, None] + back.to(dtype) * math.pi).expand_as(th2)
+    th5 = (q_ref[:, 4] + off[4])[:, None, None, None].expand_as(th2)
+    q, ok = _assemble(geo, th1, th2, th3, th4, th5, lim)  # (B,2,P,2,5)
+    allowed = ~back | allow_back[:, None, None, None]
+    valid = reachable & ok.all(-1) & allowed
+    phys_pitch = torch.where(back, math.pi - phi, phi)
+    dev = wrap_angle(phys_pitch - pref[:, None, None, None]).abs()
+    # joint distance to q_ref (wrapped), only as a tie-breaker between equally good pitches
+    dist = wrap_angle(q - q_ref[:, None, None, None, :]).norm(dim=-1)
+    cost_valid = dev + 1e-3 * dist
+    # invalid candidates: clamp into the limits and rank by the distance of their EEC to the target
+    qc = torch.minimum(torch.maximum(q, lim[:, 0]), lim[:, 1])
+    th = qc + off
+    c2, c23 = torch.cos(th[..., 1]), torch.cos(th[..., 1] + th[..., 2])
+    s2, s23 = torch.sin(th[..., 1]), torch.sin(th[..., 1] + th[..., 2])
+    ap = th[..., 1] + th[..., 2] + th[..., 3] - math.pi / 2
+    rr = geo.r1 * c2 + geo.r2 * c23 + geo.r3 * torch.cos(ap)
+    zz = geo.d1 + geo.r1 * s2 + geo.r2 * s23 + geo.r3 * torch.sin(ap)
+    pc = torch.stack([rr * torch.cos(th[..., 0]), rr * torch.sin(th[..., 0]), zz], dim=-1)
+    err = (pc - p[:, None, None, None, :]).norm(dim=-1)
+    # any valid candidate (cost < 10) beats all invalid ones; disallowed branches come last
+    cost = torch.where(valid, cost_valid, 1e6 + err + 1e9 * (~allowed).to(dtype))
+    best = cost.reshape(B, -1).argmin(dim=1)
+    q_best = qc.reshape(B, -1, 5).gather(1, best[:, None, None].expand(B, 1, 5))[:, 0]
+    valid_best = valid.reshape(B, -1).gather(1, best[:, None])[:, 0]
+    pitch_best = wrap_angle(phys_pitch.reshape(B, -1).gather(1, best[:, None])[:, 0])
+    branch = (best // (P * 2)) * 2 + best % 2
+    return q_best, valid_best, pitch_best, branch
+
+
+# ------------------------------------------------------------------- damped least squares
+
+
+def _pose_error(T: Tensor, target: Tensor, orientation: bool) -> tuple[Tensor, Tensor]:
+    """Error twist ``(N,6)`` or ``(N,3)`` (world frame) from ``T`` to ``target``."""
+    ep = target[:, :3, 3] - T[:, :3, 3]
+    if not orientation:
+        return ep, ep
+    er = matrix_to_axis_angle(target[:, :3, :3] @ T[:, :3, :3].transpose(-1, -2))
+    return torch.cat([ep, er], dim=-1), er
+
+
+def _dls_step(Jw: Tensor, e: Tensor, lam: Tensor, eye: Tensor) -> Tensor:
+    """``J^T (J J^T + lam^2 I)^-1 e`` for ``J`` ``(N,m,n)``, ``e`` ``(N,m)``, ``lam`` ``(N,)`` -> ``(N,n)``."""
+    A = Jw @ Jw.transpose(-1, -2) + (lam * lam)[:, None, None] * eye
+    return (Jw.transpose(-1, -2) @ torch.linalg.solve(A, e[:, :, None]))[:, :, 0]
+
+
+def dls_ik(
+    chain: DHChain,
+    target: Tensor,
+    q0: Tensor | None = None,
+    *,
+    max_iterations: int = 400,
+    tolerance: float = 1e-9,
+    rot_tolerance: float = 1e-9,
+    damping: float = 1e-2,
+    orientation_weight: float = 0.5,
+    joint_limits: bool = True,
+    restarts: int = 20,
+    attempt_iterations: int = 20,
+    generator: torch.Generator | None = None,
+) -> DLSResult:
+    """Batched damped-least-squares (Levenberg-Marquardt) IK for any :class:`DHChain`.
+
+    Each iteration solves ``dq = J^T (J J^T + lambda^2 I)^-1 e`` for the weighted error twist ``e``
+    (position, or position and ``orientation_weight`` x the rotation vector of ``R_target R^T``, world
+    frame), clamps ``q + dq`` into the joint limits, and per sample accepts the step if the error
+    dropped (``lambda /= 2``) or rejects it (``lambda *= 4``). A sample that stalls (``lambda`` above
+    1e3, i.e. stuck against a limit or in a local minimum, or ``attempt_iterations`` spent in the
+    current attempt) restarts from a random configuration within the limits, drawn from
+    ``generator``, at most ``restarts`` times; the best configuration seen is returned. Only
+    unconverged samples are computed; the loop runs over iterations, never over the batch.
+
+    Args:
+        chain: the arm.
+        target: ``(B,3)`` tool positions (m) or ``(B,4,4)`` tool poses, world frame.
+        q0: ``(B,n)`` initial joints (default: the middle of the joint limits).
+        max_iterations: total iteration cap per sample (all attempts together).
+        tolerance: position tolerance (m); rot_tolerance: orientation tolerance (rad).
+        damping: initial ``lambda`` (m).
+        orientation_weight: metres per radian in the error (pose targets).
+        joint_limits: keep ``q`` within ``chain.qlim``: clamp after each step (freezing joints pushed
+            against a limit), except revolute joints whose range spans a full turn, which wrap.
+        restarts: random restarts allowed per sample.
+        attempt_iterations: iterations before an unconverged attempt counts as stalled.
+        generator: ``torch.Generator`` for the restarts (deterministic for a given seed).
+
+    Returns:
+        :class:`DLSResult`; per-sample failures are flags, never exceptions or NaN. Not differentiable
+        (runs under ``no_grad``); differentiate through :meth:`DHChain.forward_kinematics` instead.
+    """
+    if not isinstance(chain, DHChain):
+        raise TypeError(f"chain: expected a DHChain, got {type(chain).__name__}")
+    check_floating("target", target)
+    if target.dim() == 2:
+        check_shape("target", target, ["B", 3], expected="(B,3) or (B,4,4)")
+        orientation = False
+        pose = torch.zeros(target.shape[0], 4, 4, dtype=target.dtype, device=target.device)
+        pose[:, :3, 3] = target
+    else:
+        check_shape("target", target, ["B", 4, 4], expected="(B,3) or (B,4,4)")
+        orientation = True
+        pose = target
+    check_finite("target", target)
+    for name, v, lo in (
+        ("max_iterations", max_iterations, 1),
+        ("restarts", restarts, 0),
+        ("attempt_iterations", attempt_iterations, 1),
+    ):
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            raise ValueError(f"{name}: expected an int >= {lo}, got {v!r}")
+    for name, v in (
+        ("tolerance", tolerance),
+        ("rot_tolerance", rot_tolerance),
+        ("damping", damping),
+        ("orientation_weight", orientation_weight),
+    ):
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
+            raise ValueError(f"{name}: expected a positive number, got {v!r}")
+    B, n = target.shape[0], chain.n
+    dtype, device = target.dtype, target.device
+    lim = chain.qlim.to(dtype=dtype, device=device)
+    if q0 is None:
+        q0 = lim.mean(dim=1).expand(B, n)
+    check_shape("q0", q0, [B, n], expected=f"({B},{n})")
+    check_floating("q0", q0)
+    check_finite("q0", q0)
+    m = 6 if orientation else 3
+    weight = torch.ones(m, dtype=dtype, device=device)
+    if orientation:
+        weight[3:] = orientation_weight
+    eye = torch.eye(m, dtype=dtype, device=device)
+
+    # revolute joints spanning a full turn wrap around instead of stopping at their limits
+    full_turn = (~chain.prismatic.to(device)) & ((lim[:, 1] - lim[:, 0]) >= 2 * math.pi - 1e-9)
+
+    def clamp(q: Tensor) -> Tensor:
+        if not joint_limits:
+            return q
+        out = torch.minimum(torch.maximum(q, lim[:, 0]), lim[:, 1])
+        if bool(full_turn.any()):
+            outside = (q < lim[:, 0]) | (q > lim[:, 1])
+            wrapped = lim[:, 0] + torch.remainder(q - lim[:, 0], 2 * math.pi)
+            out = torch.where(full_turn & outside, wrapped, out)
+        return out
+
+    def evaluate(q: Tensor, tgt: Tensor):
+        T = chain.forward_kinematics(q)
+        e, er = _pose_error(T, tgt, orientation)
+        pe = e[:, :3].norm(dim=-1)
+        re = er.norm(dim=-1) if orientation else torch.zeros_like(pe)
+        return e * weight, pe, re
+
+    def done_mask(pe: Tensor, re: Tensor) -> Tensor:
+        return (pe <= tolerance) & (re <= rot_tolerance)
+
+    with torch.no_grad():
+        q = clamp(q0.detach().to(dtype).clone())
+        e, pe, re = evaluate(q, pose)
+        cost = (e * e).sum(-1)
+        best = (q.clone(), pe.clone(), re.clone(), cost.clone())
+        lam = torch.full((B,), float(damping), dtype=dtype, device=device)
+        iterations = torch.zeros(B, dtype=torch.long, device=device)
+        attempt_it = torch.zeros(B, dtype=torch.long, device=device)
+        restarts_used = torch.zeros(B, dtype=torch.long, device=device)
+        for _ in range(max_iterations):
+            active = ~done_mask(pe, re)
+            a = torch.nonzero(active).flatten()
+            if a.numel() == 0:
+                break
+            iterations[a] += 1
+            attempt_it[a] += 1
+            qa, ea, la = q[a], e[a], lam[a]
+            J = chain.jacobian(qa)
+            Jw = (J if orientation else J[:, :3]) * weight[:, None]
+            dq = _dls_step(Jw, ea, la, eye)
+            if joint_limits:
+                # active set: joints at a limit that the step pushes further out are frozen, and the
+                # step is solved again in the others (a clamped step is no descent direction)
+                blocked = ((qa <= lim[:, 0]) & (dq < 0)) | ((qa >= lim[:, 1]) & (dq > 0))
+                if bool(blocked.any()):
+                    dq = _dls_step(Jw * (~blocked)[:, None, :].to(dtype), ea, la, eye)
+            q_new = clamp(qa + dq)
+            e_new, pe_new, re_new = evaluate(q_new, pose[a])
+            cost_new = (e_new * e_new).sum(-1)
+            ok = cost_new < cost[a]
+            q[a] = torch.where(ok[:, None], q_new, qa)
+            e[a] = torch.where(ok[:, None], e_new, ea)
+            pe[a] = torch.where(ok, pe_new, pe[a])
+            re[a] = torch.where(ok, re_new, re[a])
+            cost[a] = torch.where(ok, cost_new, cost[a])
+            lam[a] = torch.where(ok, (la * 0.5).clamp_min(1e-12), la * 4.0)
+            # keep the best configuration seen per sample
+            improved = cost < best[3]
+            for dst, src in zip(best, (q, pe, re, cost)):
+                dst[improved] = src[improved]
+            # restart stalled samples
+            stalled = ~done_mask(pe, re) & ((lam > 1e3) | (attempt_it >= attempt_iterations))
+            stalled &= restarts_used < restarts
+            r = torch.nonzero(stalled).flatten()
+            if r.numel() > 0:
+                u = torch.rand(r.numel(), n, generator=generator, dtype=torch.float64).to(dtype=dtype, device=device)
+                q[r] = lim[:, 0] + u * (lim[:, 1] - lim[:, 0])
+                e_r, pe_r, re_r = evaluate(q[r], pose[r])
+                e[r], pe[r], re[r], cost[r] = e_r, pe_r, re_r, (e_r * e_r).sum(-1)
+                lam[r] = float(damping)
+                attempt_it[r] = 0
+                restarts_used[r] += 1
+        improved = cost < best[3]
+        for dst, src in zip(best, (q, pe, re, cost)):
+            dst[improved] = src[improved]
+        best_q, best_pe, best_re, _ = best
+    return DLSResult(
+        q=best_q,
+        converged=done_mask(best_pe, best_re),
+        position_error=best_pe,
+        orientation_error=best_re,
+        iterations=iterations,
+        restarts_used=restarts_used,
+    )
