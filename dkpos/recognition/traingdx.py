@@ -140,19 +140,14 @@ class TrainGDX(Optimizer):
 
     def load_state_dict(self, state_dict: dict) -> None:
         super().load_state_dict(state_dict)
-        if _GLOBAL in self.state:
-            self.state[_GLOBAL] = dict(self.state[_GLOBAL])
+        for k, st in list(self.state.items()):  # own copies: step() updates dX in place
+            self.state[k] = {n: (v.clone() if isinstance(v, Tensor) else v) for n, v in st.items()}
 
     def reset_state(self) -> None:
         """Forget perf, gradients and momentum (after the parameters were replaced from outside)."""
         self.state.clear()
 
     # -- the algorithm --------------------------------------------------------------------------------------------
-    def _params(self):
-        for group in self.param_groups:
-            for p in group["params"]:
-                yield group, p
-
     @staticmethod
     def _evaluate(closure: Callable[[], Tensor]) -> float:
         with torch.enable_grad():
@@ -162,12 +157,16 @@ class TrainGDX(Optimizer):
         return float(loss.detach())
 
     def _store_gradient(self) -> None:
-        sq = 0.0
-        for _, p in self._params():
-            g = torch.zeros_like(p) if p.grad is None else -p.grad.detach()
-            self.state[p]["gX"] = g.clone()
-            sq += float(g.double().square().sum())
-        self._g["grad_norm"] = math.sqrt(sq)
+        sq = []
+        for group in self.param_groups:
+            ps = group["params"]
+            grads = [torch.zeros_like(p) if p.grad is None else p.grad.detach() for p in ps]
+            gX = torch._foreach_neg(grads) if grads else []
+            for p, g in zip(ps, gX):
+                self.state[p]["gX"] = g
+            sq.extend(torch._foreach_norm(gX) if gX else [])
+        norm = torch.stack([n.double() for n in sq]).square().sum().sqrt() if sq else torch.zeros(())
+        self._g["grad_norm"] = float(norm)
 
     @torch.no_grad()
     def initialize(self, closure: Callable[[], Tensor]) -> float:
@@ -176,9 +175,10 @@ class TrainGDX(Optimizer):
         self._g["perf"] = perf
         self._g.setdefault("epoch", 0)
         self._store_gradient()
-        for group, p in self._params():
-            st = self.state[p]
-            st["dX"] = group["lr"] * st["gX"]
+        for group in self.param_groups:
+            for p in group["params"]:
+                st = self.state[p]
+                st["dX"] = group["lr"] * st["gX"]
         return perf
 
     @torch.no_grad()
@@ -195,12 +195,18 @@ class TrainGDX(Optimizer):
             self.initialize(closure)
         perf = self._g["perf"]
         saved = []
-        for group, p in self._params():
-            st = self.state[p]
+        for group in self.param_groups:
+            ps = group["params"]
+            if not ps:
+                continue
+            dX = [self.state[p]["dX"] for p in ps]
+            gX = [self.state[p]["gX"] for p in ps]
             mc = group["momentum"]
-            st["dX"] = mc * st["dX"] + (1 - mc) * group["lr"] * st["gX"]
-            saved.append(p.detach().clone())
-            p.add_(st["dX"])
+            # dX = mc*dX + (1-mc)*lr*gX ; X2 = X + dX
+            torch._foreach_mul_(dX, mc)
+            torch._foreach_add_(dX, torch._foreach_mul(gX, (1 - mc) * group["lr"]))
+            saved.append([p.detach().clone() for p in ps])
+            torch._foreach_add_([p.data for p in ps], dX)
         perf2 = self._evaluate(closure)
         if perf > 0:
             ratio = perf2 / perf
@@ -208,12 +214,13 @@ class TrainGDX(Optimizer):
             ratio = math.inf if perf2 > perf else 1.0
         accepted = math.isfinite(perf2) and not (ratio > self.max_perf_inc)
         if not accepted:
-            for group in self.param_groups:
+            groups = [g for g in self.param_groups if g["params"]]
+            for group, old in zip(groups, saved):
                 group["lr"] = group["lr"] * group["lr_dec"]
-            for (group, p), old in zip(self._params(), saved):
-                p.copy_(old)
-                st = self.state[p]
-                st["dX"] = group["lr"] * st["gX"]
+                for p, o in zip(group["params"], old):
+                    p.copy_(o)
+                    st = self.state[p]
+                    st["dX"] = group["lr"] * st["gX"]
         else:
             if perf2 < perf:
                 for group in self.param_groups:
@@ -298,7 +305,11 @@ class BestTracker:
     def _keep(self, epoch: int, perf: float, module: nn.Module) -> None:
         self.best_perf = perf
         self.best_epoch = epoch
-        self.best_state = {k: v.detach().clone() for k, v in module.state_dict().items()}
+        live = module.state_dict()
+        if self.best_state is not None and self.best_state.keys() == live.keys():
+            torch._foreach_copy_(list(self.best_state.values()), list(live.values()))
+        else:
+            self.best_state = {k: v.detach().clone() for k, v in live.items()}
 
     def restore(self, module: nn.Module) -> None:
         """Load the best state into ``module`` (no-op before the first update)."""

@@ -1,0 +1,40 @@
+# The shape classifier and its training (dkpos.recognition.config.ClassifierTrainConfig).
+# Paper: section "Neural network recognition" and "Target recognition experiment".
+
+net:
+  sizes: [7, 20, 3, 3]                       # paper: 7 inputs, 20 (first hidden), 3 (second hidden), 3 outputs
+  transfer: [logsig, purelin, purelin]       # paper: logarithmic sigmoid, "purelin", linear output
+  init: nguyen-widrow                        # MATLAB newff's initnw; "torch" for PyTorch's default
+  coding: paper                              # paper: output values 0.1 (cylinder), 0.2 (square), 1 (sphere); or onehot
+  class_values: [0.1, 0.2, 1.0]              # paper: "The normalized values of the output are 0.1, 0.2 and 1"
+  min_score: 0.5                             # ours: score needed to count a sample as recognised
+
+optim:                                       # MATLAB traingdx
+  lr: 0.01                                   # paper: initial learning rate 0.01
+  lr_inc: 1.05                               # paper: increase ratio 1.05
+  lr_dec: 0.7                                # paper: decrease ratio 0.7
+  momentum: 0.8                              # paper: momentum constant 0.8
+  max_perf_inc: 1.04                         # MATLAB default (not in the paper)
+  goal: 1.0e-7                               # paper: training stops at MSE 10^-7
+  epochs: 10000                              # paper: at most 10,000 iterations
+  min_grad: 1.0e-5                           # MATLAB default (not in the paper)
+  max_fail: 6                                # MATLAB default; only with a validation set (the paper has none)
+
+data:
+  seed: 0                                    # ours: seed of the simulated 1000-sample set (600/200/200)
+  test_fraction: 0.1                         # paper: 900 train (540/180/180), 100 test (60/20/20)
+  val_fraction: 0.0                          # paper: no validation set
+  split_seed: 0                              # ours: seed of the stratified split
+  cache_dir: null                            # ours: feature cache ($DKPOS_CACHE or ~/.cache/dkpos)
+  use_cache: true                            # ours: reuse features while the simulator and vision code are unchanged
+  robustness_seed: 1                         # ours: fresh scenes for the robustness check (null: skip)
+
+seed: 0                                      # ours: seed of the initial weights (the shipped model's)
+dtype: float64                               # MATLAB computes in double
+engine: lightning                            # ours: Lightning Trainer, or "plain" (the same numbers, less overhead)
+steps_per_epoch: 100                         # ours: traingdx epochs per Lightning epoch
+log_every: 10                                # ours: log metrics every 10 traingdx epochs
+num_threads: 1                               # ours: CPU threads while training (tiny net: one is fastest)
+out_dir: runs/classifier                     # ours: checkpoint, figures, logs, report.json
+figures: true                                # write Figures 10 and 11
+progress: true                               # progress bar

@@ -1,0 +1,62 @@
+"""``dkpos train-classifier``: train the 7-20-3-3 BP shape classifier (same as ``train/train_classifier.py``)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+__all__ = ["add_arguments", "main", "default_config_path"]
+
+
+def default_config_path() -> Path | None:
+    """``configs/classifier.yaml`` of the source tree, when there is one."""
+    p = Path(__file__).resolve().parents[2] / "configs" / "classifier.yaml"
+    return p if p.is_file() else None
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--config", type=Path, default=None, help="YAML config (default: configs/classifier.yaml, else built-in)"
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one config key, e.g. --set optim.epochs=2000 (repeatable)",
+    )
+    parser.add_argument("--out", type=Path, default=None, help="output folder (config key out_dir)")
+    parser.add_argument("--seed", type=int, default=None, help="initial-weight seed (config key seed)")
+    parser.add_argument("--engine", choices=["lightning", "plain"], default=None, help="training loop")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--no-figures", action="store_true", help="do not write Figures 10 and 11")
+    parser.add_argument(
+        "--ship", action="store_true", help="also write the model as the package default (dkpos/recognition/data)"
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    from dkpos.config import ConfigError, load_config
+    from dkpos.recognition.config import ClassifierTrainConfig
+    from dkpos.recognition.training import run_training
+
+    overrides = list(args.overrides)
+    if args.out is not None:
+        overrides.append(f"out_dir={args.out}")
+    if args.seed is not None:
+        overrides.append(f"seed={args.seed}")
+    if args.engine is not None:
+        overrides.append(f"engine={args.engine}")
+    if args.no_progress:
+        overrides.append("progress=false")
+    if args.no_figures:
+        overrides.append("figures=false")
+    path = args.config if args.config is not None else default_config_path()
+    try:
+        cfg = load_config(ClassifierTrainConfig, path, overrides)
+    except ConfigError as e:
+        print(f"dkpos train-classifier: {e}")
+        return 2
+    report = run_training(cfg, ship=args.ship)
+    return 0 if report["test"]["accuracy"] == report["test"]["accuracy"] else 1

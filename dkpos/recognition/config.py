@@ -1,0 +1,77 @@
+"""Settings of the classifier and its training (``configs/classifier.yaml`` mirrors them).
+
+Defaults are the paper's values where it gives them (section "Neural network
+recognition" and "Target recognition experiment"), MATLAB's traingdx
+defaults where it does not, and ours (marked) for the rest.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+__all__ = ["NetConfig", "OptimConfig", "DataConfig", "ClassifierTrainConfig"]
+
+
+@dataclass
+class NetConfig:
+    """The BP network and its output coding."""
+
+    # paper: 7 inputs, 20 neurons in the first hidden layer, 3 in the second, 3 outputs
+    sizes: list[int] = field(default_factory=lambda: [7, 20, 3, 3])
+    # paper: "a logarithmic characteristic function and 'purelin'", "a linear excitation function" at the output
+    transfer: list[str] = field(default_factory=lambda: ["logsig", "purelin", "purelin"])
+    # MATLAB newff's default initnw (Nguyen-Widrow); "torch" for PyTorch's default
+    init: Literal["nguyen-widrow", "torch"] = "nguyen-widrow"
+    # paper: "The normalized values of the output are 0.1, 0.2 and 1"; "onehot" as the alternative
+    coding: Literal["paper", "onehot"] = "paper"
+    # paper: cylinder 0.1, square (box) 0.2, sphere 1.0
+    class_values: list[float] = field(default_factory=lambda: [0.1, 0.2, 1.0])
+    # ours: a sample is "recognised" when its score (1 - distance / half-gap to the next code) reaches this
+    min_score: float = 0.5
+
+
+@dataclass
+class OptimConfig:
+    """traingdx's parameters and stopping rules."""
+
+    lr: float = 0.01  # paper: "The initial learning rate is 0.01"
+    lr_inc: float = 1.05  # paper: "The ratio of increase in the learning rate is 1.05"
+    lr_dec: float = 0.7  # paper: "The decrease ratio of the learning rate is 0.7"
+    momentum: float = 0.8  # paper: "The momentum constant is set to 0.8"
+    max_perf_inc: float = 1.04  # MATLAB traingdx default (not in the paper)
+    goal: float = 1.0e-7  # paper: "The training stops when the MSE reaches 10^-7"
+    epochs: int = 10000  # paper: "The maximum number of iterations is set to 10,000"
+    min_grad: float = 1.0e-5  # MATLAB traingdx default (not in the paper)
+    max_fail: int = 6  # MATLAB default; only used with a validation set (the paper has none)
+
+
+@dataclass
+class DataConfig:
+    """The sample set and its split."""
+
+    seed: int = 0  # ours: seed of the simulated paper-protocol sample set (1000 samples: 600/200/200)
+    test_fraction: float = 0.1  # paper: 900 training / 100 test samples (540/180/180, 60/20/20)
+    val_fraction: float = 0.0  # paper: no validation set
+    split_seed: int = 0  # ours: seed of the stratified split
+    cache_dir: str | None = None  # ours: feature cache (default $DKPOS_CACHE or ~/.cache/dkpos)
+    use_cache: bool = True  # ours: reuse the extracted features of an unchanged simulator + vision stage
+    robustness_seed: int | None = 1  # ours: fresh scenes (new sizes, colours, poses, noise) for the robustness check
+
+
+@dataclass
+class ClassifierTrainConfig:
+    """Everything ``train/train_classifier.py`` (``dkpos train-classifier``) needs."""
+
+    net: NetConfig = field(default_factory=NetConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    seed: int = 0  # ours: seed of the initial weights (the shipped model's)
+    dtype: Literal["float64", "float32"] = "float64"  # MATLAB computes in double
+    engine: Literal["lightning", "plain"] = "lightning"  # ours: Lightning Trainer, or the bare train_gdx loop
+    steps_per_epoch: int = 100  # ours: traingdx epochs per Lightning epoch (saves Lightning's per-epoch overhead)
+    log_every: int = 10  # ours: log metrics every this many traingdx epochs
+    num_threads: int = 1  # ours: torch CPU threads while training (a 7-20-3-3 net gains nothing from more)
+    out_dir: str = "runs/classifier"  # ours: checkpoint, figures, report
+    figures: bool = True  # write Figures 10 and 11
+    progress: bool = True  # show a progress bar

@@ -1,0 +1,278 @@
+"""The paper's sample set as tensors, its stratified split, and the Lightning data module.
+
+The paper ("Target recognition experiment"): 1000 samples of the 7 shape
+features (600 cylinder, 200 square, 200 sphere), 900 for training (540 / 180
+/ 180) and 100 for testing (60 / 20 / 20). :func:`stratified_split` draws
+that split per class from a seed; :class:`ShapeFeatureDataModule` serves it
+full batch (one batch per epoch, as traingdx trains). :func:`simulated_shape_features`
+renders the simulator's paper-protocol dataset (``dkpos.sim.ShapeSampleDataset``)
+and extracts the features with ``dkpos.vision.shape_features``, caching the
+result on disk keyed by the seed and the source of both stages.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import lightning as L
+import torch
+from torch import Tensor
+from torch.utils.data import DataLoader, Dataset
+
+from dkpos._checks import check_finite, check_floating, check_shape, check_tensor
+
+__all__ = ["stratified_split", "ShapeFeatures", "simulated_shape_features", "ShapeFeatureDataModule", "FullBatch"]
+
+
+def stratified_split(
+    labels: Tensor,
+    test_fraction: float = 0.1,
+    val_fraction: float = 0.0,
+    generator: torch.Generator | None = None,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Per-class random split of sample indices into train / validation / test.
+
+    Each class c with n_c samples gives ``round(n_c * test_fraction)`` test and
+    ``round(n_c * val_fraction)`` validation samples, drawn without replacement
+    from ``generator``; the rest train. The paper's 600/200/200 with 0.1
+    gives 60/20/20 test samples.
+
+    Args:
+        labels: ``(N,)`` integer class labels (>= 0).
+
+    Returns:
+        ``(train, val, test)`` int64 index tensors, each sorted.
+    """
+    check_shape("labels", check_tensor("labels", labels), ("N",), expected="(N,)")
+    if labels.is_floating_point() or labels.dtype == torch.bool:
+        raise TypeError(f"labels: expected an integer tensor, got {labels.dtype}")
+    if not (0 <= test_fraction < 1 and 0 <= val_fraction < 1 and test_fraction + val_fraction < 1):
+        raise ValueError(
+            f"test_fraction, val_fraction: expected fractions in [0,1) summing below 1, "
+            f"got {test_fraction!r} and {val_fraction!r}"
+        )
+    if labels.numel() and int(labels.min()) < 0:
+        raise ValueError("labels: expected non-negative class labels")
+    labels = labels.cpu()
+    train, val, test = [], [], []
+    for c in torch.unique(labels).tolist():  # a loop over the (3) classes, not the samples
+        idx = (labels == c).nonzero().flatten()
+        idx = idx[torch.randperm(idx.numel(), generator=generator)]
+        n_test = int(round(idx.numel() * test_fraction))
+        n_val = int(round(idx.numel() * val_fraction))
+        test.append(idx[:n_test])
+        val.append(idx[n_test : n_test + n_val])
+        train.append(idx[n_test + n_val :])
+
+    def cat(parts: list[Tensor]) -> Tensor:
+        return torch.cat(parts).sort().values if parts else torch.zeros(0, dtype=torch.int64)
+
+    return cat(train), cat(val), cat(test)
+
+
+@dataclass
+class ShapeFeatures:
+    """A feature table: ``features (N,F)`` float64, ``labels (N,)`` int64, ``valid (N,)`` bool and,
+    where known, ``kind_id (N,)`` / ``view_id (N,)`` (which object and which viewing angle)."""
+
+    features: Tensor
+    labels: Tensor
+    valid: Tensor
+    kind_id: Tensor | None = None
+    view_id: Tensor | None = None
+
+    def subset(self, mask_or_index: Tensor) -> ShapeFeatures:
+        """The rows selected by a bool mask or an index tensor."""
+
+        def pick(t: Tensor | None) -> Tensor | None:
+            return None if t is None else t[mask_or_index]
+
+        return ShapeFeatures(
+            self.features[mask_or_index],
+            self.labels[mask_or_index],
+            self.valid[mask_or_index],
+            pick(self.kind_id),
+            pick(self.view_id),
+        )
+
+    def only_valid(self) -> ShapeFeatures:
+        """The rows whose features are valid (finite; the mask had a contour)."""
+        return self.subset(self.valid)
+
+    def to_dict(self) -> dict[str, Tensor]:
+        d = {"features": self.features, "labels": self.labels, "valid": self.valid}
+        if self.kind_id is not None:
+            d["kind_id"] = self.kind_id
+        if self.view_id is not None:
+            d["view_id"] = self.view_id
+        return d
+
+
+def _source_digest() -> str:
+    """A digest of the simulator's and the vision stage's source: a change to either invalidates the cache."""
+    import dkpos.sim
+    import dkpos.vision
+
+    h = hashlib.sha256()
+    for pkg in (dkpos.sim, dkpos.vision):
+        root = Path(pkg.__file__).parent
+        for p in sorted(root.rglob("*.py")):
+            h.update(str(p.relative_to(root)).encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def default_cache_dir() -> Path:
+    """``$DKPOS_CACHE`` or ``$XDG_CACHE_HOME/dkpos`` (``~/.cache/dkpos``)."""
+    if os.environ.get("DKPOS_CACHE"):
+        return Path(os.environ["DKPOS_CACHE"])
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "dkpos"
+
+
+def simulated_shape_features(
+    seed: int = 0,
+    cache_dir: str | Path | None = None,
+    batch_size: int = 50,
+    use_cache: bool = True,
+    progress: bool = False,
+    **dataset_kwargs,
+) -> ShapeFeatures:
+    """Render ``dkpos.sim.ShapeSampleDataset(seed, **dataset_kwargs)`` and extract the 7 shape features.
+
+    Args:
+        seed: the dataset's seed (which objects, sizes, colours, poses, noise).
+        cache_dir: where to cache the table (default :func:`default_cache_dir`).
+        batch_size: masks per ``shape_features`` call.
+        use_cache: read / write the cache.
+        progress: show a progress bar while rendering.
+        dataset_kwargs: passed to ``ShapeSampleDataset``.
+
+    Returns:
+        :class:`ShapeFeatures` with ``features`` in float64.
+    """
+    from dkpos.sim import ShapeSampleDataset
+    from dkpos.vision import shape_features
+
+    key = hashlib.sha256(repr((int(seed), sorted(dataset_kwargs.items()), _source_digest())).encode()).hexdigest()[:20]
+    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    path = cache / f"shape_features_{key}.pt"
+    if use_cache and path.is_file():
+        try:
+            d = torch.load(path, weights_only=True)
+            return ShapeFeatures(**d)
+        except Exception:  # a stale / partial cache file: rebuild it
+            pass
+    ds = ShapeSampleDataset(seed=seed, **dataset_kwargs)
+    n = len(ds)
+    feats, valids, labels, kinds, views = [], [], [], [], []
+    starts = range(0, n, batch_size)
+    if progress:
+        from tqdm.auto import tqdm
+
+        starts = tqdm(starts, desc="rendering + features", unit="batch")
+    for s in starts:
+        items = [ds[i] for i in range(s, min(s + batch_size, n))]
+        masks = torch.stack([torch.as_tensor(it[1]) for it in items])
+        f, v = shape_features(masks)
+        feats.append(f.to(torch.float64))
+        valids.append(v.to(torch.bool))
+        labels.append(torch.as_tensor([int(it[2]) for it in items], dtype=torch.int64))
+        kinds.append(torch.as_tensor([int(it[3]) for it in items], dtype=torch.int64))
+        views.append(torch.as_tensor([int(it[4]) for it in items], dtype=torch.int64))
+    out = ShapeFeatures(torch.cat(feats), torch.cat(labels), torch.cat(valids), torch.cat(kinds), torch.cat(views))
+    if use_cache:
+        cache.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        torch.save(out.to_dict(), tmp)
+        os.replace(tmp, path)
+    return out
+
+
+class FullBatch(Dataset):
+    """A dataset whose every one of ``repeats`` items is the whole ``(features, labels)`` set.
+
+    Full-batch training: each item is one traingdx epoch; ``repeats > 1``
+    packs several of them into one Lightning epoch, which saves Lightning's
+    per-epoch overhead (the traingdx epochs are counted by the module).
+    """
+
+    def __init__(self, features: Tensor, labels: Tensor, repeats: int = 1):
+        self.features, self.labels = features, labels
+        self.repeats = int(repeats)
+
+    def __len__(self) -> int:
+        return self.repeats
+
+    def __getitem__(self, i: int) -> tuple[Tensor, Tensor]:
+        if not 0 <= i < self.repeats:
+            raise IndexError(i)
+        return self.features, self.labels
+
+
+class ShapeFeatureDataModule(L.LightningDataModule):
+    """Full-batch train / validation / test loaders over a feature table, split per class.
+
+    Args:
+        data: the feature table; invalid rows are dropped.
+        test_fraction: the paper's 100 of 1000 (0.1).
+        val_fraction: the paper has no validation set (0.0); with one,
+            traingdx's ``max_fail`` rule applies.
+        seed: the split's seed.
+        steps_per_epoch: traingdx epochs (training batches) per Lightning epoch.
+
+    After ``setup()``: ``train``, ``val``, ``test`` (:class:`ShapeFeatures`,
+    ``val`` possibly empty) and ``num_dropped`` (invalid rows).
+    """
+
+    def __init__(
+        self,
+        data: ShapeFeatures,
+        test_fraction: float = 0.1,
+        val_fraction: float = 0.0,
+        seed: int = 0,
+        steps_per_epoch: int = 1,
+    ):
+        super().__init__()
+        if isinstance(steps_per_epoch, bool) or not isinstance(steps_per_epoch, int) or steps_per_epoch < 1:
+            raise ValueError(f"steps_per_epoch: expected an int >= 1, got {steps_per_epoch!r}")
+        self.steps_per_epoch = steps_per_epoch
+        check_shape("data.features", data.features, ("N", None), expected="(N,F)")
+        check_shape("data.labels", data.labels, (data.features.shape[0],), expected=f"({data.features.shape[0]},)")
+        check_floating("data.features", data.features)
+        self.data = data
+        self.test_fraction = float(test_fraction)
+        self.val_fraction = float(val_fraction)
+        self.seed = int(seed)
+        self.train = self.val = self.test = None
+        self.num_dropped = 0
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.train is not None:
+            return
+        valid = self.data.valid & torch.isfinite(self.data.features).all(dim=1)
+        self.num_dropped = int((~valid).sum())
+        data = self.data.subset(valid)
+        check_finite("data.features", data.features)
+        g = torch.Generator().manual_seed(self.seed)
+        tr, va, te = stratified_split(data.labels, self.test_fraction, self.val_fraction, g)
+        self.train, self.val, self.test = data.subset(tr), data.subset(va), data.subset(te)
+        if self.train.labels.numel() == 0:
+            raise ValueError("data: no valid training samples")
+
+    def _loader(self, part: ShapeFeatures | None, repeats: int = 1) -> DataLoader:
+        if part is None:
+            raise RuntimeError("ShapeFeatureDataModule: call setup() first")
+        ds = FullBatch(part.features, part.labels, repeats)
+        return DataLoader(ds, batch_size=None, shuffle=False, num_workers=0)
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader(self.train, self.steps_per_epoch)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader(self.val)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader(self.test)

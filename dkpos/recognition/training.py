@@ -1,0 +1,400 @@
+"""The classifier's training run (what ``train/train_classifier.py`` and ``dkpos train-classifier`` do).
+
+1. Render the simulator's paper-protocol sample set and extract the 7 shape
+   features (cached), split it 900/100 per class.
+2. Fit the min-max scaler on the training features; train the 7-20-3-3 net
+   with traingdx (Lightning, or the bare loop: the same numbers).
+3. Print the confusion matrix and the recognition rate per class on the
+   held-out test set; write Figures 10 and 11, the checkpoint and a JSON
+   report; optionally ship the model as the package default.
+4. Robustness: classify all samples of fresh scenes from another seed.
+
+Every run is deterministic for a given config (seeded generators,
+``torch.use_deterministic_algorithms``, a fixed thread count), so the
+shipped model is regenerated bit for bit from its seeds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from dkpos._checks import check_shape
+from dkpos.config import to_dict
+from dkpos.recognition.classifier import Classifier, default_classifier_path
+from dkpos.recognition.config import ClassifierTrainConfig
+from dkpos.recognition.datamodule import ShapeFeatureDataModule, ShapeFeatures, simulated_shape_features
+from dkpos.recognition.traingdx import GDXHistory, StopRules, train_gdx
+
+__all__ = [
+    "confusion_matrix",
+    "Evaluation",
+    "evaluate",
+    "TrainingRun",
+    "train_classifier",
+    "run_training",
+    "format_evaluation",
+    "PAPER_RESULT",
+]
+
+#: The paper's reported training result (section "Target recognition experiment").
+PAPER_RESULT = {
+    "epochs": 47,
+    "wall_time_s": 5.0,
+    "train_mse": 1.24e-8,
+    "test_mse": 7.84e-5,
+    "correct": {"cylinder": (59, 60), "box": (20, 20), "sphere": (20, 20)},
+    "recognition_rate": 0.99,
+}
+
+
+def confusion_matrix(actual: Tensor, predicted: Tensor, num_classes: int) -> Tensor:
+    """``(K,K)`` int64 counts, row = actual class, column = predicted class.
+
+    Predictions outside ``[0,K)`` (e.g. -1 for invalid samples) are not
+    counted in any column.
+    """
+    check_shape("actual", actual, ("N",), expected="(N,)")
+    check_shape("predicted", predicted, (actual.shape[0],), expected=f"({actual.shape[0]},)")
+    ok = (predicted >= 0) & (predicted < num_classes) & (actual >= 0) & (actual < num_classes)
+    flat = actual[ok].long() * num_classes + predicted[ok].long()
+    return torch.bincount(flat, minlength=num_classes * num_classes).reshape(num_classes, num_classes)
+
+
+@dataclass
+class Evaluation:
+    """Recognition on a labelled set: ``confusion (K,K)``, per-class correct/total, overall rate,
+    how many samples were flagged not recognised, and the per-sample values for Figure 11."""
+
+    confusion: Tensor
+    correct: dict[str, tuple[int, int]]
+    accuracy: float
+    not_recognised: int
+    predicted_value: Tensor
+    actual_value: Tensor
+    label: Tensor
+    actual: Tensor
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "confusion": self.confusion.tolist(),
+            "correct": {k: list(v) for k, v in self.correct.items()},
+            "accuracy": self.accuracy,
+            "not_recognised": self.not_recognised,
+        }
+
+
+@torch.no_grad()
+def evaluate(classifier: Classifier, data: ShapeFeatures) -> Evaluation:
+    """Classify ``data`` (invalid rows count as wrong) and tabulate the result."""
+    K = classifier.coding.num_classes
+    valid = data.valid & torch.isfinite(data.features).all(dim=1)
+    d = classifier.classify(data.features, valid)
+    cm = confusion_matrix(data.labels, d.label, K)
+    correct = {}
+    for k, name in enumerate(classifier.class_names):
+        total = int((data.labels == k).sum())
+        correct[name] = (int(cm[k, k]), total)
+    n = int(data.labels.numel())
+    acc = float(cm.diagonal().sum()) / n if n else math.nan
+    safe = torch.where(valid[:, None], data.features, torch.zeros_like(data.features))
+    value = classifier.class_value(safe).to(torch.float64)
+    value = torch.where(valid, value, torch.full_like(value, math.nan))
+    actual_value = classifier.coding.class_values.to(torch.float64)[data.labels]
+    return Evaluation(cm, correct, acc, int((~d.recognised).sum()), value, actual_value, d.label, data.labels)
+
+
+def format_evaluation(ev: Evaluation, class_names: tuple[str, ...], title: str) -> str:
+    """The confusion matrix and per-class recognition rates as a text table."""
+    w = max(9, *(len(n) for n in class_names)) + 1
+    lines = [title, "actual \\ predicted".ljust(w + 10) + "".join(n.rjust(w) for n in class_names)]
+    for k, name in enumerate(class_names):
+        lines.append(name.ljust(w + 10) + "".join(str(int(v)).rjust(w) for v in ev.confusion[k]))
+    for name in class_names:
+        c, t = ev.correct[name]
+        rate = 100.0 * c / t if t else math.nan
+        lines.append(f"  {name}: {c}/{t} recognised correctly ({rate:.1f}%)")
+    lines.append(f"  recognition rate: {100 * ev.accuracy:.1f}%   (flagged not recognised: {ev.not_recognised})")
+    return "\n".join(lines)
+
+
+@dataclass
+class TrainingRun:
+    """What :func:`train_classifier` returns."""
+
+    classifier: Classifier
+    history: GDXHistory
+    stop_reason: str
+    epochs: int
+    best_epoch: int
+    wall_time_s: float
+
+
+@contextlib.contextmanager
+def _deterministic(num_threads: int):
+    prev_threads = torch.get_num_threads()
+    prev_det = torch.are_deterministic_algorithms_enabled()
+    prev_warn = torch.is_deterministic_algorithms_warn_only_enabled()
+    torch.set_num_threads(max(1, int(num_threads)))
+    torch.use_deterministic_algorithms(True)
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(prev_det, warn_only=prev_warn)
+        torch.set_num_threads(prev_threads)
+
+
+def _classifier_spec(cfg: ClassifierTrainConfig) -> dict[str, Any]:
+    n = cfg.net
+    return {
+        "sizes": list(n.sizes),
+        "transfer": list(n.transfer),
+        "init": n.init,
+        "coding": n.coding,
+        "class_values": list(n.class_values),
+        "min_score": n.min_score,
+    }
+
+
+def train_classifier(
+    dm: ShapeFeatureDataModule,
+    cfg: ClassifierTrainConfig,
+    logger: Any = False,
+    progress: bool | None = None,
+) -> TrainingRun:
+    """Train a classifier on ``dm``'s split with ``cfg`` (engine ``"lightning"`` or ``"plain"``, same numbers)."""
+    from dkpos.recognition.lightning import ClassifierModule, EpochProgressBar
+
+    dm.setup("fit")
+    progress = cfg.progress if progress is None else progress
+    o = cfg.optim
+    optim = {k: getattr(o, k) for k in ("lr", "lr_inc", "lr_dec", "momentum", "max_perf_inc")}
+    rules = {k: getattr(o, k) for k in ("goal", "epochs", "min_grad", "max_fail")}
+    t0 = time.perf_counter()
+    with _deterministic(cfg.num_threads):
+        module = ClassifierModule(
+            spec=_classifier_spec(cfg),
+            optim={**optim, **rules},
+            seed=cfg.seed,
+            dtype=cfg.dtype,
+            log_every=cfg.log_every,
+        )
+        clf = module.classifier
+        clf.fit_scaler(dm.train.features)
+        if cfg.engine == "plain":
+            dtype = clf.net.layers[0].weight.dtype
+
+            def prep(part: ShapeFeatures | None):
+                if part is None or part.labels.numel() == 0:
+                    return None
+                return clf.scaler(part.features.to(dtype)), clf.coding.encode(part.labels, dtype=dtype)
+
+            bar = None
+            if progress:
+                from tqdm.auto import tqdm
+
+                bar = tqdm(total=o.epochs + 1, desc="traingdx", unit="epoch", dynamic_ncols=True)
+
+            def cb(epoch: int, hist: GDXHistory) -> None:
+                if bar is not None:
+                    bar.update(1)
+                    if epoch % 25 == 0:
+                        bar.set_postfix(mse=f"{hist.perf[-1]:.3g}", lr=f"{hist.lr[-1]:.3g}", refresh=False)
+
+            xs, t = prep(dm.train)
+            res = train_gdx(
+                clf.net, xs, t, **optim, rules=StopRules(**rules), val=prep(dm.val), test=prep(dm.test), callback=cb
+            )
+            if bar is not None:
+                bar.close()
+            module.history = res.history
+            module.stop_reason = res.stop_reason
+            module.tracker.best_epoch = res.best_epoch
+            module.tracker.best_perf = res.history.perf[res.best_epoch] if res.best_epoch >= 0 else math.nan
+            module.finalize()
+        elif cfg.engine == "lightning":
+            import lightning as L
+
+            callbacks = [EpochProgressBar(o.epochs + 1)] if progress else []
+            max_epochs = math.ceil((o.epochs + 1) / cfg.steps_per_epoch) + 1
+            dm.steps_per_epoch = cfg.steps_per_epoch
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message=".*does not have many workers.*")
+                warnings.filterwarnings("ignore", message=".*val_dataloader.*")
+                warnings.filterwarnings("ignore", message=".*LeafSpec.*")
+                lvl = logging.getLogger("lightning.pytorch").level
+                logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
+                try:
+                    trainer = L.Trainer(
+                        max_epochs=max_epochs,
+                        accelerator="cpu",
+                        devices=1,
+                        logger=logger,
+                        log_every_n_steps=1,
+                        enable_checkpointing=False,
+                        enable_progress_bar=False,
+                        enable_model_summary=False,
+                        num_sanity_val_steps=0,
+                        limit_val_batches=0,
+                        callbacks=callbacks,
+                        default_root_dir=cfg.out_dir,
+                    )
+                    trainer.fit(module, datamodule=dm)
+                finally:
+                    logging.getLogger("lightning.pytorch").setLevel(lvl)
+            module.finalize()
+        else:
+            raise ValueError(f"engine: expected 'lightning' or 'plain', got {cfg.engine!r}")
+    wall = time.perf_counter() - t0
+    return TrainingRun(
+        classifier=clf,
+        history=module.history,
+        stop_reason=module.stop_reason or "epochs",
+        epochs=len(module.history.perf) - 1,
+        best_epoch=module.tracker.best_epoch,
+        wall_time_s=wall,
+    )
+
+
+def run_training(
+    cfg: ClassifierTrainConfig,
+    ship: bool = False,
+    data: ShapeFeatures | None = None,
+    robustness_data: ShapeFeatures | None = None,
+    echo: Any = print,
+) -> dict[str, Any]:
+    """The full run: data, training, evaluation, figures, checkpoint, report (returned and written as JSON).
+
+    Args:
+        cfg: the settings.
+        ship: also write the model as the package default
+            (``dkpos/recognition/data/default_classifier.pt``).
+        data: a feature table to use instead of the simulator's (tests).
+        robustness_data: fresh-scene features instead of rendering
+            ``cfg.data.robustness_seed`` (tests).
+        echo: where the text report goes.
+
+    Returns:
+        the report dict (also written to ``out_dir/report.json``).
+    """
+    out = Path(cfg.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    t0 = time.perf_counter()
+    if data is None:
+        data = simulated_shape_features(
+            cfg.data.seed, cfg.data.cache_dir, use_cache=cfg.data.use_cache, progress=cfg.progress
+        )
+    t_data = time.perf_counter() - t0
+    dm = ShapeFeatureDataModule(data, cfg.data.test_fraction, cfg.data.val_fraction, cfg.data.split_seed)
+    dm.setup("fit")
+    logger: Any = False
+    try:
+        from lightning.pytorch.loggers import CSVLogger
+
+        logger = CSVLogger(str(out), name="logs", version="") if cfg.engine == "lightning" else False
+    except ImportError:  # pragma: no cover - lightning is a dependency
+        logger = False
+    run = train_classifier(dm, cfg, logger=logger)
+    clf = run.classifier
+    names = clf.class_names
+    ev_test = evaluate(clf, dm.test)
+    ev_train = evaluate(clf, dm.train)
+    h = run.history
+    best = run.best_epoch if run.best_epoch >= 0 else run.epochs
+    metadata = {
+        "seed": cfg.seed,
+        "data_seed": cfg.data.seed,
+        "split_seed": cfg.data.split_seed,
+        "dtype": cfg.dtype,
+        "epochs": run.epochs,
+        "best_epoch": best,
+        "stop_reason": run.stop_reason,
+        "train_mse": float(h.perf[best]),
+        "test_mse": float(h.tperf[best]) if h.tperf else math.nan,
+        "test_accuracy": ev_test.accuracy,
+        "config": {k: v for k, v in to_dict(cfg).items() if k not in ("out_dir", "progress", "figures")},
+    }
+    ckpt = clf.save(out / "classifier.pt", metadata=metadata)
+    shipped = None
+    if ship:
+        shipped = str(clf.save(default_classifier_path(), metadata=metadata))
+    figures = {}
+    if cfg.figures:
+        from dkpos.viz.recognition import plot_test_predictions, plot_training_mse
+
+        goal = cfg.optim.goal
+        plot_training_mse(
+            h.perf, h.tperf, goal, h.vperf if dm.val.labels.numel() else None, best, out / "fig10_mse.png"
+        )
+        # Figure 11 groups the test samples by class, as the paper's plot does
+        order = torch.argsort(dm.test.labels, stable=True)
+        plot_test_predictions(
+            ev_test.predicted_value[order],
+            ev_test.actual_value[order],
+            clf.coding.class_values.tolist(),
+            names,
+            out / "fig11_test_predictions.png",
+        )
+        figures = {"fig10": str(out / "fig10_mse.png"), "fig11": str(out / "fig11_test_predictions.png")}
+    robustness = None
+    t_rob = 0.0
+    if robustness_data is None and cfg.data.robustness_seed is not None:
+        t0 = time.perf_counter()
+        robustness_data = simulated_shape_features(
+            cfg.data.robustness_seed, cfg.data.cache_dir, use_cache=cfg.data.use_cache, progress=cfg.progress
+        )
+        t_rob = time.perf_counter() - t0
+    if robustness_data is not None:
+        robustness = evaluate(clf, robustness_data)
+    wall_total = time.perf_counter() - t_start - t_rob
+    report = {
+        "epochs": run.epochs,
+        "stop_reason": run.stop_reason,
+        "best_epoch": best,
+        "final_train_mse": float(h.perf[-1]),
+        "best_train_mse": float(h.perf[best]),
+        "test_mse_at_best": float(h.tperf[best]),
+        "train_wall_time_s": run.wall_time_s,
+        "data_wall_time_s": t_data,
+        "wall_time_s": wall_total,
+        "num_train": int(dm.train.labels.numel()),
+        "num_test": int(dm.test.labels.numel()),
+        "num_dropped_invalid": dm.num_dropped,
+        "test": ev_test.to_dict(),
+        "train": ev_train.to_dict(),
+        "robustness": None if robustness is None else {**robustness.to_dict(), "seed": cfg.data.robustness_seed},
+        "robustness_wall_time_s": t_rob,
+        "paper": {**PAPER_RESULT, "correct": {k: list(v) for k, v in PAPER_RESULT["correct"].items()}},
+        "checkpoint": str(ckpt),
+        "shipped": shipped,
+        "figures": figures,
+    }
+    (out / "report.json").write_text(json.dumps(report, indent=2))
+    if echo is not None:
+        echo(format_evaluation(ev_test, names, f"Held-out test set ({report['num_test']} samples):"))
+        echo(
+            f"epochs {run.epochs} (stop: {run.stop_reason}, best epoch {best}), "
+            f"train MSE {report['best_train_mse']:.3g}, "
+            f"test MSE {report['test_mse_at_best']:.3g}, training {run.wall_time_s:.1f} s, "
+            f"features {t_data:.1f} s, total {wall_total:.1f} s"
+        )
+        p = PAPER_RESULT
+        echo(
+            f"paper: epochs {p['epochs']}, {p['wall_time_s']:.0f} s, train MSE {p['train_mse']:.3g}, "
+            f"test MSE {p['test_mse']:.3g}, cylinder 59/60, box 20/20, sphere 20/20 (99%)"
+        )
+        if robustness is not None:
+            echo(format_evaluation(robustness, names, f"Robustness: fresh scenes (seed {cfg.data.robustness_seed}):"))
+        echo(f"checkpoint: {ckpt}" + (f"; shipped: {shipped}" if shipped else ""))
+    return report
