@@ -443,7 +443,8 @@ def _best_candidate(ctx, phi: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     pc = torch.stack([rr * torch.cos(th[..., 0]), rr * torch.sin(th[..., 0]), zz], dim=-1)
     err = (pc - p[:, None, None, None, :]).norm(dim=-1)
     # any valid candidate (cost < 10) beats all invalid ones; disallowed branches come last
-    cost = torch.where(valid, cost_valid, 1e6 + err + 1e9 * (~allowed).to(dtype))
+    # (ties among invalid ones, e.g. equally far, again go to the candidate nearest q_ref)
+    cost = torch.where(valid, cost_valid, 1e6 + err + 1e-6 * dist + 1e9 * (~allowed).to(dtype))
     best = cost.reshape(B, -1).argmin(dim=1)
     q_best = qc.reshape(B, -1, 5).gather(1, best[:, None, None].expand(B, 1, 5))[:, 0]
     valid_best = valid.reshape(B, -1).gather(1, best[:, None])[:, 0]

@@ -178,5 +178,5 @@ def ur5() -> DHChain:
     a = [0.0, -0.42500, -0.39225, 0.0, 0.0, 0.0]
     d = [0.089459, 0.0, 0.0, 0.10915, 0.09465, 0.0823]
     alpha = [h, 0.0, 0.0, h, -h, 0.0]
-    links = [DHLink(a=a[i], d=d[i], alpha=alpha[i], qlim=(-2 * math.pi, 2 * math.pi)) for i in range(6)]
+    links = [DHLink(a=a[i], d=d[i], alpha=alpha[i], qlim=(-math.pi, math.pi)) for i in range(6)]
     return DHChain(links, name="ur5")
