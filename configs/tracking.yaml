@@ -12,5 +12,7 @@ soft_alpha: 0.5               # Karkus et al. 2018 soft resampling mixture
 soft_method: systematic       # sampler used inside soft resampling
 ot_epsilon: 0.5               # Corenflos et al. 2021 entropic regularisation (cost scaled to the cloud spread)
 ot_iterations: 50             # Sinkhorn iterations
+gate: null                    # not in the paper: ignore observations more than gate predictive sd from the cloud (null: never)
+reinit_after: 3               # not in the paper: re-draw the cloud after this many gated observations in a row
 learnable_noise: false        # noise variances as nn.Parameters
 prior_position: [319.5, 239.5]  # estimate before the first observation (Kinect 640x480 centre)

@@ -76,6 +76,8 @@ class ParticleFilterConfig:
     soft_method: Literal["systematic", "stratified", "multinomial", "residual"] = "systematic"
     ot_epsilon: float = 0.5  # Corenflos et al. 2021: entropic regularisation (cost scaled to the cloud spread)
     ot_iterations: int = 50  # Sinkhorn iterations, unrolled
+    gate: float | None = None  # not in the paper: ignore an observation more than `gate` predictive sd from the cloud
+    reinit_after: int = 3  # not in the paper: re-draw the cloud on an observation after this many gated in a row
     learnable_noise: bool = False  # make the noise variances nn.Parameters (trained in log space)
     prior_position: tuple[float, float] = (319.5, 239.5)  # estimate before any observation: Kinect 640x480 centre
 
@@ -105,6 +107,10 @@ class ParticleFilterConfig:
             raise ValueError(f"ot_epsilon: expected > 0, got {self.ot_epsilon}")
         if self.ot_iterations < 1:
             raise ValueError(f"ot_iterations: expected >= 1, got {self.ot_iterations}")
+        if self.gate is not None and not self.gate > 0:
+            raise ValueError(f"gate: expected a positive number of standard deviations or None, got {self.gate}")
+        if self.reinit_after < 1:
+            raise ValueError(f"reinit_after: expected >= 1, got {self.reinit_after}")
         if len(self.prior_position) != 2:
             raise ValueError(f"prior_position: expected (u, v), got {self.prior_position}")
 
@@ -128,6 +134,8 @@ class ParticleFilterState:
         resampled: ``(B,)`` bool, whether this frame resampled.
         observed: ``(B,)`` bool, whether this frame's observation was used.
         log_likelihood: ``(B,)`` running log marginal likelihood of the used observations.
+        rejected: ``(B,)`` bool, whether this frame's observation was gated out as an outlier.
+        misses: ``(B,)`` int64, consecutive gated-out observations so far.
         generator: the random generator the next steps draw from (``None``: torch's global one).
     """
 
@@ -140,6 +148,8 @@ class ParticleFilterState:
     resampled: Tensor
     observed: Tensor
     log_likelihood: Tensor
+    rejected: Tensor
+    misses: Tensor
     generator: torch.Generator | None = None
 
 
@@ -153,7 +163,8 @@ class TrackResult:
         particles: ``(B,T,M,D)`` the particle clouds after each frame (for plots).
         weights: ``(B,T,M)`` their normalised weights.
         ess: ``(B,T)`` effective sample size before resampling.
-        observed: ``(B,T)`` bool, whether the frame's observation was used (valid and finite).
+        observed: ``(B,T)`` bool, whether the frame's observation was used (valid, finite, not gated out).
+        rejected: ``(B,T)`` bool, whether the frame's observation was gated out (``cfg.gate``).
         tracked: ``(B,T)`` bool, whether the sequence had been initialised by then.
         resampled: ``(B,T)`` bool, whether the frame resampled.
         log_likelihood: ``(B,)`` log marginal likelihood of the used observations.
@@ -166,6 +177,7 @@ class TrackResult:
     weights: Tensor
     ess: Tensor
     observed: Tensor
+    rejected: Tensor
     tracked: Tensor
     resampled: Tensor
     log_likelihood: Tensor
@@ -268,6 +280,8 @@ def initial_state(
         resampled=zeros_b,
         observed=v.clone(),
         log_likelihood=torch.zeros(b, dtype=y.dtype, device=y.device),
+        rejected=zeros_b,
+        misses=torch.zeros(b, dtype=torch.int64, device=y.device),
         generator=generator,
     )
 
@@ -343,6 +357,17 @@ def filter_step(
     # update with the Gaussian likelihood, in log space: one exp pass gives the
     # normalised weights, the log-normaliser and (below) the ESS
     use = v & tracked
+    rejected = torch.zeros_like(use)
+    if cfg.gate is not None and bool(use.any()):
+        # innovation test against the predicted cloud: |y - mu|^2 / (var + r) per dimension
+        w_prev = torch.exp(state.log_weights)
+        mu = torch.bmm(w_prev[:, None, :], x_pred[..., :2])[:, 0]
+        var = (w_prev * ((x_pred[..., :2] - mu[:, None, :]) ** 2).mean(dim=-1)).sum(dim=-1)
+        y0 = torch.where(v[:, None], y, mu)
+        d2 = ((y0 - mu) ** 2).sum(dim=-1) / (var + r) / 2.0
+        rejected = (use & (d2 > cfg.gate**2)).detach()
+        use = use & ~rejected
+    misses = torch.where(rejected, state.misses + 1, torch.where(use, torch.zeros_like(state.misses), state.misses))
     all_use = bool(use.all())
     y_safe = y if bool(v.all()) else torch.where(v[:, None], y, torch.zeros_like(y))
     diff = x_pred[..., :2] - y_safe[:, None, :]
@@ -379,8 +404,11 @@ def filter_step(
     else:
         x_new, lw_new = x_pred, lw
 
-    # (re)initialise sequences whose first valid observation is this one
-    start = v & ~tracked
+    # (re)initialise sequences whose first valid observation is this one, or that lost the track
+    lost = rejected & (misses >= cfg.reinit_after)
+    start = (v & ~tracked) | lost
+    misses = torch.where(lost, torch.zeros_like(misses), misses)
+    all_tracked = all_tracked and not bool(lost.any())
     any_start = not all_tracked and bool(start.any())
     if any_start:
         cloud = _draw_cloud(torch.where(start[:, None], y, torch.zeros_like(y)), cfg, gen)
@@ -398,8 +426,10 @@ def filter_step(
         mean=mean,
         ess=ess,
         resampled=need,
-        observed=v,
+        observed=use | start,
         log_likelihood=state.log_likelihood + step_ll,
+        rejected=rejected & ~lost,
+        misses=misses,
         generator=gen,
     )
 
@@ -453,6 +483,7 @@ def run_filter(
         weights=torch.exp(stack("log_weights")),
         ess=stack("ess"),
         observed=stack("observed"),
+        rejected=stack("rejected"),
         tracked=stack("tracked"),
         resampled=stack("resampled"),
         log_likelihood=state.log_likelihood,
@@ -460,28 +491,33 @@ def run_filter(
     )
 
 
-def observations_from_masks(masks: Tensor) -> tuple[Tensor, Tensor]:
-    """Observation per frame: the centroid of the largest motion blob.
+def observations_from_masks(masks: Tensor, connectivity: int = 8) -> tuple[Tensor, Tensor]:
+    """Observation per frame: the centroid of the largest motion blob (``dkpos.vision``).
 
     Args:
-        masks: ``(B,T,1,H,W)`` motion masks (bool, or float in [0,1] read as ``> 0.5``).
+        masks: ``(B,T,1,H,W)`` motion masks: bool (hard), or float in [0,1]
+            (soft: the blob is the largest component of ``mask > 0.5`` and its
+            centroid is weighted by the soft values, so it is differentiable).
+        connectivity: 8 (default) or 4, for the components.
 
     Returns:
         ``(uv (B,T,2) float pixels (u = column, v = row), valid (B,T) bool)``;
-        ``valid`` is False for frames without motion.
+        ``valid`` is False for frames without motion (their ``uv`` is 0).
     """
     from dkpos.vision import largest_component, mask_centroid
 
     mk = check_shape("masks", masks, ["B", "T", 1, "H", "W"], expected="(B,T,1,H,W)")
+    if mk.dtype != torch.bool and not mk.is_floating_point():
+        raise TypeError(f"masks: expected a bool or floating tensor, got {mk.dtype}")
     b, t, _, h, w = mk.shape
-    if mk.dtype != torch.bool:
-        if not mk.is_floating_point():
-            raise TypeError(f"masks: expected a bool or floating tensor, got {mk.dtype}")
-        mk = mk > 0.5
+    if b * t == 0:
+        dt = mk.dtype if mk.is_floating_point() else torch.get_default_dtype()
+        return torch.zeros(b, t, 2, dtype=dt, device=mk.device), torch.zeros(b, t, dtype=torch.bool, device=mk.device)
     flat = mk.reshape(b * t, 1, h, w)
-    uv, ok = mask_centroid(largest_component(flat))
-    dtype = masks.dtype if masks.is_floating_point() else torch.get_default_dtype()
-    return uv.to(dtype).reshape(b, t, 2), ok.reshape(b, t)
+    uv, ok = mask_centroid(largest_component(flat, connectivity=connectivity))
+    if mk.is_floating_point():
+        uv = uv.to(mk.dtype)
+    return uv.reshape(b, t, 2), ok.reshape(b, t)
 
 
 # --------------------------------------------------------------------------- module
@@ -547,7 +583,10 @@ class ParticleFilter(nn.Module):
         return run_filter(observations, valid, self.cfg, generator=generator, **self._noise(observations))
 
     def track_masks(self, masks: Tensor, generator: torch.Generator | None = None) -> TrackResult:
-        """Filter motion masks ``(B,T,1,H,W)``: the observation is the largest blob's centroid."""
+        """Filter motion masks ``(B,T,1,H,W)``: the observation is the largest blob's centroid.
+
+        See :func:`observations_from_masks`; frames without motion are predicted only.
+        """
         uv, ok = observations_from_masks(masks)
         return self.forward(uv, ok, generator=generator)
 

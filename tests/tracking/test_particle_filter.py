@@ -286,7 +286,9 @@ def test_never_nan_for_any_observation_pattern(b, t, m, model, resampling, data)
     vals = st.one_of(st.floats(-1e6, 1e6), st.just(float("nan")), st.just(float("inf")), st.just(-1e300))
     obs = torch.tensor(data.draw(st.lists(vals, min_size=b * t * 2, max_size=b * t * 2)), dtype=torch.float64)
     valid = torch.tensor(data.draw(st.lists(st.booleans(), min_size=b * t, max_size=b * t)))
-    cfg = ParticleFilterConfig(num_particles=m, motion_model=model, resampling=resampling)
+    cfg = ParticleFilterConfig(
+        num_particles=m, motion_model=model, resampling=resampling, gate=data.draw(st.sampled_from([None, 0.5, 3.0]))
+    )
     res = ParticleFilter(cfg)(obs.reshape(b, t, 2), valid.reshape(b, t), generator=torch.Generator().manual_seed(0))
     for x in (res.center, res.mean, res.particles, res.weights, res.ess, res.log_likelihood):
         assert not torch.isnan(x).any()
@@ -429,8 +431,75 @@ def test_config_defaults_yaml_and_validation(tmp_path):
         {"soft_alpha": -0.1},
         {"motion_model": "accel"},
         {"ot_iterations": 0},
+        {"gate": 0.0},
+        {"reinit_after": 0},
     ):
         with pytest.raises(ValueError):
             ParticleFilterConfig(**bad)
     assert "M=100" in repr(ParticleFilter(cfg))
     assert ParticleFilter(cfg).with_config(resampling="ot").cfg.resampling == "ot"
+
+
+def test_gate_rejects_outliers_and_reinitialises_a_lost_track():
+    truth, obs = _cv_track(2, 30, v=(1.0, 0.0), noise=0.5)
+    obs[0, 10] += 200.0  # one outlier: gated, predict only
+    obs[1, 12:] += torch.tensor([150.0, -80.0], dtype=torch.float64)  # the object jumps: re-found after 3 misses
+    truth[1, 12:] += torch.tensor([150.0, -80.0], dtype=torch.float64)
+    cfg = ParticleFilterConfig(gate=5.0, reinit_after=3)
+    res = ParticleFilter(cfg)(obs, generator=torch.Generator().manual_seed(0))
+    assert res.rejected[0].nonzero().flatten().tolist() == [10]
+    assert not res.observed[0, 10] and res.observed[0, 11]
+    assert float((res.center[0, 10] - truth[0, 10]).norm()) < 10.0
+    assert res.rejected[1].nonzero().flatten().tolist() == [12, 13]  # the third miss re-draws the cloud
+    assert float((res.center[1, 16:] - truth[1, 16:]).norm(dim=-1).max()) < 10.0
+    # without the gate the outlier pulls the cloud (by the most a 10 px^2 random walk allows)
+    plain = ParticleFilter()(obs, generator=torch.Generator().manual_seed(0))
+    assert not plain.rejected.any()
+    assert float((plain.center[0, 10] - truth[0, 10]).norm()) > float((res.center[0, 10] - truth[0, 10]).norm())
+
+
+def test_track_masks_uses_the_largest_blob_centroid():
+    from skimage.measure import label, regionprops
+
+    gen = torch.Generator().manual_seed(0)
+    b, t, h, w = 2, 6, 40, 56
+    yy, xx = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+    masks = torch.zeros(b, t, 1, h, w, dtype=torch.bool)
+    for i in range(b):
+        for k in range(t):
+            cu, cv = 10 + 4 * k + 3 * i, 12 + 2 * k
+            masks[i, k, 0] = (xx - cu) ** 2 + (yy - cv) ** 2 <= 16  # the moving blob
+            masks[i, k, 0] |= (xx - 50) ** 2 + (yy - 35) ** 2 <= 2  # a smaller distractor
+    masks[1, 2] = False  # no motion in this frame
+    masks |= torch.rand(masks.shape, generator=gen) > 0.995  # specks
+    pf = ParticleFilter(ParticleFilterConfig(num_particles=10))
+    res = pf.track_masks(masks, generator=torch.Generator().manual_seed(1))
+    ref = np.zeros((b, t, 2))
+    ref_ok = np.zeros((b, t), dtype=bool)
+    for i in range(b):
+        for k in range(t):
+            lab = label(masks[i, k, 0].numpy(), connectivity=2)
+            props = regionprops(lab)
+            if props:
+                big = max(props, key=lambda p: (p.area, -p.label))
+                ref[i, k] = big.centroid[::-1]  # (row, col) -> (u, v)
+                ref_ok[i, k] = True
+    np.testing.assert_array_equal(res.observed.numpy(), ref_ok)
+    np.testing.assert_allclose(res.observations.numpy()[ref_ok], ref[ref_ok], atol=1e-5)
+    again = pf(torch.from_numpy(ref).float(), torch.from_numpy(ref_ok), generator=torch.Generator().manual_seed(1))
+    np.testing.assert_allclose(res.center.numpy(), again.center.numpy(), atol=1e-4)
+    with pytest.raises(ValueError, match="masks"):
+        pf.track_masks(torch.zeros(2, 3, 4, 4, dtype=torch.bool))
+    with pytest.raises(TypeError, match="masks"):
+        pf.track_masks(torch.zeros(1, 2, 1, 4, 4, dtype=torch.int64))
+
+
+def test_soft_masks_give_gradients_to_the_observation():
+    h, w = 24, 24
+    yy, xx = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
+    logits = torch.stack([3.0 - ((xx - 8 - k) ** 2 + (yy - 10) ** 2) / 8.0 for k in range(4)])[None, :, None]
+    logits.requires_grad_(True)
+    cfg = ParticleFilterConfig(num_particles=8, resampling="ot", resample_threshold=1.0, ot_iterations=10)
+    res = ParticleFilter(cfg).track_masks(torch.sigmoid(logits), generator=torch.Generator().manual_seed(0))
+    (g,) = torch.autograd.grad(res.center[0, -1, 0], logits)
+    assert torch.isfinite(g).all() and float(g.abs().sum()) > 0
