@@ -45,6 +45,28 @@ _DTYPES: dict[str, torch.dtype] = {
 _DTYPE_NAMES = {v: k for k, v in _DTYPES.items()}
 
 
+_COMPACT = ("uint8", "int8", "uint16", "int16", "int32")
+_TORCH_TO_NP = {
+    torch.uint8: np.uint8,
+    torch.int8: np.int8,
+    torch.int16: np.int16,
+    torch.int32: np.int32,
+    torch.int64: np.int64,
+}
+
+
+def _compact_int_dtype(arr: np.ndarray) -> str | None:
+    """The smallest integer dtype holding every value of an integer array, if smaller than its own."""
+    if arr.dtype.kind not in "iu" or arr.size == 0:
+        return None
+    lo, hi = int(arr.min()), int(arr.max())
+    for name in _COMPACT:
+        info = np.iinfo(name)
+        if info.min <= lo and hi <= info.max:
+            return name if np.dtype(name).itemsize < arr.dtype.itemsize else None
+    return None
+
+
 def is_per_frame(key: str, value: Tensor, num_frames: int) -> bool:
     """Whether ground-truth tensor ``value`` ``(B,...)`` is indexed by frame.
 
@@ -72,6 +94,10 @@ def encode_tensor(x: Tensor, folder: Path, relname: str, inline_limit: int = INL
         path = folder / relname
         path.parent.mkdir(parents=True, exist_ok=True)
         arr = (x.to(torch.float32) if x.dtype == torch.bfloat16 else x).numpy()
+        small = _compact_int_dtype(arr)
+        if small is not None:  # e.g. int64 instance ids 0..4: stored as uint8, restored on reading
+            arr = arr.astype(small)
+            entry["stored_dtype"] = small
         np.save(path, arr, allow_pickle=False)
         entry["file"] = relname
     return entry
@@ -106,6 +132,13 @@ def decode_tensor(entry: Any, folder: Path, where: str) -> Tensor:
             raise RecordingError(f"{path}: unreadable .npy ({e})") from None
         if list(arr.shape) != shape:
             raise RecordingError(f"{path}: expected shape {shape} (from {where}), got {list(arr.shape)}")
+        stored = entry.get("stored_dtype")
+        if stored is not None:
+            if stored not in _COMPACT or str(arr.dtype) != stored:
+                raise RecordingError(f"{path}: expected stored dtype {stored} (from {where}), got {arr.dtype}")
+            if dtype.is_floating_point or dtype == torch.bool:
+                raise RecordingError(f"{where}: stored_dtype given for non-integer dtype {entry['dtype']}")
+            arr = arr.astype(_TORCH_TO_NP[dtype])
         t = torch.from_numpy(np.ascontiguousarray(arr))
         want = torch.float32 if dtype == torch.bfloat16 else dtype
         if t.dtype != want:

@@ -292,8 +292,10 @@ class Recording:
         ``meta`` carries ``"source"``, ``"format"``, ``"frame_indices"`` (the
         recording positions kept, ``(T,)`` int64), ``"skipped_frames"`` and
         whatever the scan reported. Per-frame ground truth follows the kept
-        frames. ``timestamps`` is ``None`` only when the recording stored none
-        and the frames read are ``0..T-1`` with none skipped.
+        frames; ground-truth tensors may share memory with the recording's
+        (read once, at open), so clone them before writing into them.
+        ``timestamps`` is ``None`` only when the recording stored none and the
+        frames read are ``0..T-1`` with none skipped.
         """
         indices = self._indices(start, stop)
         if len(indices) == 0:
@@ -366,13 +368,17 @@ class Recording:
         gt: dict[str, Tensor] = {}
         src = [self.refs[i].source_index for i in kept]
         have_rows = all(k >= 0 for k in src)
+        all_rows = have_rows and src == list(range(len(src)))
         for name, value in self.ground_truth.items():
             if name in self.per_frame:
                 if not have_rows:
                     continue
-                gt[name] = value[torch.tensor(src, dtype=torch.int64)][None]
+                if all_rows and value.shape[0] == len(src):
+                    gt[name] = value[None]  # every stored row, in order: no copy
+                else:
+                    gt[name] = value[torch.tensor(src, dtype=torch.int64)][None]
             else:
-                gt[name] = value[None].clone()
+                gt[name] = value[None]
         meta = dict(self.meta)
         meta.update(
             source=str(self.path),
