@@ -211,7 +211,8 @@ def _as_batch(name: str, x: Tensor | float, like: Tensor) -> Tensor:
 
 
 def _planar(geo: PaperArmGeometry, R: Tensor, Z: Tensor, phi: Tensor, elbow_up: Tensor):
-    """Planar solve: radial ``R``, height ``Z`` above J2, approach elevation ``phi`` (broadcast).
+    """Planar solve: radial ``R``, height ``Z`` above J2, approach elevation ``phi`` (broadcast);
+    ``elbow_up`` selects the elbow above the line from J2 to the wrist point.
 
     Returns DH angles ``theta2, theta3, theta4`` and the reachability flag; never NaN.
     """
@@ -222,7 +223,9 @@ def _planar(geo: PaperArmGeometry, R: Tensor, Z: Tensor, phi: Tensor, elbow_up: 
     reachable = c3.abs() <= 1 + 64 * eps
     c3c = c3.clamp(-1.0, 1.0)
     s3 = torch.sqrt((1 - c3c * c3c).clamp_min(eps * eps))
-    s3 = torch.where(elbow_up, -s3, s3)
+    # elbow up = the elbow above the J2-wrist line: theta3 < 0 when the wrist is in front of J2 in
+    # this plane (rw >= 0), theta3 > 0 when it is behind
+    s3 = torch.where(elbow_up == (rw >= 0), -s3, s3)
     th3 = torch.atan2(s3, c3c)
     # atan2 at the origin (wrist point on the J2 axis) has no gradient: nudge it.
     tiny = torch.finfo(rw.dtype).tiny ** 0.5
