@@ -14,7 +14,8 @@ producing the same result both ways: ``(1,T,3,H,W)`` uint8 RGB and
 - write native: PNG encoding of the whole sequence (zlib level 1 both ways).
 
 Frames are a synthetic table-top scene (smooth shading, objects, sensor noise,
-depth holes), which compresses like real Kinect data rather than like noise.
+depth holes), which compresses like real Kinect data rather than like noise;
+``--sim`` renders the paper's scene with ``dkpos.sim`` instead.
 
 Run: ``python benchmarks/bench_io.py [--quick] [--frames N] [--repeat R]``.
 """
@@ -139,6 +140,7 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="20 frames, best of 2")
     p.add_argument("--frames", type=int, default=None, help="frames per sequence (default 73, quick 20)")
     p.add_argument("--repeat", type=int, default=None, help="best of R runs (default 3, quick 2)")
+    p.add_argument("--sim", action="store_true", help="frames from dkpos.sim (the paper's scene; slow to render)")
     args = p.parse_args(argv)
     T = args.frames or (20 if args.quick else 73)
     R = args.repeat or (2 if args.quick else 3)
@@ -148,7 +150,14 @@ def main(argv=None) -> int:
         print("bench_io: needs opencv-python-headless (the dev extra) for the peer timings", file=sys.stderr)
         return 2
     cv2.setNumThreads(1)  # imread is single-threaded anyway; keep the comparison about decoding
-    seq = scene(T)
+    if args.sim:
+        from dkpos.sim import Renderer, SceneBatch, default_scene
+
+        batch = SceneBatch.from_scenes([default_scene(num_frames=T)])
+        seq = Renderer().render_sequence(batch, generator=torch.Generator().manual_seed(0))
+        seq = RGBDSequence(seq.rgb, seq.raw_depth, seq.camera, seq.fps)  # frames only, as a real recording
+    else:
+        seq = scene(T)
     cam = seq.camera
     print(
         f"dkpos.io vs OpenCV {cv2.__version__}: {T} frames 640x480, best of {R}, "

@@ -8,9 +8,15 @@ Three folder formats, each with a lazy reader and a writer:
 - ``"tum"``: TUM RGB-D benchmark folders (``rgb/``, ``depth/`` in metres x 5000,
   ``rgb.txt``/``depth.txt``), :mod:`dkpos.io.tum`.
 
-All readers return :class:`~dkpos.types.RGBDSequence` (the simulator's
-container, so the pipeline runs on both), skip corrupt frames (listed in
-``meta["skipped_frames"]``) or raise :class:`RecordingError` naming the file.
+Entry points: :func:`read_recording` (one folder -> ``RGBDSequence`` with
+``B = 1``), :func:`open_recording` (lazy :class:`Recording`: random access,
+:meth:`~Recording.frames` streaming, :meth:`~Recording.chunks` windows),
+:func:`iter_frames`, :func:`read_batch` / :func:`stack_sequences` (several
+recordings -> ``(B,T,...)``, trimmed or padded with ``meta["frame_valid"]``),
+:func:`write_recording`. Readers return :class:`~dkpos.types.RGBDSequence`
+(the simulator's container, so the pipeline runs on both), skip corrupt frames
+(listed in ``meta["skipped_frames"]``, with a :class:`RecordingWarning`) or
+raise :class:`RecordingError` (a ``ValueError``) naming the file.
 """
 
 from dkpos.io.api import (
@@ -23,24 +29,37 @@ from dkpos.io.api import (
     stack_sequences,
     write_recording,
 )
+from dkpos.io.associate import associate
+from dkpos.io.config import RecordingConfig
 from dkpos.io.errors import FrameError, RecordingError, RecordingWarning
-from dkpos.io.native import read_sequence, write_sequence
+from dkpos.io.freenect import open_freenect, read_freenect, write_freenect
+from dkpos.io.native import open_native, read_sequence, write_sequence
 from dkpos.io.recording import Frame, Recording
+from dkpos.io.tum import open_tum, read_tum, write_tum
 
 __all__ = [
     "FORMATS",
     "Frame",
     "FrameError",
     "Recording",
+    "RecordingConfig",
     "RecordingError",
     "RecordingWarning",
+    "associate",
     "detect_format",
     "iter_frames",
+    "open_freenect",
+    "open_native",
     "open_recording",
+    "open_tum",
     "read_batch",
+    "read_freenect",
     "read_recording",
     "read_sequence",
+    "read_tum",
     "stack_sequences",
+    "write_freenect",
     "write_recording",
     "write_sequence",
+    "write_tum",
 ]

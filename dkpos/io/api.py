@@ -72,17 +72,21 @@ def _opener(format: str):
     raise ValueError(f"format: expected one of 'auto', {', '.join(map(repr, FORMATS))}, got {format!r}")
 
 
-def _options(config, options: dict) -> dict:
-    """Options from a RecordingConfig, overridden by explicitly passed ones."""
+_ACCEPTS = {
+    "native": {"on_error", "num_workers"},
+    "freenect": {"on_error", "num_workers", "fps", "max_time_difference", "byteorder"},
+    "tum": {"on_error", "num_workers", "fps", "max_time_difference", "depth_scale"},
+}
+
+
+def _check_config(config):
     if config is None:
-        return options
+        return None
     from dkpos.io.config import RecordingConfig
 
     if not isinstance(config, RecordingConfig):
         raise TypeError(f"config: expected a RecordingConfig, got {type(config).__name__}")
-    merged = config.options()
-    merged.update(options)
-    return merged
+    return config
 
 
 def open_recording(
@@ -100,8 +104,9 @@ def open_recording(
         format: ``"auto"`` (:func:`detect_format`) or a format name.
         camera: camera model (intrinsics, depth model) overriding what the
             folder says (or the format's default when it says nothing).
-        config: a :class:`~dkpos.io.config.RecordingConfig`; its settings are
-            the defaults of ``options``.
+        config: a :class:`~dkpos.io.config.RecordingConfig`; its format,
+            camera and the settings that apply to the format are the defaults
+            of ``format``, ``camera`` and ``options``.
         **options: passed to the format's opener: ``on_error`` ("skip" or
             "raise"), ``num_workers``, ``fps`` (freenect/tum), ``max_time_difference``
             (freenect/tum), ``byteorder`` (freenect), ``depth_scale`` (tum).
@@ -109,20 +114,18 @@ def open_recording(
     Raises:
         RecordingError: see each format's opener.
     """
-    opts = _options(config, options)
-    if config is not None and camera is None:
-        camera = config.camera
+    config = _check_config(config)
+    if format == "auto" and config is not None:
+        format = config.format
     fmt = detect_format(path) if format == "auto" else format
     opener = _opener(fmt)
-    if fmt == "native":
-        opts.pop("fps", None)
-        opts.pop("max_time_difference", None)
-        opts.pop("byteorder", None)
-        opts.pop("depth_scale", None)
-    elif fmt == "freenect":
-        opts.pop("depth_scale", None)
-    elif fmt == "tum":
-        opts.pop("byteorder", None)
+    opts = {}
+    if config is not None:
+        # the config's settings that apply to this format; explicit options override them
+        opts = {k: v for k, v in config.options().items() if k in _ACCEPTS[fmt]}
+        if camera is None:
+            camera = config.camera
+    opts.update(options)
     return opener(path, camera, **opts)
 
 

@@ -48,7 +48,7 @@ from dkpos.io._common import (
 )
 from dkpos.io.associate import associate
 from dkpos.io.errors import FrameError, RecordingError, RecordingWarning
-from dkpos.io.images import _parse_header, read_pgm_raw_depth, read_ppm_rgb, write_netpbm
+from dkpos.io.images import read_netpbm_header, read_pgm_raw_depth, read_ppm_rgb, write_netpbm
 from dkpos.io.recording import OnError, Recording
 from dkpos.types import RGBDSequence
 
@@ -156,11 +156,9 @@ def parse_index(path: Path, on_error: OnError = "skip") -> tuple[list[tuple[str,
 
 def _peek_size(path: Path) -> tuple[int, int] | None:
     try:
-        with open(path, "rb") as f:
-            head = f.read(256)
-        _, w, h, _, _ = _parse_header(head + b" ", path)
+        _, w, h, _ = read_netpbm_header(path)
         return h, w
-    except (OSError, FrameError):
+    except FrameError:
         return None
 
 

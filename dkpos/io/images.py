@@ -23,6 +23,7 @@ from dkpos.io.errors import FrameError
 
 __all__ = [
     "read_netpbm",
+    "read_netpbm_header",
     "write_netpbm",
     "read_ppm_rgb",
     "read_pgm_raw_depth",
@@ -84,6 +85,19 @@ def _parse_header(data: bytes, path) -> tuple[bytes, int, int, int, int]:
     if not 0 < maxval <= 65535:
         raise FrameError(path, f"bad maxval {maxval} (expected 1..65535)")
     return magic, width, height, maxval, pos + 1
+
+
+def read_netpbm_header(path: str | os.PathLike) -> tuple[str, int, int, int]:
+    """``(magic, width, height, maxval)`` of a binary netpbm file, reading only its first bytes."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(512)
+    except FileNotFoundError:
+        raise FrameError(path, "file is missing") from None
+    except OSError as e:
+        raise FrameError(path, f"cannot be read ({e.strerror or e})") from None
+    magic, w, h, maxval, _ = _parse_header(head, path)
+    return magic.decode("ascii"), w, h, maxval
 
 
 def read_netpbm(path: str | os.PathLike, byteorder: Literal["big", "little"] = "big") -> np.ndarray:
