@@ -22,6 +22,7 @@ from dkpos.vision.filters import median_blur
 from dkpos.vision.morphology import closing, dilate, erode, morphology, opening
 from dkpos.vision.motion import frame_difference_mask, motion_masks, three_frame_difference
 from dkpos.vision.segment import adaptive_threshold, otsu_threshold, threshold
+from dkpos.vision.shape import FEATURE_NAMES, RegionProperties, region_properties, shape_features
 
 __all__ = [
     "to_gray",
@@ -42,4 +43,8 @@ __all__ = [
     "bounding_box",
     "mask_centroid",
     "target_centroid",
+    "shape_features",
+    "region_properties",
+    "RegionProperties",
+    "FEATURE_NAMES",
 ]
