@@ -5,6 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dkpos.config import load_config
 from dkpos.geometry.camera import KinectV1
@@ -207,3 +209,26 @@ def test_warnings_are_recording_warnings(tmp_path, seq):
         warnings.simplefilter("always")
         read_recording(tmp_path)
     assert any(issubclass(x.category, RecordingWarning) and "000000.png" in str(x.message) for x in w)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    lengths=st.lists(st.integers(1, 6), min_size=1, max_size=4),
+    mode=st.one_of(st.sampled_from(["min", "max"]), st.integers(1, 8)),
+)
+def test_stack_sequences_trim_pad_property(lengths, mode):
+    seqs = [make_sequence(B=1, T=t, H=3, W=4, seed=i) for i, t in enumerate(lengths)]
+    out = stack_sequences(seqs, mode)
+    T = min(lengths) if mode == "min" else max(lengths) if mode == "max" else mode
+    assert out.rgb.shape == (len(lengths), T, 3, 3, 4) and out.raw_depth.shape == (len(lengths), T, 1, 3, 4)
+    valid = out.meta["frame_valid"]
+    for b, s in enumerate(seqs):
+        n = min(s.num_frames, T)
+        assert valid[b].tolist() == [True] * n + [False] * (T - n)
+        assert torch.equal(out.rgb[b, :n], s.rgb[0, :n]) and torch.equal(out.raw_depth[b, :n], s.raw_depth[0, :n])
+        # padding repeats the last real frame (no motion for frame differencing) and its truth row
+        assert bool((out.rgb[b, n:] == s.rgb[0, n - 1]).all())
+        assert bool((out.ground_truth["q"][b, n:] == s.ground_truth["q"][0, n - 1]).all())
+        assert torch.equal(out.ground_truth["tc_base"][b], s.ground_truth["tc_base"][0])
+        times = out.times()[b]
+        assert bool((times[1:] > times[:-1]).all())
