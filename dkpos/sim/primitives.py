@@ -34,7 +34,8 @@ _EPS = 1e-9
 
 
 def _dot(a: Tensor, b: Tensor) -> Tensor:
-    return (a * b).sum(-1)
+    # explicit components: a reduction over a last dimension of 3 is ~4x slower in torch on CPU
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
 def _inf_like(x: Tensor) -> Tensor:
@@ -48,19 +49,30 @@ def _check_rays(origins: Tensor, directions: Tensor) -> None:
         raise TypeError(f"origins, directions: expected floating tensors, got {origins.dtype}, {directions.dtype}")
 
 
+def _rotate(R: Tensor, v: Tensor, transpose: bool = False) -> Tensor:
+    """``R @ v`` (or ``R^T @ v``) for rotations ``(...,3,3)`` and vectors ``(...,3)`` that broadcast.
+
+    When ``R`` is shared along the vectors' second-to-last dimension (size 1 there), this is one
+    batched GEMM; otherwise an explicit per-vector product.
+    """
+    Rt = R if transpose else R.transpose(-1, -2)  # v_row @ R^T == (R v)^T
+    if R.dim() >= 3 and R.shape[-3] == 1 and v.dim() >= 2:
+        lead = torch.broadcast_shapes(R.shape[:-3], v.shape[:-2])
+        M = Rt.squeeze(-3).expand(*lead, 3, 3)
+        return torch.matmul(v.expand(*lead, *v.shape[-2:]), M)
+    return (Rt.transpose(-1, -2) * v[..., None, :]).sum(-1)
+
+
 def _to_local(T_obj_frame: Tensor, origins: Tensor, directions: Tensor) -> tuple[Tensor, Tensor]:
     check_shape("T_obj_frame", T_obj_frame, ["...", 4, 4])
     R = T_obj_frame[..., :3, :3]
     p = T_obj_frame[..., :3, 3]
-    o = (R * origins[..., None, :]).sum(-1) + p
-    d = (R * directions[..., None, :]).sum(-1)
-    return o, d
+    return _rotate(R, origins) + p, _rotate(R, directions)
 
 
 def _to_frame(T_obj_frame: Tensor, normal_local: Tensor) -> Tensor:
     # Normals rotate with R^T (R is a rotation: the inverse transpose equals R).
-    R = T_obj_frame[..., :3, :3]
-    return (R * normal_local[..., :, None]).sum(-2)
+    return _rotate(T_obj_frame[..., :3, :3], normal_local, transpose=True)
 
 
 def intersect_plane(origins: Tensor, directions: Tensor, normal: Tensor, offset: Tensor) -> tuple[Tensor, Tensor]:
@@ -266,6 +278,49 @@ def capsule_t(o: Tensor, d: Tensor, a: Tensor, b: Tensor, radius: Tensor) -> Ten
     # End spheres.
     t_a = _sphere_t(o, d, a, radius)
     t_b = _sphere_t(o, d, b, radius)
+    return torch.minimum(t_body, torch.minimum(t_a, t_b))
+
+
+def capsule_t_camera(dx: Tensor, dy: Tensor, dd: Tensor, a: Tensor, b: Tensor, radius: Tensor) -> Tensor:
+    """:func:`capsule_t` for camera rays ``o = 0``, ``d = (dx, dy, 1)`` in structure-of-arrays form.
+
+    Args:
+        dx, dy: ``(...)`` ray direction components; ``dd = dx^2 + dy^2 + 1``.
+        a, b: ``(...,3)`` capsule end points in the camera frame (broadcasting, usually one per row).
+        radius: ``(...)``.
+
+    Returns ``t (...)`` (the depth of the hit, ``inf`` for a miss). Every product is between
+    plain tensors (no reductions over a length-3 axis), which is several times faster on CPU.
+    """
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    bax, bay, baz = bx - ax, by - ay, bz - az
+    baba = bax * bax + bay * bay + baz * baz
+    aa = ax * ax + ay * ay + az * az
+    baoa = -(bax * ax + bay * ay + baz * az)
+    r2 = radius * radius
+    bard = bax * dx + bay * dy + baz
+    doa = -(ax * dx + ay * dy + az)
+    qa = baba * dd - bard * bard
+    qb = baba * doa - baoa * bard
+    qc = baba * aa - baoa * baoa - r2 * baba
+    disc = qb * qb - qa * qc
+    inf = torch.full_like(disc, float("inf"))
+    body_ok = (disc >= 0) & (qa > _EPS * baba * dd) & (baba > 0)
+    t_body = (-qb - torch.sqrt(disc.clamp(min=0))) / torch.where(body_ok, qa, torch.ones_like(qa))
+    y = baoa + t_body * bard
+    t_body = torch.where(body_ok & (t_body > _EPS) & (y > 0) & (y < baba), t_body, inf)
+
+    def sphere(dc: Tensor, cc: Tensor) -> Tensor:  # dc = d . (o - c), cc = |o - c|^2 - r^2
+        h = dc * dc - dd * cc
+        s = torch.sqrt(h.clamp(min=0))
+        t0 = (-dc - s) / dd
+        t1 = (-dc + s) / dd
+        t = torch.where(t0 > _EPS, t0, t1)
+        return torch.where((h >= 0) & (t > _EPS), t, inf)
+
+    t_a = sphere(doa, aa - r2)
+    t_b = sphere(-(bx * dx + by * dy + bz), bx * bx + by * by + bz * bz - r2)
     return torch.minimum(t_body, torch.minimum(t_a, t_b))
 
 

@@ -35,7 +35,7 @@ from dkpos.geometry.camera import KinectV1, project, raw_to_depth
 from dkpos.geometry.transforms import invert, transform_points
 from dkpos.sim.primitives import (
     capsule_normal,
-    capsule_t,
+    capsule_t_camera,
     intersect_box,
     intersect_cylinder,
     intersect_plane,
@@ -169,9 +169,17 @@ class _Layers:
     """Per-pixel buffers of B rendered views (static layer or a frame)."""
 
     z: Tensor  # (B,H*W) depth, inf = nothing
-    color: Tensor  # (B,H*W,3) shaded linear RGB in [0,1]
+    color: Tensor  # (B,3,H*W) shaded RGB, as 255 * rgb + 0.5 (the sensor's input form)
     instance: Tensor  # (B,H*W) int64
-    cos: Tensor  # (B,H*W) |cos| of the incidence angle (1 where nothing)
+    raw_c: Tensor  # (B,H*W) continuous raw disparity of z
+    sigma_raw: Tensor  # (B,H*W) its noise standard deviation (raw steps)
+    ok: Tensor  # (B,H*W) bool, a reading exists (surface, range, incidence)
+    edge: Tensor  # (B,H*W) bool, on the far side of a depth jump (before the random thinning)
+
+    def take(self, idx: Tensor) -> _Layers:
+        """Copies of the views ``idx`` (so a frame can be drawn over them)."""
+        names = ("z", "color", "instance", "raw_c", "sigma_raw", "ok", "edge")
+        return _Layers(*(getattr(self, f).index_select(0, idx) for f in names))  # copies
 
 
 class Renderer:
@@ -391,11 +399,21 @@ class Renderer:
         light_cam = (R_cb @ batch.light_direction[..., None])[..., 0]  # (B,3)
         lam = (normal * light_cam[:, None]).sum(-1).clamp(min=0)
         shade = batch.ambient[:, None] + batch.diffuse[:, None] * lam
-        color = (albedo * shade[..., None]).clamp(0.0, 1.0)
+        color = (albedo * shade[..., None]).clamp(0.0, 1.0) * 255.0 + 0.5
         dn = d / d.norm(dim=-1, keepdim=True)
         cos = (normal * dn).sum(-1).abs()
-        cos = torch.where(torch.isfinite(z), cos, torch.ones_like(cos))
-        return _Layers(z=z, color=color, instance=instance, cos=cos)
+        raw_c, sigma, ok = self.sensor.raw_parameters(z, self.camera.depth, cos)
+        H, W = self.camera.height, self.camera.width
+        edge = self.sensor.edge_candidates(z.reshape(B, 1, H, W)).reshape(B, -1)
+        return _Layers(
+            z=z,
+            color=color.transpose(1, 2).contiguous(),
+            instance=instance,
+            raw_c=raw_c,
+            sigma_raw=sigma,
+            ok=ok,
+            edge=edge,
+        )
 
     # ------------------------------------------------------------------ arm pass
 
@@ -460,11 +478,13 @@ class Renderer:
         valid = (pv < H) & (pu < W)
         pix = pv.clamp(max=H - 1) * W + pu.clamp(max=W - 1)  # (K,ts*ts)
         rays = self._rays_for(dt, dev).reshape(-1, 3)
-        d_tile = rays[pix]  # (K,ts*ts,3)
-        # intersect each (tile, capsule) pair
-        d_pair = d_tile[inv]  # (P,ts*ts,3)
-        o = torch.zeros(1, 1, 3, dtype=dt, device=dev)
-        t_pair = capsule_t(o, d_pair, a_c[pn, ps][:, None], b_c[pn, ps][:, None], rr[pn, ps][:, None])
+        rx, ry = rays[:, 0].contiguous(), rays[:, 1].contiguous()
+        rdd = rx * rx + ry * ry + 1.0
+        # intersect each (tile, capsule) pair, structure of arrays
+        pix_pair = pix[inv]  # (P,ts*ts)
+        t_pair = capsule_t_camera(
+            rx[pix_pair], ry[pix_pair], rdd[pix_pair], a_c[pn, ps][:, None], b_c[pn, ps][:, None], rr[pn, ps][:, None]
+        )
         t_min = torch.full((K, ts * ts), float("inf"), dtype=dt, device=dev)
         idx = inv[:, None].expand_as(t_pair)
         t_min.scatter_reduce_(0, idx, t_pair, reduce="amin")
@@ -481,7 +501,7 @@ class Renderer:
         n_idx = tn[kk]
         s_idx = winner[kk, jj] - 1
         t_hit = t_min[kk, jj]
-        d_hit = d_tile[kk, jj]
+        d_hit = rays[pix[kk, jj]]
         p = d_hit * t_hit[:, None]
         nrm = capsule_normal(p, a_c[n_idx, s_idx], b_c[n_idx, s_idx], rr[n_idx, s_idx])
         R_cb = T_cam_base[:, :3, :3]
@@ -496,13 +516,28 @@ class Renderer:
         grip_col = torch.tensor(self.style.gripper_color, dtype=dt, device=dev)
         albedo = torch.where(is_grip[:, None], grip_col, link_col)
         shade = ambient[n_idx] + diffuse[n_idx] * lam
-        col = (albedo * shade[:, None] + self.style.specular * spec[:, None]).clamp(0.0, 1.0)
+        col = (albedo * shade[:, None] + self.style.specular * spec[:, None]).clamp(0.0, 1.0) * 255.0 + 0.5
+        pix_hit = pix[kk, jj]
         lin_hit = lin[kk, jj]
         z_flat[lin_hit] = t_hit
-        layers.color.reshape(-1, 3)[lin_hit] = col
+        layers.color[n_idx, :, pix_hit] = col
         inst = torch.where(is_grip, int(Instance.GRIPPER), int(Instance.ARM))
         layers.instance.reshape(-1)[lin_hit] = inst
-        layers.cos.reshape(-1)[lin_hit] = (nrm * view).sum(-1).abs()
+        raw_c, sigma, ok = self.sensor.raw_parameters(t_hit, self.camera.depth, (nrm * view).sum(-1))
+        layers.raw_c.reshape(-1)[lin_hit] = raw_c
+        layers.sigma_raw.reshape(-1)[lin_hit] = sigma
+        layers.ok.reshape(-1)[lin_hit] = ok
+        if self.sensor.edge_dropout and self.sensor.edge_dropout_prob > 0:
+            # depth jumps can only have changed within the arm's tiles (their bounds carry a 1-pixel
+            # margin): recompute the edge candidates there, from 3x3 windows of the new depth
+            wy = (tty[:, None] * ts - 1 + torch.arange(ts + 2, device=dev)).clamp(0, H - 1)  # (K,ts+2)
+            wx = (ttx[:, None] * ts - 1 + torch.arange(ts + 2, device=dev)).clamp(0, W - 1)
+            win = tn[:, None, None] * (H * W) + wy[:, :, None] * W + wx[:, None, :]  # (K,ts+2,ts+2)
+            zw = z_flat[win]
+            near = -torch.nn.functional.max_pool2d(-zw[:, None], 3, stride=1)[:, 0]  # (K,ts,ts)
+            zc = zw[:, 1:-1, 1:-1]
+            edge = ((zc - near) > self.sensor.edge_jump * zc).reshape(K, -1)
+            layers.edge.reshape(-1)[lin[valid]] = edge[valid]
 
     # ------------------------------------------------------------------ frames
 
@@ -521,34 +556,26 @@ class Renderer:
         """Render views ``(N,)`` of scenes ``scene_idx`` at joints ``q (N,n)``; returns rgb, raw, depth, instance."""
         cam = self.camera
         H, W = cam.height, cam.width
-        st = self.static_layers(batch)
-        layers = _Layers(
-            z=st.z[scene_idx].clone(),
-            color=st.color[scene_idx].clone(),
-            instance=st.instance[scene_idx].clone(),
-            cos=st.cos[scene_idx].clone(),
-        )
+        layers = self.static_layers(batch).take(scene_idx)
         T = batch.T_base_cam[scene_idx]
         light, amb, dif = batch.light_direction[scene_idx], batch.ambient[scene_idx], batch.diffuse[scene_idx]
         self._cast_arm(layers, T, q, light, amb, dif)
         if self.sensor.rgb_offset:
             T_rgb = self._rgb_offset_transform(batch)
-            st_rgb = self.static_layers(batch, T_rgb)
-            rgb_layers = _Layers(
-                z=st_rgb.z[scene_idx].clone(),
-                color=st_rgb.color[scene_idx].clone(),
-                instance=st_rgb.instance[scene_idx].clone(),
-                cos=st_rgb.cos[scene_idx].clone(),
-            )
+            rgb_layers = self.static_layers(batch, T_rgb).take(scene_idx)
             self._cast_arm(rgb_layers, T_rgb[scene_idx], q, light, amb, dif)
             color = rgb_layers.color
         else:
             color = layers.color
         N = q.shape[0]
-        depth = torch.where(torch.isfinite(layers.z), layers.z, torch.full_like(layers.z, float("nan")))
-        depth = depth.reshape(N, 1, H, W)
-        raw = self.sensor.raw_depth(depth, cam.depth, layers.cos.reshape(N, 1, H, W), generator)
-        rgb = self.sensor.rgb(color.reshape(N, H, W, 3).permute(0, 3, 1, 2), generator)
+        z = layers.z.reshape(N, 1, H, W)
+        lost = self.sensor.thin_edges(layers.edge.reshape(N, 1, H, W), generator)
+        ok = layers.ok.reshape(N, 1, H, W) & ~lost
+        raw = self.sensor.quantize(
+            layers.raw_c.reshape(N, 1, H, W), layers.sigma_raw.reshape(N, 1, H, W), ok, cam.depth, generator
+        )
+        rgb = self.sensor.rgb_from_scaled(color.reshape(N, 3, H, W), generator)
+        depth = torch.where(torch.isfinite(z), z, torch.full_like(z, float("nan")))
         return rgb, raw, depth, layers.instance.reshape(N, 1, H, W)
 
     def _ground_truth(self, batch: SceneBatch, scene_idx: Tensor, q: Tensor) -> dict[str, Tensor]:

@@ -360,6 +360,7 @@ def default_scene(
     eye: tuple[float, float, float] = DEFAULT_CAMERA_EYE,
     num_frames: int = 73,
     eec_start: tuple[float, float, float] = (0.25, 0.26, 0.90),
+    tc_pixel: tuple[float, float] = PAPER_TC_PIXEL,
     chain=None,
 ) -> Scene:
     """The paper's experiment.
@@ -369,10 +370,17 @@ def default_scene(
     ``eye`` aimed so that the TC projects to the paper's pixel (507, 306) ("Target recognition
     experiment"); the end-effector starting above the table at ``eec_start`` and moving onto
     the TC over ``num_frames`` = 73 frames (the paper's video), approach kept horizontal.
-    The trajectory is cached per argument set; each call returns a fresh :class:`Scene`.
+    ``tc_pixel`` moves where the TC appears; ``chain`` replaces the arm (default ``paper_arm()``).
+    The trajectory is cached per argument set (for the default arm); each call returns a fresh
+    :class:`Scene`.
     """
     camera = camera if camera is not None else KinectV1()
-    traj, T = _default_cached(camera, tuple(eye), int(num_frames), tuple(eec_start), chain)
+    if not isinstance(num_frames, int) or num_frames < 1:
+        raise ValueError(f"num_frames: expected an int >= 1, got {num_frames!r}")
+    if len(eye) != 3 or len(eec_start) != 3 or len(tc_pixel) != 2:
+        raise ValueError("eye, eec_start: expected 3 coordinates; tc_pixel: expected (u, v)")
+    key = (tuple(float(v) for v in eye), tuple(float(v) for v in eec_start), tuple(float(v) for v in tc_pixel))
+    traj, T = _default_cached(camera, key[0], num_frames, key[1], key[2], chain)
     return Scene(
         T_base_cam=T.clone(),
         trajectory=traj.clone(),
@@ -384,20 +392,22 @@ def default_scene(
 _DEFAULT_CACHE: dict = {}
 
 
-def _default_cached(camera, eye, num_frames, eec_start, chain):
-    key = (camera, eye, num_frames, eec_start, None if chain is None else id(chain))
-    if key not in _DEFAULT_CACHE:
+def _default_cached(camera, eye, num_frames, eec_start, tc_pixel, chain):
+    key = (camera, eye, num_frames, eec_start, tc_pixel)
+    if chain is not None or key not in _DEFAULT_CACHE:
         base = Scene()
         T = place_camera(
             torch.tensor(eye, dtype=torch.float64),
             torch.tensor(base.target_centroid, dtype=torch.float64),
-            torch.tensor(PAPER_TC_PIXEL, dtype=torch.float64),
+            torch.tensor(tc_pixel, dtype=torch.float64),
             camera,
         )
         arm = chain if chain is not None else _arm()
         start = torch.tensor([eec_start], dtype=torch.float64)
         goal = torch.tensor([base.target_centroid], dtype=torch.float64)
         q, _ = _trajectories(arm, start, goal, num_frames)
+        if chain is not None:  # a custom arm: not cached
+            return q[0], T
         _DEFAULT_CACHE[key] = (q[0], T)
     return _DEFAULT_CACHE[key]
 

@@ -1,0 +1,77 @@
+"""``dkpos render``: render a simulated Kinect sequence to disk.
+
+Writes the sequence in dkpos's native format (:func:`dkpos.io.native.write_sequence`: PNG RGB
+frames, 16-bit PNG raw depth, ground truth JSON/.npy), plus ``contact_sheet.png`` (frames over
+their depth) and ``animation.gif``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, type=Path, help="output folder")
+    parser.add_argument(
+        "--scene", choices=("paper", "random"), default="paper", help="the paper's experiment or random scenes"
+    )
+    parser.add_argument("--num-scenes", type=int, default=1, help="with --scene random: how many (one folder each)")
+    parser.add_argument("--seed", type=int, default=0, help="scene sampling and sensor noise seed")
+    parser.add_argument("--config", type=Path, default=None, help="YAML config (configs/sim.yaml)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
+    parser.add_argument("--ideal", action="store_true", help="switch every sensor effect off")
+    parser.add_argument("--no-preview", action="store_true", help="skip the contact sheet and the animation")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing recording in --out")
+
+
+def main(args: argparse.Namespace) -> int:
+    import torch
+
+    from dkpos.config import ConfigError, load_config
+    from dkpos.geometry.camera import KinectV1
+    from dkpos.io.native import write_sequence
+    from dkpos.sim.config import SimConfig
+    from dkpos.sim.preview import write_animation, write_contact_sheet
+    from dkpos.sim.renderer import Renderer
+    from dkpos.sim.scene import SceneBatch, default_scene, sample_scenes
+    from dkpos.sim.sensor import SensorModel
+
+    try:
+        cfg = load_config(SimConfig, args.config, args.set)
+    except ConfigError as e:
+        print(f"dkpos render: {e}")
+        return 2
+    if args.num_scenes < 1:
+        print("dkpos render: --num-scenes must be >= 1")
+        return 2
+    camera = KinectV1().with_depth_model(cfg.depth_model)
+    sensor = SensorModel.ideal() if args.ideal else cfg.sensor
+    renderer = Renderer(camera=camera, sensor=sensor)
+    sc = cfg.scene
+    if args.scene == "paper":
+        scenes = [
+            default_scene(
+                camera=camera,
+                eye=tuple(sc.camera_eye_m),
+                num_frames=sc.num_frames,
+                eec_start=tuple(sc.eec_start_m),
+                tc_pixel=tuple(sc.tc_pixel),
+            )
+        ]
+    else:
+        scenes = sample_scenes(args.num_scenes, args.seed, camera=camera, num_frames=sc.num_frames)
+    batch = SceneBatch.from_scenes(scenes)
+    seq = renderer.render_sequence(batch, generator=torch.Generator().manual_seed(args.seed), fps=cfg.fps)
+    for i in range(len(scenes)):
+        folder = args.out if len(scenes) == 1 else args.out / f"scene_{i:03d}"
+        write_sequence(seq, folder, index=i, overwrite=args.overwrite)
+        if not args.no_preview:
+            write_contact_sheet(seq, folder / "contact_sheet.png", index=i)
+            write_animation(seq, folder / "animation.gif", index=i)
+        u, v = (float(x) for x in seq.ground_truth["tc_px"][i])
+        H, W = seq.image_size
+        print(
+            f"{folder}: {seq.num_frames} frames {W}x{H}, target {scenes[i].target_class}, TC pixel ({u:.1f}, {v:.1f})"
+        )
+    return 0
