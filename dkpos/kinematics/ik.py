@@ -479,14 +479,14 @@ def dls_ik(
     target: Tensor,
     q0: Tensor | None = None,
     *,
-    max_iterations: int = 400,
+    max_iterations: int = 300,
     tolerance: float = 1e-9,
     rot_tolerance: float = 1e-9,
     damping: float = 1e-2,
     orientation_weight: float = 0.5,
     joint_limits: bool = True,
     restarts: int = 20,
-    attempt_iterations: int = 20,
+    attempt_iterations: int = 15,
     generator: torch.Generator | None = None,
 ) -> DLSResult:
     """Batched damped-least-squares (Levenberg-Marquardt) IK for any :class:`DHChain`.
