@@ -9,6 +9,7 @@ tools ignore. Its schema (version 1)::
     {"format": "dkpos", "version": 1, "layout": "native" | "freenect" | "tum",
      "num_frames": T, "height": H, "width": W, "fps": 30.0,
      "timestamps": [T floats] | null,          # null: arange(T) / fps
+     "timestamps_dtype": "float64" | "float32",
      "camera": {fx, fy, cx, cy, width, height, rgb_offset, depth: {kind, H, K, O, L, a, b, min_depth, max_depth}},
      "frames": [[rgb file, depth file], ...],  # relative to the folder, in time order
      "ground_truth": {name: {"dtype", "shape" (without B), "data": [...] | "file": "ground_truth/<name>.npy",
@@ -91,6 +92,8 @@ def sequence_arrays(seq: RGBDSequence, index: int) -> tuple[np.ndarray, np.ndarr
         )
     rgb_np = rgb.permute(0, 2, 3, 1).contiguous().numpy()
     raw_np = raw.to(torch.int32).numpy().astype(np.uint16)
+    if seq.timestamps is not None and seq.timestamps.dtype not in (torch.float16, torch.float32, torch.float64):
+        raise TypeError(f"seq.timestamps: expected float16/32/64 seconds, got {seq.timestamps.dtype}")
     ts = None if seq.timestamps is None else seq.timestamps[b].detach().cpu().to(torch.float64).numpy()
     if ts is not None and not np.isfinite(ts).all():
         raise ValueError("seq.timestamps: expected finite times")
@@ -142,6 +145,7 @@ def build_manifest(seq: RGBDSequence, index: int, folder: Path, layout: str, fra
         "width": W,
         "fps": float(seq.fps),
         "timestamps": ts,
+        "timestamps_dtype": "float64" if seq.timestamps is None else str(seq.timestamps.dtype).removeprefix("torch."),
         "camera": camera_to_dict(seq.camera),
         "frames": [list(f) for f in frames],
         "ground_truth": gt,
@@ -161,6 +165,7 @@ class Manifest:
     width: int
     fps: float
     timestamps: list[float] | None
+    timestamps_dtype: torch.dtype
     camera: KinectV1
     frames: list[tuple[str, str]]
     ground_truth: dict[str, Tensor] = field(default_factory=dict)
@@ -198,6 +203,11 @@ def load_manifest(path: Path) -> Manifest:
         if not isinstance(ts, list) or len(ts) != T or not all(isinstance(t, (int, float)) for t in ts):
             raise RecordingError(f"{path}: 'timestamps' must be null or {T} numbers")
         ts = [float(t) for t in ts]
+    ts_dtype = {"float64": torch.float64, "float32": torch.float32, "float16": torch.float16}.get(
+        d.get("timestamps_dtype", "float64")
+    )
+    if ts_dtype is None:
+        raise RecordingError(f"{path}: bad timestamps_dtype {d.get('timestamps_dtype')!r}")
     camera = camera_from_dict(_need(d, "camera", dict, path), f"{path} (camera)")
     frames = _need(d, "frames", list, path)
     if len(frames) != T:
@@ -221,7 +231,7 @@ def load_manifest(path: Path) -> Manifest:
     meta = from_jsonable(d.get("meta", {}), folder, f"{path} (meta)")
     if not isinstance(meta, dict):
         raise RecordingError(f"{path}: 'meta' must be an object")
-    return Manifest(path, str(d.get("layout", "")), T, H, W, fps, ts, camera, pairs, gt, per_frame, meta)
+    return Manifest(path, str(d.get("layout", "")), T, H, W, fps, ts, ts_dtype, camera, pairs, gt, per_frame, meta)
 
 
 def save_manifest(path: Path, manifest: dict) -> None:
@@ -316,12 +326,14 @@ def scan_result(
         gt, per_frame = m.ground_truth, m.per_frame
         meta = {**m.meta, **meta}
         implicit = m.timestamps is None and all(r.source_index == i for i, r in enumerate(refs))
+        ts_dtype = m.timestamps_dtype
         size = (m.height, m.width)
         cam = camera or m.camera
         rate = fps or m.fps
     else:
         refs = [FrameRef(path / rgb, path / depth, float(t), -1) for rgb, depth, t in matched]
         implicit = False
+        ts_dtype = torch.float64
         rate = fps or estimate_fps([r.timestamp for r in refs])
         if fps is None:
             meta.setdefault("notes", []).append(f"fps {rate:.4g} estimated from the frame times")
@@ -342,6 +354,7 @@ def scan_result(
         fps=rate,
         size=size,
         implicit_timestamps=implicit,
+        timestamp_dtype=ts_dtype,
         ground_truth=gt,
         per_frame=per_frame,
         meta=meta,

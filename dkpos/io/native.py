@@ -173,6 +173,7 @@ def open_native(
         m.fps,
         size=(m.height, m.width),
         implicit_timestamps=m.timestamps is None,
+        timestamp_dtype=m.timestamps_dtype,
         ground_truth=m.ground_truth,
         per_frame=m.per_frame,
         meta=meta,

@@ -124,6 +124,7 @@ class Recording:
         *,
         size: tuple[int, int] | None = None,
         implicit_timestamps: bool = False,
+        timestamp_dtype: torch.dtype = torch.float64,
         ground_truth: dict[str, Tensor] | None = None,
         per_frame: frozenset[str] | set[str] = frozenset(),
         meta: dict | None = None,
@@ -143,6 +144,7 @@ class Recording:
         self.fps = float(fps)
         self.size = size
         self.implicit_timestamps = implicit_timestamps
+        self.timestamp_dtype = timestamp_dtype
         self.ground_truth = dict(ground_truth or {})
         self.per_frame = frozenset(per_frame)
         self.meta = dict(meta or {})
@@ -365,6 +367,7 @@ class Recording:
             ts = None
         else:
             ts = torch.tensor([self.refs[i].timestamp for i in kept], dtype=torch.float64)[None]
+            ts = ts.to(self.timestamp_dtype)
         gt: dict[str, Tensor] = {}
         src = [self.refs[i].source_index for i in kept]
         have_rows = all(k >= 0 for k in src)
@@ -428,7 +431,7 @@ class Recording:
     def _window(self, frames: list[Frame]) -> RGBDSequence:
         rgb = torch.stack([f.rgb for f in frames])[None]
         raw = torch.stack([f.raw_depth for f in frames])[None]
-        ts = torch.tensor([f.timestamp for f in frames], dtype=torch.float64)[None]
+        ts = torch.tensor([f.timestamp for f in frames], dtype=torch.float64)[None].to(self.timestamp_dtype)
         gt: dict[str, Tensor] = {}
         for name, value in self.ground_truth.items():
             if name in self.per_frame:

@@ -217,3 +217,18 @@ def test_writer_input_checks(tmp_path, seq):
     (tmp_path / "file").write_text("")
     with pytest.raises(RecordingError, match="not a folder"):
         write_sequence(seq, tmp_path / "file")
+
+
+@pytest.mark.parametrize("fmt", ["native", "freenect", "tum"])
+def test_timestamp_dtype_survives(tmp_path, fmt):
+    from dkpos.io import write_recording
+
+    seq = make_sequence(B=1)
+    seq.timestamps = (torch.arange(5, dtype=torch.float32) * 0.0333)[None]
+    write_recording(seq, tmp_path, fmt)
+    back = read_recording(tmp_path)
+    assert back.timestamps.dtype == torch.float32 and torch.equal(back.timestamps, seq.timestamps)
+    bad = make_sequence(B=1)
+    bad.timestamps = torch.arange(5)[None]
+    with pytest.raises(TypeError, match="seq.timestamps: expected float"):
+        write_recording(bad, tmp_path / "bad", fmt)
