@@ -6,11 +6,13 @@
   :func:`paper_arm_ik_position`, one per target for the closed loop) and damped least squares for any
   chain (:func:`dls_ik`).
 - :mod:`~dkpos.kinematics.bridge`: :func:`to_pytorch_kinematics` (a ``pk.SerialChain`` equal to a chain).
+- :mod:`~dkpos.kinematics.calibration`: :func:`calibrate_dh` (fit DH parameters to observed poses).
 - :mod:`~dkpos.kinematics.robots`: the paper's 5-DOF arm (:func:`paper_arm`) and presets
   (:func:`puma560`, :func:`ur5` standard DH; :func:`panda` modified DH).
 """
 
 from dkpos.kinematics.bridge import to_pytorch_kinematics
+from dkpos.kinematics.calibration import CalibrationResult, calibrate_dh
 from dkpos.kinematics.dh import DH_PARAMETERS, DHChain, DHLink, dh_matrix, dh_split
 from dkpos.kinematics.ik import (
     BRANCHES,
@@ -42,6 +44,8 @@ __all__ = [
     "dh_matrix",
     "dh_split",
     "to_pytorch_kinematics",
+    "CalibrationResult",
+    "calibrate_dh",
     "BRANCHES",
     "DLSResult",
     "IKResult",
