@@ -41,6 +41,7 @@ from dkpos.io._serialize import (
 )
 from dkpos.io.errors import RecordingError
 from dkpos.io.images import RAW_DEPTH_MAX
+from dkpos.io.recording import FrameRef
 from dkpos.types import RGBDSequence
 
 MANIFEST_VERSION = 1
@@ -307,8 +308,6 @@ def scan_result(
         peek_size: ``(rgb file) -> (H, W) | None``, reading only a header.
         meta: what the scan found (copied into the recording's meta).
     """
-    from dkpos.io.recording import FrameRef
-
     if camera is not None and not isinstance(camera, KinectV1):
         raise TypeError(f"camera: expected a KinectV1 or None, got {type(camera).__name__}")
     if fps is not None and (isinstance(fps, bool) or not isinstance(fps, (int, float)) or not fps > 0):

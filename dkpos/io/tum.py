@@ -34,7 +34,6 @@ NaN where there is none.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -432,15 +431,28 @@ def open_tum(
         if bad_gt:
             kw["meta"].setdefault("bad_list_lines", []).extend(bad_gt)
         T_world_cam = np.full((len(matched), 4, 4), np.nan)
-        for i, j in associate([t for *_, t in matched], times, max_time_difference).tolist():
-            T_world_cam[i] = np.eye(4)
-            T_world_cam[i, :3, :3] = quaternion_to_matrix(poses[j, 3:])
-            T_world_cam[i, :3, 3] = poses[j, :3]
+        if len(times):
+            frame_t = np.array([t for *_, t in matched])
+            order = np.argsort(times, kind="stable")
+            st = times[order]
+            hi = np.clip(np.searchsorted(st, frame_t), 0, len(st) - 1)
+            lo = np.clip(hi - 1, 0, len(st) - 1)
+            pick = np.where(np.abs(st[lo] - frame_t) <= np.abs(st[hi] - frame_t), lo, hi)
+            near = np.abs(st[pick] - frame_t) < max_time_difference
+            j = order[pick[near]]
+            T = np.zeros((len(j), 4, 4))
+            T[:, :3, :3] = quaternion_to_matrix(poses[j, 3:])
+            T[:, :3, 3] = poses[j, :3]
+            T[:, 3, 3] = 1.0
+            T_world_cam[near] = T
         kw["ground_truth"] = {"T_world_cam": torch.from_numpy(T_world_cam)}
         kw["per_frame"] = {"T_world_cam"}
         kw["refs"] = [FrameRef(r.rgb, r.depth, r.timestamp, i) for i, r in enumerate(kw["refs"])]
     lut = tum_to_raw_lut(kw["camera"], depth_scale)
-    read_depth: Callable[[Path], np.ndarray] = lambda p: lut[read_png_u16(p)]  # noqa: E731
+
+    def read_depth(p: Path) -> np.ndarray:
+        return lut[read_png_u16(p)]  # metric PNG units -> raw readings, by table
+
     refs = kw.pop("refs")
     return Recording(path, "tum", refs, read_png_rgb, read_depth, on_error=on_error, num_workers=num_workers, **kw)
 

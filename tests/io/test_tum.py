@@ -248,3 +248,18 @@ def test_writer_checks(tmp_path):
         write_tum(make_sequence(), tmp_path)
     write_tum(make_sequence(T=2, seed=4), tmp_path, overwrite=True)
     assert len(list((tmp_path / "rgb").iterdir())) == 2 and not math.isnan(read_tum(tmp_path).fps)
+
+
+def test_frames_without_a_nearby_pose_get_nan(tmp_path, rng):
+    _tum_like_folder(tmp_path, rng)
+    lines = (tmp_path / "groundtruth.txt").read_text().splitlines()
+    head, rows = lines[:2], lines[2:]
+    (tmp_path / "groundtruth.txt").write_text("\n".join(head + rows[:25]) + "\nnot a pose\n")  # poses end early
+    with pytest.warns(RecordingWarning):
+        seq = read_tum(tmp_path)
+    T = seq.ground_truth["T_world_cam"][0]
+    last_pose_t = float(rows[24].split()[0])
+    has = ~torch.isnan(T).any(-1).any(-1)
+    assert torch.equal(has, seq.timestamps[0] < last_pose_t + 0.02)
+    assert has.any() and not has.all()
+    assert any("cannot parse 'not a pose'" in m for m in seq.meta["bad_list_lines"])
