@@ -15,7 +15,6 @@ import math
 from typing import Literal
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
 from dkpos._checks import check_floating, check_shape
@@ -27,6 +26,7 @@ __all__ = [
     "sor_threshold",
     "statistical_outlier_removal",
     "statistical_outlier_removal_organized",
+    "organized_neighbour_distances",
     "average_distance_simplify",
     "target_cloud",
     "cloud_centroid",
@@ -158,38 +158,86 @@ def statistical_outlier_removal(
     return (keep, scores) if return_scores else keep
 
 
-def _window_offsets(window: int) -> list[tuple[int, int]]:
-    r = window // 2
-    return [(dy, dx) for dy in range(-r, r + 1) for dx in range(-r, r + 1) if (dy, dx) != (0, 0)]
+def _disk_offsets(window: int) -> list[tuple[int, int]]:
+    """Offsets of the image disk of radius ``window // 2`` (centre excluded), nearest first."""
+    R = window // 2
+    offs = [(dy, dx) for dy in range(-R, R + 1) for dx in range(-R, R + 1) if 0 < dy * dy + dx * dx <= R * R]
+    return sorted(offs, key=lambda o: (o[0] ** 2 + o[1] ** 2, o))
 
 
 def organized_neighbour_distances(cloud: Tensor, window: int = 7) -> Tensor:
-    """Distances from each pixel's point to the points of its ``window x window`` image neighbourhood.
+    """Squared distances from each pixel's point to the points of its image neighbourhood.
+
+    The neighbourhood is the disk of radius ``window // 2`` pixels inside the
+    ``window x window`` square (28 pixels for ``window = 7``), nearest first.
 
     Args:
         cloud: ``(B,H,W,3)`` organized cloud, NaN where invalid.
-        window: odd window side (pixels).
+        window: odd window side (pixels), >= 3.
 
     Returns:
-        ``(B,H,W,window^2-1)`` distances (m), ``inf`` for invalid or
-        off-image neighbours (and for every neighbour of an invalid point).
+        ``(O,B,H,W)`` squared distances (m^2), one map per offset of
+        :func:`_disk_offsets`; ``inf`` for invalid or off-image neighbours and
+        for every neighbour of an invalid point. Each pair is computed once
+        and shared by its two pixels.
     """
     check_shape("cloud", cloud, ["B", "H", "W", 3], expected="(B,H,W,3)")
     check_floating("cloud", cloud)
-    if not isinstance(window, int) or window < 3 or window % 2 == 0:
+    if not isinstance(window, int) or isinstance(window, bool) or window < 3 or window % 2 == 0:
         raise ValueError(f"window: expected an odd int >= 3, got {window!r}")
     B, H, W, _ = cloud.shape
-    r = window // 2
-    c = cloud.permute(0, 3, 1, 2)
-    pad = F.pad(c, (r, r, r, r), value=math.nan)
-    offs = _window_offsets(window)
-    out = cloud.new_empty((B, H, W, len(offs)))
-    for i, (dy, dx) in enumerate(offs):
-        nb = pad[:, :, r + dy : r + dy + H, r + dx : r + dx + W]
-        d2 = (c - nb).square().sum(1)
-        out[..., i] = d2
-    out.nan_to_num_(nan=math.inf)
-    return out.sqrt_()
+    offs = _disk_offsets(window)
+    index = {o: i for i, o in enumerate(offs)}
+    c = cloud.permute(3, 0, 1, 2)  # (3,B,H,W)
+    out = cloud.new_full((len(offs), B, H, W), math.inf)
+    buf = cloud.new_empty((3, B, H, W))
+    acc = cloud.new_empty((B, H, W))
+    for dy, dx in offs:
+        if (dy, dx) < (0, 0):
+            continue  # the mirror offset fills it
+        h, w = H - abs(dy), W - abs(dx)
+        if h <= 0 or w <= 0:
+            continue
+        y0, x0 = max(0, -dy), max(0, -dx)  # pixel p
+        y1, x1 = max(0, dy), max(0, dx)  # its neighbour p + (dy, dx)
+        diff = torch.sub(c[:, :, y0 : y0 + h, x0 : x0 + w], c[:, :, y1 : y1 + h, x1 : x1 + w], out=buf[:, :, :h, :w])
+        dd = torch.sum(diff.square_(), 0, out=acc[:, :h, :w])
+        out[index[(dy, dx)], :, y0 : y0 + h, x0 : x0 + w] = dd
+        out[index[(-dy, -dx)], :, y1 : y1 + h, x1 : x1 + w] = dd
+    return out.nan_to_num_(nan=math.inf, posinf=math.inf)
+
+
+def _sum_k_smallest(d2: Tensor, k: int) -> tuple[Tensor, Tensor]:
+    """Sum of the distances (sqrt of ``d2`` ``(O,...)``, consumed in place) to the k nearest, and their count.
+
+    With few candidates to drop (``O - k <= 4``) the sum is the total minus
+    the ``O - k`` largest, kept by a running insertion over the maps (pure
+    elementwise min/max into preallocated buffers, no sort); otherwise a
+    top-k. Infinite (missing) candidates are dropped first.
+    """
+    O = d2.shape[0]
+    e = O - k
+    if e > 4:
+        vals = torch.topk(d2, k, dim=0, largest=False, sorted=False).values
+        fin = torch.isfinite(vals)
+        return torch.where(fin, vals, 0.0).sqrt_().sum(0), fin.sum(0)
+    d = d2.sqrt_()
+    fin = torch.isfinite(d)
+    n_all = fin.sum(0)
+    total = torch.where(fin, d, 0.0).sum(0)
+    top = [torch.full_like(total, -math.inf) for _ in range(e)]
+    hi = torch.empty_like(total)
+    for i in range(O):
+        v = d[i]
+        for j in range(e):
+            torch.maximum(top[j], v, out=hi)
+            torch.minimum(top[j], v, out=v)
+            top[j], hi = hi, top[j]
+    n_inf = O - n_all
+    for t in top:
+        total -= torch.where(torch.isfinite(t), t, 0.0)
+    n = (n_all - (e - n_inf).clamp_min(0)).clamp_min(0)
+    return total, n
 
 
 def statistical_outlier_removal_organized(
@@ -200,42 +248,45 @@ def statistical_outlier_removal_organized(
     semantics: Semantics = "pcl",
     return_scores: bool = False,
 ) -> Tensor | tuple[Tensor, Tensor]:
-    """Statistical outlier removal on an organized (Kinect) cloud, neighbours from an image window.
+    """Statistical outlier removal on an organized (Kinect) cloud, neighbours from an image window (fast).
 
-    Like :func:`statistical_outlier_removal` but the k nearest neighbours of
-    a pixel's point are searched among the ``window^2 - 1`` points of its
-    image window (PCL's organized neighbour search, bounded), by 3-D
-    distance. It is exact wherever the true k nearest points project inside
-    the window (smooth surfaces at Kinect resolution), and differs at depth
-    edges and around isolated pixels; ``tests/geometry`` and
-    ``benchmarks/bench_geometry.py`` measure the agreement with the exact
-    mode. A point with no valid neighbour in its window is an outlier (score
-    inf) and is left out of the statistics; with fewer than k, the mean is
-    over those found.
+    The k nearest neighbours of a pixel's point are taken, by 3-D distance,
+    among the points of its image neighbourhood: the disk of radius
+    ``window // 2`` pixels (28 candidates for the default 7, so that the
+    k = 25 nearest are the candidates less the 3 farthest, found without a
+    sort). This is PCL's organized neighbour search, bounded. It agrees with
+    the exact kNN where the true neighbours project inside the disk (smooth
+    surfaces at Kinect resolution) and differs at depth edges, grazing
+    surfaces and isolated pixels; the tests and ``bench_geometry.py`` report
+    the agreement. A point with no valid neighbour in its window is an
+    outlier (score inf, left out of the statistics); with fewer than k
+    valid, the mean is over those found.
 
     Args:
-        cloud: ``(B,H,W,3)`` camera-frame points (m), NaN invalid.
-        k: neighbours (paper 25); must be ``<= window^2 - 1``.
-        std_mul: paper 4. window: odd window side (default 7: 48 candidates).
+        cloud: ``(B,H,W,3)`` points (m, any frame), NaN invalid.
+        k: neighbours (paper 25); at most the disk's size.
+        std_mul: paper 4. window: odd side of the square holding the disk.
         semantics, return_scores: as in :func:`statistical_outlier_removal`.
 
     Returns:
         ``keep`` ``(B,H,W)`` bool, and the scores ``(B,H,W)`` if asked.
     """
     _check_sor_args(k, std_mul)
-    if not isinstance(window, int) or window < 3 or window % 2 == 0:
+    if not isinstance(window, int) or isinstance(window, bool) or window < 3 or window % 2 == 0:
         raise ValueError(f"window: expected an odd int >= 3, got {window!r}")
-    if k > window * window - 1:
-        raise ValueError(f"k: expected at most window^2 - 1 = {window * window - 1} for window {window}, got {k}")
-    d = organized_neighbour_distances(cloud, window)
-    vals = torch.topk(d, k, dim=-1, largest=False, sorted=False).values
-    finite = torch.isfinite(vals)
-    n = finite.sum(-1)
-    s = torch.where(finite, vals, torch.zeros_like(vals)).sum(-1) / n.clamp_min(1).to(vals.dtype)
-    valid = torch.isfinite(cloud).all(-1)
-    s = torch.where(n > 0, s, torch.full_like(s, math.inf))
-    s = torch.where(valid, s, torch.full_like(s, math.nan))
-    keep, _ = sor_threshold(s, std_mul, semantics)
+    n_cand = len(_disk_offsets(window))
+    if k > n_cand:
+        raise ValueError(f"k: expected at most {n_cand} (the window-{window} disk's size), got {k}")
+    with torch.no_grad():
+        cl = cloud.detach()
+        d2 = organized_neighbour_distances(cl, window)
+        sum_d, n = _sum_k_smallest(d2, k)
+        del d2
+        valid = torch.isfinite(cl).all(-1)
+        s = sum_d / n.clamp_min(1).to(sum_d.dtype)
+        s = torch.where(n > 0, s, math.inf)
+        s = torch.where(valid, s, math.nan)
+        keep, _ = sor_threshold(s, std_mul, semantics)
     return (keep, s) if return_scores else keep
 
 

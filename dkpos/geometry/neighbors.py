@@ -11,8 +11,12 @@ answer is always the true kNN (ties aside) whatever the density.
 Work is grouped by query cell: all queries of one cell share one candidate
 list, and cells of similar size are padded together into chunks of bounded
 size (``chunk_elements`` distances), so memory stays linear in N. Distances
-are computed as coordinate differences (no ``|a|^2 + |b|^2 - 2ab`` expansion),
-which keeps float32 results accurate to a few ulps.
+come from one batched matrix product on coordinates centred on each cell
+(well conditioned, since all lie within about 2h of the centre), accurate to
+about 1e-6 relative in float32 and 1e-15 in float64. Queries far from
+everything else (whose grid block would hold most of the cloud) go to a
+second index: Morton-sorted blocks of 32 points with bounding boxes, opened
+only where a box is nearer than an upper bound of the k-th distance.
 """
 
 from __future__ import annotations
@@ -66,6 +70,7 @@ class _Grid:
         self.ukeys, self.counts = torch.unique_consecutive(sorted_keys, return_counts=True)
         self.starts = torch.cumsum(self.counts, 0) - self.counts
         self.coords_sorted = coords[self.order]
+        self.gid_sorted: Tensor | None = None
 
     def cell(self, coords: Tensor, bidx: Tensor) -> Tensor:
         c = torch.floor((coords - self.lo[bidx]) / self.h[bidx, None]).to(torch.int64)
@@ -86,18 +91,145 @@ class _Grid:
         return self.starts[pos], torch.where(found, self.counts[pos], torch.zeros_like(pos))
 
 
-def _chunks(nq: Tensor, tc: Tensor, budget: int) -> list[tuple[int, int]]:
-    """Split cells (sorted by nq, then tc) into runs whose padded cost stays within ``budget``."""
+def _spread_bits(x: Tensor) -> Tensor:
+    """Spread the low 16 bits of ``x`` (int64) to every third bit (Morton encoding)."""
+    x = x & 0xFFFF
+    x = (x | (x << 16)) & 0x0000FF0000FF
+    x = (x | (x << 8)) & 0x00F00F00F00F
+    x = (x | (x << 4)) & 0x0C30C30C30C3
+    x = (x | (x << 2)) & 0x249249249249
+    return x
+
+
+class _Blocks:
+    """Reference points sorted along a Morton curve, cut into blocks of ``S`` with bounding boxes.
+
+    A flat, one-level bounding-volume hierarchy: for a query, the distance to
+    a block's box bounds the distance to all its points, so only the blocks
+    nearer than a known upper bound of the k-th distance need be opened. It
+    serves the queries the grid handles badly: isolated points far from the
+    rest, whose neighbourhood in a uniform grid would hold most of the cloud.
+    """
+
+    def __init__(self, r_xyz: Tensor, r_b: Tensor, r_flat: Tensor, lo: Tensor, extent: Tensor, B: int, S: int = 32):
+        dev = r_xyz.device
+        self.S = S
+        qc = ((r_xyz - lo[r_b]) / extent[r_b, None] * 65535.0).clamp(0, 65535).to(torch.int64)
+        code = _spread_bits(qc[:, 0]) | (_spread_bits(qc[:, 1]) << 1) | (_spread_bits(qc[:, 2]) << 2)
+        order = torch.argsort(r_b * (1 << 48) + code)
+        self.xyz = r_xyz[order]
+        self.gid = r_flat[order]
+        n = torch.bincount(r_b, minlength=B)
+        first = torch.cumsum(n, 0) - n
+        rank = torch.arange(order.numel(), device=dev) - first[r_b[order]]
+        nblk = torch.div(n + S - 1, S, rounding_mode="floor")
+        self.blk_first = torch.cumsum(nblk, 0) - nblk
+        self.nblk = nblk
+        blk = self.blk_first[r_b[order]] + torch.div(rank, S, rounding_mode="floor")
+        M = int(nblk.sum())
+        self.start = torch.zeros(M, dtype=torch.int64, device=dev).scatter_reduce(
+            0, blk, torch.arange(order.numel(), device=dev), "amin", include_self=False
+        )
+        self.count = torch.bincount(blk, minlength=M)
+        self.lo, self.hi = _segment_minmax(self.xyz, blk, M, 0.0)
+
+    def search(self, q: Tensor, qb: Tensor, qself: Tensor | None, k: int, budget: int) -> tuple[Tensor, Tensor]:
+        """Exact kNN of queries ``q`` (Qh,3) in samples ``qb``: squared distances and global ref ids (Qh,k)."""
+        dev, dtype = q.device, q.dtype
+        Qh = q.shape[0]
+        out_d2 = torch.full((Qh, k), math.inf, dtype=dtype, device=dev)
+        out_id = torch.full((Qh, k), -1, dtype=torch.int64, device=dev)
+        if Qh == 0 or self.count.numel() == 0:
+            return out_d2, out_id
+        nbmax = int(self.nblk.max())
+        per = max(1, budget // max(nbmax, 1))
+        m0 = min(nbmax, -(-k // self.S) + 1)
+        jb = torch.arange(nbmax, device=dev)
+        for s in range(0, Qh, per):
+            qs, bs = q[s : s + per], qb[s : s + per]
+            blk_ok = jb < self.nblk[bs, None]
+            blk = torch.where(blk_ok, self.blk_first[bs, None] + jb, torch.zeros_like(jb))
+            lb2 = (
+                (self.lo[blk] - qs[:, None]).clamp_min(0).square() + (qs[:, None] - self.hi[blk]).clamp_min(0).square()
+            ).sum(-1)
+            lb2.masked_fill_(~blk_ok, math.inf)
+            # 1) an upper bound on the k-th distance from the few nearest blocks
+            near = torch.topk(lb2, m0, dim=1, largest=False).indices
+            d2, _ = self._distances(qs, None if qself is None else qself[s : s + per], blk.gather(1, near))
+            ub = torch.topk(d2, min(k, d2.shape[1]), dim=1, largest=False).values[:, -1] if d2.shape[1] >= k else None
+            ub = torch.full((qs.shape[0],), math.inf, dtype=dtype, device=dev) if ub is None else ub
+            # 2) every block that can hold a point within the bound
+            opened = lb2 <= ub[:, None]
+            n_open = opened.sum(1)
+            order = torch.argsort(n_open)
+            n_sorted = n_open[order]
+            i = 0
+            while i < order.numel():
+                nmax = int(n_sorted[min(i + max(1, budget // max(int(n_sorted[-1]) * self.S, 1)), order.numel()) - 1])
+                rows = max(1, budget // max(nmax * self.S, 1))
+                sel = order[i : i + rows]
+                nmax = int(n_sorted[min(i + rows, order.numel()) - 1])
+                lb_sel = lb2[sel].masked_fill(~opened[sel], math.inf)
+                pick = torch.topk(lb_sel, max(nmax, 1), dim=1, largest=False)
+                blocks = blk[sel].gather(1, pick.indices)
+                blocks_ok = torch.isfinite(pick.values)
+                d2, ids = self._distances(
+                    qs[sel], None if qself is None else qself[s : s + per][sel], blocks, blocks_ok
+                )
+                kk = min(k, d2.shape[1])
+                vals, arg = torch.topk(d2, kk, dim=1, largest=False)
+                gid = ids.gather(1, arg)
+                gid = torch.where(torch.isfinite(vals), gid, torch.full_like(gid, -1))
+                out_d2[s + sel, :kk] = vals
+                out_id[s + sel, :kk] = gid
+                i += rows
+        return out_d2, out_id
+
+    def _distances(self, q, qself, blocks, blocks_ok=None):
+        """Squared distances (Qc, nb*S) from queries to all points of the given blocks (inf for padding/self)."""
+        S = self.S
+        js = torch.arange(S, device=q.device)
+        pos = self.start[blocks][..., None] + js  # (Qc,nb,S)
+        ok = js < self.count[blocks][..., None]
+        if blocks_ok is not None:
+            ok = ok & blocks_ok[..., None]
+        pos = torch.where(ok, pos, torch.zeros_like(pos)).flatten(1)
+        ok = ok.flatten(1)
+        d2 = (self.xyz.index_select(0, pos.reshape(-1)).view(*pos.shape, 3) - q[:, None]).square().sum(-1)
+        ids = self.gid.index_select(0, pos.reshape(-1)).view(pos.shape)
+        d2.masked_fill_(~ok, math.inf)
+        if qself is not None:
+            d2.masked_fill_(ids == qself[:, None], math.inf)
+        return d2, ids
+
+
+def _nq_bucket(nq: Tensor) -> Tensor:
+    """Bucket of a cell's query count: counts within a factor 1.5 share a bucket."""
+    return torch.floor(torch.log(nq.to(torch.float64)) / math.log(1.5)).to(torch.int64)
+
+
+def _chunks(bucket: Tensor, nq: Tensor, tc: Tensor, budget: int) -> list[tuple[int, int]]:
+    """Split cells (sorted by query-count bucket, then candidate count) into padded chunks.
+
+    A chunk stays within one bucket, spans candidate counts within a factor
+    1.5, and holds at most ``budget`` padded distances.
+    """
     out = []
     M = nq.numel()
+    # run boundaries of equal buckets
+    change = torch.nonzero(bucket[1:] != bucket[:-1]).squeeze(1) + 1
+    ends = change.tolist() + [M]
     s = 0
-    while s < M:
-        rmax = torch.cummax(tc[s:], 0).values
-        n = torch.arange(1, M - s + 1, device=tc.device)
-        cost = n * nq[s:] * rmax
-        e = s + max(1, int(torch.searchsorted(cost, torch.tensor(budget, device=tc.device), right=True)))
-        out.append((s, e))
-        s = e
+    for run_end in ends:
+        nq_max = int(nq[s:run_end].max())
+        while s < run_end:
+            t0 = float(tc[s])
+            e = s + int(torch.searchsorted(tc[s:run_end], torch.tensor(1.5 * t0, dtype=tc.dtype), right=True))
+            e = max(e, s + 1)
+            t_end = int(tc[e - 1])
+            e = min(e, s + max(1, budget // max(nq_max * t_end, 1)))
+            out.append((s, e))
+            s = e
     return out
 
 
@@ -109,8 +241,10 @@ def knn(
     valid: Tensor | None = None,
     *,
     exclude_self: bool = False,
+    self_index: Tensor | None = None,
     max_radius: float | None = None,
     cell_size: Tensor | float | None = None,
+    radius_hint: Tensor | None = None,
     chunk_elements: int = 1 << 21,
 ) -> tuple[Tensor, Tensor]:
     """The ``k`` nearest reference points of each query point, exact.
@@ -122,19 +256,24 @@ def knn(
         query_valid, valid: ``(B,Q)`` / ``(B,N)`` bool masks (default: the
             finite points). Invalid queries get no neighbours; invalid
             references are never returned.
-        exclude_self: with ``query is points``, skip each point itself
-            (PCL's convention: the m neighbours of a point exclude it).
+        exclude_self: ``query`` is ``points``: skip each point itself (PCL's
+            convention: the m neighbours of a point exclude it).
+        self_index: ``(B,Q)`` int64, the index into ``points`` each query must
+            not return (-1: none), for queries that are a subset of the points.
         max_radius: if given, only neighbours within this distance (m) are
             returned; the search stops growing there (cheap for far queries).
         cell_size: starting grid cell (m), scalar or ``(B,)``; default from
             the density of each sample.
+        radius_hint: ``(B,Q)`` an upper bound (m) on each query's k-th
+            distance if known (``inf`` if not): the search then starts at a
+            cell that covers it and succeeds in one pass.
         chunk_elements: bound on the distances held in memory at once.
 
     Returns:
         ``dist`` ``(B,Q,k)`` ascending Euclidean distances (``inf`` where
         fewer than k neighbours exist) and ``idx`` ``(B,Q,k)`` int64 indices
-        into ``points`` (``-1`` there). Distances are not differentiated
-        through the search (recompute them from ``idx`` for gradients).
+        into ``points`` (``-1`` there). The search is not differentiated
+        (recompute distances from ``idx`` for gradients).
     """
     qvalid = _check_cloud("query", query, query_valid)
     rvalid = _check_cloud("points", points, valid)
@@ -144,11 +283,18 @@ def knn(
         raise ValueError(f"k: expected an int >= 1, got {k!r}")
     if max_radius is not None and not (max_radius > 0 and math.isfinite(max_radius)):
         raise ValueError(f"max_radius: expected a positive finite distance, got {max_radius!r}")
-    if exclude_self and query.shape != points.shape:
-        raise ValueError("exclude_self: needs query and points to be the same cloud")
     B, Q, _ = query.shape
     N = points.shape[1]
-    device, dtype = points.device, points.dtype
+    if exclude_self:
+        if query.shape != points.shape:
+            raise ValueError("exclude_self: needs query and points to be the same cloud")
+        if self_index is not None:
+            raise ValueError("self_index: give either exclude_self or self_index")
+        self_index = torch.arange(N, device=points.device).expand(B, N)
+    if self_index is not None:
+        check_shape("self_index", self_index, [B, Q], expected=f"({B},{Q})")
+    if radius_hint is not None:
+        check_shape("radius_hint", radius_hint, [B, Q], expected=f"({B},{Q})")
     with torch.no_grad():
         return _knn(
             query.detach(),
@@ -156,19 +302,18 @@ def knn(
             k,
             qvalid,
             rvalid,
-            exclude_self,
+            self_index,
             max_radius,
             cell_size,
+            radius_hint,
             chunk_elements,
-            B,
-            Q,
-            N,
-            device,
-            dtype,
         )
 
 
-def _knn(query, points, k, qvalid, rvalid, exclude_self, max_radius, cell_size, chunk_elements, B, Q, N, device, dtype):
+def _knn(query, points, k, qvalid, rvalid, self_index, max_radius, cell_size, radius_hint, chunk_elements):
+    B, Q, _ = query.shape
+    N = points.shape[1]
+    device, dtype = points.device, points.dtype
     out_d2 = torch.full((B * Q, k), math.inf, dtype=dtype, device=device)
     out_idx = torch.full((B * Q, k), -1, dtype=torch.int64, device=device)
     r_flat = rvalid.reshape(-1).nonzero().squeeze(1)  # global ref ids b*N+i
@@ -180,6 +325,12 @@ def _knn(query, points, k, qvalid, rvalid, exclude_self, max_radius, cell_size, 
     r_xyz = points.reshape(-1, 3)[r_flat]
     q_xyz = query.reshape(-1, 3)[q_flat]
     n_ref = torch.bincount(r_b, minlength=B)
+    if self_index is not None:
+        si = self_index.reshape(-1)[q_flat]
+        q_self = torch.where(si >= 0, q_b * N + si, torch.full_like(si, -1))  # global ref id to skip
+    else:
+        q_self = None
+    hint = None if radius_hint is None else radius_hint.reshape(-1)[q_flat].to(dtype)
 
     # Bounding box of each sample over queries and references together (empty samples: the origin).
     lo, hi = _segment_minmax(torch.cat([r_xyz, q_xyz]), torch.cat([r_b, q_b]), B, 0.0)
@@ -187,20 +338,29 @@ def _knn(query, points, k, qvalid, rvalid, exclude_self, max_radius, cell_size, 
     extent = ext3.amax(-1).clamp_min(torch.finfo(dtype).tiny * 1e6)
     # Cells per axis are capped (2^16) so that the flat keys never overflow.
     h_min = extent / 65536.0
-    if cell_size is None:
-        h0 = _initial_cell_size(r_xyz, r_b, lo, ext3, extent, n_ref, k, B)
-    else:
+    if cell_size is not None:
         h0 = torch.as_tensor(cell_size, dtype=dtype, device=device).expand(B).clone()
         if not bool((h0 > 0).all()):
             raise ValueError("cell_size: expected positive values")
+    elif hint is not None and bool(torch.isfinite(hint).any()):
+        fh = torch.where(torch.isfinite(hint), hint, torch.full_like(hint, math.inf))
+        h0 = torch.full((B,), math.inf, dtype=dtype, device=device).scatter_reduce(0, q_b, fh, "amin")
+        h0 = torch.where(torch.isfinite(h0), h0, extent)
+    else:
+        h0 = _initial_cell_size(r_xyz, r_b, lo, ext3, extent, n_ref, k, B)
     if max_radius is not None:
         h0 = torch.minimum(h0, torch.full_like(h0, max_radius))
     h0 = torch.maximum(h0, h_min)
     # Each query has a level j: it is searched in the grid of side h0 * 2^j. A failed query moves to
     # the level whose cell covers its best k-th distance so far, which then succeeds.
     level = torch.zeros(q_flat.numel(), dtype=torch.int64, device=device)
+    if hint is not None:
+        need = torch.ceil(torch.log2((hint / h0[q_b]).clamp_min(1.0)))
+        level = torch.where(torch.isfinite(need), need, torch.zeros_like(need)).to(torch.int64)
     pending = torch.ones(q_flat.numel(), dtype=torch.bool, device=device)
-    j = 0
+    start_level = level.clone()
+    hard = torch.zeros(q_flat.numel(), dtype=torch.bool, device=device)
+    j = int(level.min())
     while bool(pending.any()):
         sel = (pending & (level == j)).nonzero().squeeze(1)
         if sel.numel() == 0:
@@ -209,12 +369,12 @@ def _knn(query, points, k, qvalid, rvalid, exclude_self, max_radius, cell_size, 
         h = h0 * (2.0**j)
         dims = torch.floor(ext3 / h[:, None]).to(torch.int64) + 1
         grid = _Grid(r_xyz, r_b, lo, h, dims)
+        grid.gid_sorted = r_flat[grid.order]
         res_d2, res_idx, ok = _search(
-            grid, q_xyz[sel], q_b[sel], q_flat[sel], r_flat, n_ref, k, exclude_self, chunk_elements
+            grid, q_xyz[sel], q_b[sel], None if q_self is None else q_self[sel], r_flat, n_ref, k, chunk_elements
         )
         if max_radius is not None:
-            hb = h[q_b[sel]]
-            ok = ok | (hb >= max_radius)
+            ok = ok | (h[q_b[sel]] >= max_radius)
         done = sel[ok]
         out_d2[q_flat[done]] = res_d2[ok]
         out_idx[q_flat[done]] = res_idx[ok]
@@ -223,9 +383,22 @@ def _knn(query, points, k, qvalid, rvalid, exclude_self, max_radius, cell_size, 
         if fail.numel():
             kth = res_d2[~ok, -1].sqrt()
             need = torch.ceil(torch.log2((kth / h0[q_b[fail]]).clamp_min(1.0)))
-            need = torch.where(torch.isfinite(need), need, torch.full_like(need, j + 1.0)).to(torch.int64)
-            level[fail] = torch.maximum(need, torch.full_like(need, j + 1))
+            # fewer than k candidates: grow the cell 4x (16x the candidates on a surface)
+            need = torch.where(torch.isfinite(need), need, torch.full_like(need, j + 2.0)).to(torch.int64)
+            need = torch.maximum(need, torch.full_like(need, j + 1))
+            level[fail] = need
+            if max_radius is None:
+                # far from the rest (the cell must grow 4x or more): the block index is cheaper
+                far = need - start_level[fail] >= 2
+                hard[fail[far]] = True
+                pending[fail[far]] = False
         j += 1
+    if bool(hard.any()):
+        blocks = _Blocks(r_xyz, r_b, r_flat, lo, extent, B)
+        hq = hard.nonzero().squeeze(1)
+        d2h, idh = blocks.search(q_xyz[hq], q_b[hq], None if q_self is None else q_self[hq], k, chunk_elements)
+        out_d2[q_flat[hq]] = d2h
+        out_idx[q_flat[hq]] = idh
     dist = out_d2.sqrt()
     if max_radius is not None:
         far = dist > max_radius
@@ -235,7 +408,7 @@ def _knn(query, points, k, qvalid, rvalid, exclude_self, max_radius, cell_size, 
     return dist.view(B, Q, k), idx.view(B, Q, k)
 
 
-def _search(grid: _Grid, pq_xyz, pq_b, pq_gid, r_flat, n_ref, k, exclude_self, chunk_elements):
+def _search(grid: _Grid, pq_xyz, pq_b, pq_self, r_flat, n_ref, k, chunk_elements):
     """Search queries in one grid. Returns squared distances (Qs,k), global ref ids (Qs,k), exact flags (Qs,)."""
     device, dtype = pq_xyz.device, pq_xyz.dtype
     Qs = pq_xyz.shape[0]
@@ -250,14 +423,16 @@ def _search(grid: _Grid, pq_xyz, pq_b, pq_gid, r_flat, n_ref, k, exclude_self, c
     nb_keys = grid.keys_of_cells(cells[:, None, :] + _OFFSETS.to(device), cell_b[:, None].expand(-1, 27))
     st, cnt = grid.lookup(nb_keys)  # (Mq,27)
     tc = cnt.sum(1)
-    # Sort cells by (queries in the cell, candidates) so that chunks pad little.
-    cell_sort = torch.argsort(q_counts * (int(tc.max()) + 1) + tc)
+    # Sort cells by (bucket of queries in the cell, candidates) so that chunks pad little.
+    tc_pad = tc.clamp_min(k)
+    bucket = _nq_bucket(q_counts)
+    cell_sort = torch.argsort(bucket * (int(tc_pad.max()) + 1) + tc_pad)
     res_d2 = torch.full((Qs, k), math.inf, dtype=dtype, device=device)
     res_idx = torch.full((Qs, k), -1, dtype=torch.int64, device=device)
     seen_all = torch.zeros(Qs, dtype=torch.bool, device=device)
     nq_s = q_counts[cell_sort]
-    tc_s = tc[cell_sort].clamp_min(k)
-    for s, e in _chunks(nq_s, tc_s, chunk_elements):
+    tc_s = tc_pad[cell_sort]
+    for s, e in _chunks(bucket[cell_sort], nq_s, tc_s, chunk_elements):
         cs = cell_sort[s:e]
         nqm = int(nq_s[s:e].max())
         tcm = int(tc_s[s:e].max())
@@ -265,7 +440,6 @@ def _search(grid: _Grid, pq_xyz, pq_b, pq_gid, r_flat, n_ref, k, exclude_self, c
         q_slot = q_starts[cs, None] + jq  # (C,nqm) positions in q_order
         q_ok = jq < q_counts[cs, None]
         q_loc = q_order[torch.where(q_ok, q_slot, torch.zeros_like(q_slot))]  # index into this query set
-        qx = pq_xyz[q_loc]  # (C,nqm,3)
         jc = torch.arange(tcm, device=device).expand(cs.numel(), tcm).contiguous()
         c_cnt = cnt[cs]
         cum = torch.cumsum(c_cnt, 1)
@@ -273,15 +447,18 @@ def _search(grid: _Grid, pq_xyz, pq_b, pq_gid, r_flat, n_ref, k, exclude_self, c
         c_pos = st[cs].gather(1, o) + jc - (cum - c_cnt).gather(1, o)
         c_ok = jc < tc[cs, None]
         c_pos = torch.where(c_ok, c_pos, torch.zeros_like(c_pos))
-        cx = grid.coords_sorted[c_pos]  # (C,tcm,3)
-        d2 = (qx[:, :, None, 0] - cx[:, None, :, 0]).square_()
-        d2 += (qx[:, :, None, 1] - cx[:, None, :, 1]).square_()
-        d2 += (qx[:, :, None, 2] - cx[:, None, :, 2]).square_()
-        c_gid = r_flat[grid.order[c_pos]]  # global ref ids (C,tcm)
-        bad = ~c_ok[:, None, :]
-        if exclude_self:
-            bad = bad | (c_gid[:, None, :] == pq_gid[q_loc][:, :, None])
-        d2.masked_fill_(bad, math.inf)
+        # Distances by one batched matmul on coordinates centred on each cell: well conditioned, as all
+        # lie within ~2h of the centre (relative error ~1e-6 in float32, ~1e-15 in float64).
+        centre = grid.lo[cell_b[cs]] + (cells[cs].to(dtype) + 0.5) * grid.h[cell_b[cs], None]  # (C,3)
+        C = cs.numel()
+        qx = pq_xyz.index_select(0, q_loc.reshape(-1)).view(C, nqm, 3) - centre[:, None]
+        cx = grid.coords_sorted.index_select(0, c_pos.reshape(-1)).view(C, tcm, 3) - centre[:, None]
+        d2 = torch.baddbmm(qx.square().sum(-1, keepdim=True), qx, cx.transpose(1, 2), beta=1.0, alpha=-2.0)
+        d2.add_(cx.square().sum(-1)[:, None, :]).clamp_min_(0)
+        c_gid = grid.gid_sorted.index_select(0, c_pos.reshape(-1)).view(C, tcm)  # global ref ids
+        d2.masked_fill_(~c_ok[:, None, :], math.inf)
+        if pq_self is not None:
+            d2.masked_fill_(c_gid[:, None, :] == pq_self.index_select(0, q_loc.reshape(-1)).view(C, nqm, 1), math.inf)
         vals, arg = torch.topk(d2, k, dim=-1, largest=False, sorted=True)
         ids = torch.gather(c_gid[:, None, :].expand(-1, nqm, -1), 2, arg)
         ids = torch.where(torch.isfinite(vals), ids, torch.full_like(ids, -1))
@@ -307,34 +484,25 @@ def _initial_cell_size(
 
     Occupancy is measured point-weighted (sum of squared cell counts over N),
     so the dense regions, which dominate the work, set the size; sparse points
-    fall through to larger cells. Two probes give the local dimension of the
-    cloud (occupancy grows as h^2 on surfaces, h^3 in volumes), and a third
-    step solves for the target.
+    fall through to larger cells. Three fixed-point steps assuming occupancy
+    grows as h^2 (a surface; exact there in one step, and converging for
+    curves and volumes too).
     """
     nf = n.clamp_min(1).to(xyz.dtype)
     target = max(k / 2.0, 1.0)
-
-    def occupancy(h: Tensor) -> Tensor:
+    h = extent * (k / nf).sqrt()  # about the k-th neighbour distance of a surface spanning the box
+    if xyz.numel() == 0:
+        return h
+    for _ in range(3):
         h = torch.maximum(h, extent / 65536.0)
         dims = torch.floor(ext3 / h[:, None]).to(torch.int64) + 1
         grid = _Grid(xyz, b, lo, h, dims)
         cell_b = b[grid.order][grid.starts]
-        sq = torch.zeros(B, dtype=xyz.dtype, device=xyz.device).index_add_(
-            0, cell_b, grid.counts.to(xyz.dtype).square()
-        )
-        return (sq / nf).clamp_min(1.0)
-
-    h1 = extent * (k / nf).sqrt()  # about the k-th neighbour distance of a surface spanning the box
-    if xyz.numel() == 0:
-        return h1
-    occ1 = occupancy(h1)
-    h2 = h1 * (target / occ1).clamp(1 / 4096, 4096).sqrt()
-    occ2 = occupancy(h2)
-    ratio = (occ2 / occ1).log()
-    step = (h2 / h1).log()
-    dim = torch.where(step.abs() > 1e-3, ratio / torch.where(step.abs() > 1e-3, step, torch.ones_like(step)), 2.0)
-    dim = dim.clamp(1.0, 3.0)
-    return h2 * (target / occ2).clamp(1 / 4096, 4096) ** (1.0 / dim)
+        sq = torch.zeros(B, dtype=xyz.dtype, device=xyz.device)
+        sq = sq.index_add_(0, cell_b, grid.counts.to(xyz.dtype).square())
+        occ = (sq / nf).clamp_min(1.0)
+        h = h * (target / occ).clamp(1 / 64, 64).sqrt()
+    return h
 
 
 def knn_self(points: Tensor, k: int, valid: Tensor | None = None, **kwargs) -> tuple[Tensor, Tensor]:
