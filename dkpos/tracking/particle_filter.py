@@ -125,7 +125,8 @@ class ParticleFilterState:
     """The filter's state after a frame, for ``B`` sequences.
 
     Attributes:
-        particles: ``(B,M,D)`` particles, pixels (``D`` = 2 or 4: ``u, v[, du, dv]``).
+        particles: ``(B,M,D)`` particles, pixels (``D`` = 2 or 4: ``u, v[, du, dv]``); the
+            filter's own states hold a transposed view of ``(B,D,M)`` storage (any layout is accepted).
         log_weights: ``(B,M)`` normalised log-weights (``logsumexp = 0``).
         tracked: ``(B,)`` bool, whether the sequence has had a valid observation.
         center: ``(B,2)`` geometric centre of the particles (the paper's EEC estimate).
@@ -160,7 +161,8 @@ class TrackResult:
     Attributes:
         center: ``(B,T,2)`` geometric centre of the particles per frame (the paper's EEC), pixels.
         mean: ``(B,T,2)`` weighted mean of the particles per frame (before resampling), pixels.
-        particles: ``(B,T,M,D)`` the particle clouds after each frame (for plots).
+        particles: ``(B,T,M,D)`` the particle clouds after each frame (for plots); a
+            transposed view of component-major ``(B,T,D,M)`` storage.
         weights: ``(B,T,M)`` their normalised weights.
         ess: ``(B,T)`` effective sample size before resampling.
         observed: ``(B,T)`` bool, whether the frame's observation was used (valid, finite, not gated out).
@@ -214,13 +216,13 @@ def _check_obs(obs: object, valid: object | None, batch: int | None = None) -> t
 
 
 def _draw_cloud(center: Tensor, cfg: ParticleFilterConfig, generator: torch.Generator | None) -> Tensor:
-    """``(B,M,D)`` initial particles around ``center (B,2)``."""
+    """``(B,D,M)`` initial particles around ``center (B,2)`` (component-major, see :func:`_step`)."""
     b, m = center.shape[0], cfg.num_particles
-    eps = torch.randn((b, m, cfg.state_dim), generator=generator, dtype=center.dtype, device=center.device)
-    pos = center[:, None, :] + math.sqrt(cfg.init_position_var) * eps[..., :2]
+    eps = torch.randn((b, cfg.state_dim, m), generator=generator, dtype=center.dtype, device=center.device)
+    pos = center[:, :, None] + math.sqrt(cfg.init_position_var) * eps[:, :2]
     if cfg.state_dim == 2:
         return pos
-    return torch.cat([pos, math.sqrt(cfg.init_velocity_var) * eps[..., 2:]], dim=-1)
+    return torch.cat([pos, math.sqrt(cfg.init_velocity_var) * eps[:, 2:]], dim=1)
 
 
 def initial_state(
@@ -262,13 +264,14 @@ def initial_state(
         raise TypeError(f"dtype: expected a floating dtype, got {y.dtype}")
     b, m, d = batch_size, cfg.num_particles, cfg.state_dim
     prior = torch.tensor(cfg.prior_position, dtype=y.dtype, device=y.device).expand(b, 2)
-    rest = torch.zeros((b, m, d), dtype=y.dtype, device=y.device)
-    rest[..., :2] = prior[:, None, :]
+    rest = torch.zeros((b, d, m), dtype=y.dtype, device=y.device)
+    rest[:, :2] = prior[:, :, None]
     y_safe = torch.where(v[:, None], y, prior)
     cloud = _draw_cloud(y_safe, cfg, generator) if bool(v.any()) else rest
-    particles = torch.where(v[:, None, None], cloud, rest)
+    xs = torch.where(v[:, None, None], cloud, rest)
+    particles = xs.transpose(1, 2)  # (B,M,D) view of the component-major storage
     lw = torch.full((b, m), -math.log(m), dtype=y.dtype, device=y.device)
-    center = particles[..., :2].mean(dim=1)
+    center = xs[:, :2].mean(dim=-1)
     zeros_b = torch.zeros(b, dtype=torch.bool, device=y.device)
     return ParticleFilterState(
         particles=particles,
@@ -287,15 +290,32 @@ def initial_state(
 
 
 def _resample(
-    x: Tensor, lw: Tensor, w: Tensor, cfg: ParticleFilterConfig, generator: torch.Generator | None
+    xs: Tensor,
+    lw: Tensor,
+    w: Tensor,
+    cfg: ParticleFilterConfig,
+    generator: torch.Generator | None,
+    need: Tensor | None,
 ) -> tuple[Tensor, Tensor]:
-    if cfg.resampling == "ot":
-        return ot_resample(x, lw, epsilon=cfg.ot_epsilon, iterations=cfg.ot_iterations)
-    if cfg.resampling == "soft":
-        return soft_resample(x, lw, alpha=cfg.soft_alpha, method=cfg.soft_method, generator=generator)
+    """Resample component-major particles ``xs (B,D,M)`` where ``need (B,)`` is True (all when ``None``)."""
+    m = xs.shape[2]
+    if cfg.resampling in ("ot", "soft"):
+        x = xs.transpose(1, 2)
+        if cfg.resampling == "ot":
+            x_res, lw_res = ot_resample(x, lw, epsilon=cfg.ot_epsilon, iterations=cfg.ot_iterations)
+        else:
+            x_res, lw_res = soft_resample(x, lw, alpha=cfg.soft_alpha, method=cfg.soft_method, generator=generator)
+        xs_res = x_res.transpose(1, 2).contiguous()
+        if need is None:
+            return xs_res, lw_res
+        return torch.where(need[:, None, None], xs_res, xs), torch.where(need[:, None], lw_res, lw)
     idx = _draw_indices(w.detach(), cfg.resampling, generator)
-    new_x = torch.gather(x, 1, idx.unsqueeze(-1).expand(-1, -1, x.shape[2]))
-    return new_x, torch.full_like(lw, -math.log(x.shape[1]))
+    if need is None:
+        lw_new = torch.full_like(lw, -math.log(m))
+    else:  # rows that keep their particles gather themselves
+        idx = torch.where(need[:, None], idx, torch.arange(m, device=idx.device))
+        lw_new = torch.where(need[:, None], -math.log(m), lw)
+    return torch.gather(xs, 2, idx[:, None, :].expand(-1, xs.shape[1], -1)), lw_new
 
 
 def filter_step(
@@ -330,96 +350,123 @@ def filter_step(
         )
     check_tensor("obs", obs)
     y, v = _check_obs(obs.to(x_prev.dtype), valid, b)
-    q = _var("process_noise_var", cfg.process_noise_var if process_noise_var is None else process_noise_var, x_prev)
+    q, r, qv = _variances(cfg, x_prev, process_noise_var, measurement_noise_var, velocity_noise_var)
+    return _step(state, y, v, cfg, q, r, qv)
+
+
+def _variances(
+    cfg: ParticleFilterConfig,
+    like: Tensor,
+    process_noise_var: float | Tensor | None,
+    measurement_noise_var: float | Tensor | None,
+    velocity_noise_var: float | Tensor | None,
+) -> tuple[Tensor, Tensor, Tensor]:
+    q = _var("process_noise_var", cfg.process_noise_var if process_noise_var is None else process_noise_var, like)
     r = _var(
         "measurement_noise_var",
         cfg.measurement_noise_var if measurement_noise_var is None else measurement_noise_var,
-        x_prev,
+        like,
     )
+    qv = _var("velocity_noise_var", cfg.velocity_noise_var if velocity_noise_var is None else velocity_noise_var, like)
+    return q, r, qv
+
+
+def _step(
+    state: ParticleFilterState, y: Tensor, v: Tensor, cfg: ParticleFilterConfig, q: Tensor, r: Tensor, qv: Tensor
+) -> ParticleFilterState:
+    """:func:`filter_step` on checked input: ``y (B,2)``, ``v (B,)`` already and-ed with finiteness.
+
+    Internally the particles are component-major, ``xs (B,D,M)``: every per-particle
+    operation then runs over contiguous rows of ``M`` values (several times faster on
+    CPU than over ``(B,M,D)`` with its size-2 inner dimension); the state exposes
+    them as the ``(B,M,D)`` view ``xs.transpose(1, 2)``.
+    """
+    xs_prev = state.particles.transpose(1, 2)
+    b, d, m = xs_prev.shape
     gen = state.generator
     tracked = state.tracked
+    lw_prev = state.log_weights
     all_tracked = bool(tracked.all())
+    grad = torch.is_grad_enabled() and any(t.requires_grad for t in (xs_prev, y, q, r, qv, lw_prev))
 
     # predict (reparameterised, so gradients reach q)
-    eps = torch.randn((b, m, d), generator=gen, dtype=x_prev.dtype, device=x_prev.device)
+    eps = torch.randn((b, d, m), generator=gen, dtype=xs_prev.dtype, device=xs_prev.device)
     if d == 2:
-        x_pred = x_prev + eps * torch.sqrt(q)
+        xs_pred = xs_prev + eps * torch.sqrt(q) if grad else eps.mul_(float(torch.sqrt(q))).add_(xs_prev)
     else:
-        qv = _var(
-            "velocity_noise_var", cfg.velocity_noise_var if velocity_noise_var is None else velocity_noise_var, x_prev
-        )
-        pos = x_prev[..., :2] + x_prev[..., 2:] + eps[..., :2] * torch.sqrt(q)
-        vel = x_prev[..., 2:] + eps[..., 2:] * torch.sqrt(qv)
-        x_pred = torch.cat([pos, vel], dim=-1)
+        pos = xs_prev[:, :2] + xs_prev[:, 2:] + eps[:, :2] * torch.sqrt(q)
+        vel = xs_prev[:, 2:] + eps[:, 2:] * torch.sqrt(qv)
+        xs_pred = torch.cat([pos, vel], dim=1)
     if not all_tracked:  # untracked sequences stay put at the prior
-        x_pred = torch.where(tracked[:, None, None], x_pred, x_prev)
+        xs_pred = torch.where(tracked[:, None, None], xs_pred, xs_prev)
+    pos_pred = xs_pred[:, :2]  # (B,2,M)
 
-    # update with the Gaussian likelihood, in log space: one exp pass gives the
-    # normalised weights, the log-normaliser and (below) the ESS
     use = v & tracked
     rejected = torch.zeros_like(use)
     if cfg.gate is not None and bool(use.any()):
         # innovation test against the predicted cloud: |y - mu|^2 / (var + r) per dimension
-        w_prev = torch.exp(state.log_weights)
-        mu = torch.bmm(w_prev[:, None, :], x_pred[..., :2])[:, 0]
-        var = (w_prev * ((x_pred[..., :2] - mu[:, None, :]) ** 2).mean(dim=-1)).sum(dim=-1)
+        w_prev = torch.exp(lw_prev)
+        mu = torch.bmm(pos_pred, w_prev[:, :, None])[..., 0]
+        var = (w_prev[:, None, :] * (pos_pred - mu[..., None]) ** 2).sum(dim=-1).mean(dim=-1)
         y0 = torch.where(v[:, None], y, mu)
         d2 = ((y0 - mu) ** 2).sum(dim=-1) / (var + r) / 2.0
         rejected = (use & (d2 > cfg.gate**2)).detach()
         use = use & ~rejected
     misses = torch.where(rejected, state.misses + 1, torch.where(use, torch.zeros_like(state.misses), state.misses))
+
+    # update with the Gaussian likelihood, in log space; one exp pass gives the normalised
+    # weights, the log-normaliser and the ESS. A row without a used observation has its
+    # likelihood scale set to 0, so it comes out as its (already normalised) previous weights.
     all_use = bool(use.all())
-    y_safe = y if bool(v.all()) else torch.where(v[:, None], y, torch.zeros_like(y))
-    diff = x_pred[..., :2] - y_safe[:, None, :]
-    joint = state.log_weights - (0.5 / r) * (diff * diff).sum(dim=-1)  # (B,M), log-normaliser of r added below
+    y_safe = y if all_use else torch.where(use[:, None], y, torch.zeros_like(y))
+    diff = pos_pred - y_safe[:, :, None]
+    diff = diff * diff
+    sq = diff[:, 0] + diff[:, 1]  # (B,M)
+    scale = (0.5 / r) if all_use else (0.5 / r) * use.to(sq.dtype)[:, None]
+    joint = lw_prev - sq * scale  # (B,M); the log-normaliser of r is added to the likelihood below
     peak = joint.amax(dim=-1, keepdim=True).detach()
-    peak = torch.where(torch.isfinite(peak), peak, torch.zeros_like(peak))
+    finite_peak = bool(torch.isfinite(peak).all())
+    if not finite_peak:  # an observation so far that every log-likelihood is -inf: treated as missing
+        bad = ~torch.isfinite(peak)
+        use = use & ~bad[:, 0]
+        joint = torch.where(bad, lw_prev, joint)
+        peak = torch.where(bad, joint.amax(dim=-1, keepdim=True).detach(), peak)
     e = torch.exp(joint - peak)
     total = e.sum(dim=-1, keepdim=True)
-    ok = use & (total[:, 0] > 0) & torch.isfinite(total[:, 0])
-    all_ok = all_use and bool(ok.all())
-    if all_ok:
-        w = e / total
-        lw = joint - (peak + torch.log(total))
-        step_ll = (peak + torch.log(total))[:, 0] - torch.log(2 * math.pi * r)
-    else:
-        okc = ok[:, None]
-        total_safe = torch.where(okc, total, torch.ones_like(total))
-        w = torch.where(okc, e / total_safe, torch.exp(state.log_weights))
-        lw = torch.where(okc, joint - (peak + torch.log(total_safe)), state.log_weights)
-        step_ll = torch.where(ok, (peak + torch.log(total_safe))[:, 0] - torch.log(2 * math.pi * r), 0.0)
+    log_norm = peak + torch.log(total)
+    w = e / total
+    lw = joint - log_norm
+    step_ll = log_norm[:, 0] - torch.log(2 * math.pi * r)
+    if not (all_use and finite_peak):
+        step_ll = torch.where(use, step_ll, torch.zeros_like(step_ll))
 
-    mean = torch.bmm(w[:, None, :], x_pred[..., :2])[:, 0]
+    mean = torch.bmm(pos_pred, w[:, :, None])[..., 0]
     ess = 1.0 / (w * w).sum(dim=-1)
 
     # resample where the cloud has degenerated
     need = tracked & (ess < cfg.resample_threshold * m)
     if bool(need.any()):
-        x_res, lw_res = _resample(x_pred, lw, w, cfg, gen)
-        if bool(need.all()):
-            x_new, lw_new = x_res, lw_res
-        else:
-            x_new = torch.where(need[:, None, None], x_res, x_pred)
-            lw_new = torch.where(need[:, None], lw_res, lw)
+        xs_new, lw_new = _resample(xs_pred, lw, w, cfg, gen, None if bool(need.all()) else need)
     else:
-        x_new, lw_new = x_pred, lw
+        xs_new, lw_new = xs_pred, lw
 
     # (re)initialise sequences whose first valid observation is this one, or that lost the track
     lost = rejected & (misses >= cfg.reinit_after)
+    any_lost = bool(lost.any()) if cfg.gate is not None else False
     start = (v & ~tracked) | lost
-    misses = torch.where(lost, torch.zeros_like(misses), misses)
-    all_tracked = all_tracked and not bool(lost.any())
-    any_start = not all_tracked and bool(start.any())
+    any_start = (not all_tracked or any_lost) and bool(start.any())
+    if any_lost:
+        misses = torch.where(lost, torch.zeros_like(misses), misses)
     if any_start:
         cloud = _draw_cloud(torch.where(start[:, None], y, torch.zeros_like(y)), cfg, gen)
-        x_new = torch.where(start[:, None, None], cloud, x_new)
+        xs_new = torch.where(start[:, None, None], cloud, xs_new)
         lw_new = torch.where(start[:, None], torch.full_like(lw_new, -math.log(m)), lw_new)
-    center = x_new[..., :2].mean(dim=1)
+    center = xs_new[:, :2].mean(dim=-1)
     if any_start:
         mean = torch.where(start[:, None], center, mean)
         ess = torch.where(start, torch.full_like(ess, float(m)), ess)
     return ParticleFilterState(
-        particles=x_new,
+        particles=xs_new.transpose(1, 2),
         log_weights=lw_new,
         tracked=tracked | start,
         center=center,
@@ -468,18 +515,21 @@ def run_filter(
         raise TypeError(f"valid: expected a bool tensor, got {v.dtype}")
     v = v & torch.isfinite(y).all(dim=-1)
     state = initial_state(cfg, b, y[:, 0], v[:, 0], generator=generator)
+    q, r, qv = _variances(cfg, y, process_noise_var, measurement_noise_var, velocity_noise_var)
     states = [state]
     for k in range(1, t):
-        state = filter_step(state, y[:, k], v[:, k], cfg, process_noise_var, measurement_noise_var, velocity_noise_var)
+        state = _step(state, y[:, k], v[:, k], cfg, q, r, qv)
         states.append(state)
 
     def stack(attr: str) -> Tensor:
         return torch.stack([getattr(s, attr) for s in states], dim=1)
 
+    # the clouds are stored component-major (B,T,D,M) and exposed as the (B,T,M,D) view
+    particles = torch.stack([s.particles.transpose(1, 2) for s in states], dim=1).transpose(2, 3)
     return TrackResult(
         center=stack("center"),
         mean=stack("mean"),
-        particles=stack("particles"),
+        particles=particles,
         weights=torch.exp(stack("log_weights")),
         ess=stack("ess"),
         observed=stack("observed"),

@@ -48,12 +48,13 @@ def _reference_filter(obs, valid, cfg, gen):
     obs, valid = obs.numpy(), valid.numpy() & np.isfinite(obs.numpy()).all(-1)
     b, t, _ = obs.shape
     m, q, r = cfg.num_particles, cfg.process_noise_var, cfg.measurement_noise_var
-    eps0 = torch.randn((b, m, 2), generator=gen, dtype=torch.float64).numpy()
+    # the filter draws its noise component-major, (B,D,M)
+    eps0 = torch.randn((b, 2, m), generator=gen, dtype=torch.float64).transpose(1, 2).numpy()
     x = obs[:, 0, None, :] + np.sqrt(cfg.init_position_var) * eps0
     w = np.full((b, m), 1.0 / m)
     centers, means = [x.mean(1)], [x.mean(1)]
     for k in range(1, t):
-        eps = torch.randn((b, m, 2), generator=gen, dtype=torch.float64).numpy()
+        eps = torch.randn((b, 2, m), generator=gen, dtype=torch.float64).transpose(1, 2).numpy()
         x = x + np.sqrt(q) * eps
         mean = np.zeros((b, 2))
         need = np.zeros(b, dtype=bool)
