@@ -18,7 +18,9 @@ the hard one as the temperature goes to 0.
 from dkpos.vision.centroid import bounding_box, mask_centroid, target_centroid
 from dkpos.vision.color import to_gray
 from dkpos.vision.components import connected_components, largest_component
-from dkpos.vision.filters import median_blur
+from dkpos.vision.config import MotionConfig, SegmentConfig, VisionConfig
+from dkpos.vision.filters import canny, fuse_edges, median_blur, sobel
+from dkpos.vision.modules import MotionDetector, ShapeFeatures, TargetSegmenter
 from dkpos.vision.morphology import closing, dilate, erode, morphology, opening
 from dkpos.vision.motion import frame_difference_mask, motion_masks, three_frame_difference
 from dkpos.vision.segment import adaptive_threshold, otsu_threshold, threshold
@@ -27,6 +29,9 @@ from dkpos.vision.shape import FEATURE_NAMES, RegionProperties, region_propertie
 __all__ = [
     "to_gray",
     "median_blur",
+    "sobel",
+    "canny",
+    "fuse_edges",
     "three_frame_difference",
     "motion_masks",
     "frame_difference_mask",
@@ -47,4 +52,10 @@ __all__ = [
     "region_properties",
     "RegionProperties",
     "FEATURE_NAMES",
+    "MotionDetector",
+    "TargetSegmenter",
+    "ShapeFeatures",
+    "MotionConfig",
+    "SegmentConfig",
+    "VisionConfig",
 ]

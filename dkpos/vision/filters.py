@@ -9,12 +9,14 @@ sizes use forgetful selection over shifted views (no ``unfold`` copy).
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
-from dkpos.vision._util import check_image, check_odd_ksize, pad_replicate
+from dkpos.vision._util import check_image, check_odd_ksize, check_temperature, pad_constant, pad_replicate
 
-__all__ = ["median_blur"]
+__all__ = ["median_blur", "sobel", "canny", "fuse_edges"]
 
 
 def _sort2(a: Tensor, b: Tensor) -> tuple[Tensor, Tensor]:
@@ -116,3 +118,181 @@ def median_blur(x: Tensor, ksize: int = 3) -> Tensor:
     if k == 3:
         return _median3x3(p)
     return _median_forgetful(p, k, x.shape[-2], x.shape[-1])
+
+
+# ----------------------------------------------------------------------------------------------------------------------
+# Canny (paper: "the weighted fusion between the input image and its canny operator detection")
+
+_TG22 = 13573  # round(tan(22.5 deg) * 2**15), OpenCV's fixed-point direction test
+_TAN22 = math.tan(math.pi / 8)
+
+
+def sobel(x: Tensor) -> tuple[Tensor, Tensor]:
+    """3x3 Sobel derivatives with replicated borders (as ``cv2.Sobel(..., ksize=3, BORDER_REPLICATE)``).
+
+    Args:
+        x: ``(B,C,H,W)``; uint8 gives int16 exactly (OpenCV's ``CV_16S``), floating keeps its dtype.
+
+    Returns:
+        ``(dx, dy)``, each ``(B,C,H,W)``: ``dx`` along columns (u), ``dy`` along rows (v).
+    """
+    x = check_image("x", x, None)
+    if x.dtype == torch.uint8:
+        x = x.to(torch.int16)
+    elif not x.is_floating_point():
+        raise TypeError(f"x: expected uint8 or a floating dtype, got {x.dtype}")
+    p = pad_replicate(x, 1)
+    sv = p[..., :-2, :] + 2 * p[..., 1:-1, :] + p[..., 2:, :]  # vertical smoothing (H, W+2)
+    dx = sv[..., 2:] - sv[..., :-2]
+    sh = p[..., :-2] + 2 * p[..., 1:-1] + p[..., 2:]  # horizontal smoothing (H+2, W)
+    dy = sh[..., 2:, :] - sh[..., :-2, :]
+    return dx, dy
+
+
+def _canny_core(x: Tensor, low: float, high: float, l2: bool) -> tuple[Tensor, Tensor, Tensor]:
+    """(edges bool, magnitude, low threshold on the magnitude's scale) of a single-channel batch."""
+    from dkpos.vision.components import component_runs, paint_runs
+
+    dx, dy = sobel(x)
+    if low > high:
+        low, high = high, low
+    integer = not dx.is_floating_point()
+    if integer:
+        dxi, dyi = dx.to(torch.int32), dy.to(torch.int32)
+        if l2:
+            low, high = min(32767.0, low), min(32767.0, high)
+            low = low * low if low > 0 else low
+            high = high * high if high > 0 else high
+            mag = dxi * dxi + dyi * dyi
+        else:
+            mag = dxi.abs() + dyi.abs()
+        lo_t, hi_t = math.floor(low), math.floor(high)
+        ax, ay = dxi.abs(), dyi.abs() << 15
+        tg22x = ax * _TG22
+        horizontal = ay < tg22x
+        vertical = ~horizontal & (ay > tg22x + (ax << 16))
+    else:
+        mag = dx * dx + dy * dy if l2 else dx.abs() + dy.abs()
+        lo_t, hi_t = (low * low, high * high) if l2 else (low, high)
+        ax, ay = dx.abs(), dy.abs()
+        horizontal = ay < ax * _TAN22
+        vertical = ~horizontal & (ay > ax * (_TAN22 + 2.0))
+    diagonal = ~horizontal & ~vertical
+    same_sign = (dx < 0) == (dy < 0)  # OpenCV: s = (dx ^ dy) < 0 ? -1 : 1
+    mp = pad_constant(mag, 1, 1, 1, 1, 0)  # magnitude outside the image is 0
+    h, w = mag.shape[-2:]
+    left, right = mp[..., 1:-1, :-2], mp[..., 1:-1, 2:]
+    up, down = mp[..., :-2, 1:-1], mp[..., 2:, 1:-1]
+    up_l, up_r = mp[..., :-2, :-2], mp[..., :-2, 2:]
+    dn_l, dn_r = mp[..., 2:, :-2], mp[..., 2:, 2:]
+    nms = (
+        (horizontal & (mag > left) & (mag >= right))
+        | (vertical & (mag > up) & (mag >= down))
+        | (diagonal & same_sign & (mag > up_l) & (mag > dn_r))
+        | (diagonal & ~same_sign & (mag > up_r) & (mag > dn_l))
+    )
+    cand = nms & (mag > lo_t)
+    strong = cand & (mag > hi_t)
+    b, c = cand.shape[:2]
+    flat = cand.reshape(b * c, 1, h, w)
+    runs = component_runs(flat, connectivity=8)
+    if runs.start.numel() == 0:
+        return cand, mag, lo_t
+    sp = strong.reshape(-1).nonzero().squeeze(1)
+    has_strong = torch.zeros(runs.start.numel(), dtype=torch.bool, device=x.device)
+    if sp.numel():
+        run_of = torch.searchsorted(runs.start, sp, right=True) - 1
+        has_strong[runs.root[run_of]] = True
+    keep = has_strong[runs.root]
+    edges = paint_runs(runs, keep.to(torch.uint8), flat.numel()).view(torch.bool).view(cand.shape)
+    return edges, mag, lo_t
+
+
+def canny(
+    x: Tensor,
+    low: float,
+    high: float,
+    l2_gradient: bool = False,
+    temperature: float | None = None,
+) -> Tensor:
+    """Canny edges as ``cv2.Canny(x, low, high, apertureSize=3, L2gradient=l2_gradient)``.
+
+    No smoothing (OpenCV's Canny has none; blur first if wanted), 3x3 Sobel
+    with replicated borders, L1 (default) or L2 magnitude, OpenCV's
+    fixed-point non-maximum suppression, and 8-connected hysteresis (weak
+    pixels are kept when their component of candidates holds a strong one).
+
+    Args:
+        x: ``(B,C,H,W)``; uint8 reproduces OpenCV exactly (thresholds on the raw
+            Sobel scale, 0..2040 for L1); floating runs the same algorithm in
+            floating point (thresholds on the Sobel scale of ``x``'s units, so
+            for [0,1] images divide OpenCV's thresholds by 255).
+        low, high: hysteresis thresholds (swapped if ``low > high``); with
+            ``l2_gradient`` they apply to ``sqrt(dx^2 + dy^2)``.
+        l2_gradient: use the L2 magnitude instead of ``|dx| + |dy|``.
+        temperature: ``None`` for the hard bool edge map; otherwise a soft map
+            ``edges * sigmoid((magnitude - low) / temperature)`` (the edge set is
+            chosen hard, its strength is differentiable in ``x``; it tends to the
+            hard map as the temperature goes to 0). Floating ``x`` only.
+
+    Returns:
+        ``(B,C,H,W)`` bool (hard) or floating (soft).
+    """
+    x = check_image("x", x, None)
+    for name, v in (("low", low), ("high", high)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
+            raise TypeError(f"{name}: expected a number, got {v!r}")
+    tau = check_temperature(temperature)
+    if tau is None:
+        edges, _, _ = _canny_core(x.detach(), float(low), float(high), l2_gradient)
+        return edges
+    if not x.is_floating_point():
+        raise TypeError(f"x: the soft mode (temperature) needs a floating image, got {x.dtype}")
+    edges, _, _ = _canny_core(x.detach(), float(low), float(high), l2_gradient)
+    dx, dy = sobel(x)
+    if l2_gradient:
+        mag = torch.sqrt(dx * dx + dy * dy + torch.finfo(x.dtype).tiny)
+    else:
+        mag = dx.abs() + dy.abs()
+    return edges * torch.sigmoid((mag - float(min(low, high))) / tau)
+
+
+def fuse_edges(
+    image: Tensor, edges: Tensor, alpha: float = 0.5, beta: float | None = None, gamma: float = 0.0
+) -> Tensor:
+    """The paper's weighted fusion of an image with its Canny edges, ``alpha * image + beta * edges + gamma``.
+
+    As ``cv2.addWeighted(image, alpha, edges_255, beta, gamma)`` on uint8 images
+    (edges at 255, float32 arithmetic, rounded half to even, saturated).
+
+    Args:
+        image: ``(B,C,H,W)`` uint8 or floating in [0,1].
+        edges: ``(B,C,H,W)`` bool or floating in [0,1] (a soft edge map).
+        alpha, beta: weights (``beta`` defaults to ``1 - alpha``).
+        gamma: offset, in the units of ``image``.
+
+    Returns:
+        ``(B,C,H,W)``: uint8 for uint8 ``image``, else floating clamped to [0,1].
+    """
+    image = check_image("image", image, None)
+    edges = check_image("edges", edges, None)
+    if image.shape != edges.shape:
+        raise ValueError(f"edges: expected the shape of image {tuple(image.shape)}, got {tuple(edges.shape)}")
+    for name, v in (("alpha", alpha), ("gamma", gamma)) + ((("beta", beta),) if beta is not None else ()):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise TypeError(f"{name}: expected a number, got {v!r}")
+    b_ = 1.0 - alpha if beta is None else float(beta)
+    if image.dtype == torch.uint8:
+        if edges.is_floating_point():
+            e = edges.to(torch.float32) * 255.0
+        else:
+            e = edges.to(torch.float32) * 255.0 if edges.dtype == torch.bool else edges.to(torch.float32)
+        a32 = torch.tensor(alpha, dtype=torch.float32)
+        b32 = torch.tensor(b_, dtype=torch.float32)
+        g32 = torch.tensor(gamma, dtype=torch.float32)
+        y = image.to(torch.float32) * a32 + e * b32 + g32
+        return torch.round(y).clamp_(0, 255).to(torch.uint8)
+    if not image.is_floating_point():
+        raise TypeError(f"image: expected uint8 or a floating dtype, got {image.dtype}")
+    e = edges.to(image.dtype)
+    return (alpha * image + b_ * e + gamma).clamp(0.0, 1.0)
