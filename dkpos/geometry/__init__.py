@@ -22,6 +22,7 @@ from dkpos.geometry.cloud import (
     target_cloud,
     transform_cloud,
 )
+from dkpos.geometry.fitting import class_aware_centroid, fit_box, fit_cylinder, fit_primitive, fit_sphere
 from dkpos.geometry.neighbors import knn, knn_self
 from dkpos.geometry.transforms import (
     axis_angle_to_matrix,
@@ -61,6 +62,11 @@ __all__ = [
     "cloud_centroid",
     "transform_cloud",
     "camera_pose_on_arm",
+    "fit_sphere",
+    "fit_cylinder",
+    "fit_box",
+    "fit_primitive",
+    "class_aware_centroid",
     "axis_angle_to_matrix",
     "compose",
     "invert",

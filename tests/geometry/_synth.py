@@ -121,3 +121,51 @@ def kinect_frame(
     flat = depth.reshape(-1)
     flat[idx] = 0.5 + 3.0 * torch.rand(n_out, generator=gen, dtype=depth.dtype)
     return depth.reshape(1, 1, H, W).to(dtype), scam
+
+
+def tilt(alpha: float, dtype=torch.float64) -> torch.Tensor:
+    """Rotation about the camera x axis: a camera pitched down by ``alpha`` sees 'up' as R @ (0,-1,0)."""
+    c, s = math.cos(alpha), math.sin(alpha)
+    return torch.tensor([[1.0, 0, 0], [0, c, -s], [0, s, c]], dtype=dtype)
+
+
+def random_target(
+    kind: str, gen: torch.Generator, camera: KinectV1 | None = None, distance: float = 1.0, sigma: float = 1.4e-3
+):
+    """A random upright primitive on a table, seen by a camera pitched down 15-45 deg at ``distance``.
+
+    Returns ``(points (N,3) camera frame, true_centroid (3,), up (3,))`` with
+    Kinect noise and quantisation; ``points`` are the valid pixels of the
+    target alone.
+    """
+    cam = camera or KinectV1().with_depth_model("burrus")
+
+    def u(a, b):
+        return a + (b - a) * float(torch.rand((), generator=gen, dtype=torch.float64))
+
+    alpha = math.radians(u(15, 45))
+    up = tilt(alpha) @ torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64)
+    d = rays(cam, cam.height, cam.width)
+    centre = torch.tensor([u(-0.15, 0.15), u(-0.1, 0.1), distance], dtype=torch.float64)
+    if kind == "sphere":
+        r = u(0.03, 0.07)
+        t = hit_sphere(d, centre, r)
+    elif kind == "cylinder":
+        r, h = u(0.03, 0.05), u(0.08, 0.2)
+        t = hit_cylinder(d, centre - 0.5 * h * up, up, r, h)
+    elif kind == "box":
+        a, b, h = u(0.05, 0.12), u(0.05, 0.12), u(0.05, 0.15)
+        yaw = u(0, math.pi)
+        e1 = torch.linalg.cross(up, torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64))
+        e1 = e1 / e1.norm()
+        e2 = torch.linalg.cross(up, e1)
+        ax = math.cos(yaw) * e1 + math.sin(yaw) * e2
+        ay = torch.linalg.cross(up, ax)
+        R = torch.stack([ax, ay, up], 1)
+        t = hit_box(d, centre, R, torch.tensor([a / 2, b / 2, h / 2], dtype=torch.float64))
+    else:
+        raise ValueError(kind)
+    z = quantise(t, cam, sigma, gen)
+    pts = d * z[..., None]
+    ok = torch.isfinite(z)
+    return pts[ok], centre, up
