@@ -182,6 +182,7 @@ class DHChain(nn.Module):
         self.register_buffer("qlim", torch.tensor([link.limits for link in links], dtype=torch.float64))
         self.register_buffer("base", _as_transform("base", base))
         self.register_buffer("tool", _as_transform("tool", tool))
+        self._prismatic_list = tuple(bool(link.prismatic) for link in links)
         self._any_prismatic = any(link.prismatic for link in links)
         self._any_revolute = not all(link.prismatic for link in links)
         self._cache: dict = {}
@@ -253,37 +254,58 @@ class DHChain(nn.Module):
         lead = tuple(q.shape[:-1])
         return q.reshape(-1, self.n), lead
 
-    def _joint_values(self, q: Tensor) -> Tensor:
-        """``q`` with the joint offset folded in for revolute joints (prismatic ones go into ``pre``)."""
-        if not self._any_revolute:
-            return q
-        offset = self.offset.to(dtype=q.dtype, device=q.device)
-        theta = self.theta.to(dtype=q.dtype, device=q.device)
-        if self._any_prismatic:
-            return q + torch.where(self.prismatic.to(q.device), torch.zeros_like(offset), offset + theta)
-        return q + offset + theta
+    def _constants(self, like: Tensor) -> dict:
+        """Everything FK needs that does not depend on ``q``, in ``like``'s dtype/device.
 
-    def _constants(self, like: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """``pre, post`` ``(n,4,4)``, base and tool ``(4,4)`` in ``like``'s dtype/device.
+        Keys: ``pre, post`` ``(n,4,4)`` (see :func:`dh_split`), ``base, tool`` ``(4,4)``, ``q_shift``
+        ``(n,)`` (``theta + offset`` for revolute joints, folded into ``q``), ``fk`` (the per-link
+        operands of :func:`_apply_joint` for the merged ``post_i @ pre_{i+1}``, and ``T0``), ``frames``
+        (the same for :meth:`link_frames`, unmerged). Computed by :meth:`cached`.
+        """
+        return self.cached("fk_constants", like, lambda: self._compute_constants(like))
 
-        Cached while no DH parameter needs a gradient, keyed on the parameter tensors themselves and
-        their version counters: an in-place update (an optimiser step, ``copy_`` under ``no_grad``) or
+    def cached(self, name: str, like: Tensor | None, compute):
+        """Memoise ``compute()`` while no DH parameter needs a gradient.
+
+        The key is the dtype/device of ``like`` and the parameter tensors themselves with their
+        version counters: an in-place update (an optimiser step, ``copy_`` under ``no_grad``) or
         ``.to()`` invalidates it. (Writing through ``.data`` bypasses version counters; don't.)
         """
         tensors = [getattr(self, f) for f in DH_PARAMETERS] + [self.base, self.tool]
         needs_grad = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
-        key = (like.dtype, like.device, tuple(t._version for t in tensors))
-        if not needs_grad:
-            hit = self._cache.get("constants")
-            if hit is not None and hit[0] == key and all(a is b for a, b in zip(hit[2], tensors)):
-                return hit[1]
+        if needs_grad:
+            return compute()
+        key = (None if like is None else (like.dtype, like.device), tuple(t._version for t in tensors))
+        hit = self._cache.get(name)
+        if hit is not None and hit[0] == key and all(a is b for a, b in zip(hit[2], tensors)):
+            return hit[1]
+        value = compute()
+        self._cache[name] = (key, value, tensors)
+        return value
+
+    def _compute_constants(self, like: Tensor) -> dict:
         pre, post = dh_split(self, like, fold_joint_angle=True)
         base = self.base.to(dtype=like.dtype, device=like.device)
         tool = self.tool.to(dtype=like.dtype, device=like.device)
-        out = (pre, post, base, tool)
-        if not needs_grad:
-            self._cache["constants"] = (key, tuple(t.detach() for t in out), tensors)
-        return out
+        offset = self.offset.to(dtype=like.dtype, device=like.device)
+        theta = self.theta.to(dtype=like.dtype, device=like.device)
+        rev = (~self.prismatic.to(like.device)).to(like.dtype)
+        q_shift = (offset + theta) * rev
+        fk = []
+        for i in range(self.n):
+            M = post[i] @ pre[i + 1] if i + 1 < self.n else post[i] @ tool
+            fk.append(_joint_operands(M, self._prismatic_list[i]))
+        frames = [(pre[i].T.contiguous(), _joint_operands(post[i], self._prismatic_list[i])) for i in range(self.n)]
+        return {
+            "pre": pre,
+            "post": post,
+            "base": base,
+            "tool": tool,
+            "q_shift": q_shift,
+            "fk_T0": (base @ pre[0])[:3, :, None],
+            "fk": fk,
+            "frames": frames,
+        }
 
     def link_frames(self, q: Tensor) -> Tensor:
         """Frames of every link ``(...,n+1,4,4)`` in the world frame.
@@ -295,17 +317,19 @@ class DHChain(nn.Module):
             q: joint values ``(...,n)`` (rad, or m for prismatic joints).
         """
         qf, lead = self._flat_q(q)
-        pre, post, base, _ = self._constants(q)
-        qt = self._joint_values(qf).T  # (n,N): batch last, so every element-wise op is contiguous
+        c = self._constants(q)
+        base = c["base"]
+        qt = (qf + c["q_shift"]).T  # (n,N): batch last, so every element-wise op is contiguous
         N = qf.shape[0]
         T = base[:3, :, None]  # (3,4,1), broadcast over the batch
         out = q.new_empty(N, self.n + 1, 4, 4)
         out[:, :, 3, :3] = 0.0
         out[:, :, 3, 3] = 1.0
         out[:, 0, :3, :] = base[:3]
-        for i in range(self.n):
-            T = torch.matmul(pre[i].T, T)
-            T = _apply_joint(T, qt[i], post[i], bool(self.prismatic[i]))
+        cos, sin = torch.cos(qt), torch.sin(qt)
+        for i, (preT, ops) in enumerate(c["frames"]):
+            pr = self._prismatic_list[i]
+            T = _apply_joint(torch.matmul(preT, T), qt[i], None if pr else (cos[i], sin[i]), ops, pr)
             out[:, i + 1, :3, :] = T.permute(2, 0, 1)
         return out.reshape(*lead, self.n + 1, 4, 4)
 
@@ -317,12 +341,13 @@ class DHChain(nn.Module):
         of consecutive links are merged, see :func:`dh_split`), computed batch-last.
         """
         qf, lead = self._flat_q(q)
-        pre, post, base, tool = self._constants(q)
-        qt = self._joint_values(qf).T
-        T = (base @ pre[0])[:3, :, None]
-        for i in range(self.n):
-            M = post[i] @ pre[i + 1] if i + 1 < self.n else post[i] @ tool
-            T = _apply_joint(T, qt[i], M, bool(self.prismatic[i]))
+        c = self._constants(q)
+        qt = (qf + c["q_shift"]).T
+        T = c["fk_T0"]
+        cos, sin = torch.cos(qt), torch.sin(qt)
+        for i, ops in enumerate(c["fk"]):
+            pr = self._prismatic_list[i]
+            T = _apply_joint(T, qt[i], None if pr else (cos[i], sin[i]), ops, pr)
         out = q.new_empty(qf.shape[0], 4, 4)
         out[:, :3, :] = T.permute(2, 0, 1)
         out[:, 3, :3] = 0.0
@@ -388,16 +413,16 @@ class DHChain(nn.Module):
         return f"name={self.name!r}, n={self.n}, convention={self.convention}"
 
 
-def _apply_joint(T: Tensor, qv: Tensor, M: Tensor, prismatic: bool) -> Tensor:
-    """``T @ J(qv) @ M`` in batch-last layout: ``T`` ``(3,4,N|1)``, ``qv`` ``(N,)``, ``M`` ``(4,4)`` -> ``(3,4,N)``.
+def _joint_operands(M: Tensor, prismatic: bool) -> tuple[Tensor, Tensor | None]:
+    """Constant operands of :func:`_apply_joint` for ``M`` ``(4,4)``.
 
-    Revolute ``J = Rz(qv)``, with ``c, s = cos qv, sin qv``:
-    ``T Rz M = c (T[:, :2] M[:2]) + s (T[:, :2] [-M1; M0]) + T[:, 2:] M[2:]``, i.e. one GEMM with the
-    ``(4,12)`` block matrix ``W = [[M0, -M1, 0], [M1, M0, 0], [0, 0, M2], [0, 0, M3]]`` and two
-    multiply-adds. Prismatic ``J = Tz(qv)``: ``T M + qv * (T[:, 2] outer M3)``.
+    Revolute: ``W^T`` ``(12,4)`` with ``W = [[M0, -M1, 0], [M1, M0, 0], [0, 0, M2], [0, 0, M3]]``
+    (``Mk`` the rows of ``M``), since with ``c, s = cos q, sin q``
+    ``T Rz(q) M = c (T[:, :2] M[:2]) + s (T[:, :2] [-M1; M0]) + T[:, 2:] M[2:]``.
+    Prismatic: ``M^T`` and ``M3`` as a ``(1,4,1)`` column, since ``T Tz(q) M = T M + q (T[:, 2] outer M3)``.
     """
     if prismatic:
-        return torch.addcmul(torch.matmul(M.T, T), qv, T[:, 2:3, :] * M[3][None, :, None])
+        return M.T.contiguous(), M[3][None, :, None]
     z = torch.zeros_like(M[0])
     W = torch.stack(
         [
@@ -407,8 +432,23 @@ def _apply_joint(T: Tensor, qv: Tensor, M: Tensor, prismatic: bool) -> Tensor:
             torch.cat([z, z, M[3]]),
         ]
     )
-    out = torch.matmul(W.T, T)  # (3,12,N)
-    return torch.addcmul(torch.addcmul(out[:, 8:12], torch.cos(qv), out[:, 0:4]), torch.sin(qv), out[:, 4:8])
+    return W.T.contiguous(), None
+
+
+def _apply_joint(
+    T: Tensor, qv: Tensor, cs: tuple[Tensor, Tensor] | None, ops: tuple[Tensor, Tensor | None], prismatic: bool
+) -> Tensor:
+    """``T @ J(qv) @ M`` in batch-last layout: ``T`` ``(3,4,N|1)``, ``qv`` ``(N,)`` -> ``(3,4,N)``.
+
+    ``cs``: ``(cos qv, sin qv)`` for a revolute joint. ``ops`` from :func:`_joint_operands`: one GEMM
+    with a constant matrix and two multiply-adds.
+    """
+    if prismatic:
+        MT, m3 = ops
+        return torch.addcmul(torch.matmul(MT, T), qv, T[:, 2:3, :] * m3)
+    c, s = cs
+    out = torch.matmul(ops[0], T)  # (3,12,N)
+    return torch.addcmul(torch.addcmul(out[:, 8:12], c, out[:, 0:4]), s, out[:, 4:8])
 
 
 def dh_split(chain: DHChain, like: Tensor, fold_joint_angle: bool = False) -> tuple[Tensor, Tensor]:

@@ -143,10 +143,20 @@ def paper_arm_geometry(chain: DHChain, tol: float = 1e-9) -> PaperArmGeometry:
     Required (standard DH, all revolute, ``theta`` constants 0): ``alpha = [pi/2, 0, 0, pi/2, 0]``,
     ``a = [0, r1, r2, 0, 0]``, ``d = [d1, 0, 0, 0, r3]``; any joint offsets; any base transform; a tool
     transform of the form ``Rz(gamma) Tz(t)`` (then ``r3 -> r3 + t`` and the roll shifts by ``gamma``).
-    Raises ``ValueError`` naming what differs.
+    Raises ``ValueError`` naming what differs. Memoised on the chain until its parameters change.
     """
     if not isinstance(chain, DHChain):
         raise TypeError(f"chain: expected a DHChain, got {type(chain).__name__}")
+    return chain.cached(f"paper_arm_geometry_{tol}", None, lambda: _paper_arm_geometry(chain, tol))
+
+
+def _paper_arm_geometry(chain: DHChain, tol: float) -> PaperArmGeometry:
+    """Check that ``chain`` has the structure of :func:`paper_arm` and extract its lengths.
+
+    Required (standard DH, all revolute, ``theta`` constants 0): ``alpha = [pi/2, 0, 0, pi/2, 0]``,
+    ``a = [0, r1, r2, 0, 0]``, ``d = [d1, 0, 0, 0, r3]``; any joint offsets; any base transform; a tool
+    transform of the form ``Rz(gamma) Tz(t)`` (then ``r3 -> r3 + t`` and the roll shifts by ``gamma``).
+    """
     if chain.n != 5:
         raise ValueError(f"chain: the closed form needs the paper arm's 5 joints, got {chain.n}")
     if bool(chain.prismatic.any()) or bool(chain.modified.any()):
@@ -248,8 +258,16 @@ def _azimuth(x: Tensor, y: Tensor, fallback: Tensor) -> tuple[Tensor, Tensor]:
 
 
 def _local(chain: DHChain, position: Tensor) -> Tensor:
-    base = chain.base.to(dtype=position.dtype, device=position.device)
-    return transform_points(invert(base), position)
+    """World -> arm base coordinates (skipped when the base transform is the identity)."""
+
+    def inverse():
+        base = chain.base.detach()
+        if bool((base == torch.eye(4, dtype=base.dtype, device=base.device)).all()):
+            return None
+        return invert(chain.base.to(dtype=position.dtype, device=position.device))
+
+    base_inv = chain.cached("base_inverse", position, inverse)
+    return position if base_inv is None else transform_points(base_inv, position)
 
 
 def _assemble(geo, th1, th2, th3, th4, th5, lim) -> tuple[Tensor, Tensor]:
