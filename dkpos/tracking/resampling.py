@@ -99,12 +99,35 @@ def _flatten(w: Tensor) -> tuple[Tensor, tuple[int, ...]]:
     return w.reshape(-1, w.shape[-1]), lead
 
 
+def _systematic_fast(w: Tensor, u: Tensor) -> Tensor:
+    """Systematic resampling of ``w (N,M)`` with draws ``u (N,1)`` without a binary search.
+
+    Particle ``i`` is copied once per lattice position ``(u + k)/M`` in
+    ``[C_{i-1}, C_i)``; the number of positions below ``C_i`` is
+    ``ceil(M C_i / total - u)``, so the indices come from a histogram of these
+    counts (a scatter and a cumulative sum, ``O(M)`` per row, no comparisons).
+    It equals :func:`resample_systematic` except where a position and a
+    cumulative sum agree to the last bit (the two round differently there).
+    Zero-weight particles are never selected and the indices stay below ``M``.
+    """
+    n_rows, m = w.shape
+    cumsum = torch.cumsum(w, dim=-1)
+    total = cumsum[:, -1:]
+    below = torch.ceil(cumsum * (m / total) - u).clamp_(0, m)
+    # round-off guard: every particle at the total (the last positive one and the zero weights
+    # after it) has all M positions below it, so the trailing zero weights get no copies
+    below = torch.where(cumsum >= total, m, below).to(torch.int64)
+    hist = torch.zeros((n_rows, m + 1), dtype=torch.int64, device=w.device)
+    hist.scatter_add_(1, below, torch.ones((1, 1), dtype=torch.int64, device=w.device).expand_as(below))
+    return torch.cumsum(hist[:, :m], dim=-1)
+
+
 def _draw_indices(w: Tensor, method: str, generator: torch.Generator | None) -> Tensor:
     """Unchecked fast path for filters: ``w (B,M)`` finite, non-negative, positive total."""
     b, m = w.shape
     if method == "systematic":
         u = torch.rand((b, 1), generator=generator, dtype=w.dtype, device=w.device)
-        return _search(w, (u + torch.arange(m, device=w.device, dtype=w.dtype)) / m, right=True)
+        return _systematic_fast(w, u)
     if method == "stratified":
         u = torch.rand((b, m), generator=generator, dtype=w.dtype, device=w.device)
         return _search(w, (u + torch.arange(m, device=w.device, dtype=w.dtype)) / m, right=True)

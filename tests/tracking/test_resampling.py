@@ -244,3 +244,32 @@ def test_normalize_log_weights_degenerate_rows():
     np.testing.assert_allclose(out[0, :2].exp().numpy(), [1 / (1 + np.exp(-1)), np.exp(-1) / (1 + np.exp(-1))])
     np.testing.assert_allclose(out[1].exp().numpy(), [1 / 3] * 3)
     assert out[2, 1].item() == -np.inf
+
+
+def test_filter_fast_systematic_equals_the_exact_one():
+    # the particle filter's histogram form of systematic resampling (no binary search)
+    from dkpos.tracking.resampling import _systematic_fast
+
+    rng = np.random.default_rng(11)
+    for m in (1, 2, 7, 100, 333):
+        w = torch.from_numpy(np.stack([_random_weights(rng, m) for _ in range(64)]))
+        u = torch.from_numpy(rng.random((64, 1)))
+        np.testing.assert_array_equal(_systematic_fast(w, u).numpy(), resample_systematic(w, u[:, 0]).numpy())
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    w=arrays(np.float32, st.integers(1, 50), elements=st.floats(0, 2.0**60, width=32, allow_subnormal=False)),
+    u=st.floats(0, 1, exclude_max=True, width=32),
+)
+def test_filter_fast_systematic_is_valid_in_float32(w, u):
+    from dkpos.tracking.resampling import _systematic_fast
+
+    if w.sum() <= 0:
+        w = np.ones_like(w)
+    idx = _systematic_fast(torch.from_numpy(w)[None], torch.tensor([[u]], dtype=torch.float32))[0]
+    assert int(idx.min()) >= 0 and int(idx.max()) < w.size
+    assert bool((torch.from_numpy(w)[idx] > 0).all()) and bool((idx[1:] >= idx[:-1]).all())
+    counts = np.bincount(idx.numpy(), minlength=w.size)
+    mw = w.size * w.astype(np.float64) / w.astype(np.float64).sum()
+    assert (counts >= np.floor(mw) - 1).all() and (counts <= np.ceil(mw) + 1).all()  # +-1: float32 round-off
