@@ -70,12 +70,14 @@ def scene(T: int, H: int = 480, W: int = 640, seed: int = 0) -> RGBDSequence:
     return RGBDSequence(rgb, raw, KinectV1(), 30.0)
 
 
-def best_of(fn, repeat: int) -> tuple[float, object]:
-    best, out = float("inf"), None
+def best_of(fn, repeat: int) -> tuple[tuple[float, float], object]:
+    """``((best wall time, process CPU time of all threads in that run), output)`` over ``repeat`` runs."""
+    best, out = (float("inf"), float("inf")), None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        best = min(best, (wall, cpu))
     return best, out
 
 
@@ -236,10 +238,16 @@ def main(argv=None) -> int:
 
     w = max(len(r[0]) for r in rows)
     pw = max(len(r[1]) for r in rows)
-    print(f"{'work':<{w}}  {'peer':<{pw}}  {'ours ms':>9}  {'peer ms':>9}  {'ours/peer':>9}")
-    for work, peer, a, b in rows:
-        print(f"{work:<{w}}  {peer:<{pw}}  {a * 1e3:9.1f}  {b * 1e3:9.1f}  {a / b:9.2f}")
-    target = rows[0][2] * 73 / T
+    print(
+        f"{'work':<{w}}  {'peer':<{pw}}  {'ours ms':>9}  {'peer ms':>9}  {'ours/peer':>9}"
+        f"  {'ours cpu':>9}  {'peer cpu':>9}"
+    )
+    for work, peer, (a, ac), (b, bc) in rows:
+        print(
+            f"{work:<{w}}  {peer:<{pw}}  {a * 1e3:9.1f}  {b * 1e3:9.1f}  {a / b:9.2f}  {ac * 1e3:9.1f}  {bc * 1e3:9.1f}"
+        )
+    print("(ms: best wall time; cpu: process CPU time of that run, all threads; ours uses a thread pool)")
+    target = rows[0][2][0] * 73 / T
     print(f"native read scaled to 73 frames: {target:.2f} s (target < 1 s on 2 cores)")
     return 0
 

@@ -33,6 +33,7 @@ NaN where there is none.
 
 from __future__ import annotations
 
+import functools
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -41,7 +42,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from dkpos.geometry.camera import RAW_INVALID, KinectV1, depth_to_raw, raw_to_depth
+from dkpos.geometry.camera import RAW_INVALID, DepthModel, KinectV1, depth_to_raw, raw_to_depth
 from dkpos.io._common import (
     GT_DIR,
     SIDECAR_NAME,
@@ -90,10 +91,20 @@ def depth_to_tum_lut(camera: KinectV1, depth_scale: float = TUM_DEPTH_SCALE) -> 
 
 
 def tum_to_raw_lut(camera: KinectV1, depth_scale: float = TUM_DEPTH_SCALE) -> np.ndarray:
-    """``(65536,)`` int64: raw reading of each TUM PNG value (2047 for 0 and out-of-range depth)."""
+    """``(65536,)`` int64: raw reading of each TUM PNG value (2047 for 0 and out-of-range depth).
+
+    Cached per depth model and scale (the array is read-only; copy it to modify).
+    """
+    return _tum_to_raw_lut(camera.depth, float(depth_scale))
+
+
+@functools.lru_cache(maxsize=16)
+def _tum_to_raw_lut(model: DepthModel, depth_scale: float) -> np.ndarray:
     depth = torch.arange(65536, dtype=torch.float64) / depth_scale
     depth[0] = float("nan")
-    return depth_to_raw(depth, camera).numpy()
+    lut = depth_to_raw(depth, model).numpy()
+    lut.setflags(write=False)
+    return lut
 
 
 # ---- quaternions (TUM order: qx qy qz qw) ------------------------------------------------------------------
