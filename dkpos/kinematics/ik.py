@@ -303,26 +303,61 @@ def paper_arm_ik(
         differentiable where valid.
     """
     chain = _default_chain(chain)
-    geo = paper_arm_geometry(chain)
     _check_position(position)
-    pitch = _as_batch("pitch", pitch, position)
-    roll = _as_batch("roll", roll, position)
-    az_ref = _as_batch("azimuth_ref", azimuth_ref, position)
+    B = position.shape[0]
+    k = _ik_constants(chain, position)
+    geo = k["geo"]
+    pitch = _batch_arg("pitch", pitch, position)
+    roll = _batch_arg("roll", roll, position)
+    az_ref = _batch_arg("azimuth_ref", azimuth_ref, position)
     p = _local(chain, position)
+    az_ref = az_ref[:, 0].expand(B) if isinstance(az_ref, Tensor) else torch.full_like(p[:, 0], az_ref)
     psi, rxy = _azimuth(p[:, 0], p[:, 1], az_ref)
-    Z = p[:, 2] - geo.d1
-    back = torch.tensor([False, False, True, True], device=p.device)
-    up = torch.tensor([True, False, True, False], device=p.device)
-    sign = torch.where(back, -1.0, 1.0).to(p.dtype)
+    back_pi, sign = k["back_pi"], k["sign"]  # (4,): 0/pi and +1/-1 for front/back branches
     R = sign * rxy[:, None]
-    phi = torch.where(back, math.pi - pitch[:, None], pitch[:, None])
-    th2, th3, th4, reachable = _planar(geo, R, Z[:, None], phi, up)
-    th1 = psi[:, None] + back.to(p.dtype) * math.pi
-    th5 = roll[:, None] - geo.roll_offset + back.to(p.dtype) * math.pi
-    lim = chain.qlim.to(dtype=p.dtype, device=p.device)
-    q, ok = _assemble(geo, th1, th2, th3, th4, th5, lim)
+    phi = back_pi + sign * pitch  # back branches: pi - pitch
+    th2, th3, th4, reachable = _planar(geo, R, (p[:, 2] - geo.d1)[:, None], phi, k["up"])
+    th1 = psi[:, None] + back_pi
+    th5 = (roll - geo.roll_offset) + back_pi
+    q = torch.stack(torch.broadcast_tensors(th1, th2, th3, th4, th5), dim=-1) - k["off"]
+    q, ok = _wrap_into_limits(q, k["lim"])
     within = ok.all(dim=-1)
     return IKSolutions(q=q, valid=reachable & within, reachable=reachable, within_limits=within)
+
+
+def _ik_constants(chain: DHChain, like: Tensor) -> dict:
+    """Per-chain constants of the closed form in ``like``'s dtype/device (memoised on the chain)."""
+
+    def compute() -> dict:
+        kw = {"dtype": like.dtype, "device": like.device}
+        geo = paper_arm_geometry(chain)
+        return {
+            "geo": geo,
+            "lim": chain.qlim.detach().to(**kw),
+            "off": torch.tensor(geo.offsets, **kw),
+            "back_pi": torch.tensor([0.0, 0.0, math.pi, math.pi], **kw),
+            "sign": torch.tensor([1.0, 1.0, -1.0, -1.0], **kw),
+            "up": torch.tensor([True, False, True, False], device=like.device),
+        }
+
+    return chain.cached("paper_arm_ik_constants", like, compute)
+
+
+def _batch_arg(name: str, x: Tensor | float, like: Tensor) -> Tensor | float:
+    """A per-target scalar argument: a finite Python number stays one (broadcast for free), a tensor
+    ``()`` or ``(B,)`` becomes ``(1|B, 1)``."""
+    if isinstance(x, (int, float)) and not isinstance(x, bool):
+        if not math.isfinite(x):
+            raise ValueError(f"{name}: expected a finite number, got {x!r}")
+        return float(x)
+    if not isinstance(x, Tensor):
+        raise TypeError(f"{name}: expected a float or a tensor, got {type(x).__name__}")
+    B = like.shape[0]
+    if x.dim() == 0:
+        x = x.reshape(1)
+    check_shape(name, x, [B], expected=f"() or ({B},)")
+    check_finite(name, x)
+    return x.to(dtype=like.dtype, device=like.device)[:, None]
 
 
 def _pitch_interval(geo: PaperArmGeometry, R: Tensor, Z: Tensor, c3_min: float):
