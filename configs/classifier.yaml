@@ -22,6 +22,8 @@ optim:                                       # MATLAB traingdx
 
 data:
   seed: 0                                    # ours: seed of the simulated 1000-sample set (600/200/200)
+  kinds_per_class: null                      # paper: 30 cylinders, 10 boxes, 10 spheres (null: the simulator's)
+  views: null                                # paper: 20 viewing angles per object (null: the simulator's)
   test_fraction: 0.1                         # paper: 900 train (540/180/180), 100 test (60/20/20)
   val_fraction: 0.0                          # paper: no validation set
   split_seed: 0                              # ours: seed of the stratified split

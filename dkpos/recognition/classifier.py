@@ -15,6 +15,8 @@ features are invalid), never as an exception.
 
 from __future__ import annotations
 
+import io
+import warnings
 from collections.abc import Mapping, Sequence
 from importlib import resources
 from pathlib import Path
@@ -180,7 +182,8 @@ class Classifier(nn.Module):
     def save(self, path: str | Path, metadata: Mapping[str, Any] | None = None) -> Path:
         """Write the classifier (spec, weights, scaler, metadata) to ``path`` (torch.save); returns the path.
 
-        The file is written deterministically (same weights -> same bytes).
+        The file is written deterministically: same weights and metadata, same
+        bytes, whatever the file name.
         """
         path = Path(path)
         meta = dict(self.metadata)
@@ -195,7 +198,9 @@ class Classifier(nn.Module):
             "metadata": meta,
         }
         path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save(payload, path)
+        buf = io.BytesIO()  # the zip's inner folder is then "archive", not the file's stem: bytes independent of path
+        torch.save(payload, buf)
+        path.write_bytes(buf.getvalue())
         return path
 
     @classmethod
@@ -260,4 +265,30 @@ def load_default_classifier(map_location: str | torch.device = "cpu") -> Classif
             f"the default classifier {str(path)!r} is missing; "
             "regenerate it with `python train/train_classifier.py --ship`"
         )
-    return Classifier.load(path, map_location=map_location)
+    clf = Classifier.load(path, map_location=map_location)
+    _warn_if_stale(clf)
+    return clf
+
+
+_STALE_WARNED = False
+
+
+def _warn_if_stale(clf: Classifier) -> None:
+    """Warn (once) when the simulator / vision code differs from the one the shipped model's features came from."""
+    global _STALE_WARNED
+    want = clf.metadata.get("features_digest")
+    if _STALE_WARNED or not want:
+        return
+    try:
+        from dkpos.recognition.datamodule import source_digest
+
+        have = source_digest()
+    except Exception:  # sources unavailable (e.g. a zipped install): nothing to compare
+        return
+    if have != want:
+        _STALE_WARNED = True
+        warnings.warn(
+            "the shipped classifier was trained on shape features from another version of dkpos.sim / "
+            "dkpos.vision; regenerate it with `python train/train_classifier.py --ship`",
+            stacklevel=3,
+        )

@@ -51,6 +51,8 @@ class DataConfig:
     """The sample set and its split."""
 
     seed: int = 0  # ours: seed of the simulated paper-protocol sample set (1000 samples: 600/200/200)
+    kinds_per_class: list[int] | None = None  # paper: 30 cylinders, 10 boxes, 10 spheres (None: the simulator's)
+    views: int | None = None  # paper: 20 viewing angles per object (None: the simulator's)
     test_fraction: float = 0.1  # paper: 900 training / 100 test samples (540/180/180, 60/20/20)
     val_fraction: float = 0.0  # paper: no validation set
     split_seed: int = 0  # ours: seed of the stratified split

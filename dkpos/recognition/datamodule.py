@@ -111,7 +111,7 @@ class ShapeFeatures:
         return d
 
 
-def _source_digest() -> str:
+def source_digest() -> str:
     """A digest of the simulator's and the vision stage's source: a change to either invalidates the cache."""
     import dkpos.sim
     import dkpos.vision
@@ -156,7 +156,7 @@ def simulated_shape_features(
     from dkpos.sim import ShapeSampleDataset
     from dkpos.vision import shape_features
 
-    key = hashlib.sha256(repr((int(seed), sorted(dataset_kwargs.items()), _source_digest())).encode()).hexdigest()[:20]
+    key = hashlib.sha256(repr((int(seed), sorted(dataset_kwargs.items()), source_digest())).encode()).hexdigest()[:20]
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     path = cache / f"shape_features_{key}.pt"
     if use_cache and path.is_file():
@@ -166,23 +166,25 @@ def simulated_shape_features(
         except Exception:  # a stale / partial cache file: rebuild it
             pass
     ds = ShapeSampleDataset(seed=seed, **dataset_kwargs)
-    n = len(ds)
-    feats, valids, labels, kinds, views = [], [], [], [], []
+    masks = ds.masks
+    n = int(masks.shape[0])
+    feats, valids = [], []
     starts = range(0, n, batch_size)
     if progress:
         from tqdm.auto import tqdm
 
-        starts = tqdm(starts, desc="rendering + features", unit="batch")
+        starts = tqdm(starts, desc="shape features", unit="batch")
     for s in starts:
-        items = [ds[i] for i in range(s, min(s + batch_size, n))]
-        masks = torch.stack([torch.as_tensor(it[1]) for it in items])
-        f, v = shape_features(masks)
+        f, v = shape_features(masks[s : s + batch_size])
         feats.append(f.to(torch.float64))
         valids.append(v.to(torch.bool))
-        labels.append(torch.as_tensor([int(it[2]) for it in items], dtype=torch.int64))
-        kinds.append(torch.as_tensor([int(it[3]) for it in items], dtype=torch.int64))
-        views.append(torch.as_tensor([int(it[4]) for it in items], dtype=torch.int64))
-    out = ShapeFeatures(torch.cat(feats), torch.cat(labels), torch.cat(valids), torch.cat(kinds), torch.cat(views))
+    out = ShapeFeatures(
+        torch.cat(feats) if feats else torch.zeros(0, 7, dtype=torch.float64),
+        ds.labels.to(torch.int64).clone(),
+        torch.cat(valids) if valids else torch.zeros(0, dtype=torch.bool),
+        ds.kind_ids.to(torch.int64).clone(),
+        ds.view_ids.to(torch.int64).clone(),
+    )
     if use_cache:
         cache.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp")

@@ -166,7 +166,11 @@ class ClassifierModule(L.LightningModule):
                 metrics.update(val_mse=vperf, val_acc=vacc, val_fail=float(val_fail))
             if self._monitor["test"] is not None:
                 metrics.update(test_mse=tperf, test_acc=tacc)
-            self.log_dict(metrics, on_step=True, on_epoch=False, batch_size=int(y.numel()))
+            # straight to the logger: LightningModule.log costs ~20 ms a call, more than 10 traingdx epochs
+            for lg in self.loggers:
+                lg.log_metrics(metrics, step=epoch)
+            if reason is not None:  # the final values, for callbacks and trainer.callback_metrics
+                self.log_dict(metrics, on_step=True, on_epoch=False, batch_size=int(y.numel()))
         if reason is not None:
             self.stop_reason = reason
             self.trainer.should_stop = True

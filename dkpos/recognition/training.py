@@ -33,7 +33,12 @@ from dkpos._checks import check_shape
 from dkpos.config import to_dict
 from dkpos.recognition.classifier import Classifier, default_classifier_path
 from dkpos.recognition.config import ClassifierTrainConfig
-from dkpos.recognition.datamodule import ShapeFeatureDataModule, ShapeFeatures, simulated_shape_features
+from dkpos.recognition.datamodule import (
+    ShapeFeatureDataModule,
+    ShapeFeatures,
+    simulated_shape_features,
+    source_digest,
+)
 from dkpos.recognition.traingdx import GDXHistory, StopRules, train_gdx
 
 __all__ = [
@@ -152,6 +157,36 @@ def _deterministic(num_threads: int):
     finally:
         torch.use_deterministic_algorithms(prev_det, warn_only=prev_warn)
         torch.set_num_threads(prev_threads)
+
+
+def _numerics_config(cfg: ClassifierTrainConfig) -> dict[str, Any]:
+    """The settings that determine the trained numbers (not where files go or how progress is shown)."""
+    d = to_dict(cfg)
+    for k in ("out_dir", "progress", "figures", "engine", "steps_per_epoch", "log_every"):
+        d.pop(k, None)
+    for k in ("cache_dir", "use_cache"):
+        d["data"].pop(k, None)
+    return d
+
+
+def _protocol(cfg: ClassifierTrainConfig) -> dict[str, Any]:
+    """``ShapeSampleDataset`` arguments for a non-default protocol (fewer kinds or views)."""
+    d = cfg.data
+    if d.kinds_per_class is None and d.views is None:
+        return {}
+    from dataclasses import replace
+
+    from dkpos.sim.datasets import ShapeSampleConfig
+
+    base = ShapeSampleConfig()
+    kw: dict[str, Any] = {}
+    if d.kinds_per_class is not None:
+        if len(d.kinds_per_class) != 3:
+            raise ValueError(f"data.kinds_per_class: expected 3 counts, got {d.kinds_per_class!r}")
+        kw["kinds_per_class"] = tuple(int(c) for c in d.kinds_per_class)
+    if d.views is not None:
+        kw["views"] = int(d.views)
+    return {"config": replace(base, **kw)}
 
 
 def _classifier_spec(cfg: ClassifierTrainConfig) -> dict[str, Any]:
@@ -293,7 +328,7 @@ def run_training(
     t0 = time.perf_counter()
     if data is None:
         data = simulated_shape_features(
-            cfg.data.seed, cfg.data.cache_dir, use_cache=cfg.data.use_cache, progress=cfg.progress
+            cfg.data.seed, cfg.data.cache_dir, use_cache=cfg.data.use_cache, progress=cfg.progress, **_protocol(cfg)
         )
     t_data = time.perf_counter() - t0
     dm = ShapeFeatureDataModule(data, cfg.data.test_fraction, cfg.data.val_fraction, cfg.data.split_seed)
@@ -323,7 +358,9 @@ def run_training(
         "train_mse": float(h.perf[best]),
         "test_mse": float(h.tperf[best]) if h.tperf else math.nan,
         "test_accuracy": ev_test.accuracy,
-        "config": {k: v for k, v in to_dict(cfg).items() if k not in ("out_dir", "progress", "figures")},
+        "config": _numerics_config(cfg),
+        "features_digest": source_digest(),
+        "regenerate": "python train/train_classifier.py --ship",
     }
     ckpt = clf.save(out / "classifier.pt", metadata=metadata)
     shipped = None
@@ -352,7 +389,11 @@ def run_training(
     if robustness_data is None and cfg.data.robustness_seed is not None:
         t0 = time.perf_counter()
         robustness_data = simulated_shape_features(
-            cfg.data.robustness_seed, cfg.data.cache_dir, use_cache=cfg.data.use_cache, progress=cfg.progress
+            cfg.data.robustness_seed,
+            cfg.data.cache_dir,
+            use_cache=cfg.data.use_cache,
+            progress=cfg.progress,
+            **_protocol(cfg),
         )
         t_rob = time.perf_counter() - t0
     if robustness_data is not None:

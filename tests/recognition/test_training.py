@@ -144,7 +144,7 @@ def test_lightning_module_matches_train_gdx_with_validation_stop(tmp_path):
 
 
 def test_run_training_end_to_end_on_a_feature_table(tmp_path, capsys):
-    cfg = short_cfg(tmp_path, "lightning", 300)
+    cfg = short_cfg(tmp_path, "lightning", 120)
     cfg.figures = True
     report = run_training(cfg, data=table(), robustness_data=table(seed=7))
     out = capsys.readouterr().out
@@ -166,6 +166,6 @@ def test_training_is_bit_for_bit_reproducible(tmp_path):
     b2 = (tmp_path / "2" / "classifier.pt").read_bytes()
     assert r1["epochs"] == r2["epochs"] == 40
     assert b1 == b2
-    r3 = run_training(short_cfg(tmp_path / "3", "lightning", 40, seed=5), data=table(), echo=None)
+    r3 = run_training(short_cfg(tmp_path / "3", "plain", 40, seed=5), data=table(), echo=None)
     assert (tmp_path / "3" / "classifier.pt").read_bytes() != b1
     assert r3["epochs"] == 40

@@ -1,0 +1,113 @@
+"""Integration with the simulator's paper-protocol dataset and the vision stage's shape features."""
+
+import json
+
+import pytest
+import torch
+
+import dkpos.sim
+from dkpos.cli import main as cli_main
+from dkpos.recognition import Classifier, load_default_classifier
+from dkpos.recognition.datamodule import simulated_shape_features
+from dkpos.sim import ShapeSampleConfig, ShapeSampleDataset
+from dkpos.vision import shape_features
+
+TINY = ShapeSampleConfig(kinds_per_class=(4, 2, 2), views=5)  # 40 samples
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    """A feature cache holding the tiny protocol's seed 0: rendered once for the module."""
+    d = tmp_path_factory.mktemp("features")
+    simulated_shape_features(0, d, config=TINY, batch_size=7)
+    return d
+
+
+def test_features_are_the_vision_stage_features_of_the_dataset_masks(cache):
+    data = simulated_shape_features(0, cache, config=TINY)
+    ds = ShapeSampleDataset(0, config=TINY)
+    f, v = shape_features(ds.masks)
+    torch.testing.assert_close(data.features, f.to(torch.float64), rtol=0, atol=0)
+    assert torch.equal(data.valid, v) and torch.equal(data.labels, ds.labels)
+    assert torch.equal(data.kind_id, ds.kind_ids) and torch.equal(data.view_id, ds.view_ids)
+    assert data.labels.tolist() == [0] * 20 + [1] * 10 + [2] * 10
+
+
+def test_feature_cache_is_reused(cache, monkeypatch):
+    assert len(list(cache.glob("shape_features_*.pt"))) == 1
+
+    def no_render(*args, **kwargs):
+        raise AssertionError("rendered again despite the cache")
+
+    monkeypatch.setattr(dkpos.sim, "ShapeSampleDataset", no_render)
+    b = simulated_shape_features(0, cache, config=TINY)
+    assert b.labels.numel() == 40 and b.valid.all()
+    with pytest.raises(AssertionError, match="rendered again"):
+        simulated_shape_features(5, cache, config=TINY)  # another seed is another set
+    with pytest.raises(AssertionError, match="rendered again"):
+        simulated_shape_features(0, cache, config=TINY, use_cache=False)
+
+
+def test_cli_train_classifier_runs_end_to_end(tmp_path, cache, capsys):
+    out = tmp_path / "run"
+    rc = cli_main(
+        [
+            "train-classifier",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--set",
+            "data.kinds_per_class=[4,2,2]",
+            "--set",
+            "data.views=5",
+            "--set",
+            f"data.cache_dir={cache}",
+            "--set",
+            "optim.epochs=30",
+            "--set",
+            "data.test_fraction=0.2",
+            "--set",
+            "data.robustness_seed=0",  # the cached set: this test checks the plumbing, not the robustness
+        ]
+    )
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "Held-out test set (8 samples)" in text and "Robustness: fresh scenes (seed 0)" in text
+    report = json.loads((out / "report.json").read_text())
+    assert report["num_train"] == 32 and report["num_test"] == 8
+    assert report["robustness"]["seed"] == 0 and sum(t for _, t in report["robustness"]["correct"].values()) == 40
+    assert (out / "fig10_mse.png").is_file() and (out / "fig11_test_predictions.png").is_file()
+    assert (out / "classifier.pt").is_file()
+
+
+def test_bad_cli_config_key_is_reported(tmp_path, capsys):
+    assert cli_main(["train-classifier", "--set", "optim.epoch=3", "--out", str(tmp_path)]) == 2
+    assert "optim.epoch" in capsys.readouterr().out
+
+
+def test_default_classifier_classifies_masks(cache):
+    clf = load_default_classifier()
+    ds = ShapeSampleDataset(0, config=TINY)
+    out = clf.classify_masks(ds.masks)
+    f, v = shape_features(ds.masks)
+    ref = clf.classify(f.to(torch.float64), v)
+    assert torch.equal(out.label, ref.label) and torch.equal(out.recognised, ref.recognised)
+    assert (out.label == ds.labels).float().mean() >= 0.75
+    empty = clf.classify_masks(torch.zeros(2, 1, 32, 32, dtype=torch.bool))
+    assert empty.label.tolist() == [-1, -1] and not empty.recognised.any()
+
+
+@pytest.mark.slow
+def test_shipped_model_regenerates_bit_for_bit(tmp_path):
+    # the full paper-protocol run (1000 rendered samples, 10,000 epochs): about a minute on 2 quiet cores
+    from dkpos.config import load_config
+    from dkpos.recognition import default_classifier_path
+    from dkpos.recognition.commands import default_config_path
+    from dkpos.recognition.config import ClassifierTrainConfig
+    from dkpos.recognition.training import run_training
+
+    shipped = Classifier.load(default_classifier_path())
+    cfg = load_config(ClassifierTrainConfig, default_config_path(), [f"out_dir={tmp_path}", "progress=false"])
+    run_training(cfg, echo=None)
+    assert (tmp_path / "classifier.pt").read_bytes() == default_classifier_path().read_bytes()
+    assert shipped.metadata["test_accuracy"] == Classifier.load(tmp_path / "classifier.pt").metadata["test_accuracy"]
