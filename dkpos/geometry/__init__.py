@@ -24,6 +24,17 @@ from dkpos.geometry.cloud import (
 )
 from dkpos.geometry.fitting import class_aware_centroid, fit_box, fit_cylinder, fit_primitive, fit_sphere
 from dkpos.geometry.neighbors import knn, knn_self
+from dkpos.geometry.surface import (
+    cloud_sdf_grid,
+    estimate_normals,
+    marching_tetrahedra,
+    mesh_cloud,
+    read_ply,
+    sdf_box,
+    sdf_cylinder,
+    sdf_sphere,
+    write_ply,
+)
 from dkpos.geometry.transforms import (
     axis_angle_to_matrix,
     compose,
@@ -67,6 +78,15 @@ __all__ = [
     "fit_box",
     "fit_primitive",
     "class_aware_centroid",
+    "marching_tetrahedra",
+    "estimate_normals",
+    "cloud_sdf_grid",
+    "mesh_cloud",
+    "sdf_sphere",
+    "sdf_cylinder",
+    "sdf_box",
+    "write_ply",
+    "read_ply",
     "axis_angle_to_matrix",
     "compose",
     "invert",

@@ -134,9 +134,9 @@ def random_target(
 ):
     """A random upright primitive on a table, seen by a camera pitched down 15-45 deg at ``distance``.
 
-    Returns ``(points (N,3) camera frame, true_centroid (3,), up (3,))`` with
-    Kinect noise and quantisation; ``points`` are the valid pixels of the
-    target alone.
+    Returns ``(points (N,3) camera frame, true_centroid (3,), up (3,), sdf)``
+    with Kinect noise and quantisation; ``points`` are the valid pixels of
+    the target alone and ``sdf(x)`` is the true signed distance.
     """
     cam = camera or KinectV1().with_depth_model("burrus")
 
@@ -150,9 +150,19 @@ def random_target(
     if kind == "sphere":
         r = u(0.03, 0.07)
         t = hit_sphere(d, centre, r)
+
+        def sdf(x):
+            return (x - centre).norm(dim=-1) - r
     elif kind == "cylinder":
         r, h = u(0.03, 0.05), u(0.08, 0.2)
         t = hit_cylinder(d, centre - 0.5 * h * up, up, r, h)
+
+        def sdf(x):
+            rel = x - centre
+            hh = (rel * up).sum(-1)
+            rad = (rel - hh[..., None] * up).norm(dim=-1)
+            dr, dh = rad - r, hh.abs() - h / 2
+            return torch.stack([dr.clamp_min(0), dh.clamp_min(0)], -1).norm(dim=-1) + torch.maximum(dr, dh).clamp_max(0)
     elif kind == "box":
         a, b, h = u(0.05, 0.12), u(0.05, 0.12), u(0.05, 0.15)
         yaw = u(0, math.pi)
@@ -162,10 +172,15 @@ def random_target(
         ax = math.cos(yaw) * e1 + math.sin(yaw) * e2
         ay = torch.linalg.cross(up, ax)
         R = torch.stack([ax, ay, up], 1)
-        t = hit_box(d, centre, R, torch.tensor([a / 2, b / 2, h / 2], dtype=torch.float64))
+        half = torch.tensor([a / 2, b / 2, h / 2], dtype=torch.float64)
+        t = hit_box(d, centre, R, half)
+
+        def sdf(x):
+            q = ((x - centre) @ R).abs() - half
+            return q.clamp_min(0).norm(dim=-1) + q.amax(-1).clamp_max(0)
     else:
         raise ValueError(kind)
     z = quantise(t, cam, sigma, gen)
     pts = d * z[..., None]
     ok = torch.isfinite(z)
-    return pts[ok], centre, up
+    return pts[ok], centre, up, sdf
