@@ -27,7 +27,7 @@ import math
 from dataclasses import dataclass
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from dkpos._checks import check_finite, check_floating, check_shape
 from dkpos.geometry.transforms import invert, matrix_to_axis_angle, transform_points
@@ -36,6 +36,7 @@ from dkpos.kinematics.dh import DHChain
 __all__ = [
     "IKSolutions",
     "IKResult",
+    "PaperArmIK",
     "DLSResult",
     "PaperArmGeometry",
     "paper_arm_geometry",
@@ -507,6 +508,29 @@ def _best_candidate(ctx, phi: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     pitch_best = wrap_angle(phys_pitch.reshape(B, -1).gather(1, best[:, None])[:, 0])
     branch = (best // (P * 2)) * 2 + best % 2
     return q_best, valid_best, pitch_best, branch
+
+
+class PaperArmIK(nn.Module):
+    """The closed loop's inverse kinematics as a module: :func:`paper_arm_ik_position` on its chain.
+
+    Args:
+        chain: a chain of the paper arm's structure (default :func:`~dkpos.kinematics.robots.paper_arm`).
+        preferred_pitch: rad (e.g. ``math.radians(ArmConfig.preferred_pitch_deg)``).
+        over_the_back: allow the over-the-back branches.
+    """
+
+    def __init__(self, chain: DHChain | None = None, preferred_pitch: float = 0.0, over_the_back: bool = True):
+        super().__init__()
+        self.chain = _default_chain(chain)
+        paper_arm_geometry(self.chain)  # fail early on a chain of another structure
+        self.preferred_pitch = float(preferred_pitch)
+        self.over_the_back = bool(over_the_back)
+
+    def forward(self, position: Tensor, q_ref: Tensor | None = None) -> IKResult:
+        """``position`` ``(B,3)`` EEC targets (m) -> :class:`IKResult`; ``q_ref`` ``(B,5)`` current joints."""
+        return paper_arm_ik_position(
+            position, self.preferred_pitch, q_ref=q_ref, chain=self.chain, over_the_back=self.over_the_back
+        )
 
 
 # ------------------------------------------------------------------- damped least squares

@@ -192,3 +192,18 @@ def test_property_any_position_gives_finite_flagged_solutions(xyz, pitch, pref):
         # nothing valid: the point is outside the reachable set of every candidate pitch
         assert not bool(paper_arm_ik(p, res.pitch, 0.0).valid.any())
     np.testing.assert_array_less(-1e-12, res.position_error.numpy())
+
+
+def test_paper_arm_ik_module_matches_function(tgen):
+    from dkpos.kinematics import PaperArmIK
+
+    chain = paper_arm()
+    q = chain.random_configurations(50, tgen)
+    p = chain.forward_kinematics(q)[:, :3, 3]
+    module = PaperArmIK(chain, preferred_pitch=-0.3, over_the_back=False)
+    a = module(p, q_ref=q)
+    b = paper_arm_ik_position(p, -0.3, q_ref=q, chain=chain, over_the_back=False)
+    torch.testing.assert_close(a.q, b.q)
+    assert torch.equal(a.valid, b.valid)
+    with pytest.raises(ValueError, match="chain"):
+        PaperArmIK(puma560())
