@@ -20,7 +20,14 @@ resampling schemes, which have no peer.
 If the peer loop would take long, ``--peer-sequences N`` times it on the
 first N sequences and extrapolates linearly to B (the output says so).
 
-Run: ``python benchmarks/bench_tracking.py [--quick] [--sequences B] [--peer-sequences N] [--repeat R]``.
+``--sim N`` adds an accuracy table on simulated Kinect sequences (``dkpos.sim``:
+the paper's default scene and N-1 sampled ones, 73 frames of 640x480): the
+motion masks of ``dkpos.vision.MotionDetector``, the largest blob's centroid
+as the observation, and the EEC error (pixels, against the renderer's true
+``eec_px``) of the raw observations and of the filter's particle centre, over
+the frames where both exist. Rendering takes about a minute per sequence on 2 cores.
+
+Run: ``python benchmarks/bench_tracking.py [--quick] [--sequences B] [--peer-sequences N] [--repeat R] [--sim N]``.
 """
 
 from __future__ import annotations
@@ -96,6 +103,69 @@ def peer_filter(obs: np.ndarray, valid: np.ndarray, cfg: ParticleFilterConfig, s
     return center, mean, parts, weights
 
 
+def sim_accuracy(n: int, seed: int = 0, filters: dict | None = None) -> list[tuple]:
+    """EEC error (mean, 95th percentile, px) of raw observations and of filters, on simulated sequences.
+
+    Two observations per frame: the paper's (the largest motion blob's centroid) and, when
+    ``dkpos.pipeline`` is available, the pipeline's (the gripper-coloured blob the motion touches).
+    """
+    from dkpos.geometry.camera import raw_to_depth
+    from dkpos.sim import Renderer, SceneBatch, default_scene, sample_scenes
+    from dkpos.tracking import observations_from_masks
+    from dkpos.vision import MotionDetector
+
+    try:
+        from dkpos.pipeline.perception import EndEffectorConfig, observe_end_effector
+    except ImportError:  # pragma: no cover - the pipeline is optional here
+        observe_end_effector = None
+    renderer = Renderer()
+    scenes = [default_scene()]
+    for s in range(seed, seed + 10) if n > 1 else ():  # a seed whose scenes all have a clear trajectory
+        try:
+            scenes += sample_scenes(n - 1, s)
+            break
+        except RuntimeError:
+            continue
+    kinds: dict[str, tuple[list, list]] = {"motion blob (paper)": ([], [])}
+    if observe_end_effector is not None:
+        kinds["gripper colour blob (pipeline)"] = ([], [])
+    truth = []
+    for scene in scenes:  # one at a time: a 73-frame 640x480 sequence is ~0.2 GB with its ground truth
+        seq = renderer.render_sequence(SceneBatch.from_scenes([scene]), generator=torch.Generator().manual_seed(seed))
+        masks = MotionDetector()(seq.rgb)  # (1,T-2,1,H,W): frames 1..T-2
+        uv, valid = observations_from_masks(masks)
+        kinds["motion blob (paper)"][0].append(uv.double())
+        kinds["motion blob (paper)"][1].append(valid)
+        if observe_end_effector is not None:
+            _, t2, _, h, w = masks.shape
+            depth = raw_to_depth(seq.raw_depth[:, 1:-1].reshape(t2, 1, h, w), seq.camera)
+            frames = seq.rgb[:, 1:-1].reshape(t2, 3, h, w)
+            o = observe_end_effector(masks.reshape(t2, 1, h, w), frames, depth, seq.camera, EndEffectorConfig())
+            kinds["gripper colour blob (pipeline)"][0].append(o.uv.double().reshape(1, t2, 2))
+            kinds["gripper colour blob (pipeline)"][1].append(o.valid.reshape(1, t2))
+        truth.append(seq.ground_truth["eec_px"][:, 1:-1].double())
+    truth = torch.cat(truth)
+    filters = filters or {
+        "paper (q=10, r=1)": ParticleFilterConfig(),
+        "paper + gate 4 sd": ParticleFilterConfig(gate=4.0),
+        "position-velocity + gate 4 sd": ParticleFilterConfig(motion_model="position_velocity", gate=4.0),
+    }
+    rows = []
+    for kind, (obs_l, ok_l) in kinds.items():
+        obs, ok = torch.cat(obs_l), torch.cat(ok_l)
+        raw_err = (obs - truth).norm(dim=-1)
+        print(f"{kind}: {len(scenes)} sequences x {obs.shape[1]} frames, observed in {ok.float().mean().item():.0%}")
+        for name, cfg in filters.items():
+            res = ParticleFilter(cfg)(obs, ok, generator=torch.Generator().manual_seed(seed))
+            both = ok & res.tracked
+            err = (res.center - truth).norm(dim=-1)[both]
+            raw = raw_err[both]
+            rows.append(
+                (kind, name, raw.mean().item(), raw.quantile(0.95).item(), err.mean().item(), err.quantile(0.95).item())
+            )
+    return rows
+
+
 def best_of(fn, repeat: int):
     best, out = float("inf"), None
     for _ in range(repeat):
@@ -114,6 +184,7 @@ def main(argv=None) -> int:
     p.add_argument("--peer-sequences", type=int, default=None, help="time the peer on N sequences and extrapolate")
     p.add_argument("--repeat", type=int, default=None, help="best of R runs for ours (default 3, quick 2)")
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    p.add_argument("--sim", type=int, default=0, help="also report EEC accuracy on N simulated sequences")
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -185,6 +256,14 @@ def main(argv=None) -> int:
     nb_ot = min(b, 100 if args.quick else 1000)
     o_s, _ = best_of(lambda: ot_resample(x[:nb_ot], lw[:nb_ot], epsilon=0.5, iterations=50), 1)
     print(f"  ot_resample ({nb_ot},{m},2), 50 Sinkhorn iterations: {o_s * 1e3:.1f} ms")
+    if args.sim:
+        rows = sim_accuracy(args.sim)
+        ok_ = max(len(r[0]) for r in rows)
+        nk = max(len(r[1]) for r in rows)
+        head = f"{'observation':<{ok_}}  {'filter':<{nk}}"
+        print(f"{head}  {'raw mean':>8}  {'raw p95':>8}  {'ours mean':>9}  {'ours p95':>8}")
+        for kind, name, rm, rp, om, op in rows:
+            print(f"{kind:<{ok_}}  {name:<{nk}}  {rm:8.2f}  {rp:8.2f}  {om:9.2f}  {op:8.2f}")
     return 0
 
 

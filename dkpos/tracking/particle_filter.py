@@ -19,17 +19,27 @@ Model (pixels, one frame per step):
 
 Per frame and sequence, in order: (re)initialise on the first valid
 observation (the cloud is drawn around it, as in Figure 9a); otherwise
-predict, weight by the likelihood (in log space, so weights that would all
-underflow stay defined), compute the weighted mean, resample when the
-effective sample size falls below ``resample_threshold * M`` and take the
-geometric centre of the resulting cloud. Before its first valid observation a
-sequence reports ``prior_position`` with ``tracked = False``; no output is
-ever NaN.
+predict, optionally gate the observation (``cfg.gate``: an observation more
+than ``gate`` predictive standard deviations from the cloud is ignored, and
+after ``reinit_after`` such frames in a row the cloud is re-drawn around the
+observation: the track was lost), weight by the likelihood (in log space, so
+weights that would all underflow stay defined), compute the weighted mean,
+resample when the effective sample size falls below ``resample_threshold * M``
+and take the geometric centre of the resulting cloud. Before its first valid
+observation a sequence reports ``prior_position`` with ``tracked = False``; a
+NaN or infinite observation counts as missing; no output is ever NaN.
 
 Gradients: the process noise enters by reparameterisation (``x + sqrt(q) eps``),
 so the estimates are differentiable in the noise variances and the
-observations; through hard resampling only along the particles' paths, through
-``"soft"`` and ``"ot"`` resampling also through the weights.
+observations. Hard resampling passes gradients only along the particles'
+paths (not through the weights); ``"soft"`` resampling carries the earlier
+observations' influence in the new weights, so it reaches the weighted
+``mean`` (the geometric ``center`` ignores weights); ``"ot"`` resampling moves
+the particles themselves, so it reaches both estimates.
+
+Speed: the particles are stored component-major (``(B,D,M)``, exposed as
+``(B,M,D)`` views) and the default systematic resampling is a histogram of
+closed-form counts rather than a binary search; see ``benchmarks/bench_tracking.py``.
 """
 
 from __future__ import annotations

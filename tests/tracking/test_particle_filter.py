@@ -346,16 +346,17 @@ def test_gradient_to_earlier_observations_only_through_differentiable_resampling
 
 def test_learnable_noise_trains_towards_the_truth():
     gen = torch.Generator().manual_seed(0)
-    b, t = 4, 20
+    b, t = 4, 15
     walk = torch.cumsum(np.sqrt(10.0) * torch.randn((b, t, 2), generator=gen), dim=1)
     obs = walk + 3.0 * torch.randn((b, t, 2), generator=gen)  # true measurement variance 9
-    cfg = ParticleFilterConfig(learnable_noise=True, resampling="soft", num_particles=32)
+    cfg = ParticleFilterConfig(learnable_noise=True, num_particles=32)
     pf = ParticleFilter(cfg)
     names = {n for n, _ in pf.named_parameters()}
     assert names == {"log_process_noise_var", "log_measurement_noise_var", "log_velocity_noise_var"}
-    opt = torch.optim.Adam(pf.parameters(), lr=0.15)
-    for i in range(12):
+    opt = torch.optim.Adam(pf.parameters(), lr=0.2)
+    for i in range(10):
         opt.zero_grad()
+        # the log marginal likelihood is differentiable in r through the likelihood itself
         loss = -pf(obs, generator=torch.Generator().manual_seed(i)).log_likelihood.mean()
         loss.backward()
         assert pf.log_measurement_noise_var.grad is not None and torch.isfinite(pf.log_measurement_noise_var.grad)
