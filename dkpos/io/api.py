@@ -35,10 +35,11 @@ def detect_format(path: str | Path) -> str:
     """The format of the recording folder ``path``: ``"native"``, ``"freenect"`` or ``"tum"``.
 
     ``sequence.json`` means native, ``INDEX.txt`` libfreenect, ``rgb.txt`` /
-    ``depth.txt`` or ``rgb/`` + ``depth/`` folders TUM.
+    ``depth.txt`` or ``rgb/`` + ``depth/`` folders of ``<time>.png`` files TUM.
 
     Raises:
         RecordingError: missing folder; libfreenect frames without ``INDEX.txt``;
+            native frames (``rgb/000000.png`` ...) without ``sequence.json``;
             nothing recognisable.
     """
     p = check_folder(path)
@@ -46,7 +47,15 @@ def detect_format(path: str | Path) -> str:
         return "native"
     if (p / "INDEX.txt").is_file():
         return "freenect"
-    if (p / "rgb.txt").is_file() or (p / "depth.txt").is_file() or ((p / "rgb").is_dir() and (p / "depth").is_dir()):
+    if (p / "rgb.txt").is_file() or (p / "depth.txt").is_file():
+        return "tum"
+    if (p / "rgb").is_dir() and (p / "depth").is_dir():
+        stems = [f.stem for f in (p / "depth").iterdir() if f.suffix == ".png"][:16]
+        if stems and all(s.isdigit() for s in stems):  # 000000.png ...: frame numbers, not TUM's times
+            raise RecordingError(
+                f"{p / 'sequence.json'}: missing (the folder is laid out like a dkpos native recording "
+                "whose manifest is gone; its frames cannot be read without it)"
+            )
         return "tum"
     names = [f.name for f in p.iterdir()]
     if any(n.startswith(("r-", "d-")) and n.endswith((".ppm", ".pgm")) for n in names):

@@ -103,6 +103,13 @@ def test_lazy_open_reads_nothing_until_asked(tmp_path, seq):
 # ---- malformed recordings ---------------------------------------------------------------------------------
 
 
+def test_native_frames_without_manifest_are_not_mistaken_for_tum(tmp_path, seq):
+    write_sequence(seq, tmp_path)
+    (tmp_path / "sequence.json").unlink()
+    with pytest.raises(RecordingError, match="sequence.json: missing .*dkpos native recording"):
+        read_recording(tmp_path)
+
+
 def test_missing_folder_and_manifest(tmp_path):
     with pytest.raises(RecordingError, match="does not exist"):
         read_sequence(tmp_path / "nope")
