@@ -14,7 +14,6 @@ Both are reproducible from their seed.
 
 from __future__ import annotations
 
-import colorsys
 import math
 from dataclasses import dataclass
 
@@ -24,6 +23,7 @@ from torch.utils.data import Dataset
 
 from dkpos.geometry.camera import KinectV1
 from dkpos.sim.primitives import intersect_box, intersect_cylinder, intersect_plane, intersect_sphere
+from dkpos.sim.scene import dark_saturated_color
 from dkpos.sim.sensor import SensorModel
 from dkpos.sim.texture import value_noise
 from dkpos.types import TARGET_CLASSES
@@ -71,8 +71,8 @@ def shape_kinds(seed: int = 0, config: ShapeSampleConfig = ShapeSampleConfig()) 
             else:
                 r = 0.02 + 0.035 * u[0]
                 size = (2 * r, 2 * r, 2 * r)
-            rgb = colorsys.hsv_to_rgb(u[3], 0.7 + 0.3 * u[4], 0.3 + 0.25 * u[5])
-            kinds.append({"label": label, "size": size, "color": tuple(float(c) for c in rgb)})
+            rgb = dark_saturated_color(u[3], 0.7 + 0.3 * u[4], 0.3 + 0.25 * u[5])
+            kinds.append({"label": label, "size": size, "color": rgb})
     return kinds
 
 

@@ -109,8 +109,13 @@ def place_camera(
     return T
 
 
-def _hsv(h: float, s: float, v: float) -> tuple[float, float, float]:
-    return tuple(float(c) for c in colorsys.hsv_to_rgb(h % 1.0, s, v))  # type: ignore[return-value]
+def dark_saturated_color(h: float, s: float, v: float, max_gray: float = 0.28) -> tuple[float, float, float]:
+    """RGB of an HSV colour, scaled down so its gray level (0.299 R + 0.587 G + 0.114 B) is at most
+    ``max_gray``: targets stay clearly darker than table, wall and arm whatever their hue."""
+    rgb = colorsys.hsv_to_rgb(h % 1.0, s, v)
+    gray = 0.299 * rgb[0] + 0.587 * rgb[1] + 0.114 * rgb[2]
+    k = min(1.0, max_gray / gray) if gray > 0 else 1.0
+    return tuple(float(c * k) for c in rgb)  # type: ignore[return-value]
 
 
 @dataclass
@@ -349,7 +354,7 @@ def arm_table_clearance(chain, q: Tensor, table_extent: Tensor, table_top: Tenso
     zc = (table_top - thickness / 2).to(q.dtype)[:, None, None, None]
     c = torch.stack([(x0 + x1) / 2, (y0 + y1) / 2, zc.expand_as(x0)], -1)
     h = torch.stack([(x1 - x0) / 2, (y1 - y0) / 2, (thickness.to(q.dtype) / 2)[:, None, None, None].expand_as(x0)], -1)
-    d = (pts - c[..., None, :]).abs() - h[..., None, :]
+    d = (pts - c).abs() - h  # c, h: (B,1,1,1,3) against points (B,T,S,16,3)
     dist = d.clamp(min=0).norm(dim=-1) + d.max(-1).values.clamp(max=0)  # box SDF
     dist = dist - r.to(q.dtype)[:, None]
     return dist.flatten(1).min(-1).values
@@ -429,7 +434,8 @@ def sample_scenes(
     Per scene: a target class (uniform over ``classes``), size, dark saturated colour, yaw and
     position on the table within reach; the table height; the light; the textures; the camera
     eye (jittered about :data:`DEFAULT_CAMERA_EYE`) aimed so the target lands within the right
-    half of the image; and an end-effector start point above the table 18-30 cm from the target,
+    half of the image; and an end-effector start point 18-30 cm from the target, to either side of
+    it, 3-10 cm higher,
     with its approach trajectory. Starts whose trajectory is out of reach or cuts the table are
     redrawn.
     """
@@ -442,7 +448,7 @@ def sample_scenes(
     g = torch.Generator().manual_seed(int(seed))
     arm = chain if chain is not None else _arm()
     cls = torch.randint(len(classes), (n,), generator=g)
-    table_top = _uniform(g, n, 0.72, 0.80)
+    table_top = _uniform(g, n, 0.70, 0.78)
     sizes, colors = [], []
     for i in range(n):
         kind = classes[int(cls[i])]
@@ -451,14 +457,14 @@ def sample_scenes(
             r, h = 0.018 + 0.022 * u[0], 0.08 + 0.09 * u[1]
             sizes.append((2 * r, 2 * r, h))
         elif kind == "box":
-            sizes.append((0.04 + 0.05 * u[0], 0.04 + 0.05 * u[1], 0.05 + 0.09 * u[2]))
+            sizes.append((0.04 + 0.05 * u[0], 0.04 + 0.05 * u[1], 0.07 + 0.07 * u[2]))
         else:
-            r = 0.028 + 0.022 * u[0]
+            r = 0.035 + 0.02 * u[0]
             sizes.append((2 * r, 2 * r, 2 * r))
         hsv = torch.rand(3, generator=g, dtype=torch.float64).tolist()
-        colors.append(_hsv(hsv[0], 0.75 + 0.25 * hsv[1], 0.35 + 0.2 * hsv[2]))
+        colors.append(dark_saturated_color(hsv[0], 0.75 + 0.25 * hsv[1], 0.35 + 0.2 * hsv[2]))
     size_t = torch.tensor(sizes, dtype=torch.float64)
-    x = _uniform(g, n, 0.20, 0.32)
+    x = _uniform(g, n, 0.19, 0.29)
     y = _uniform(g, n, -0.15, 0.15)
     goal = torch.stack([x, y, table_top + size_t[:, 2] / 2], -1)
     yaw = _uniform(g, n, -math.pi, math.pi)
@@ -469,7 +475,8 @@ def sample_scenes(
     W, H = camera.width, camera.height
     pixel = torch.stack([_uniform(g, n, 0.71 * W, 0.87 * W), _uniform(g, n, 0.56 * H, 0.72 * H)], -1)
     T_cam = place_camera(eye, goal, pixel, camera)
-    light = torch.stack([_uniform(g, n, -0.6, 0.2), _uniform(g, n, -0.6, 0.1), torch.ones(n, dtype=torch.float64)], -1)
+    # the light from above, in front of both walls (so neither wall is left in the dark)
+    light = torch.stack([_uniform(g, n, 0.1, 0.5), _uniform(g, n, -0.75, -0.3), torch.ones(n, dtype=torch.float64)], -1)
     ambient = _uniform(g, n, 0.38, 0.52)
     tex_seed = torch.randint(0, 2**31 - 1, (n,), generator=g)
     extent = torch.tensor([0.15, 0.95, -0.45, 0.55], dtype=torch.float64).repeat(n, 1)
@@ -481,10 +488,12 @@ def sample_scenes(
     todo = torch.arange(n)
     for _attempt in range(12):
         m = todo.numel()
-        ang = _uniform(g, m, 0.25 * math.pi, 0.75 * math.pi)  # mostly from +y (away from the camera side)
+        # from either side (+-y), level with the target or nearer the arm (x offset <= 0), a little higher
+        side = torch.where(torch.rand(m, generator=g) < 0.5, -1.0, 1.0).to(torch.float64)
+        ang = _uniform(g, m, 0.5 * math.pi, 0.85 * math.pi) * side
         dist = _uniform(g, m, 0.18, 0.30)
-        dz = _uniform(g, m, 0.04, 0.12)
-        cand = goal[todo] + torch.stack([dist * torch.cos(ang) * 0.5, dist * torch.sin(ang), dz], -1)
+        dz = _uniform(g, m, 0.03, 0.10)
+        cand = goal[todo] + torch.stack([dist * torch.cos(ang), dist * torch.sin(ang), dz], -1)
         q, err = _trajectories(arm, cand, goal[todo], num_frames)
         clear = arm_table_clearance(arm, q, extent[todo], table_top[todo], thick[todo])
         ok = (err.max(-1).values < 2e-3) & (clear > 0.005)

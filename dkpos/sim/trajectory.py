@@ -110,7 +110,8 @@ def approach_trajectory(
         q_seed: ``(B,n)`` seed for the start configuration (picks the IK branch, e.g. elbow back).
         num_frames: T (the paper's video has 73 frames).
         pitch: tool approach pitch to hold (rad), ``None`` for position only.
-        iterations_per_frame: DLS steps per frame (the start pose gets 10x as many).
+        iterations_per_frame: DLS steps per frame and per centimetre of EEC motion in that frame
+            (the start pose gets 10x as many).
 
     Returns:
         ``q (B,T,n)`` and the per-frame EEC position error ``(B,T)`` (m) against the
@@ -123,7 +124,10 @@ def approach_trajectory(
     q, err0 = solve_pose(chain, path[:, 0], q_seed, pitch=pitch, iterations=10 * iterations_per_frame)
     qs, errs = [q], [err0]
     for t in range(1, num_frames):
-        q, err = solve_pose(chain, path[:, t], q, pitch=pitch, iterations=iterations_per_frame)
+        # more steps for longer moves (a short sequence takes big steps): one batch of steps per 1 cm
+        step = float((path[:, t] - path[:, t - 1]).norm(dim=-1).max())
+        its = iterations_per_frame * max(1, math.ceil(step / 0.01))
+        q, err = solve_pose(chain, path[:, t], q, pitch=pitch, iterations=its)
         qs.append(q)
         errs.append(err)
     return torch.stack(qs, dim=1), torch.stack(errs, dim=1)
