@@ -197,6 +197,10 @@ def open_freenect(
         raise ValueError(f"byteorder: expected 'auto', 'little' or 'big', got {byteorder!r}")
     if on_error not in ("skip", "raise"):
         raise ValueError(f"on_error: expected 'skip' or 'raise', got {on_error!r}")
+    if isinstance(max_time_difference, bool) or not isinstance(max_time_difference, (int, float)):
+        raise TypeError(f"max_time_difference: expected seconds, got {type(max_time_difference).__name__}")
+    if not max_time_difference > 0:
+        raise ValueError(f"max_time_difference: expected a positive number of seconds, got {max_time_difference}")
     path = check_folder(folder)
     entries, bad = parse_index(path / INDEX_NAME, on_error)
     listed = {e[3] for e in entries}

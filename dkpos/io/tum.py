@@ -389,6 +389,10 @@ def open_tum(
         raise ValueError(f"on_error: expected 'skip' or 'raise', got {on_error!r}")
     if not isinstance(depth_scale, (int, float)) or not depth_scale > 0:
         raise ValueError(f"depth_scale: expected a positive number, got {depth_scale!r}")
+    if isinstance(max_time_difference, bool) or not isinstance(max_time_difference, (int, float)):
+        raise TypeError(f"max_time_difference: expected seconds, got {type(max_time_difference).__name__}")
+    if not max_time_difference > 0:
+        raise ValueError(f"max_time_difference: expected a positive number of seconds, got {max_time_difference}")
     path = check_folder(folder)
     streams, bad, notes = {}, [], []
     for sub in ("rgb", "depth"):

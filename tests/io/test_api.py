@@ -199,6 +199,15 @@ def test_recording_argument_checks(tmp_path, seq):
         open_recording(tmp_path, on_error="ignore")
     with pytest.raises(ValueError, match="num_workers"):
         open_recording(tmp_path, num_workers=0)
+    with pytest.raises(TypeError, match="camera"):
+        open_recording(tmp_path, camera="kinect")
+    write_recording(seq, tmp_path / "f", "freenect")
+    with pytest.raises(ValueError, match="max_time_difference"):
+        open_recording(tmp_path / "f", max_time_difference=-1)
+    with pytest.raises(ValueError, match="fps"):
+        open_recording(tmp_path / "f", fps=0)
+    with pytest.raises(TypeError, match="unexpected keyword"):
+        open_recording(tmp_path / "f", depth_scale=5000.0)  # a TUM option
     assert "frames=5" in repr(rec)
 
 
