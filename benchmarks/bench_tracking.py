@@ -103,11 +103,12 @@ def peer_filter(obs: np.ndarray, valid: np.ndarray, cfg: ParticleFilterConfig, s
     return center, mean, parts, weights
 
 
-def sim_accuracy(n: int, seed: int = 0, filters: dict | None = None) -> list[tuple]:
-    """EEC error (mean, 95th percentile, px) of raw observations and of filters, on simulated sequences.
+def sim_observations(n: int, seed: int = 0) -> tuple[dict[str, tuple[torch.Tensor, torch.Tensor]], torch.Tensor]:
+    """Render the default scene and ``n - 1`` sampled ones; per observation kind ``(uv (N,T-2,2), valid)`` and truth.
 
-    Two observations per frame: the paper's (the largest motion blob's centroid) and, when
-    ``dkpos.pipeline`` is available, the pipeline's (the gripper-coloured blob the motion touches).
+    Kinds: the paper's (the largest motion blob's centroid) and, when ``dkpos.pipeline`` is
+    available, the pipeline's (the gripper-coloured blob the motion touches, its fitted sphere
+    centre projected). Frames 1..T-2 (those with a three-frame difference).
     """
     from dkpos.geometry.camera import raw_to_depth
     from dkpos.sim import Renderer, SceneBatch, default_scene, sample_scenes
@@ -128,7 +129,7 @@ def sim_accuracy(n: int, seed: int = 0, filters: dict | None = None) -> list[tup
             continue
     kinds: dict[str, tuple[list, list]] = {"motion blob (paper)": ([], [])}
     if observe_end_effector is not None:
-        kinds["gripper colour blob (pipeline)"] = ([], [])
+        kinds["gripper blob (pipeline)"] = ([], [])
     truth = []
     for scene in scenes:  # one at a time: a 73-frame 640x480 sequence is ~0.2 GB with its ground truth
         seq = renderer.render_sequence(SceneBatch.from_scenes([scene]), generator=torch.Generator().manual_seed(seed))
@@ -141,20 +142,53 @@ def sim_accuracy(n: int, seed: int = 0, filters: dict | None = None) -> list[tup
             depth = raw_to_depth(seq.raw_depth[:, 1:-1].reshape(t2, 1, h, w), seq.camera)
             frames = seq.rgb[:, 1:-1].reshape(t2, 3, h, w)
             o = observe_end_effector(masks.reshape(t2, 1, h, w), frames, depth, seq.camera, EndEffectorConfig())
-            kinds["gripper colour blob (pipeline)"][0].append(o.uv.double().reshape(1, t2, 2))
-            kinds["gripper colour blob (pipeline)"][1].append(o.valid.reshape(1, t2))
+            kinds["gripper blob (pipeline)"][0].append(o.uv.double().reshape(1, t2, 2))
+            kinds["gripper blob (pipeline)"][1].append(o.valid.reshape(1, t2))
         truth.append(seq.ground_truth["eec_px"][:, 1:-1].double())
-    truth = torch.cat(truth)
-    filters = filters or {
-        "paper (q=10, r=1)": ParticleFilterConfig(),
-        "paper + gate 4 sd": ParticleFilterConfig(gate=4.0),
-        "position-velocity + gate 4 sd": ParticleFilterConfig(motion_model="position_velocity", gate=4.0),
-    }
+    return {k: (torch.cat(a), torch.cat(b)) for k, (a, b) in kinds.items()}, torch.cat(truth)
+
+
+def sim_accuracy(n: int, seed: int = 0, jitter_px: float = 3.0, observations=None) -> list[tuple]:
+    """EEC error (mean, 95th percentile, px) of raw observations and of filters on simulated sequences.
+
+    Besides the rendered observations, the pipeline's is also scored with added Gaussian
+    noise of ``jitter_px`` per axis (a stand-in for a real sensor's per-frame jitter, which
+    the simulator's clean geometry lacks), filtered with the matching measurement variance.
+    """
+    kinds, truth = observations if observations is not None else sim_observations(n, seed)
+    kinds = dict(kinds)
+    base = "gripper blob (pipeline)"
+    if base in kinds and jitter_px > 0:
+        uv, ok = kinds[base]
+        g = torch.Generator().manual_seed(seed + 1)
+        kinds[f"{base} + {jitter_px:g} px noise"] = (
+            uv + jitter_px * torch.randn(uv.shape, generator=g, dtype=uv.dtype),
+            ok,
+        )
     rows = []
-    for kind, (obs_l, ok_l) in kinds.items():
-        obs, ok = torch.cat(obs_l), torch.cat(ok_l)
+    for kind, (obs, ok) in kinds.items():
+        r = jitter_px**2 if "noise" in kind else 1.0
+        filters = {
+            "paper (q=10, r=1)": ParticleFilterConfig(),
+            "paper + gate 4 sd": ParticleFilterConfig(gate=4.0),
+            "pos-vel (q=1, qv=0.1) + gate 4 sd": ParticleFilterConfig(
+                motion_model="position_velocity", process_noise_var=1.0, velocity_noise_var=0.1, gate=4.0
+            ),
+        }
+        if r != 1.0:
+            filters = {
+                f"q=10, r={r:g}": ParticleFilterConfig(measurement_noise_var=r),
+                f"pos-vel (q=1, qv=0.1, r={r:g}) + gate 4 sd": ParticleFilterConfig(
+                    motion_model="position_velocity",
+                    process_noise_var=1.0,
+                    velocity_noise_var=0.1,
+                    measurement_noise_var=r,
+                    init_position_var=r,
+                    gate=4.0,
+                ),
+            }
         raw_err = (obs - truth).norm(dim=-1)
-        print(f"{kind}: {len(scenes)} sequences x {obs.shape[1]} frames, observed in {ok.float().mean().item():.0%}")
+        print(f"{kind}: {obs.shape[0]} sequences x {obs.shape[1]} frames, observed in {ok.float().mean().item():.0%}")
         for name, cfg in filters.items():
             res = ParticleFilter(cfg)(obs, ok, generator=torch.Generator().manual_seed(seed))
             both = ok & res.tracked
