@@ -258,9 +258,10 @@ class DHChain(nn.Module):
         """Everything FK needs that does not depend on ``q``, in ``like``'s dtype/device.
 
         Keys: ``pre, post`` ``(n,4,4)`` (see :func:`dh_split`), ``base, tool`` ``(4,4)``, ``q_shift``
-        ``(n,)`` (``theta + offset`` for revolute joints, folded into ``q``), ``fk`` (the per-link
-        operands of :func:`_apply_joint` for the merged ``post_i @ pre_{i+1}``, and ``T0``), ``frames``
-        (the same for :meth:`link_frames`, unmerged). Computed by :meth:`cached`.
+        ``(n,)`` (``theta + offset`` for revolute joints, folded into ``q``), ``fk`` (the merged constant
+        ``post_i @ pre_{i+1}`` of each link, ``post_n @ tool`` last, and ``fk_T0 = base @ pre_1``), ``frames``
+        (the same for :meth:`link_frames`, unmerged); matrices stored transposed, as the batch-last
+        products need them. Computed by :meth:`cached`.
         """
         return self.cached("fk_constants", like, lambda: self._compute_constants(like))
 
@@ -291,11 +292,8 @@ class DHChain(nn.Module):
         theta = self.theta.to(dtype=like.dtype, device=like.device)
         rev = (~self.prismatic.to(like.device)).to(like.dtype)
         q_shift = (offset + theta) * rev
-        fk = []
-        for i in range(self.n):
-            M = post[i] @ pre[i + 1] if i + 1 < self.n else post[i] @ tool
-            fk.append(_joint_operands(M, self._prismatic_list[i]))
-        frames = [(pre[i].T.contiguous(), _joint_operands(post[i], self._prismatic_list[i])) for i in range(self.n)]
+        fk = [(post[i] @ pre[i + 1] if i + 1 < self.n else post[i] @ tool).T.contiguous() for i in range(self.n)]
+        frames = [(pre[i].T.contiguous(), post[i].T.contiguous()) for i in range(self.n)]
         return {
             "pre": pre,
             "post": post,
@@ -321,15 +319,17 @@ class DHChain(nn.Module):
         base = c["base"]
         qt = (qf + c["q_shift"]).T  # (n,N): batch last, so every element-wise op is contiguous
         N = qf.shape[0]
-        T = base[:3, :, None]  # (3,4,1), broadcast over the batch
+        T = base[:3, :, None].expand(3, 4, N)  # batch last
         out = q.new_empty(N, self.n + 1, 4, 4)
         out[:, :, 3, :3] = 0.0
         out[:, :, 3, 3] = 1.0
         out[:, 0, :3, :] = base[:3]
         cos, sin = torch.cos(qt), torch.sin(qt)
-        for i, (preT, ops) in enumerate(c["frames"]):
-            pr = self._prismatic_list[i]
-            T = _apply_joint(torch.matmul(preT, T), qt[i], None if pr else (cos[i], sin[i]), ops, pr)
+        fast = _inplace_ok(q, c)
+        S = q.new_empty(3, 4, N) if fast else None
+        for i, (preT, postT) in enumerate(c["frames"]):
+            S = _joint(torch.matmul(preT, T), qt[i], cos[i], sin[i], self._prismatic_list[i], S if fast else None)
+            T = torch.matmul(postT, S)
             out[:, i + 1, :3, :] = T.permute(2, 0, 1)
         return out.reshape(*lead, self.n + 1, 4, 4)
 
@@ -343,11 +343,18 @@ class DHChain(nn.Module):
         qf, lead = self._flat_q(q)
         c = self._constants(q)
         qt = (qf + c["q_shift"]).T
-        T = c["fk_T0"]
+        N = qf.shape[0]
+        T = c["fk_T0"].expand(3, 4, N)
         cos, sin = torch.cos(qt), torch.sin(qt)
-        for i, ops in enumerate(c["fk"]):
-            pr = self._prismatic_list[i]
-            T = _apply_joint(T, qt[i], None if pr else (cos[i], sin[i]), ops, pr)
+        if _inplace_ok(q, c):  # no autograd: reuse buffers, write in place
+            S = q.new_empty(3, 4, N)
+            bufs = (q.new_empty(3, 4, N), q.new_empty(3, 4, N))
+            for i, MT in enumerate(c["fk"]):
+                _joint(T, qt[i], cos[i], sin[i], self._prismatic_list[i], S)
+                T = torch.matmul(MT, S, out=bufs[i % 2])
+        else:
+            for i, MT in enumerate(c["fk"]):
+                T = torch.matmul(MT, _joint(T, qt[i], cos[i], sin[i], self._prismatic_list[i], None))
         out = q.new_empty(qf.shape[0], 4, 4)
         out[:, :3, :] = T.permute(2, 0, 1)
         out[:, 3, :3] = 0.0
@@ -413,42 +420,38 @@ class DHChain(nn.Module):
         return f"name={self.name!r}, n={self.n}, convention={self.convention}"
 
 
-def _joint_operands(M: Tensor, prismatic: bool) -> tuple[Tensor, Tensor | None]:
-    """Constant operands of :func:`_apply_joint` for ``M`` ``(4,4)``.
+def _inplace_ok(q: Tensor, constants: dict) -> bool:
+    """Whether FK may write into reused buffers (nothing needs a gradient)."""
+    if not torch.is_grad_enabled():
+        return True
+    return not (q.requires_grad or constants["fk_T0"].requires_grad or constants["fk"][0].requires_grad)
 
-    Revolute: ``W^T`` ``(12,4)`` with ``W = [[M0, -M1, 0], [M1, M0, 0], [0, 0, M2], [0, 0, M3]]``
-    (``Mk`` the rows of ``M``), since with ``c, s = cos q, sin q``
-    ``T Rz(q) M = c (T[:, :2] M[:2]) + s (T[:, :2] [-M1; M0]) + T[:, 2:] M[2:]``.
-    Prismatic: ``M^T`` and ``M3`` as a ``(1,4,1)`` column, since ``T Tz(q) M = T M + q (T[:, 2] outer M3)``.
+
+def _joint(T: Tensor, qv: Tensor, c: Tensor, s: Tensor, prismatic: bool, out: Tensor | None) -> Tensor:
+    """``T @ J(qv)`` in batch-last layout: ``T`` ``(3,4,N)`` (rows of the top 3x4 block, batch last).
+
+    Revolute ``J = Rz(qv)`` mixes columns 0 and 1 (``c, s = cos qv, sin qv``); prismatic ``J = Tz(qv)``
+    adds ``qv`` times column 2 to column 3. The constant part of the link is then one GEMM,
+    ``M^T @ (T J)``, done by the caller. With ``out`` ``(3,4,N)`` the result is written there in
+    place (no autograd); otherwise a new tensor is built functionally.
     """
+    T0, T1, T2, T3 = T[:, 0], T[:, 1], T[:, 2], T[:, 3]
+    if out is None:
+        if prismatic:
+            return torch.stack([T0, T1, T2, torch.addcmul(T3, T2, qv)], dim=1)
+        U0 = torch.addcmul(T0 * c, T1, s)
+        U1 = torch.addcmul(T1 * c, T0, s, value=-1.0)
+        return torch.stack([U0, U1, T2, T3], dim=1)
     if prismatic:
-        return M.T.contiguous(), M[3][None, :, None]
-    z = torch.zeros_like(M[0])
-    W = torch.stack(
-        [
-            torch.cat([M[0], -M[1], z]),
-            torch.cat([M[1], M[0], z]),
-            torch.cat([z, z, M[2]]),
-            torch.cat([z, z, M[3]]),
-        ]
-    )
-    return W.T.contiguous(), None
-
-
-def _apply_joint(
-    T: Tensor, qv: Tensor, cs: tuple[Tensor, Tensor] | None, ops: tuple[Tensor, Tensor | None], prismatic: bool
-) -> Tensor:
-    """``T @ J(qv) @ M`` in batch-last layout: ``T`` ``(3,4,N|1)``, ``qv`` ``(N,)`` -> ``(3,4,N)``.
-
-    ``cs``: ``(cos qv, sin qv)`` for a revolute joint. ``ops`` from :func:`_joint_operands`: one GEMM
-    with a constant matrix and two multiply-adds.
-    """
-    if prismatic:
-        MT, m3 = ops
-        return torch.addcmul(torch.matmul(MT, T), qv, T[:, 2:3, :] * m3)
-    c, s = cs
-    out = torch.matmul(ops[0], T)  # (3,12,N)
-    return torch.addcmul(torch.addcmul(out[:, 8:12], c, out[:, 0:4]), s, out[:, 4:8])
+        out.copy_(T)
+        out[:, 3].addcmul_(T2, qv)
+        return out
+    torch.mul(T0, c, out=out[:, 0])
+    out[:, 0].addcmul_(T1, s)
+    torch.mul(T1, c, out=out[:, 1])
+    out[:, 1].addcmul_(T0, s, value=-1.0)
+    out[:, 2:].copy_(T[:, 2:])
+    return out
 
 
 def dh_split(chain: DHChain, like: Tensor, fold_joint_angle: bool = False) -> tuple[Tensor, Tensor]:
