@@ -87,9 +87,13 @@ def pad_replicate(x: Tensor, r: int) -> Tensor:
     if r == 0:
         return x
     h, w = x.shape[-2], x.shape[-1]
-    rows = torch.cat([torch.zeros(r, dtype=torch.long), torch.arange(h), torch.full((r,), h - 1)]).to(x.device)
-    cols = torch.cat([torch.zeros(r, dtype=torch.long), torch.arange(w), torch.full((r,), w - 1)]).to(x.device)
-    return x.index_select(-2, rows).index_select(-1, cols)
+    out = x.new_empty((*x.shape[:-2], h + 2 * r, w + 2 * r))
+    out[..., r : r + h, r : r + w] = x
+    out[..., r : r + h, :r] = x[..., :, :1]
+    out[..., r : r + h, r + w :] = x[..., :, w - 1 :]
+    out[..., :r, :] = out[..., r : r + 1, :]
+    out[..., r + h :, :] = out[..., r + h - 1 : r + h, :]
+    return out
 
 
 def _reduce(a: Tensor, b: Tensor, op: str) -> Tensor:

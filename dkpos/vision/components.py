@@ -190,3 +190,42 @@ def largest_component(mask: Tensor, connectivity: int = 8) -> Tensor:
     if mask.dtype == torch.bool:
         return keep
     return mask * keep
+
+
+def sparse_pixel_roots(flat: Tensor, h: int, w: int, connectivity: int = 8) -> Tensor:
+    """Components of a sparse pixel set given by its sorted flat indices into a ``(N,H,W)`` batch.
+
+    For masks with few foreground pixels (edge maps): the neighbours are found
+    by binary search in ``flat`` instead of scanning dense images.
+
+    Args:
+        flat: ``(P,)`` int64, sorted, unique flat indices (image-major, then rows, then columns).
+        h, w: image size.
+        connectivity: 8 (default) or 4.
+
+    Returns:
+        ``(P,)`` int64: for each pixel the position (into ``flat``) of the first
+        pixel of its component in raster order.
+    """
+    conn = _check_connectivity(connectivity)
+    n = flat.numel()
+    parent = torch.arange(n, device=flat.device)
+    if n == 0:
+        return parent
+    col = flat % w
+    row = (flat // w) % h
+    us, vs = [], []
+    right = ((flat[1:] == flat[:-1] + 1) & (col[:-1] != w - 1)).nonzero().squeeze(1)
+    us.append(right)
+    vs.append(right + 1)
+    last_row = row == h - 1
+    offsets = [(w, ~last_row)]
+    if conn == 8:
+        offsets += [(w + 1, ~last_row & (col != w - 1)), (w - 1, ~last_row & (col != 0))]
+    for off, ok in offsets:
+        target = flat + off
+        pos = torch.searchsorted(flat, target).clamp_(max=n - 1)
+        i = (ok & (flat[pos] == target)).nonzero().squeeze(1)
+        us.append(i)
+        vs.append(pos[i])
+    return _union_find(parent, torch.cat(us), torch.cat(vs))

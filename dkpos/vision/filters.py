@@ -28,19 +28,53 @@ def _med3(a: Tensor, b: Tensor, c: Tensor) -> Tensor:
     return torch.maximum(lo, torch.minimum(hi, c))
 
 
-def _median3x3(p: Tensor) -> Tensor:
-    # p: replicate-padded by 1. Sort each vertical triple (shared by 3 windows).
+def _median3x3_autograd(p: Tensor) -> Tensor:
     a, b, c = p[..., :-2, :], p[..., 1:-1, :], p[..., 2:, :]
     l1, h1 = _sort2(a, b)
-    lo = torch.minimum(l1, c)
-    t = torch.maximum(l1, c)
-    mid = torch.minimum(h1, t)
-    hi = torch.maximum(h1, t)
+    lo, t = _sort2(l1, c)
+    mid, hi = _sort2(h1, t)
     w = p.shape[-1] - 2
     max_lo = torch.maximum(torch.maximum(lo[..., 0:w], lo[..., 1 : w + 1]), lo[..., 2 : w + 2])
     min_hi = torch.minimum(torch.minimum(hi[..., 0:w], hi[..., 1 : w + 1]), hi[..., 2 : w + 2])
     med_mid = _med3(mid[..., 0:w], mid[..., 1 : w + 1], mid[..., 2 : w + 2])
     return _med3(max_lo, med_mid, min_hi)
+
+
+def _median3x3(p: Tensor) -> Tensor:
+    """Median of 3x3 windows of a replicate-padded (by 1) tensor; few allocations (``out=`` reuse)."""
+    if p.requires_grad:
+        return _median3x3_autograd(p)
+    # sort each vertical triple once (shared by three windows): lo <= mid <= hi, each (..., H, W+2)
+    a, b, c = p[..., :-2, :], p[..., 1:-1, :], p[..., 2:, :]
+    t1 = torch.minimum(a, b)
+    hi = torch.maximum(a, b)
+    lo = torch.minimum(t1, c)
+    torch.maximum(t1, c, out=t1)
+    mid = torch.minimum(hi, t1)
+    torch.maximum(hi, t1, out=hi)
+    w = p.shape[-1] - 2
+    v = [slice(0, w), slice(1, w + 1), slice(2, w + 2)]
+    # max of the lows -> t1[..., :w]
+    max_lo = t1[..., v[0]]
+    torch.maximum(lo[..., v[0]], lo[..., v[1]], out=max_lo)
+    torch.maximum(max_lo, lo[..., v[2]], out=max_lo)
+    # min of the highs -> lo[..., :w] (lo is free now)
+    min_hi = lo[..., v[0]]
+    torch.minimum(hi[..., v[0]], hi[..., v[1]], out=min_hi)
+    torch.minimum(min_hi, hi[..., v[2]], out=min_hi)
+    # median of the mids -> out
+    s1 = hi[..., v[0]]  # hi is free now
+    torch.minimum(mid[..., v[0]], mid[..., v[1]], out=s1)
+    out = torch.maximum(mid[..., v[0]], mid[..., v[1]])
+    torch.minimum(out, mid[..., v[2]], out=out)
+    torch.maximum(s1, out, out=out)
+    # med3(max_lo, med_mid, min_hi)
+    s2 = mid[..., v[0]]  # mid is free now
+    torch.minimum(max_lo, out, out=s2)
+    torch.maximum(max_lo, out, out=out)
+    torch.minimum(out, min_hi, out=out)
+    torch.maximum(s2, out, out=out)
+    return out
 
 
 def _sort3(a: Tensor, b: Tensor, c: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -149,63 +183,75 @@ def sobel(x: Tensor) -> tuple[Tensor, Tensor]:
     return dx, dy
 
 
-def _canny_core(x: Tensor, low: float, high: float, l2: bool) -> tuple[Tensor, Tensor, Tensor]:
-    """(edges bool, magnitude, low threshold on the magnitude's scale) of a single-channel batch."""
-    from dkpos.vision.components import component_runs, paint_runs
+def _canny_core(x: Tensor, low: float, high: float, l2: bool) -> Tensor:
+    """Hard edge map (bool, shape of ``x``) of OpenCV's Canny.
+
+    Dense work is limited to the Sobel pass and the ``magnitude > low`` test;
+    non-maximum suppression and hysteresis run on the (few) pixels above the
+    low threshold only.
+    """
+    from dkpos.vision.components import sparse_pixel_roots
 
     dx, dy = sobel(x)
     if low > high:
         low, high = high, low
     integer = not dx.is_floating_point()
     if integer:
-        dxi, dyi = dx.to(torch.int32), dy.to(torch.int32)
         if l2:
             low, high = min(32767.0, low), min(32767.0, high)
             low = low * low if low > 0 else low
             high = high * high if high > 0 else high
+            dxi, dyi = dx.to(torch.int32), dy.to(torch.int32)
             mag = dxi * dxi + dyi * dyi
         else:
-            mag = dxi.abs() + dyi.abs()
+            mag = dx.abs()
+            mag += dy.abs()  # <= 2040: int16 is enough
         lo_t, hi_t = math.floor(low), math.floor(high)
-        ax, ay = dxi.abs(), dyi.abs() << 15
+    else:
+        mag = dx * dx + dy * dy if l2 else dx.abs() + dy.abs()
+        lo_t, hi_t = (low * low, high * high) if l2 else (low, high)
+    shape = mag.shape
+    h, w = shape[-2], shape[-1]
+    mp = pad_constant(mag, 1, 1, 1, 1, 0).reshape(-1)  # magnitude outside the image is 0
+    if integer:
+        above = mag > torch.full_like(mag, max(min(lo_t, torch.iinfo(mag.dtype).max), -1))
+    else:
+        above = mag > lo_t
+    p = above.reshape(-1).nonzero().squeeze(1)  # the only pixels that can be edges
+    out = torch.zeros(mag.numel(), dtype=torch.bool, device=x.device)
+    if p.numel() == 0:
+        return out.view(shape)
+    img, rem = p // (h * w), p % (h * w)
+    yy, xx = rem // w, rem % w
+    wp = w + 2
+    q = (img * (h + 2) + yy + 1) * wp + xx + 1  # position in the padded magnitude
+    m = mp[q]
+    gx, gy = dx.reshape(-1)[p], dy.reshape(-1)[p]
+    if integer:
+        ax, ay = gx.abs().to(torch.int32), gy.abs().to(torch.int32) << 15
         tg22x = ax * _TG22
         horizontal = ay < tg22x
         vertical = ~horizontal & (ay > tg22x + (ax << 16))
     else:
-        mag = dx * dx + dy * dy if l2 else dx.abs() + dy.abs()
-        lo_t, hi_t = (low * low, high * high) if l2 else (low, high)
-        ax, ay = dx.abs(), dy.abs()
+        ax, ay = gx.abs(), gy.abs()
         horizontal = ay < ax * _TAN22
         vertical = ~horizontal & (ay > ax * (_TAN22 + 2.0))
     diagonal = ~horizontal & ~vertical
-    same_sign = (dx < 0) == (dy < 0)  # OpenCV: s = (dx ^ dy) < 0 ? -1 : 1
-    mp = pad_constant(mag, 1, 1, 1, 1, 0)  # magnitude outside the image is 0
-    h, w = mag.shape[-2:]
-    left, right = mp[..., 1:-1, :-2], mp[..., 1:-1, 2:]
-    up, down = mp[..., :-2, 1:-1], mp[..., 2:, 1:-1]
-    up_l, up_r = mp[..., :-2, :-2], mp[..., :-2, 2:]
-    dn_l, dn_r = mp[..., 2:, :-2], mp[..., 2:, 2:]
-    nms = (
-        (horizontal & (mag > left) & (mag >= right))
-        | (vertical & (mag > up) & (mag >= down))
-        | (diagonal & same_sign & (mag > up_l) & (mag > dn_r))
-        | (diagonal & ~same_sign & (mag > up_r) & (mag > dn_l))
-    )
-    cand = nms & (mag > lo_t)
-    strong = cand & (mag > hi_t)
-    b, c = cand.shape[:2]
-    flat = cand.reshape(b * c, 1, h, w)
-    runs = component_runs(flat, connectivity=8)
-    if runs.start.numel() == 0:
-        return cand, mag, lo_t
-    sp = strong.reshape(-1).nonzero().squeeze(1)
-    has_strong = torch.zeros(runs.start.numel(), dtype=torch.bool, device=x.device)
-    if sp.numel():
-        run_of = torch.searchsorted(runs.start, sp, right=True) - 1
-        has_strong[runs.root[run_of]] = True
-    keep = has_strong[runs.root]
-    edges = paint_runs(runs, keep.to(torch.uint8), flat.numel()).view(torch.bool).view(cand.shape)
-    return edges, mag, lo_t
+    s = torch.where((gx < 0) == (gy < 0), 1, -1)  # OpenCV: s = (dx ^ dy) < 0 ? -1 : 1
+    # neighbour offsets (in the padded image) to compare against: a = "before", b = "after"
+    off_a = torch.where(horizontal, -1, torch.where(vertical, -wp, -wp - s))
+    off_b = torch.where(horizontal, 1, torch.where(vertical, wp, wp + s))
+    ma, mb = mp[q + off_a], mp[q + off_b]
+    nms = (m > ma) & torch.where(diagonal, m > mb, m >= mb)
+    cand = p[nms]
+    if cand.numel() == 0:
+        return out.view(shape)
+    strong = m[nms] > hi_t
+    roots = sparse_pixel_roots(cand, h, w, connectivity=8)
+    has_strong = torch.zeros(cand.numel(), dtype=torch.bool, device=x.device)
+    has_strong[roots[strong]] = True
+    out[cand[has_strong[roots]]] = True
+    return out.view(shape)
 
 
 def canny(
@@ -244,11 +290,10 @@ def canny(
             raise TypeError(f"{name}: expected a number, got {v!r}")
     tau = check_temperature(temperature)
     if tau is None:
-        edges, _, _ = _canny_core(x.detach(), float(low), float(high), l2_gradient)
-        return edges
+        return _canny_core(x.detach(), float(low), float(high), l2_gradient)
     if not x.is_floating_point():
         raise TypeError(f"x: the soft mode (temperature) needs a floating image, got {x.dtype}")
-    edges, _, _ = _canny_core(x.detach(), float(low), float(high), l2_gradient)
+    edges = _canny_core(x.detach(), float(low), float(high), l2_gradient)
     dx, dy = sobel(x)
     if l2_gradient:
         mag = torch.sqrt(dx * dx + dy * dy + torch.finfo(x.dtype).tiny)

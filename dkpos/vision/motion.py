@@ -14,7 +14,7 @@ import torch
 from torch import Tensor
 
 from dkpos._checks import check_same_shape, check_shape
-from dkpos.vision._util import check_image, check_temperature, compare_scalar
+from dkpos.vision._util import check_image, check_temperature
 
 __all__ = ["three_frame_difference", "motion_masks", "frame_difference_mask"]
 
@@ -52,8 +52,10 @@ def frame_difference_mask(a: Tensor, b: Tensor, threshold: float = 0.0118, tempe
         if c >= 255:
             return torch.zeros(a.shape, dtype=torch.bool, device=a.device)
         d = torch.maximum(a, b)
-        d -= torch.minimum(a, b)  # |a - b| without leaving uint8
-        return compare_scalar(d, "gt", c)
+        m = torch.minimum(a, b)
+        d -= m  # |a - b| without leaving uint8
+        # compare with a filled tensor (vectorised, unlike a Python scalar), reusing m's memory
+        return torch.gt(d, m.fill_(c))
     if not a.is_floating_point():
         raise TypeError(f"a: expected uint8 or a floating dtype, got {a.dtype}")
     d = (a - b).abs()
