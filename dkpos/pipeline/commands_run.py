@@ -1,0 +1,158 @@
+"""``dkpos run``: the paper's positioning experiment, end to end, with its report.
+
+By default it renders the embedded default scene (the paper's cylinder, its
+camera, 5-DOF arm) and closes the loop with the simulator; ``--input PATH``
+runs the same chain open loop on a recording instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "pipeline.yaml"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, default=None, help="pipeline YAML (default configs/pipeline.yaml)")
+    parser.add_argument("--output", type=Path, default=Path("outputs/run"), help="report folder")
+    parser.add_argument("--input", type=Path, default=None, help="a recording to run open loop (any dkpos format)")
+    parser.add_argument("--seed", type=int, default=0, help="sensor-noise seed of the simulation")
+    parser.add_argument("--scene-seed", type=int, default=None, help="a random scene instead of the paper's")
+    parser.add_argument("--no-figures", action="store_true", help="skip the figures and the mesh")
+    parser.add_argument("--every", type=int, default=4, help="print every N-th frame of the table")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. control.gain=0.4")
+
+
+def load_pipeline_config(path: Path | None, overrides):
+    from dkpos.config import load_config
+    from dkpos.pipeline.positioning import PipelineConfig
+
+    if path is None and DEFAULT_CONFIG.is_file():
+        path = DEFAULT_CONFIG
+    return load_config(PipelineConfig, path, overrides)
+
+
+def main(args: argparse.Namespace) -> int:
+    import torch
+
+    from dkpos.config import ConfigError
+
+    try:
+        cfg = load_pipeline_config(args.config, args.overrides)
+    except ConfigError as e:
+        print(f"dkpos run: {e}", file=sys.stderr)
+        return 2
+    if args.input is not None:
+        from dkpos.pipeline.commands_evaluate import run_recording
+
+        return run_recording(cfg, [args.input], args.output, quiet=args.quiet)
+
+    from dkpos.pipeline.loop import run_closed_loop
+    from dkpos.pipeline.positioning import PositioningPipeline
+    from dkpos.pipeline.report import format_summary, format_table, frame_table, summary, write_summary, write_table
+    from dkpos.sim import Renderer, SceneBatch, default_scene, sample_scenes
+
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    out_dir = args.output
+    out_dir.mkdir(parents=True, exist_ok=True)
+    scene = default_scene() if args.scene_seed is None else sample_scenes(1, seed=args.scene_seed)[0]
+    batch = SceneBatch.from_scenes([scene])
+    renderer = Renderer()
+    pipeline = PositioningPipeline(cfg)
+    gen = torch.Generator().manual_seed(args.seed)
+    t0 = time.perf_counter()
+    keep = (0, 20, 40, -1)
+    result = run_closed_loop(
+        pipeline, renderer, batch, generator=gen, keep_frames=keep, keep_intermediates=True, progress=not args.quiet
+    )
+    wall = time.perf_counter() - t0
+    rows = frame_table(result)
+    s = summary(result, cfg.permissible_mm, extra={"wall_time_s": round(wall, 2), "scene": scene.name})
+    print(format_table(rows, every=max(1, args.every)))
+    print()
+    print(format_summary(s))
+    write_table(rows, out_dir / "table.csv")
+    write_summary(s, out_dir / "summary.json")
+    written = ["table.csv", "summary.json"]
+    if not args.no_figures:
+        written += write_figures(result, cfg, out_dir)
+    print(f"\nwrote {', '.join(written)} to {out_dir}/ ({wall:.1f} s)")
+    return 0 if s["success"] else 1
+
+
+def write_figures(result, cfg, out_dir: Path) -> list[str]:
+    """Figures of a closed-loop run and the target mesh; returns the file names written."""
+    from types import SimpleNamespace
+
+    from dkpos.viz.pipeline import plot_approach, plot_errors, plot_frames
+    from dkpos.viz.tracking import plot_tracking
+
+    names = []
+    out = result.output
+    ex = out.extras
+    if "particles" in ex:
+        T = out.eec_px.shape[1]
+        parts = ex["particles"]  # (B,T-2,M,2) for frames 1..T-2
+        B, n, M, _ = parts.shape
+        full = torch_full_particles(parts, T)
+        track = SimpleNamespace(
+            center=out.eec_px,
+            particles=full,
+            tracked=torch_isfinite_rows(out.eec_px),
+            observations=out.eec_px,
+        )
+        first = result.frames.get(0)
+        fig = plot_tracking(track, truth=result.true_eec_px, image=None if first is None else first[0])
+        fig.suptitle("State estimation of the end-effector (paper, Figure 9)")
+        fig.savefig(out_dir / "tracking.png", dpi=110)
+        names.append("tracking.png")
+    fig = plot_approach(result)
+    fig.savefig(out_dir / "approach_3d.png", dpi=110)
+    fig = plot_errors(result, cfg.permissible_mm)
+    fig.savefig(out_dir / "errors.png", dpi=110)
+    names += ["approach_3d.png", "errors.png"]
+    if result.frames:
+        fig = plot_frames({k: v[0] for k, v in result.frames.items()}, title="Closed-loop positioning, rendered frames")
+        fig.savefig(out_dir / "frames.png", dpi=100)
+        names.append("frames.png")
+    names += write_cloud_outputs(result, out_dir)
+    return names
+
+
+def torch_full_particles(parts, T):
+    import torch
+
+    B, n, M, D = parts.shape
+    full = torch.full((B, T, M, D), float("nan"), dtype=parts.dtype)
+    full[:, 1 : 1 + n] = parts
+    return full
+
+
+def torch_isfinite_rows(x):
+    import torch
+
+    return torch.isfinite(x).all(-1)
+
+
+def write_cloud_outputs(result, out_dir: Path) -> list[str]:
+    """The target cloud before/after simplification (Figure 12 a, b) and its mesh (c), as PNG and PLY."""
+    from dkpos.geometry import mesh_cloud, write_ply
+    from dkpos.viz.clouds import plot_simplification
+
+    tgt = result.output.target
+    if tgt is None or not bool(tgt.ok[0]):
+        return []
+    pts, valid, kept = tgt.points[0], tgt.valid[0], tgt.kept[0]
+    fig = plot_simplification(pts[valid], pts[kept])
+    fig.savefig(out_dir / "target_cloud.png", dpi=110)
+    verts, faces = mesh_cloud(pts[None], kept[None])
+    write_ply(
+        out_dir / "target_mesh.ply",
+        verts[0] if isinstance(verts, list) else verts,
+        faces[0] if isinstance(faces, list) else faces,
+    )
+    return ["target_cloud.png", "target_mesh.ply"]

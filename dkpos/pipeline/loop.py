@@ -1,0 +1,165 @@
+"""The closed loop with the simulator: observe -> estimate -> error -> IK step -> move -> render.
+
+The arm first holds still for ``target.depth_frames`` frames while the target
+is segmented, recognised and located; then every frame it steps towards the
+current goal (see :mod:`~dkpos.pipeline.control`) until the pipeline's own
+estimate says the end-effector centre is on the target centroid within the
+permissible error, or the frame budget runs out. Success is judged apart,
+against the simulator's ground truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from dkpos.kinematics.ik import paper_arm_ik_position
+from dkpos.pipeline.control import control_step
+from dkpos.pipeline.positioning import PipelineOutput, PositioningPipeline, Status
+
+__all__ = ["LoopResult", "run_closed_loop"]
+
+
+@dataclass
+class LoopResult:
+    """A closed-loop run of B scenes over T frames (base frame, metres).
+
+    Attributes:
+        output: the pipeline's own per-frame estimates and statuses.
+        q: ``(B,T,n)`` the joints of every rendered frame.
+        true_eec_base: ``(B,T,3)``; true_tc_base: ``(B,3)``; true_eec_px ``(B,T,2)``; true_tc_px ``(B,2)``.
+        true_error: ``(B,T,3)`` true EEC - true TC.
+        final_true_error, final_estimated_error: ``(B,3)`` at the last frame.
+        success: ``(B,)`` bool, the true final error is within the permissible one on every axis.
+        frames: selected rendered frames (index -> RGB ``(B,3,H,W)`` uint8) for figures.
+    """
+
+    output: PipelineOutput
+    q: Tensor
+    true_eec_base: Tensor
+    true_tc_base: Tensor
+    true_eec_px: Tensor
+    true_tc_px: Tensor
+    true_error: Tensor
+    final_true_error: Tensor
+    final_estimated_error: Tensor
+    success: Tensor
+    true_class: Tensor
+    frames: dict[int, Tensor] = field(default_factory=dict)
+    depth_frames: dict[int, Tensor] = field(default_factory=dict)
+
+
+def run_closed_loop(
+    pipeline: PositioningPipeline,
+    renderer,
+    scenes,
+    q0: Tensor | None = None,
+    generator: torch.Generator | None = None,
+    T_base_cam: Tensor | None = None,
+    keep_frames: tuple[int, ...] = (),
+    keep_intermediates: bool = False,
+    progress: bool = False,
+) -> LoopResult:
+    """Position the arm on the target in each of B simulated scenes.
+
+    Args:
+        pipeline: the perception + control chain.
+        renderer: a :class:`dkpos.sim.Renderer` (its arm is the true robot).
+        scenes: a :class:`dkpos.sim.SceneBatch`.
+        q0: ``(B,n)`` start joints; default each scene's trajectory start.
+        generator: the sensor noise source (the pipeline's own randomness is seeded by its config).
+        T_base_cam: ``(B,4,4)`` the camera pose the pipeline believes; default the true one
+            (a calibrated camera). Pass a perturbed one to test calibration robustness.
+        keep_frames: frame indices whose RGB is kept for figures (-1: the last).
+        keep_intermediates: keep motion masks and particles in ``output.extras``.
+        progress: show a progress bar.
+    """
+    cfg = pipeline.cfg.control
+    B = len(scenes)
+    if q0 is None:
+        if scenes.trajectory is None:
+            raise ValueError("q0: the scenes carry no trajectory, give start joints")
+        q0 = scenes.trajectory[:, 0]
+    q = q0.to(torch.float64)
+    true_T = scenes.T_base_cam.to(torch.float64)
+    session = pipeline.start(
+        B, renderer.camera, true_T if T_base_cam is None else T_base_cam, keep_intermediates=keep_intermediates
+    )
+    qs, eecs, eec_px = [], [], []
+    frames, depths = {}, {}
+    true_tc = true_tc_px = true_cls = None
+    out_of_reach = torch.zeros(B, dtype=torch.bool)
+    moved = torch.zeros(B, dtype=torch.int64)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=cfg.max_frames, desc="closed loop", unit="frame")
+    last_frame = None
+    for t in range(cfg.max_frames):
+        frame = renderer.render(scenes, q.to(scenes.dtype), generator=generator)
+        gt = frame.ground_truth
+        session.observe(frame.rgb, frame.raw_depth, q)
+        qs.append(q.clone())
+        eecs.append(gt["eec_base"].to(torch.float64))
+        eec_px.append(gt["eec_px"].to(torch.float64))
+        if true_tc is None:
+            true_tc, true_tc_px, true_cls = gt["tc_base"].to(torch.float64), gt["tc_px"], gt["target_class"]
+        if t in keep_frames:
+            frames[t] = frame.rgb.clone()
+            depths[t] = gt["depth"].clone()
+        last_frame = frame
+        if bar is not None:
+            bar.update(1)
+        if not session.target_ready:
+            continue
+        target_ok = session.target.ok
+        if t == cfg.max_frames - 1:
+            break
+        # A target the arm cannot reach at all is reported, not chased.
+        goal = session.current_goal()
+        reach = paper_arm_ik_position(torch.nan_to_num(goal), q_ref=q, chain=pipeline.arm).valid
+        out_of_reach |= target_ok & ~session.has_measurement & ~reach
+        active = target_ok & ~session.positioned & ~out_of_reach & torch.isfinite(goal).all(-1)
+        step = control_step(pipeline.arm, q, torch.nan_to_num(goal), cfg, active)
+        moved += (step.q - q).abs().amax(-1).gt(1e-9).to(torch.int64)
+        q = step.q
+        done = session.positioned | ~target_ok | out_of_reach
+        if bool(done.all()):
+            break
+    if bar is not None:
+        bar.close()
+    if -1 in keep_frames and last_frame is not None:
+        frames[-1] = last_frame.rgb.clone()
+        depths[-1] = last_frame.ground_truth["depth"].clone()
+    out = session.finish(out_of_reach=out_of_reach)
+    q_all = torch.stack(qs, 1)
+    true_eec = torch.stack(eecs, 1)
+    true_err = true_eec - true_tc[:, None]
+    final_true = true_err[:, -1]
+    final_est = session.estimated_error
+    permissible = pipeline.permissible.to(final_true.dtype)
+    success = (final_true.abs() <= permissible).all(-1)
+    never_moved = moved < cfg.min_motion_frames
+    out.status = torch.where(
+        never_moved & (out.status == int(Status.NOT_CONVERGED)),
+        torch.full_like(out.status, int(Status.ARM_NOT_SEEN)),
+        out.status,
+    )
+    return LoopResult(
+        output=out,
+        q=q_all,
+        true_eec_base=true_eec,
+        true_tc_base=true_tc,
+        true_eec_px=torch.stack(eec_px, 1),
+        true_tc_px=true_tc_px,
+        true_error=true_err,
+        final_true_error=final_true,
+        final_estimated_error=final_est,
+        success=success,
+        true_class=true_cls,
+        frames=frames,
+        depth_frames=depths,
+    )

@@ -1,0 +1,385 @@
+"""The positioning chain (paper, Figure 1) as one module, frame by frame.
+
+:class:`PositioningPipeline` holds the stages and their settings;
+:meth:`PositioningPipeline.start` opens a :class:`PositioningSession` for a
+batch of B sequences, fed one frame at a time. The same session serves a
+recorded sequence (:meth:`PositioningPipeline.forward`, open loop) and the
+closed loop with the simulator (:mod:`dkpos.pipeline.loop`), so both share
+every line of perception.
+
+Per frame ``t`` the session, for all B sequences at once:
+
+1. converts the raw depth with the Kinect model and the RGB to median-filtered gray;
+2. during the first ``target.depth_frames`` frames, gathers depth, then runs
+   the target chain once (the target is static): segmentation, 7 features,
+   BP recognition, grey-weighted TC, cleaned target cloud, its centroid;
+3. once three frames are in, takes the motion mask of frame ``t-1``
+   (three-frame differencing needs its successor), the end-effector
+   observation there, and advances the particle filter: its particle centre
+   is the EEC of frame ``t-1`` (pixels), lifted to 3-D with the depth;
+4. forms the error EEC - TC in the base frame and, when the joints are known,
+   the control goal ``FK(q_{t-1}) + (TC - EEC)`` (see :mod:`~dkpos.pipeline.control`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import torch
+from torch import Tensor, nn
+
+from dkpos._checks import check_shape
+from dkpos.geometry.camera import KinectV1, raw_to_depth
+from dkpos.geometry.transforms import invert, transform_points
+from dkpos.kinematics import DHChain, paper_arm
+from dkpos.pipeline.control import ControlConfig
+from dkpos.pipeline.perception import (
+    EndEffectorConfig,
+    TargetConfig,
+    TargetEstimate,
+    lift_pixel,
+    motion_mask,
+    observe_end_effector,
+    perceive_target,
+    preprocess_gray,
+)
+from dkpos.tracking import ParticleFilter, ParticleFilterConfig
+from dkpos.types import RGBDSequence
+from dkpos.vision.config import SegmentConfig, VisionConfig
+
+__all__ = ["Status", "PipelineConfig", "PositioningPipeline", "PositioningSession", "PipelineOutput"]
+
+
+class Status(IntEnum):
+    """Per-sequence outcome."""
+
+    POSITIONED = 0  # the estimated error is within the permissible one
+    NOT_CONVERGED = 1  # frame budget spent, error still too large
+    TARGET_NOT_FOUND = 2  # no target segmented or recognised
+    OUT_OF_REACH = 3  # the target centroid is outside the arm's workspace
+    ARM_NOT_SEEN = 4  # the end-effector was never observed (no motion, out of view)
+
+
+#: The paper's segmentation chain with our choices for what it leaves open: the target is the dark object
+#: (the simulator's targets are saturated and darker than table and wall), a fixed threshold between the
+#: two, and the Canny edges fused at full weight so object boundaries close the regions.
+_TARGET_SEGMENT = SegmentConfig(threshold="fixed", fixed_threshold=68.0, invert=True, fusion_alpha=1.0, fusion_beta=1.0)
+
+
+@dataclass
+class PipelineConfig:
+    """The whole chain (``configs/pipeline.yaml``)."""
+
+    vision: VisionConfig = field(default_factory=lambda: VisionConfig(segment=_TARGET_SEGMENT))
+    end_effector: EndEffectorConfig = field(default_factory=EndEffectorConfig)
+    target: TargetConfig = field(default_factory=TargetConfig)
+    # paper: M = 100, process noise covariance 10, measurement noise covariance 1 (pixels^2); ours: a
+    # constant-velocity state, since the arm moves several pixels per frame (see docs).
+    tracking: ParticleFilterConfig = field(
+        default_factory=lambda: ParticleFilterConfig(motion_model="position_velocity")
+    )
+    control: ControlConfig = field(default_factory=ControlConfig)
+    # paper, "Positioning experiment": maximum permissible errors 20, 25, 20 mm along x, y, z.
+    permissible_mm: tuple[float, float, float] = (20.0, 25.0, 20.0)
+    # Camera pose T_base_cam (row-major 4x4) when the data carries none; None: use the data's.
+    T_base_cam: list[list[float]] | None = None
+    classifier: str | None = None  # checkpoint path; None: the model shipped with dkpos
+    seed: int = 0
+
+
+@dataclass
+class PipelineOutput:
+    """Per-frame results of B sequences of T frames (base frame, metres, pixels).
+
+    Attributes:
+        eec_px: ``(B,T,2)`` EEC (particle centre), pixels; ``eec_observed`` ``(B,T)`` bool.
+        eec_base: ``(B,T,3)`` EEC in the base frame (NaN before the first observation).
+        tc_px: ``(B,2)``; tc_base: ``(B,3)``; target_label, target_score, target_recognised ``(B,)``.
+        error_base: ``(B,T,3)`` estimated EEC - TC (NaN where unknown).
+        status: ``(B,)`` int64 :class:`Status`.
+        positioned_frame: ``(B,)`` int64, first frame counted as positioned (-1: never).
+        target: the :class:`~dkpos.pipeline.perception.TargetEstimate` (masks, clouds).
+        extras: intermediate products on request (motion masks, particles).
+    """
+
+    eec_px: Tensor
+    eec_observed: Tensor
+    eec_base: Tensor
+    tc_px: Tensor
+    tc_base: Tensor
+    target_label: Tensor
+    target_score: Tensor
+    target_recognised: Tensor
+    error_base: Tensor
+    status: Tensor
+    positioned_frame: Tensor
+    target: TargetEstimate | None = None
+    extras: dict = field(default_factory=dict)
+
+
+class PositioningPipeline(nn.Module):
+    """The paper's system: perception -> geometry -> error -> inverse kinematics.
+
+    Args:
+        cfg: the settings (defaults: the paper's values).
+        classifier: a :class:`dkpos.recognition.Classifier` (default: the shipped model, or
+            ``cfg.classifier``'s checkpoint).
+        arm: the arm's kinematic model (default :func:`~dkpos.kinematics.paper_arm`).
+    """
+
+    def __init__(self, cfg: PipelineConfig | None = None, classifier=None, arm: DHChain | None = None):
+        super().__init__()
+        self.cfg = cfg or PipelineConfig()
+        if classifier is None:
+            from dkpos.recognition import Classifier, load_default_classifier
+
+            classifier = Classifier.load(self.cfg.classifier) if self.cfg.classifier else load_default_classifier()
+        self.classifier = classifier
+        self.arm = arm if arm is not None else paper_arm()
+        self.tracker = ParticleFilter(self.cfg.tracking)
+
+    @property
+    def permissible(self) -> Tensor:
+        return torch.tensor(self.cfg.permissible_mm, dtype=torch.float64) / 1000.0
+
+    def start(
+        self,
+        batch_size: int,
+        camera: KinectV1,
+        T_base_cam: Tensor | None = None,
+        generator: torch.Generator | None = None,
+        keep_intermediates: bool = False,
+    ) -> PositioningSession:
+        """A session for ``batch_size`` sequences seen by ``camera`` at ``T_base_cam`` ``(B,4,4)``."""
+        if T_base_cam is None:
+            if self.cfg.T_base_cam is None:
+                raise ValueError("T_base_cam: the data carries no camera pose and cfg.T_base_cam is not set")
+            T_base_cam = torch.tensor(self.cfg.T_base_cam, dtype=torch.float64).expand(batch_size, 4, 4)
+        check_shape("T_base_cam", T_base_cam, [batch_size, 4, 4], expected=f"({batch_size},4,4)")
+        if generator is None:
+            generator = torch.Generator().manual_seed(self.cfg.seed)
+        return PositioningSession(self, batch_size, camera, T_base_cam.to(torch.float64), generator, keep_intermediates)
+
+    def forward(
+        self,
+        seq: RGBDSequence,
+        T_base_cam: Tensor | None = None,
+        q: Tensor | None = None,
+        generator: torch.Generator | None = None,
+        keep_intermediates: bool = False,
+    ) -> PipelineOutput:
+        """Open loop over a recorded or rendered sequence.
+
+        Args:
+            seq: ``B`` sequences of ``T`` frames.
+            T_base_cam: ``(B,4,4)``; default the sequence's ground truth, else ``cfg.T_base_cam``.
+            q: ``(B,T,n)`` recorded joint angles, if any (enables the vision-corrected estimate).
+        """
+        if T_base_cam is None and "T_base_cam" in seq.ground_truth:
+            T_base_cam = seq.ground_truth["T_base_cam"]
+        session = self.start(seq.batch_size, seq.camera, T_base_cam, generator, keep_intermediates)
+        for t in range(seq.num_frames):
+            session.observe(seq.rgb[:, t], seq.raw_depth[:, t], None if q is None else q[:, t])
+        return session.finish()
+
+
+class PositioningSession:
+    """Frame-by-frame state of the pipeline for B sequences (see :class:`PositioningPipeline`)."""
+
+    def __init__(self, pipeline, batch_size, camera, T_base_cam, generator, keep_intermediates):
+        self.p = pipeline
+        self.cfg: PipelineConfig = pipeline.cfg
+        self.B = batch_size
+        self.camera = camera
+        self.T_base_cam = T_base_cam
+        self.T_cam_base = invert(T_base_cam)
+        # Raw readings are 11-bit: a 2048-entry table converts a frame by indexing, no tan per pixel.
+        self._depth_lut = raw_to_depth(torch.arange(2048), camera).to(torch.float32)
+        self.generator = generator
+        self.keep = keep_intermediates
+        self.t = 0
+        self._gray: list[Tensor] = []  # the last two frames' gray
+        self._prev: tuple[Tensor, Tensor, Tensor | None] | None = None  # rgb, depth, q of frame t-1
+        self._depths: list[Tensor] = []
+        self._first_rgb: Tensor | None = None
+        self.target: TargetEstimate | None = None
+        self.tc_cam = torch.full((batch_size, 3), math.nan, dtype=torch.float64)
+        self.tc_base = self.tc_cam.clone()
+        self.pf_state = None
+        self._last_depth = torch.full((batch_size,), math.nan, dtype=torch.float64)
+        # per-frame records
+        self.eec_px: list[Tensor] = []
+        self.eec_observed: list[Tensor] = []
+        self.eec_base: list[Tensor] = []
+        self.error_base: list[Tensor] = []
+        self.q_hist: list[Tensor | None] = []
+        self.motion_masks: list[Tensor] = []
+        self.particles: list[Tensor] = []
+        # closed-loop state: the latest vision-corrected goal
+        self.goal = torch.full((batch_size, 3), math.nan, dtype=torch.float64)
+        self.has_measurement = torch.zeros(batch_size, dtype=torch.bool)
+        self.ever_observed = torch.zeros(batch_size, dtype=torch.bool)
+        self.within = torch.zeros(batch_size, dtype=torch.int64)
+        self.positioned_frame = torch.full((batch_size,), -1, dtype=torch.int64)
+        self.estimated_error = torch.full((batch_size, 3), math.nan, dtype=torch.float64)
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def target_ready(self) -> bool:
+        return self.target is not None
+
+    @property
+    def positioned(self) -> Tensor:
+        """``(B,)`` bool, the sequence has been declared positioned."""
+        return self.positioned_frame >= 0
+
+    def _fk(self, q: Tensor) -> Tensor:
+        return self.p.arm.forward_kinematics(q.to(torch.float64))[:, :3, 3]
+
+    def _run_target(self) -> None:
+        cfg = self.cfg.target
+        depth = torch.cat(self._depths, dim=1)  # (B,K,H,W)
+        up_cam = self.T_cam_base[:, :3, 2]  # base z axis seen from the camera
+        self.target = perceive_target(
+            self._first_rgb, depth, self.camera, self.p.classifier, self.cfg.vision, cfg, up_cam=up_cam
+        )
+        self.tc_cam = torch.where(
+            self.target.ok[:, None], self.target.centroid.to(torch.float64), torch.full_like(self.tc_cam, math.nan)
+        )
+        self.tc_base = transform_points(self.T_base_cam, self.tc_cam)
+        self._depths = []
+
+    # ------------------------------------------------------------------ main step
+    @torch.no_grad()
+    def observe(self, rgb: Tensor, raw_depth: Tensor, q: Tensor | None = None) -> None:
+        """Feed frame ``t`` of every sequence: ``rgb (B,3,H,W)``, ``raw_depth (B,1,H,W)``, joints ``q (B,n)``."""
+        check_shape("rgb", rgb, [self.B, 3, None, None], expected=f"({self.B},3,H,W)")
+        check_shape("raw_depth", raw_depth, [self.B, 1, rgb.shape[-2], rgb.shape[-1]], expected="(B,1,H,W)")
+        depth = self._depth_lut[raw_depth.clamp(0, 2047)]
+        gray = preprocess_gray(rgb, self.cfg.vision.motion.median_ksize)
+        if self.t == 0:
+            self._first_rgb = rgb
+        if self.target is None:
+            self._depths.append(depth)
+            if len(self._depths) >= self.cfg.target.depth_frames:
+                self._run_target()
+
+        nan2 = torch.full((self.B, 2), math.nan, dtype=torch.float64)
+        if len(self._gray) == 2 and self._prev is not None:
+            prev_rgb, prev_depth, prev_q = self._prev
+            m = motion_mask(self._gray[0], self._gray[1], gray, self.cfg.vision.motion)
+            obs = observe_end_effector(m, prev_rgb, prev_depth, self.camera, self.cfg.end_effector)
+            uv = obs.uv.to(torch.float64)
+            if self.pf_state is None:
+                self.pf_state = self.p.tracker.initial_state(
+                    self.B, uv, obs.valid, generator=self.generator, dtype=torch.float64
+                )
+                center = self.pf_state.center
+            else:
+                self.pf_state, center = self.p.tracker.step(self.pf_state, uv, obs.valid)
+            tracked = self.pf_state.tracked
+            # The particle centre is the EEC pixel (paper); its depth is the latest fitted one.
+            self._last_depth = torch.where(obs.valid, obs.point[:, 2], self._last_depth)
+            eec_cam = lift_pixel(center, self._last_depth, self.camera)
+            eec_base = transform_points(self.T_base_cam, eec_cam)
+            known = tracked & torch.isfinite(self._last_depth)
+            eec_base = torch.where(known[:, None], eec_base, torch.full_like(eec_base, math.nan))
+            self.ever_observed |= obs.valid
+            self._record(torch.where(tracked[:, None], center, nan2), obs.valid, eec_base)
+            if self.keep:
+                self.motion_masks.append(m)
+                self.particles.append(self.pf_state.particles[..., :2].clone())
+            # A fresh measurement paired with the joints of the same frame re-aims the goal.
+            measured = obs.valid & torch.isfinite(eec_base).all(-1) & torch.isfinite(self.tc_base).all(-1)
+            if prev_q is not None:
+                goal = self._fk(prev_q) + (self.tc_base - eec_base)
+                self.goal = torch.where(measured[:, None], goal, self.goal)
+            self.has_measurement |= measured
+        elif self.t >= 1:
+            self._record(
+                nan2, torch.zeros(self.B, dtype=torch.bool), torch.full((self.B, 3), math.nan, dtype=torch.float64)
+            )
+
+        self._gray = (self._gray + [gray])[-2:]
+        self._prev = (rgb, depth, q)
+        self.q_hist.append(None if q is None else q.to(torch.float64))
+        self._update_estimate(q)
+        self.t += 1
+
+    def _record(self, eec_px: Tensor, observed: Tensor, eec_base: Tensor) -> None:
+        self.eec_px.append(eec_px)
+        self.eec_observed.append(observed)
+        self.eec_base.append(eec_base)
+        err = eec_base - self.tc_base
+        self.error_base.append(err)
+
+    def initial_goal(self) -> Tensor:
+        """The target centroid in the base frame: the goal before the end-effector is seen."""
+        return self.tc_base
+
+    def current_goal(self) -> Tensor:
+        """``(B,3)`` the control goal: vision-corrected when measured, else the TC."""
+        return torch.where(self.has_measurement[:, None], self.goal, self.tc_base)
+
+    def _update_estimate(self, q: Tensor | None) -> None:
+        """Estimated current error and the positioned test."""
+        if q is not None:
+            est = self._fk(q) - self.current_goal()  # EEC - TC, predicted at this frame
+            est = torch.where(self.has_measurement[:, None], est, torch.full_like(est, math.nan))
+        elif self.error_base:
+            est = self.error_base[-1]
+        else:
+            return
+        self.estimated_error = est
+        tol = self.p.permissible.to(est.dtype) * self.cfg.control.tolerance_fraction
+        inside = (est.abs() <= tol).all(-1) & torch.isfinite(est).all(-1)
+        self.within = torch.where(inside, self.within + 1, torch.zeros_like(self.within))
+        newly = (self.within >= self.cfg.control.settle_frames) & (self.positioned_frame < 0)
+        self.positioned_frame = torch.where(
+            newly, torch.full_like(self.positioned_frame, self.t), self.positioned_frame
+        )
+
+    # ------------------------------------------------------------------ results
+    def finish(self, out_of_reach: Tensor | None = None) -> PipelineOutput:
+        """Stack the per-frame records into a :class:`PipelineOutput` and decide each status."""
+        B = self.B
+        if self.target is None and self._depths:
+            self._run_target()
+        T = self.t
+        nan2 = torch.full((B, 2), math.nan, dtype=torch.float64)
+        nan3 = torch.full((B, 3), math.nan, dtype=torch.float64)
+        # The estimate of frame t is produced at frame t+1: the last frame has none.
+        eec_px = torch.stack(self.eec_px + [nan2], 1)[:, :T] if T else torch.zeros(B, 0, 2)
+        eec_base = torch.stack(self.eec_base + [nan3], 1)[:, :T] if T else torch.zeros(B, 0, 3)
+        observed = torch.stack(self.eec_observed + [torch.zeros(B, dtype=torch.bool)], 1)[:, :T]
+        error = torch.stack(self.error_base + [nan3], 1)[:, :T]
+        status = torch.full((B,), int(Status.NOT_CONVERGED), dtype=torch.int64)
+        status = torch.where(self.positioned, torch.full_like(status, int(Status.POSITIONED)), status)
+        status = torch.where(~self.ever_observed, torch.full_like(status, int(Status.ARM_NOT_SEEN)), status)
+        if out_of_reach is not None:
+            status = torch.where(out_of_reach, torch.full_like(status, int(Status.OUT_OF_REACH)), status)
+        target_ok = self.target.ok if self.target is not None else torch.zeros(B, dtype=torch.bool)
+        status = torch.where(~target_ok, torch.full_like(status, int(Status.TARGET_NOT_FOUND)), status)
+        tgt = self.target
+        extras = {"estimated_error": self.estimated_error}
+        if self.keep:
+            if self.motion_masks:
+                extras["motion_masks"] = torch.stack(self.motion_masks, 1)
+                extras["particles"] = torch.stack(self.particles, 1)
+        return PipelineOutput(
+            eec_px=eec_px,
+            eec_observed=observed,
+            eec_base=eec_base,
+            tc_px=tgt.tc_px.to(torch.float64) if tgt is not None else nan2,
+            tc_base=self.tc_base,
+            target_label=tgt.label if tgt is not None else torch.full((B,), -1, dtype=torch.int64),
+            target_score=tgt.score if tgt is not None else torch.zeros(B),
+            target_recognised=tgt.recognised if tgt is not None else torch.zeros(B, dtype=torch.bool),
+            error_base=error,
+            status=status,
+            positioned_frame=self.positioned_frame,
+            target=tgt,
+            extras=extras,
+        )
