@@ -347,8 +347,10 @@ def _largest_remainder(quota: Tensor, cell_b: Tensor, target: Tensor, B: int) ->
     base = torch.floor(quota)
     frac = quota - base
     short = target - torch.zeros(B, dtype=quota.dtype, device=quota.device).index_add_(0, cell_b, base)
-    # rank cells inside each sample by decreasing remainder (ties: cell order)
-    order = torch.argsort(cell_b.to(quota.dtype) * 4.0 - frac, stable=True)
+    # rank cells inside each sample by decreasing remainder; ties in a scrambled (hashed) cell order,
+    # so that the extra points do not pile up at one end of the grid
+    scramble = torch.argsort((torch.arange(quota.numel(), device=quota.device) * 2654435761) % 2147483647)
+    order = scramble[torch.argsort((cell_b.to(quota.dtype) * 4.0 - frac)[scramble], stable=True)]
     rank = torch.empty_like(order)
     counts = torch.bincount(cell_b, minlength=B)
     first = torch.cumsum(counts, 0) - counts
@@ -395,6 +397,8 @@ def average_distance_simplify(
     if allocation not in ("proportional", "equalize"):
         raise ValueError(f"allocation: expected 'proportional' or 'equalize', got {allocation!r}")
     B, N, _ = points.shape
+    if N == 0:
+        return torch.zeros(B, 0, dtype=torch.bool, device=points.device)
     L = torch.as_tensor(cell_size, dtype=points.dtype, device=points.device)
     if L.dim() == 0:
         L = L.expand(B)

@@ -510,4 +510,5 @@ def knn_self(points: Tensor, k: int, valid: Tensor | None = None, **kwargs) -> t
 
     See :func:`knn`; returns ``dist`` ``(B,N,k)`` and ``idx`` ``(B,N,k)``.
     """
+    _check_cloud("points", points, valid)
     return knn(points, points, k, valid, valid, exclude_self=True, **kwargs)

@@ -1,0 +1,247 @@
+"""Outlier removal (vs Open3D and a NumPy/SciPy PCL reference), simplification, TPC, centroids, frames."""
+
+import numpy as np
+import open3d as o3d
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial import cKDTree
+
+from dkpos.geometry import (
+    average_distance_simplify,
+    backproject,
+    camera_pose_on_arm,
+    cloud_centroid,
+    make_transform,
+    rot_z,
+    statistical_outlier_removal,
+    statistical_outlier_removal_organized,
+    target_cloud,
+    transform_cloud,
+    transform_points,
+)
+
+from ._synth import kinect_frame
+
+
+def _open3d_keep(P: np.ndarray, k: int, n: float) -> np.ndarray:
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P.astype(np.float64)))
+    _, ind = pc.remove_statistical_outlier(nb_neighbors=k + 1, std_ratio=n)
+    keep = np.zeros(len(P), bool)
+    keep[ind] = True
+    return keep
+
+
+def _pcl_reference(P: np.ndarray, k: int, n: float) -> np.ndarray:
+    """PCL StatisticalOutlierRemoval written out with SciPy's KD-tree."""
+    d, _ = cKDTree(P).query(P, k + 1)
+    s = d[:, 1:].mean(1)
+    return s <= s.mean() + n * s.std(ddof=1)
+
+
+@pytest.fixture(scope="module")
+def frame():
+    depth, cam = kinect_frame(60, 80, outlier_frac=0.02, seed=3, dtype=torch.float64)
+    return backproject(depth, cam)
+
+
+def test_exact_sor_matches_open3d_and_pcl_on_planted_outliers(frame):
+    pts = frame.reshape(1, -1, 3)
+    keep = statistical_outlier_removal(pts, k=25, std_mul=4.0)
+    P = pts[0].numpy()
+    ref = _open3d_keep(P, 25, 4.0)
+    assert (keep[0].numpy() == ref).mean() == 1.0
+    assert (keep[0].numpy() == _pcl_reference(P, 25, 4.0)).all()
+    assert 0.95 < ref.mean() < 0.999  # planted outliers are found
+
+
+def test_exact_sor_float32_agreement(frame):
+    pts = frame.reshape(1, -1, 3).float()
+    keep = statistical_outlier_removal(pts)
+    ref = _open3d_keep(pts[0].double().numpy(), 25, 4.0)
+    assert (keep[0].numpy() == ref).mean() >= 0.999
+
+
+def test_open3d_semantics_on_duplicates_match_exactly():
+    g = torch.Generator().manual_seed(0)
+    p = torch.rand(1, 400, 3, generator=g, dtype=torch.float64)
+    p[0, 300:] = p[0, 0]  # 100 copies: their 5 nearest are all at distance 0 (score 0)
+    p[0, 290:295] = 3 + torch.rand(5, 3, generator=g, dtype=torch.float64)
+    ref = _open3d_keep(p[0].numpy(), 5, 1.0)
+    ours = statistical_outlier_removal(p, k=5, std_mul=1.0, semantics="open3d")[0].numpy()
+    assert (ours == ref).all()
+    pcl = statistical_outlier_removal(p, k=5, std_mul=1.0)[0].numpy()
+    assert (pcl == _pcl_reference(p[0].numpy(), 5, 1.0)).all()
+    assert pcl[300:].all() and not ref[300:].any()  # the documented difference: Open3D drops zero scores
+
+
+def test_sor_batched_with_invalid_points_equals_per_sample(frame):
+    pts = frame.reshape(1, -1, 3)
+    g = torch.Generator().manual_seed(2)
+    batch = torch.cat([pts, pts[:, torch.randperm(pts.shape[1], generator=g)] * 1.5], 0)
+    valid = torch.rand(batch.shape[:2], generator=g) > 0.2
+    keep = statistical_outlier_removal(batch, valid)
+    for b in range(2):
+        P = batch[b, valid[b]].numpy()
+        assert (keep[b, valid[b]].numpy() == _pcl_reference(P, 25, 4.0)).all()
+        assert not keep[b, ~valid[b]].any()
+
+
+def test_organized_sor_equals_window_knn_reference_and_agrees_with_exact(frame):
+    keep, s = statistical_outlier_removal_organized(frame, return_scores=True)
+    # independent reference: explicit loops over the radius-3 disk, NumPy
+    F = frame[0].numpy()
+    H, W, _ = F.shape
+    offs = [(dy, dx) for dy in range(-3, 4) for dx in range(-3, 4) if 0 < dy * dy + dx * dx <= 9]
+    ref = np.full((H, W), np.nan)
+    for y in range(H):
+        for x in range(W):
+            d = [np.linalg.norm(F[y, x] - F[y + dy, x + dx]) for dy, dx in offs if 0 <= y + dy < H and 0 <= x + dx < W]
+            d = np.sort(np.array(d))[:25]
+            ref[y, x] = d.mean()
+    np.testing.assert_allclose(s[0].numpy(), ref, rtol=1e-12)
+    thr = np.nanmean(ref) + 4 * np.nanstd(ref, ddof=1)
+    assert (keep[0].numpy() == (ref <= thr)).all()
+    exact = statistical_outlier_removal(frame.reshape(1, -1, 3))[0].reshape(H, W)
+    agreement = (exact == keep[0]).float().mean().item()
+    assert agreement >= 0.98, agreement
+
+
+def test_organized_sor_handles_nan_and_isolated_pixels():
+    cloud = torch.rand(1, 12, 12, 3, dtype=torch.float64) * 0.01 + torch.tensor([0, 0, 1.0], dtype=torch.float64)
+    cloud[0, :, 6:] = float("nan")
+    cloud[0, 0, 11] = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)  # isolated: no valid neighbour
+    keep, s = statistical_outlier_removal_organized(cloud, return_scores=True)
+    assert not keep[0, :, 6:].any() and torch.isinf(s[0, 0, 11])
+    assert keep[0, :, :6].float().mean() > 0.9
+    with pytest.raises(ValueError, match="k"):
+        statistical_outlier_removal_organized(cloud, k=29)
+    with pytest.raises(ValueError, match="window"):
+        statistical_outlier_removal_organized(cloud, window=6)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 60), st.integers(1, 8), st.floats(0.5, 3.0), st.integers(0, 2**31 - 1))
+def test_sor_property_never_raises_and_keeps_only_valid(n, k, mul, seed):
+    g = torch.Generator().manual_seed(seed)
+    p = torch.rand(2, n, 3, generator=g, dtype=torch.float64)
+    p[torch.rand(2, n, generator=g) < 0.3] = float("nan")
+    keep = statistical_outlier_removal(p, k=k, std_mul=mul)
+    assert keep.shape == (2, n) and not (keep & torch.isnan(p).any(-1)).any()
+
+
+def test_sor_rejects_bad_arguments():
+    p = torch.rand(1, 10, 3)
+    with pytest.raises(ValueError, match="k"):
+        statistical_outlier_removal(p, k=0)
+    with pytest.raises(ValueError, match="std_mul"):
+        statistical_outlier_removal(p, std_mul=float("nan"))
+    with pytest.raises(ValueError, match="semantics"):
+        statistical_outlier_removal(p, semantics="matlab")
+    with pytest.raises(TypeError, match="valid"):
+        statistical_outlier_removal(p, torch.ones(1, 10))
+
+
+def _brute_simplify(P, L, ratio):
+    """Per cube: mean distance to the others; keep the largest (a NumPy reference, proportional quotas)."""
+    lo = P.min(0)
+    cells = np.floor((P - lo) / L).astype(int)
+    keys = [tuple(c) for c in cells]
+    groups = {}
+    for i, key in enumerate(keys):
+        groups.setdefault(key, []).append(i)
+    return groups
+
+
+def test_simplify_keeps_ratio_prefers_spread_points_and_dense_cubes_lose_more():
+    g = torch.Generator().manual_seed(0)
+    dense = torch.rand(1, 800, 3, generator=g, dtype=torch.float64) * 0.1  # one 10 cm cube: dense
+    sparse = torch.rand(1, 200, 3, generator=g, dtype=torch.float64) * 0.1 + torch.tensor([0.2, 0.0, 0.0])
+    p = torch.cat([dense, sparse], 1)
+    keep = average_distance_simplify(p, None, cell_size=0.1, keep_ratio=0.3)
+    assert int(keep.sum()) == 300
+    assert int((~keep[0, :800]).sum()) > int((~keep[0, 800:]).sum())  # more removed in the dense cube
+    eq = average_distance_simplify(p, None, cell_size=0.1, keep_ratio=0.3, allocation="equalize")
+    assert int(eq.sum()) == 300
+    assert eq[0, :800].float().mean() < eq[0, 800:].float().mean()  # and a larger fraction with equalize
+    # in each cube the dropped points are those with the smallest mean distance to the others
+    P = p[0].numpy()
+    groups = _brute_simplify(P, 0.1, 0.3)
+    for idx in groups.values():
+        if len(idx) < 2:
+            continue
+        Q = P[idx]
+        m = np.linalg.norm(Q[:, None] - Q[None], axis=-1).sum(1) / (len(idx) - 1)
+        k = keep[0, idx].numpy()
+        if k.any() and (~k).any():
+            assert m[k].min() >= m[~k].max() - 1e-12
+
+
+def test_simplify_preserves_the_centroid_of_a_uniform_cloud():
+    g = torch.Generator().manual_seed(1)
+    p = torch.rand(2, 20000, 3, generator=g, dtype=torch.float64)
+    keep = average_distance_simplify(p, None, cell_size=0.1, keep_ratio=0.25)
+    assert keep.sum(1).tolist() == [5000, 5000]
+    c0, _ = cloud_centroid(p)
+    c1, _ = cloud_centroid(p, keep)
+    # a random quarter would move it by ~0.004 per axis; a biased choice (e.g. rounding extras always
+    # given to low cells) moves it by ~0.03
+    assert (c0 - c1).norm(dim=-1).max() < 0.012
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 80), st.floats(0.0, 1.0), st.floats(0.01, 2.0), st.integers(0, 2**31 - 1))
+def test_simplify_property_exact_counts(n, ratio, L, seed):
+    g = torch.Generator().manual_seed(seed)
+    p = torch.rand(2, n, 3, generator=g, dtype=torch.float64)
+    valid = torch.rand(2, n, generator=g) > 0.3
+    for alloc in ("proportional", "equalize"):
+        keep = average_distance_simplify(p, valid, L, ratio, alloc)
+        assert keep.sum(1).tolist() == torch.round(ratio * valid.sum(1).double()).long().tolist()
+        assert not (keep & ~valid).any()
+
+
+def test_target_cloud_packs_masked_finite_points_in_raster_order():
+    g = torch.Generator().manual_seed(0)
+    cloud = torch.rand(2, 5, 6, 3, generator=g, dtype=torch.float64)
+    cloud[0, 1, 1] = float("nan")
+    mask = torch.rand(2, 1, 5, 6, generator=g) > 0.5
+    pts, valid = target_cloud(cloud, mask)
+    for b in range(2):
+        sel = (mask[b, 0] & torch.isfinite(cloud[b]).all(-1)).reshape(-1)
+        ref = cloud[b].reshape(-1, 3)[sel]
+        assert torch.equal(pts[b, valid[b]], ref)
+    assert (pts[~valid] == 0).all()
+    pts, valid = target_cloud(cloud, torch.zeros(2, 1, 5, 6, dtype=torch.bool))
+    assert pts.shape == (2, 1, 3) and not valid.any()
+    with pytest.raises(TypeError, match="mask"):
+        target_cloud(cloud, mask.float())
+
+
+def test_cloud_centroid_hard_soft_and_gradcheck():
+    g = torch.Generator().manual_seed(0)
+    p = torch.rand(2, 7, 3, generator=g, dtype=torch.float64)
+    v = torch.tensor([[1, 1, 0, 1, 0, 0, 1], [0] * 7], dtype=torch.bool)
+    c, ok = cloud_centroid(p, v)
+    np.testing.assert_allclose(c[0].numpy(), p[0, v[0]].mean(0).numpy())
+    assert ok.tolist() == [True, False] and torch.isnan(c[1]).all()
+    w = torch.rand(2, 7, generator=g, dtype=torch.float64).requires_grad_(True)
+    pp = p.clone().requires_grad_(True)
+    torch.autograd.gradcheck(lambda a, b: cloud_centroid(a, b)[0], (pp, w))
+
+
+def test_transform_cloud_and_eye_in_hand_pose():
+    g = torch.Generator().manual_seed(0)
+    T_base_ee = make_transform(rot_z(torch.tensor([0.3, -1.0], dtype=torch.float64)), torch.rand(2, 3, generator=g))
+    T_ee_cam = make_transform(rot_z(torch.tensor(0.7, dtype=torch.float64)), torch.tensor([0.0, 0.05, 0.1]))
+    T = camera_pose_on_arm(T_base_ee, T_ee_cam)
+    np.testing.assert_allclose(T.numpy(), (T_base_ee @ T_ee_cam).numpy())
+    pts = torch.rand(2, 4, 5, 3, generator=g, dtype=torch.float64)
+    pts[0, 0, 0] = float("nan")
+    out = transform_cloud(pts, T)
+    ref = np.einsum("bij,bhwj->bhwi", T[:, :3, :3].numpy(), pts.numpy()) + T[:, None, None, :3, 3].numpy()
+    np.testing.assert_allclose(out.numpy(), ref)
+    assert torch.isnan(out[0, 0, 0]).all()
+    flat = transform_cloud(pts.reshape(2, -1, 3), T)
+    np.testing.assert_allclose(flat.numpy(), transform_points(T[:, None], pts.reshape(2, -1, 3)).numpy())
