@@ -287,7 +287,7 @@ def main(argv=None) -> int:
     lw = torch.randn(b, m, generator=g)
     s_s, _ = best_of(lambda: soft_resample(x, lw, alpha=0.5, generator=g), repeat)
     print(f"  soft_resample ({b},{m},2): {s_s * 1e3:.1f} ms")
-    nb_ot = min(b, 100 if args.quick else 1000)
+    nb_ot = min(b, 100)  # O(B M^2) per Sinkhorn iteration: slow on CPU at the full batch
     o_s, _ = best_of(lambda: ot_resample(x[:nb_ot], lw[:nb_ot], epsilon=0.5, iterations=50), 1)
     print(f"  ot_resample ({nb_ot},{m},2), 50 Sinkhorn iterations: {o_s * 1e3:.1f} ms")
     if args.sim:
