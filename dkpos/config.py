@@ -114,6 +114,10 @@ def from_dict(cls: type[T], data: Mapping[str, Any], prefix: str = "") -> T:
         if name not in fields:
             known = ", ".join(sorted(fields))
             raise ConfigError(f"{key}: unknown key (known keys of {cls.__name__}: {known})")
+        default = _default_of(fields[name])
+        if isinstance(value, Mapping) and dataclasses.is_dataclass(default) and not isinstance(default, type):
+            # A partial mapping refines the field's own default (which may differ from its class's defaults).
+            value = _merge(to_dict(default), value)
         kwargs[name] = _coerce(value, hints[name], key)
     try:
         return cls(**kwargs)
@@ -121,6 +125,21 @@ def from_dict(cls: type[T], data: Mapping[str, Any], prefix: str = "") -> T:
         if isinstance(e, ConfigError):
             raise
         raise ConfigError(f"{prefix or cls.__name__}: {e}") from e
+
+
+def _default_of(f: dataclasses.Field) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+        return f.default_factory()  # type: ignore[misc]
+    return None
+
+
+def _merge(base: dict, update: Mapping) -> dict:
+    out = dict(base)
+    for k, v in update.items():
+        out[k] = _merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), dict) else v
+    return out
 
 
 def to_dict(obj: Any) -> Any:

@@ -70,3 +70,13 @@ def test_save_round_trip(tmp_path):
     save_config(cfg, tmp_path / "out.yaml")
     assert load_config(Outer, tmp_path / "out.yaml") == cfg
     assert to_dict(cfg)["inner"]["mode"] == "soft"
+
+
+@dataclass
+class WithFactory:
+    inner: Inner = field(default_factory=lambda: Inner(num_particles=7, mode="soft"))
+
+
+def test_partial_mapping_refines_the_fields_own_default():
+    cfg = load_config(WithFactory, overrides=["inner.process_noise=3.0"])
+    assert cfg.inner == Inner(num_particles=7, process_noise=3.0, mode="soft")
