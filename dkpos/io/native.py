@@ -66,7 +66,9 @@ def write_sequence(
         index: which sequence of the batch.
         overwrite: replace a native recording already in ``folder`` (its frame
             and ground-truth files are deleted first); otherwise that is an error.
-        compress_level: PNG zlib level 0-9 (1: fast, about 10% larger than 9).
+        compress_level: PNG zlib level 0-9. 1 (default) writes fast and reads
+            as fast as any; 0 stores uncompressed (about 2x the size, about 3x
+            faster to decode); 6-9 save a few percent more at 3-5x the writing time.
         num_workers: encoding threads (default: up to 4).
 
     Returns:

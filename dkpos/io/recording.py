@@ -297,7 +297,9 @@ class Recording:
         frames; ground-truth tensors may share memory with the recording's
         (read once, at open), so clone them before writing into them.
         ``timestamps`` is ``None`` only when the recording stored none and the
-        frames read are ``0..T-1`` with none skipped.
+        frames read are ``0..T-1`` with none skipped. Memory: about 3.4 MB per
+        640x480 frame (uint8 RGB + int64 raw depth); stream long recordings
+        with :meth:`frames` or :meth:`chunks` instead.
         """
         indices = self._indices(start, stop)
         if len(indices) == 0:
