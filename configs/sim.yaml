@@ -23,7 +23,7 @@ scene:
   num_frames: 73                  # paper: "There are 73 frames in total"
   camera_eye_m: [-0.35, -0.75, 1.65]  # ours: behind/right of the arm, 1.2 m from the target
   tc_pixel: [507.0, 306.0]        # paper: the TC appears at (507, 306)
-  eec_start_m: [0.25, 0.26, 0.90] # ours: above the table, 28 cm from the target
+  eec_start_m: [0.25, 0.24, 0.89] # ours: above the table, 26 cm from the target, within reach
 
 shapes:                           # paper, "Object recognition": the 1000-sample protocol
   kinds_per_class: [30, 10, 10]   # cylinders, boxes ("square objects"), spheres

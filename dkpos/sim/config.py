@@ -23,7 +23,7 @@ class SceneConfig:
     # "Target recognition experiment": the TC appears at pixel (507, 306); the camera is aimed so.
     tc_pixel: list[float] = field(default_factory=lambda: list(PAPER_TC_PIXEL))
     # Where the end-effector starts (m, base frame); ours: above the table, beside the target.
-    eec_start_m: list[float] = field(default_factory=lambda: [0.25, 0.26, 0.90])
+    eec_start_m: list[float] = field(default_factory=lambda: [0.25, 0.24, 0.89])
 
 
 @dataclass

@@ -25,7 +25,7 @@ from dkpos.geometry.camera import KinectV1
 from dkpos.sim.primitives import intersect_box, intersect_cylinder, intersect_plane, intersect_sphere
 from dkpos.sim.scene import dark_saturated_color
 from dkpos.sim.sensor import SensorModel
-from dkpos.sim.texture import value_noise
+from dkpos.sim.texture import value_noise_2d
 from dkpos.types import TARGET_CLASSES
 
 __all__ = ["ShapeSampleConfig", "ShapeSampleDataset", "SequenceDataset", "shape_kinds"]
@@ -214,14 +214,26 @@ def _render_targets(
     d = (R[:, None] @ d_cam[..., None])[..., 0]  # rays in the object frame (N,P,3)
     o = t[:, None, :].expand_as(d)
     size = sizes.to(dtype)
+    # the object is cast only inside the union (over the chunk) of its screen-space bounding disc
+    radius = 0.5 * float(size.norm(dim=-1).max())
+    dist = float(t.norm(dim=-1).min())
+    half = min(c0 + 1, (fx * radius / math.sqrt(max(dist * dist - radius * radius, 1e-12))) + 2)
+    lo, hi = max(0, math.floor(c0 - half)), min(W - 1, math.ceil(c0 + half))
+    vv, uu = torch.meshgrid(torch.arange(lo, hi + 1), torch.arange(lo, hi + 1), indexing="ij")
+    sub = (vv * W + uu).reshape(-1)
+    o_s, d_s = o[:, sub], d[:, sub]
     eye4 = torch.eye(4, dtype=dtype).expand(N, 1, 4, 4)
     kind = TARGET_CLASSES[label]
     if kind == "cylinder":
-        t_obj, n_obj = intersect_cylinder(o, d, eye4, size[:, None, 0] / 2, size[:, None, 2] / 2)
+        t_s, n_s = intersect_cylinder(o_s, d_s, eye4, size[:, None, 0] / 2, size[:, None, 2] / 2)
     elif kind == "box":
-        t_obj, n_obj = intersect_box(o, d, eye4, size[:, None] / 2)
+        t_s, n_s = intersect_box(o_s, d_s, eye4, size[:, None] / 2)
     else:
-        t_obj, n_obj = intersect_sphere(o, d, torch.zeros(1, 1, 3, dtype=dtype), size[:, None, 0] / 2)
+        t_s, n_s = intersect_sphere(o_s, d_s, torch.zeros(1, 1, 3, dtype=dtype), size[:, None, 0] / 2)
+    t_obj = torch.full(d.shape[:-1], float("inf"), dtype=dtype)
+    n_obj = torch.zeros_like(d)
+    t_obj[:, sub] = t_s
+    n_obj[:, sub] = n_s
     ez = torch.tensor([0.0, 0.0, 1.0], dtype=dtype)
     t_tab, n_tab = intersect_plane(o, d, ez, -size[:, None, 2] / 2)
     is_obj = t_obj < t_tab
@@ -231,7 +243,7 @@ def _render_targets(
     seed = ids.to(torch.int64)[:, None]
     table = torch.tensor(config.table_color, dtype=dtype)
     wood = torch.tensor([1.0, 12.0, 1.0], dtype=dtype)
-    tex_table = 1.0 + 0.10 * (value_noise(p * wood, 0.25, seed, octaves=1) - 0.5)
+    tex_table = 1.0 + 0.10 * (value_noise_2d(p * wood, 0.25, seed) - 0.5)
     albedo = torch.where(is_obj[..., None], colors.to(dtype)[:, None], table * tex_table[..., None])
     light = torch.tensor([0.3, -0.5, 0.8], dtype=dtype)
     light = light / light.norm()

@@ -364,7 +364,7 @@ def default_scene(
     camera: KinectV1 | None = None,
     eye: tuple[float, float, float] = DEFAULT_CAMERA_EYE,
     num_frames: int = 73,
-    eec_start: tuple[float, float, float] = (0.25, 0.26, 0.90),
+    eec_start: tuple[float, float, float] = (0.25, 0.24, 0.89),
     tc_pixel: tuple[float, float] = PAPER_TC_PIXEL,
     chain=None,
 ) -> Scene:
@@ -437,7 +437,7 @@ def sample_scenes(
     half of the image; and an end-effector start point 18-30 cm from the target, to either side of
     it, 3-10 cm higher,
     with its approach trajectory. Starts whose trajectory is out of reach or cuts the table are
-    redrawn.
+    redrawn (after six failures, with the target moved too).
     """
     if not isinstance(n, int) or n < 1:
         raise ValueError(f"n: expected an int >= 1, got {n!r}")
@@ -474,7 +474,6 @@ def sample_scenes(
     # where the TC lands: the paper's (507, 306) of 640x480, +-8% of the image size
     W, H = camera.width, camera.height
     pixel = torch.stack([_uniform(g, n, 0.71 * W, 0.87 * W), _uniform(g, n, 0.56 * H, 0.72 * H)], -1)
-    T_cam = place_camera(eye, goal, pixel, camera)
     # the light from above, in front of both walls (so neither wall is left in the dark)
     light = torch.stack([_uniform(g, n, 0.1, 0.5), _uniform(g, n, -0.75, -0.3), torch.ones(n, dtype=torch.float64)], -1)
     ambient = _uniform(g, n, 0.38, 0.52)
@@ -486,8 +485,14 @@ def sample_scenes(
     start = torch.zeros(n, 3, dtype=torch.float64)
     traj = torch.zeros(n, num_frames, arm.n, dtype=torch.float64)
     todo = torch.arange(n)
-    for _attempt in range(12):
+    for attempt in range(16):
         m = todo.numel()
+        if attempt >= 6:  # a hard spot: move the target too (nearer the arm, lower table)
+            top_new = _uniform(g, m, 0.70, 0.74)
+            table_top[todo] = top_new
+            goal[todo] = torch.stack(
+                [_uniform(g, m, 0.19, 0.25), _uniform(g, m, -0.12, 0.12), top_new + size_t[todo, 2] / 2], -1
+            )
         # from either side (+-y), level with the target or nearer the arm (x offset <= 0), a little higher
         side = torch.where(torch.rand(m, generator=g) < 0.5, -1.0, 1.0).to(torch.float64)
         ang = _uniform(g, m, 0.5 * math.pi, 0.85 * math.pi) * side
@@ -504,6 +509,7 @@ def sample_scenes(
             break
     if todo.numel():
         raise RuntimeError(f"sample_scenes: no clear trajectory found for scenes {todo.tolist()} (seed {seed})")
+    T_cam = place_camera(eye, goal, pixel, camera)
     scenes = []
     for i in range(n):
         scenes.append(

@@ -13,7 +13,7 @@ from torch import Tensor
 
 from dkpos._checks import check_shape
 
-__all__ = ["checker", "value_noise"]
+__all__ = ["checker", "value_noise", "value_noise_2d"]
 
 
 def checker(points: Tensor, scale: Tensor | float) -> Tensor:
@@ -90,3 +90,28 @@ def value_noise(points: Tensor, scale: Tensor | float, seed: Tensor | int = 0, o
         weight_sum += w
         w *= 0.5
     return total / weight_sum
+
+
+def value_noise_2d(points: Tensor, scale: Tensor | float, seed: Tensor | int = 0) -> Tensor:
+    """One octave of :func:`value_noise` on a plane: bilinear in the first two coordinates of
+    ``points (...,2+)`` (m), half the lattice reads of the 3-D field. Returns ``(...)`` in [0, 1]."""
+    if not isinstance(points, Tensor) or points.dim() < 1 or points.shape[-1] < 2:
+        raise ValueError(f"points: expected (...,2) or more coordinates, got {getattr(points, 'shape', None)}")
+    L = _LATTICE_SIZE
+    table = _lattice(points.dtype, points.device)
+    s = torch.as_tensor(scale, dtype=points.dtype, device=points.device)
+    sh = torch.as_tensor(seed, dtype=torch.int64, device=points.device).expand(points.shape[:-1]) * 7919
+    x = points[..., 0] / s
+    y = points[..., 1] / s
+    ix0, iy0 = torch.floor(x), torch.floor(y)
+    fx, fy = x - ix0, y - iy0
+    fx = fx * fx * (3.0 - 2.0 * fx)
+    fy = fy * fy * (3.0 - 2.0 * fy)
+    ix = ix0.to(torch.int64) + sh
+    iy = iy0.to(torch.int64) + sh // L
+    plane = (sh // (L * L)) % L
+    cx0, cx1 = (ix % L) * (L * L), ((ix + 1) % L) * (L * L)
+    cy0, cy1 = (iy % L) * L, ((iy + 1) % L) * L
+    v00, v01 = table[cx0 + cy0 + plane], table[cx0 + cy1 + plane]
+    v10, v11 = table[cx1 + cy0 + plane], table[cx1 + cy1 + plane]
+    return (1 - fx) * ((1 - fy) * v00 + fy * v01) + fx * ((1 - fy) * v10 + fy * v11)

@@ -111,7 +111,7 @@ def approach_trajectory(
         num_frames: T (the paper's video has 73 frames).
         pitch: tool approach pitch to hold (rad), ``None`` for position only.
         iterations_per_frame: DLS steps per frame and per centimetre of EEC motion in that frame
-            (the start pose gets 10x as many).
+            (the start pose gets 50x as many).
 
     Returns:
         ``q (B,T,n)`` and the per-frame EEC position error ``(B,T)`` (m) against the
@@ -121,7 +121,7 @@ def approach_trajectory(
     check_shape("goal", goal, [start.shape[0], 3], expected=f"({start.shape[0]},3)")
     s = cosine_profile(num_frames, dtype=start.dtype, device=start.device)
     path = start[:, None, :] + s[None, :, None] * (goal - start)[:, None, :]  # (B,T,3)
-    q, err0 = solve_pose(chain, path[:, 0], q_seed, pitch=pitch, iterations=10 * iterations_per_frame)
+    q, err0 = solve_pose(chain, path[:, 0], q_seed, pitch=pitch, iterations=50 * iterations_per_frame)
     qs, errs = [q], [err0]
     for t in range(1, num_frames):
         # more steps for longer moves (a short sequence takes big steps): one batch of steps per 1 cm
