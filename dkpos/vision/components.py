@@ -27,7 +27,15 @@ from torch import Tensor
 
 from dkpos.vision._util import as_hard_mask, check_mask
 
-__all__ = ["connected_components", "largest_component", "component_runs", "paint_runs", "Runs"]
+__all__ = [
+    "connected_components",
+    "largest_component",
+    "largest_runs",
+    "component_runs",
+    "paint_runs",
+    "sparse_pixel_roots",
+    "Runs",
+]
 
 
 def _check_connectivity(connectivity: object) -> int:
@@ -93,15 +101,14 @@ def component_runs(mask: Tensor, connectivity: int = 8) -> Runs:
     m = as_hard_mask(mask)
     b, _, h, w = m.shape
     rows = m.reshape(b * h, w)
-    starts = torch.empty_like(rows)
-    starts[:, 0] = rows[:, 0]
-    torch.gt(rows[:, 1:], rows[:, :-1], out=starts[:, 1:])  # on bool: a & ~b
-    ends = torch.empty_like(rows)
-    ends[:, -1] = rows[:, -1]
-    torch.gt(rows[:, :-1], rows[:, 1:], out=ends[:, :-1])
+    # transitions of each row padded with background on both sides: start, end + 1, start, end + 1, ...
+    padded = torch.zeros((b * h, w + 2), dtype=torch.bool, device=m.device)
+    padded[:, 1 : w + 1] = rows
+    trans = torch.ne(padded[:, 1:], padded[:, :-1]).reshape(-1).nonzero().squeeze(1)  # in (B*H, W+1) coordinates
+    trans = (trans // (w + 1)) * w + trans % (w + 1)  # -> flat pixel index (end + 1 may sit at column w)
+    sp = trans[0::2].contiguous()
+    ep = trans[1::2] - 1  # contiguous (a new tensor)
     flat_m = rows.reshape(-1)
-    sp = starts.reshape(-1).nonzero().squeeze(1)
-    ep = ends.reshape(-1).nonzero().squeeze(1)
     r = sp.numel()
     image = sp // (h * w)
     col = sp % w
@@ -176,20 +183,29 @@ def largest_component(mask: Tensor, connectivity: int = 8) -> Tensor:
     if r == 0:
         keep = torch.zeros(b * h * w, dtype=torch.bool, device=mask.device)
     else:
-        size = torch.zeros(r, dtype=torch.int64, device=mask.device)
-        size.scatter_add_(0, runs.root, runs.length)  # nonzero only at roots
-        pos = torch.arange(r, device=mask.device)
-        # key: larger size first, then earlier root; only roots compete
-        key = torch.where(size > 0, size * (r + 1) + (r - pos), torch.zeros_like(size))
-        best = torch.zeros(b, dtype=torch.int64, device=mask.device)
-        best.scatter_reduce_(0, runs.image, key, reduce="amax")
-        best_root = r - (best % (r + 1))
-        run_keep = runs.root == best_root[runs.image]
+        run_keep = largest_runs(runs, b)
         keep = paint_runs(runs, run_keep.to(torch.uint8), b * h * w).view(torch.bool)
     keep = keep.view(b, 1, h, w)
     if mask.dtype == torch.bool:
         return keep
     return mask * keep
+
+
+def largest_runs(runs: Runs, batch: int) -> Tensor:
+    """``(R,)`` bool: the runs of each image's largest component (ties: the first in raster order)."""
+    r = runs.start.numel()
+    dev = runs.start.device
+    if r == 0:
+        return torch.zeros(0, dtype=torch.bool, device=dev)
+    size = torch.zeros(r, dtype=torch.int64, device=dev)
+    size.scatter_add_(0, runs.root, runs.length)  # nonzero only at roots
+    pos = torch.arange(r, device=dev)
+    # key: larger size first, then earlier root; only roots compete
+    key = torch.where(size > 0, size * (r + 1) + (r - pos), torch.zeros_like(size))
+    best = torch.zeros(batch, dtype=torch.int64, device=dev)
+    best.scatter_reduce_(0, runs.image, key, reduce="amax")
+    best_root = r - (best % (r + 1))
+    return runs.root == best_root[runs.image]
 
 
 def sparse_pixel_roots(flat: Tensor, h: int, w: int, connectivity: int = 8) -> Tensor:

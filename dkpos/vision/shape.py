@@ -33,8 +33,7 @@ import torch
 from torch import Tensor
 
 from dkpos.vision._util import as_hard_mask, check_mask
-from dkpos.vision.centroid import bounding_box
-from dkpos.vision.components import connected_components, largest_component
+from dkpos.vision.components import component_runs, connected_components, largest_runs
 
 __all__ = ["FEATURE_NAMES", "RegionProperties", "region_properties", "shape_features", "contour_counts"]
 
@@ -72,19 +71,41 @@ class RegionProperties(NamedTuple):
         return torch.stack([getattr(self, n) for n in FEATURE_NAMES], dim=-1)
 
 
-def _crop(m: Tensor, box: Tensor, valid: Tensor) -> Tensor:
-    """``(B,Hc,Wc)`` canvases: each region's box plus a 1-pixel background ring, top-left aligned."""
+def _region_canvas(m: Tensor, largest: bool) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Paint each image's region onto a small canvas: its box plus a 1-pixel background ring.
+
+    Works from the mask's runs (no dense pass over the full images beyond
+    finding the runs). Returns ``(canvas (B,Hc,Wc) bool, box (B,4) int64, valid (B,), area (B,) int64)``.
+    """
     b, h, w = m.shape
-    hh = torch.where(valid, box[:, 1] - box[:, 0] + 1, 0)
-    ww = torch.where(valid, box[:, 3] - box[:, 2] + 1, 0)
-    hc = int(hh.max()) + 2 if b else 2
-    wc = int(ww.max()) + 2 if b else 2
-    ri = box[:, 0:1] - 1 + torch.arange(hc, device=m.device)  # (B,Hc)
-    ci = box[:, 2:3] - 1 + torch.arange(wc, device=m.device)  # (B,Wc)
-    ok = ((ri >= 0) & (ri < h))[:, :, None] & ((ci >= 0) & (ci < w))[:, None, :] & valid[:, None, None]
-    bi = torch.arange(b, device=m.device)[:, None, None]
-    out = m[bi, ri.clamp(0, h - 1)[:, :, None], ci.clamp(0, w - 1)[:, None, :]]
-    return out & ok
+    dev = m.device
+    runs = component_runs(m[:, None], connectivity=8)
+    r = runs.start.numel()
+    if r == 0:
+        z = torch.zeros(b, dtype=torch.int64, device=dev)
+        return torch.zeros(b, 2, 2, dtype=torch.bool, device=dev), torch.zeros(b, 4, dtype=torch.int64), z.bool(), z
+    keep = largest_runs(runs, b) if largest else torch.ones(r, dtype=torch.bool, device=dev)
+    start, end, img = runs.start[keep], runs.end[keep], runs.image[keep]
+    row = (start // w) % h
+    c0, c1 = start % w, end % w
+    big = h + w + 1
+    r0 = torch.full((b,), big, dtype=torch.int64, device=dev).scatter_reduce_(0, img, row, "amin")
+    r1 = torch.full((b,), -1, dtype=torch.int64, device=dev).scatter_reduce_(0, img, row, "amax")
+    k0 = torch.full((b,), big, dtype=torch.int64, device=dev).scatter_reduce_(0, img, c0, "amin")
+    k1 = torch.full((b,), -1, dtype=torch.int64, device=dev).scatter_reduce_(0, img, c1, "amax")
+    valid = r1 >= 0
+    box = torch.stack([r0, r1, k0, k1], -1) * valid[:, None]
+    area = torch.zeros(b, dtype=torch.int64, device=dev).scatter_add_(0, img, end - start + 1)
+    hc = int((box[:, 1] - box[:, 0] + 1).amax()) + 2
+    wc = int((box[:, 3] - box[:, 2] + 1).amax()) + 2
+    # run -> canvas coordinates, then difference painting on the flat canvas (each run ends before the ring)
+    cy = row - box[img, 0] + 1
+    base = (img * hc + cy) * wc - box[img, 2] + 1
+    d = torch.zeros(b * hc * wc + 1, dtype=torch.int8, device=dev)
+    d.index_put_((base + c0,), torch.ones_like(c0, dtype=torch.int8), accumulate=True)
+    d.index_put_((base + c1 + 1,), torch.full_like(c1, -1, dtype=torch.int8), accumulate=True)
+    canvas = torch.cumsum(d[:-1], 0, dtype=torch.int8).view(b, hc, wc) > 0
+    return canvas, box, valid, area
 
 
 def contour_counts(region: Tensor, outer: Tensor) -> tuple[Tensor, Tensor]:
@@ -144,16 +165,11 @@ def region_properties(mask: Tensor, largest: bool = True) -> RegionProperties:
         ``valid = False``.
     """
     mask = check_mask("mask", mask)
-    m = as_hard_mask(mask)
-    if largest:
-        m = largest_component(m)
-    m = m[:, 0]
+    m = as_hard_mask(mask)[:, 0]
     dt = mask.dtype if mask.is_floating_point() else torch.get_default_dtype()
     dev = m.device
     b = m.shape[0]
-    area_i = m.sum((-2, -1))
-    box, valid = bounding_box(m[:, None])
-    canvas = _crop(m, box, valid)  # (B,Hc,Wc) with a background ring
+    canvas, box, valid, area_i = _region_canvas(m, largest)  # (B,Hc,Wc) with a background ring
     bg_labels = connected_components(~canvas[:, None], connectivity=4)[:, 0]
     outer = bg_labels == bg_labels[:, :1, :1]
     s, d = contour_counts(canvas, outer)
