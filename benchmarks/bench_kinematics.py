@@ -13,7 +13,9 @@ Rows (the paper's 5-DOF arm, ``dkpos.kinematics.paper_arm``; the pk chain is bui
     issue target: >= 1000x;
   * ``paper_arm_ik_position`` (position only) and ``dls_ik`` (position, and pose) vs pk
     ``PseudoInverseIK`` position-only (orientation weight 0, rotation tolerance > pi);
-  solves per second and success rates (a solve succeeds when the returned joints are within the
+  solves per second and success rates on 1000 targets (pk's time grows linearly with the number of
+  targets, ours is mostly fixed overhead below ~1e4, so fewer targets understate the ratio); a solve
+  succeeds when the returned joints are within the
   limits and FK of them is within 1e-6 m, and 1e-6 rad for poses, of the target -- checked by our
   FK for every solver, the same way).
 
@@ -80,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     repeat = args.repeat or (3 if args.quick else 7)
-    n_ik = args.ik_targets or (50 if args.quick else 300)
+    n_ik = args.ik_targets or (100 if args.quick else 1000)
     import pytorch_kinematics as pk
 
     chain = paper_arm()

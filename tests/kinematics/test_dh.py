@@ -285,3 +285,33 @@ def test_property_shapes_and_finite(shape, width, value):
     R = T[..., :3, :3]
     eye = torch.eye(3, dtype=torch.float64).expand_as(R)
     torch.testing.assert_close(R @ R.transpose(-1, -2), eye, rtol=0, atol=1e-9)
+
+
+_link = st.builds(
+    DHLink,
+    a=st.floats(-1, 1),
+    alpha=st.floats(-4, 4),
+    d=st.floats(-1, 1),
+    theta=st.floats(-4, 4),
+    offset=st.floats(-4, 4),
+    prismatic=st.booleans(),
+    modified=st.booleans(),
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(links=st.lists(_link, min_size=1, max_size=7), seed=st.integers(0, 2**31 - 1))
+def test_property_random_tables_match_hand_multiplied_matrices(links, seed):
+    chain = DHChain(links)
+    q = chain.random_configurations(3, torch.Generator().manual_seed(seed))
+    ref = numpy_dh(chain, q.numpy())
+    np.testing.assert_allclose(chain.forward_kinematics(q).numpy(), ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(chain.link_frames(q)[:, -1].numpy(), ref, rtol=0, atol=1e-12)
+    # the autograd (functional) path gives the same numbers as the in-place one
+    T_grad = chain.forward_kinematics(q.clone().requires_grad_())
+    assert T_grad.requires_grad
+    np.testing.assert_allclose(T_grad.detach().numpy(), ref, rtol=0, atol=1e-12)
+    F_grad = chain.link_frames(q.clone().requires_grad_())
+    np.testing.assert_allclose(F_grad.detach().numpy(), chain.link_frames(q).numpy(), rtol=0, atol=1e-12)
+    J = chain.jacobian(q[:1])
+    torch.testing.assert_close(J, _autograd_jacobian(chain, q[:1]), rtol=0, atol=1e-9)

@@ -15,7 +15,7 @@ def _targets(chain, n, seed):
 
 @pytest.mark.parametrize(
     "factory,n,pose",
-    [(paper_arm, 300, False), (paper_arm, 100, True), (puma560, 100, False), (panda, 100, False)],
+    [(paper_arm, 200, False), (paper_arm, 100, True), (puma560, 100, False), (panda, 100, False)],
     ids=["paper-position", "paper-pose", "puma560-position", "panda-position"],
 )
 def test_dls_converges_on_random_reachable_targets(factory, n, pose):

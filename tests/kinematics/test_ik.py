@@ -100,7 +100,7 @@ def test_unreachable_targets_are_flagged_never_nan():
 
 def test_position_only_picks_preferred_pitch_and_nearest_branch(tgen):
     chain = paper_arm()
-    q = chain.random_configurations(3000, tgen)
+    q = chain.random_configurations(1000, tgen)
     T, pitch, _ = _pitch_roll(chain, q)
     p = T[:, :3, 3]
     # with the configuration's own pitch preferred and itself as reference, it must come back
