@@ -35,3 +35,4 @@ shapes:                           # paper, "Object recognition": the 1000-sample
   table_color: [0.8, 0.68, 0.52]
 
 fps: 30.0                         # Kinect v1 frame rate
+image_scale: 1                    # ours: 1 = 640x480; 2 or 4 render quick previews

@@ -19,6 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--num-scenes", type=int, default=1, help="with --scene random: how many (one folder each)")
     parser.add_argument("--seed", type=int, default=0, help="scene sampling and sensor noise seed")
     parser.add_argument("--config", type=Path, default=None, help="YAML config (configs/sim.yaml)")
+    parser.add_argument("--frames", type=int, default=None, help="frames per sequence (default: the config's 73)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     parser.add_argument("--ideal", action="store_true", help="switch every sensor effect off")
     parser.add_argument("--no-preview", action="store_true", help="skip the contact sheet and the animation")
@@ -33,7 +34,7 @@ def main(args: argparse.Namespace) -> int:
     from dkpos.io.native import write_sequence
     from dkpos.sim.config import SimConfig
     from dkpos.sim.preview import write_animation, write_contact_sheet
-    from dkpos.sim.renderer import Renderer
+    from dkpos.sim.renderer import Renderer, downscaled_camera
     from dkpos.sim.scene import SceneBatch, default_scene, sample_scenes
     from dkpos.sim.sensor import SensorModel
 
@@ -42,12 +43,19 @@ def main(args: argparse.Namespace) -> int:
     except ConfigError as e:
         print(f"dkpos render: {e}")
         return 2
-    if args.num_scenes < 1:
-        print("dkpos render: --num-scenes must be >= 1")
+    if args.frames is not None:
+        cfg.scene.num_frames = args.frames
+    if args.num_scenes < 1 or cfg.scene.num_frames < 1:
+        print("dkpos render: --num-scenes and --frames must be >= 1")
         return 2
     camera = KinectV1().with_depth_model(cfg.depth_model)
     sensor = SensorModel.ideal() if args.ideal else cfg.sensor
-    renderer = Renderer(camera=camera, sensor=sensor)
+    try:
+        render_camera = downscaled_camera(camera, cfg.image_scale)
+    except ValueError as e:
+        print(f"dkpos render: image_scale: {e}")
+        return 2
+    renderer = Renderer(camera=render_camera, sensor=sensor)
     sc = cfg.scene
     if args.scene == "paper":
         scenes = [

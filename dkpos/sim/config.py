@@ -38,3 +38,5 @@ class SimConfig:
     # "Object recognition": 30 cylinders, 10 boxes, 10 spheres, 20 views each.
     shapes: ShapeSampleConfig = field(default_factory=ShapeSampleConfig)
     fps: float = 30.0  # Kinect v1 frame rate
+    # Render at 1/image_scale of 640x480 (same field of view): 1 is the Kinect; 2 or 4 for previews.
+    image_scale: int = 1

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import weakref
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import torch
 from torch import Tensor
@@ -46,7 +46,7 @@ from dkpos.sim.sensor import SensorModel
 from dkpos.sim.texture import checker, value_noise
 from dkpos.types import RGBDSequence
 
-__all__ = ["ArmStyle", "RenderedFrame", "Renderer", "arm_segments", "camera_rays"]
+__all__ = ["ArmStyle", "RenderedFrame", "Renderer", "arm_segments", "camera_rays", "downscaled_camera"]
 
 
 @dataclass(frozen=True)
@@ -124,6 +124,24 @@ def _distinct_points(chain) -> list[int]:
     except TypeError:
         pass
     return keep
+
+
+def downscaled_camera(camera: KinectV1, factor: int) -> KinectV1:
+    """The same camera at ``1/factor`` resolution (same field of view and pose; pixel centres
+    mapped as ``(u + 0.5) / factor - 0.5``), for quick previews and tests."""
+    if not isinstance(factor, int) or factor < 1:
+        raise ValueError(f"factor: expected an int >= 1, got {factor!r}")
+    if factor == 1:
+        return camera
+    return replace(
+        camera,
+        fx=camera.fx / factor,
+        fy=camera.fy / factor,
+        cx=(camera.cx + 0.5) / factor - 0.5,
+        cy=(camera.cy + 0.5) / factor - 0.5,
+        width=camera.width // factor,
+        height=camera.height // factor,
+    )
 
 
 def camera_rays(camera: KinectV1, dtype: torch.dtype = torch.float32, device=None) -> Tensor:
