@@ -33,6 +33,7 @@ Run: ``python benchmarks/bench_tracking.py [--quick] [--sequences B] [--peer-seq
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -236,6 +237,9 @@ def main(argv=None) -> int:
         f"{torch.get_num_threads()} threads; ours best of {repeat}, peer one run"
         + (f" on {nb_peer} sequences, extrapolated x{b / nb_peer:.1f}" if nb_peer < b else "")
     )
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+    if load > (os.cpu_count() or 1) and torch.get_num_threads() > 1:
+        print(f"note: load average {load:.1f} > {os.cpu_count()} cores; multi-threaded torch suffers, try --threads 1")
     rows = []
     truth, obs, valid = workload(b, t)
     cfg = ParticleFilterConfig(num_particles=m)
