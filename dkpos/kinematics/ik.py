@@ -339,9 +339,20 @@ def _ik_constants(chain: DHChain, like: Tensor) -> dict:
             "back_pi": torch.tensor([0.0, 0.0, math.pi, math.pi], **kw),
             "sign": torch.tensor([1.0, 1.0, -1.0, -1.0], **kw),
             "up": torch.tensor([True, False, True, False], device=like.device),
+            # position-only candidates: (plane, pitch, elbow) grids
+            "plane_sign": torch.tensor([1.0, -1.0], **kw),
+            "up2": torch.tensor([True, False], device=like.device),
+            "back2": torch.tensor([False, True], device=like.device)[None, :, None, None],
+            "home": torch.tensor(_home(), **kw),
         }
 
     return chain.cached("paper_arm_ik_constants", like, compute)
+
+
+def _home() -> tuple[float, ...]:
+    from dkpos.kinematics.robots import PAPER_ARM_HOME
+
+    return PAPER_ARM_HOME
 
 
 def _batch_arg(name: str, x: Tensor | float, like: Tensor) -> Tensor | float:
@@ -422,16 +433,15 @@ def paper_arm_ik_position(
     B = position.shape[0]
     dtype, device = position.dtype, position.device
     pref = _as_batch("preferred_pitch", preferred_pitch, position)
+    k = _ik_constants(chain, position)
     if q_ref is None:
-        from dkpos.kinematics.robots import PAPER_ARM_HOME
-
-        q_ref = torch.tensor(PAPER_ARM_HOME, dtype=dtype, device=device).expand(B, 5)
+        q_ref = k["home"].expand(B, 5)
     check_shape("q_ref", q_ref, [B, 5], expected=f"({B},5)")
     check_floating("q_ref", q_ref)
     check_finite("q_ref", q_ref)
     q_ref = q_ref.to(dtype)
     lim = chain.qlim.to(dtype=dtype, device=device)
-    off = torch.tensor(geo.offsets, dtype=dtype, device=device)
+    off = k["off"]
 
     p = _local(chain, position)
     psi, rxy = _azimuth(p[:, 0], p[:, 1], q_ref[:, 0] + off[0])
@@ -441,7 +451,7 @@ def paper_arm_ik_position(
     c3_min = math.cos(min(math.pi, max(abs(lo3), abs(hi3))))
 
     # Stage 1, candidates: planes (front, back) x {the projected pitch} x elbows (up, down).
-    plane_sign = torch.tensor([1.0, -1.0], dtype=dtype, device=device)  # (2,)
+    plane_sign = k["plane_sign"]  # (2,)
     R = plane_sign[None, :] * rxy[:, None]  # (B,2)
     pref_plane = torch.stack([pref, math.pi - pref], dim=-1)  # (B,2) preferred pitch in each plane
     beta, lo, hi, feasible = _pitch_interval(geo, R, Z[:, None], c3_min)
@@ -449,40 +459,42 @@ def paper_arm_ik_position(
     sgn = torch.where(delta >= 0, 1.0, -1.0).to(dtype)
     proj = beta + sgn * torch.minimum(torch.maximum(delta.abs(), lo), hi)
     proj = torch.where(feasible, proj, beta)  # unreachable: stretch towards the target
-    allow_back = torch.tensor(bool(over_the_back), device=device).expand(B)
-    ctx = (geo, lim, off, psi, R, Z, p, pref, q_ref, allow_back)
-    q_best, valid_best, pitch_best, branch = _best_candidate(ctx, proj[:, :, None])
+    ctx = (geo, lim, off, psi, R, Z, p, pref, q_ref, bool(over_the_back), k)
+    q_best, valid_best, pitch_best, branch, position_error = _best_candidate(ctx, proj[:, :, None])
     # Stage 2, only where joint limits rejected every stage-1 candidate: add a grid of pitches.
     if pitch_samples > 0 and not bool(valid_best.all()):
         idx = torch.nonzero(~valid_best).flatten()
         grid = torch.arange(pitch_samples, dtype=dtype, device=device) * (2 * math.pi / pitch_samples) - math.pi
         phi = torch.cat([proj[idx, :, None], grid.expand(idx.numel(), 2, pitch_samples)], dim=-1)
-        sub = tuple(t if isinstance(t, PaperArmGeometry) or t is lim or t is off else t[idx] for t in ctx)
-        q2, v2, p2, b2 = _best_candidate(sub, phi)
-        q_best, valid_best, pitch_best, branch = (
+        sub = tuple(t[idx] if isinstance(t, Tensor) and t is not lim and t is not off else t for t in ctx)
+        q2, v2, p2, b2, e2 = _best_candidate(sub, phi)
+        q_best, valid_best, pitch_best, branch, position_error = (
             q_best.index_copy(0, idx, q2),
             valid_best.index_copy(0, idx, v2),
             pitch_best.index_copy(0, idx, p2),
             branch.index_copy(0, idx, b2),
+            position_error.index_copy(0, idx, e2),
         )
-    fk = chain.forward_kinematics(q_best)[:, :3, 3]
-    position_error = (fk - position).norm(dim=-1)
     return IKResult(q=q_best, valid=valid_best, position_error=position_error, pitch=pitch_best, branch=branch)
 
 
-def _best_candidate(ctx, phi: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Evaluate pitches ``phi`` ``(B,2,P)`` (per plane) x both elbows; pick one per sample."""
-    geo, lim, off, psi, R, Z, p, pref, q_ref, allow_back = ctx
+def _best_candidate(ctx, phi: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """Evaluate pitches ``phi`` ``(B,2,P)`` (per plane) x both elbows; pick one per sample.
+
+    Returns the joints (clamped into the limits), validity, pitch, branch index and the EEC distance
+    to the target, by the closed-form planar forward kinematics of the chosen joints (exact for a
+    chain that passed :func:`paper_arm_geometry`; distances do not depend on the base transform).
+    """
+    geo, lim, off, psi, R, Z, p, pref, q_ref, over_the_back, k = ctx
     B, _, P = phi.shape
-    dtype, device = phi.dtype, phi.device
+    dtype = phi.dtype
     phi = phi[:, :, :, None].expand(B, 2, P, 2)  # (B,plane,P,elbow)
-    up = torch.tensor([True, False], device=device)
-    th2, th3, th4, reachable = _planar(geo, R[:, :, None, None], Z[:, None, None, None], phi, up)
-    back = torch.tensor([False, True], device=device)[None, :, None, None]
+    th2, th3, th4, reachable = _planar(geo, R[:, :, None, None], Z[:, None, None, None], phi, k["up2"])
+    back = k["back2"]
     th1 = (psi[:, None, None, None] + back.to(dtype) * math.pi).expand_as(th2)
     th5 = (q_ref[:, 4] + off[4])[:, None, None, None].expand_as(th2)
     q, ok = _assemble(geo, th1, th2, th3, th4, th5, lim)  # (B,2,P,2,5)
-    allowed = ~back | allow_back[:, None, None, None]
+    allowed = torch.ones_like(back) if over_the_back else ~back
     valid = reachable & ok.all(-1) & allowed
     phys_pitch = torch.where(back, math.pi - phi, phi)
     dev = wrap_angle(phys_pitch - pref[:, None, None, None]).abs()
@@ -507,7 +519,8 @@ def _best_candidate(ctx, phi: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     valid_best = valid.reshape(B, -1).gather(1, best[:, None])[:, 0]
     pitch_best = wrap_angle(phys_pitch.reshape(B, -1).gather(1, best[:, None])[:, 0])
     branch = (best // (P * 2)) * 2 + best % 2
-    return q_best, valid_best, pitch_best, branch
+    err_best = err.reshape(B, -1).gather(1, best[:, None])[:, 0]
+    return q_best, valid_best, pitch_best, branch, err_best
 
 
 class PaperArmIK(nn.Module):

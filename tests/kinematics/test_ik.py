@@ -89,6 +89,8 @@ def test_unreachable_targets_are_flagged_never_nan():
     res = paper_arm_ik_position(far)
     assert not bool(res.valid.any()) and bool(torch.isfinite(res.q).all())
     assert bool(paper_arm().within_limits(res.q).all())
+    fk_err = (paper_arm().forward_kinematics(res.q)[:, :3, 3] - far).norm(dim=-1)
+    torch.testing.assert_close(res.position_error, fk_err, rtol=0, atol=1e-12)
     # the closest reachable point: arm stretched towards the target
     dist = (far - J2).norm(dim=-1)
     torch.testing.assert_close(res.position_error, dist - REACH, rtol=0, atol=1e-9)
@@ -111,6 +113,8 @@ def test_position_only_picks_preferred_pitch_and_nearest_branch(tgen):
     torch.testing.assert_close(wrap_angle(res.pitch - pitch), torch.zeros_like(pitch), rtol=0, atol=1e-7)
     # default: horizontal approach where reachable, nearest to home
     res = paper_arm_ik_position(p)
+    fk_err = (chain.forward_kinematics(res.q)[:, :3, 3] - p).norm(dim=-1)
+    torch.testing.assert_close(res.position_error, fk_err, rtol=0, atol=1e-12)
     assert res.valid.double().mean() > 0.995
     assert res.position_error[res.valid].max() < 1e-9
     assert bool(chain.within_limits(res.q).all())
