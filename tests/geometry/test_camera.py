@@ -1,7 +1,5 @@
 """Kinect v1 camera model: raw depth, projection, pixel lookup, registration."""
 
-import math
-
 import numpy as np
 import pytest
 import torch
@@ -114,7 +112,9 @@ def test_plane_at_known_distance_backprojects_onto_it():
     n = torch.tensor([0.2, -0.3, 1.0], dtype=torch.float64)
     n = n / n.norm()
     c = 1.7
-    v, u = torch.meshgrid(torch.arange(480.0, dtype=torch.float64), torch.arange(640.0, dtype=torch.float64), indexing="ij")
+    v, u = torch.meshgrid(
+        torch.arange(480.0, dtype=torch.float64), torch.arange(640.0, dtype=torch.float64), indexing="ij"
+    )
     d = torch.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, torch.ones_like(u)], -1)
     depth = (c / (d @ n))[None, None]
     pts = backproject(depth, cam)

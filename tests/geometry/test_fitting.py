@@ -1,0 +1,118 @@
+"""Class-aware centroids: primitives fitted to Kinect-like front surfaces (independent ray caster)."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from dkpos.geometry import class_aware_centroid, cloud_centroid, fit_box, fit_cylinder, fit_primitive, fit_sphere
+from dkpos.types import TARGET_CLASSES
+
+from ._synth import random_target
+
+
+def _batch(kind: str, n: int, seed: int):
+    g = torch.Generator().manual_seed(seed)
+    samples = [random_target(kind, g) for _ in range(n)]
+    N = max(s[0].shape[0] for s in samples)
+    P = torch.zeros(n, N, 3, dtype=torch.float64)
+    V = torch.zeros(n, N, dtype=torch.bool)
+    for i, (p, _, _, _) in enumerate(samples):
+        P[i, : len(p)] = p
+        V[i, : len(p)] = True
+    C = torch.stack([s[1] for s in samples])
+    U = torch.stack([s[2] for s in samples])
+    return P, V, C, U
+
+
+@pytest.mark.parametrize("kind", TARGET_CLASSES)
+def test_class_aware_centroid_within_10mm_at_1m(kind):
+    P, V, C, U = _batch(kind, 4, seed=TARGET_CLASSES.index(kind))
+    label = torch.full((P.shape[0],), TARGET_CLASSES.index(kind))
+    c, ok = class_aware_centroid(P, V, label, U)
+    err = (c - C).norm(dim=-1)
+    assert ok.all()
+    assert float(err.max()) < 0.010, err
+    surf, _ = cloud_centroid(P, V)
+    assert float((surf - C).norm(dim=-1).min()) > 0.015  # the visible surface alone is far off
+
+
+def test_visible_sphere_centroid_lies_in_front_by_about_two_thirds_r():
+    # pixel-uniform samples of the front of a sphere: the mean depth of sqrt(r^2 - rho^2) over a disk is
+    # 2r/3 (area-uniform samples of the hemisphere would give r/2)
+    g = torch.Generator().manual_seed(5)
+    from dkpos.geometry import KinectV1
+
+    from ._synth import hit_sphere, quantise, rays
+
+    cam = KinectV1().with_depth_model("burrus")
+    centre = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    r = 0.06
+    t = quantise(hit_sphere(rays(cam, 480, 640), centre, r), cam, 1.4e-3, g)
+    pts = (rays(cam, 480, 640) * t[..., None])[torch.isfinite(t)]
+    c, _ = cloud_centroid(pts[None])
+    offset = float(centre[2] - c[0, 2])
+    assert abs(offset - 2 * r / 3) < 0.15 * r, offset
+    fit = fit_sphere(pts[None])
+    assert float((fit["center"][0] - centre).norm()) < 0.003 and abs(float(fit["radius"][0]) - r) < 0.003
+
+
+def test_fit_sphere_exact_on_noiseless_points_and_gradient_free_inputs():
+    g = torch.Generator().manual_seed(0)
+    d = torch.randn(2, 200, 3, generator=g, dtype=torch.float64)
+    d = d / d.norm(dim=-1, keepdim=True)
+    d[..., 2] = -d[..., 2].abs()  # a cap
+    c = torch.tensor([[0.1, -0.2, 1.0], [0.0, 0.3, 2.0]], dtype=torch.float64)
+    r = torch.tensor([0.05, 0.2], dtype=torch.float64)
+    p = c[:, None] + r[:, None, None] * d
+    out = fit_sphere(p)
+    np.testing.assert_allclose(out["center"].numpy(), c.numpy(), atol=1e-9)
+    np.testing.assert_allclose(out["radius"].numpy(), r.numpy(), atol=1e-9)
+    assert (out["rms"] < 1e-9).all() and out["ok"].all()
+
+
+def test_fit_cylinder_and_box_recover_size_and_orientation_noiseless():
+    # upright cylinder, axis z, centre (0.2, -0.1, 0.5), r 0.04, h 0.12: a visible half of the side + top
+    th = torch.linspace(-math.pi / 2, math.pi / 2, 60, dtype=torch.float64)
+    z = torch.linspace(-0.06, 0.06, 30, dtype=torch.float64)
+    T, Z = torch.meshgrid(th, z, indexing="ij")
+    side = torch.stack([0.2 + 0.04 * torch.cos(T), -0.1 + 0.04 * torch.sin(T), 0.5 + Z], -1).reshape(-1, 3)
+    out = fit_cylinder(side[None], up=torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
+    np.testing.assert_allclose(out["center"][0].numpy(), [0.2, -0.1, 0.5], atol=1e-6)
+    np.testing.assert_allclose(float(out["radius"][0]), 0.04, atol=1e-6)
+    # box 0.1 x 0.06 x 0.08 yawed by 30 deg, two faces visible from -x,-y
+    yaw = math.radians(30)
+    R = torch.tensor(
+        [[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]], dtype=torch.float64
+    )
+    a, b, h = 0.05, 0.03, 0.04
+    s = torch.linspace(-1, 1, 40, dtype=torch.float64)
+    S, Zb = torch.meshgrid(s, s, indexing="ij")
+    f1 = torch.stack([-a * torch.ones_like(S), b * S, h * Zb], -1).reshape(-1, 3)  # face x = -a
+    f2 = torch.stack([a * S, -b * torch.ones_like(S), h * Zb], -1).reshape(-1, 3)  # face y = -b
+    pts = (torch.cat([f1, f2]) @ R.T) + torch.tensor([0.3, 0.1, 0.6], dtype=torch.float64)
+    view = torch.tensor([-1.0, -1.0, 1.0], dtype=torch.float64)
+    box = fit_box(pts[None], up=torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64), viewpoint=view, n_angles=180)
+    np.testing.assert_allclose(box["center"][0].numpy(), [0.3, 0.1, 0.6], atol=2e-3)
+    np.testing.assert_allclose(sorted(box["size"][0, :2].tolist()), [0.06, 0.1], atol=2e-3)
+    # one face only: completed to a square behind it, away from the viewer
+    one = fit_box(
+        f1[None] + torch.tensor([0.3, 0.1, 0.6], dtype=torch.float64),
+        up=torch.tensor([0.0, 0.0, 1.0]),
+        viewpoint=torch.tensor([-1.0, 0.1, 0.6], dtype=torch.float64),
+    )
+    assert float(one["center"][0, 0]) > 0.3 - a  # pushed to +x, away from the viewpoint at x = -1
+
+
+def test_unknown_label_falls_back_to_the_surface_centroid():
+    P, V, C, U = _batch("sphere", 2, seed=9)
+    c, ok = fit_primitive(P, V, torch.tensor([2, -1]), U)
+    assert ok.tolist() == [True, False] and torch.isnan(c[1]).all()
+    ca, oka = class_aware_centroid(P, V, torch.tensor([2, 7]), U)
+    np.testing.assert_allclose(ca[1].numpy(), cloud_centroid(P, V)[0][1].numpy())
+    assert oka.all()
+    with pytest.raises(TypeError, match="label"):
+        fit_primitive(P, V, torch.tensor([0.0, 1.0]), U)
+    with pytest.raises(ValueError, match="up"):
+        fit_cylinder(P, V, up=torch.zeros(3, 2))
