@@ -151,6 +151,12 @@ class DHChain(nn.Module):
         prismatic, modified: ``(n,)`` bool.
         qlim: ``(n,2)`` joint limits (rad, or m for prismatic).
         base, tool: ``(4,4)``.
+        links: the nominal table as given (after calibration the current values are in the tensors
+            above; :meth:`dh_table` returns them).
+
+    Speed: FK and the link frames run batch-last (``(3,4,N)``): per link, the joint rotation mixes
+    two columns element-wise and the link's constant part is one small GEMM; the constants are
+    memoised (:meth:`cached`), and without autograd the buffers are reused in place.
     """
 
     def __init__(
