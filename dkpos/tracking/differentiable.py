@@ -140,13 +140,45 @@ def sinkhorn_plan(
     diff = xs[:, :, None, :] - xs[:, None, :, :]
     cost = (diff * diff).sum(dim=-1)  # (B,M,M)
     eps = float(epsilon)
-    f = torch.zeros_like(log_a)
-    g = torch.zeros_like(log_b)
     k = -cost / eps
-    for _ in range(int(iterations)):
-        f = -eps * torch.logsumexp(log_b[:, None, :] + g[:, None, :] / eps + k, dim=2)
-        g = -eps * torch.logsumexp(log_a[:, :, None] + f[:, :, None] / eps + k, dim=1)
+    if bool(k.detach().amin() > -_KERNEL_LOG_MIN):
+        f, g = _sinkhorn_kernel(k, log_a, log_b, eps, int(iterations))
+    else:  # some kernel entries would underflow even in float64: the (slower) log-domain iterations
+        f = torch.zeros_like(log_a)
+        g = torch.zeros_like(log_b)
+        for _ in range(int(iterations)):
+            f = -eps * torch.logsumexp(log_b[:, None, :] + g[:, None, :] / eps + k, dim=2)
+            g = -eps * torch.logsumexp(log_a[:, :, None] + f[:, :, None] / eps + k, dim=1)
     return log_a[:, :, None] + log_b[:, None, :] + (f[:, :, None] + g[:, None, :]) / eps + k
+
+
+#: Kernel log-values down to -600 are representable in float64 (its smallest normal is e^-708).
+_KERNEL_LOG_MIN = 600.0
+
+
+def _sinkhorn_kernel(k: Tensor, log_a: Tensor, log_b: Tensor, eps: float, iterations: int) -> tuple[Tensor, Tensor]:
+    """The log-domain Sinkhorn updates computed as kernel products (``bmm``), in float64.
+
+    ``f_i = -eps log sum_j K_ij exp(h_j)`` with ``K = exp(k)`` formed once and the
+    exponent shifted by its (detached) maximum, so each half-step is one batched
+    matrix-vector product instead of a log-sum-exp over ``(B,M,M)``. Every row and
+    column of ``K`` holds a 1 (the cost of a particle to itself is 0) and no entry
+    is below ``e^-600``, so no sum underflows.
+    """
+    dt = log_a.dtype
+    kd = torch.exp(k.to(torch.float64))
+    kt = kd.transpose(1, 2)
+    la, lb = log_a.to(torch.float64), log_b.to(torch.float64)
+    f = torch.zeros_like(la)
+    g = torch.zeros_like(lb)
+    for _ in range(iterations):
+        h = lb + g / eps
+        hmax = h.detach().amax(dim=-1, keepdim=True)
+        f = -eps * (torch.log(torch.bmm(kd, torch.exp(h - hmax)[..., None])[..., 0]) + hmax)
+        h = la + f / eps
+        hmax = h.detach().amax(dim=-1, keepdim=True)
+        g = -eps * (torch.log(torch.bmm(kt, torch.exp(h - hmax)[..., None])[..., 0]) + hmax)
+    return f.to(dt), g.to(dt)
 
 
 def ot_resample(

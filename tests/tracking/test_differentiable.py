@@ -231,3 +231,26 @@ def test_bad_input():
         mixture_likelihood_loss(x, lw.exp(), torch.zeros(2, 2), bandwidth=-1.0)
     with pytest.raises(TypeError, match="valid"):
         mixture_likelihood_loss(x, lw.exp(), torch.zeros(2, 2), valid=torch.ones(2))
+
+
+def test_sinkhorn_kernel_path_equals_log_domain_path(monkeypatch):
+    import dkpos.tracking.differentiable as dmod
+
+    rng = np.random.default_rng(12)
+    x, lw = _cloud(rng, 3, 9, spread=4.0)
+    lw[0, :4] = -torch.inf  # zero weights
+    x[2, 0] += 1e3  # a far outlier
+    fast = sinkhorn_plan(x, lw, epsilon=0.5, iterations=30)
+    with monkeypatch.context() as mp:
+        mp.setattr(dmod, "_KERNEL_LOG_MIN", -1.0)  # force the log-domain iterations
+        slow = sinkhorn_plan(x, lw, epsilon=0.5, iterations=30)
+    np.testing.assert_allclose(fast.exp().numpy(), slow.exp().numpy(), rtol=1e-9, atol=1e-15)
+
+    # a tiny epsilon makes kernel entries underflow: the log domain takes over, still finite
+    def boom(*args):
+        raise AssertionError("the kernel path must not be used when its entries underflow")
+
+    monkeypatch.setattr(dmod, "_sinkhorn_kernel", boom)
+    tiny = sinkhorn_plan(x, lw, epsilon=1e-3, iterations=30)
+    assert torch.isfinite(tiny).any() and not torch.isnan(tiny).any()
+    assert torch.isfinite(ot_resample(x, lw, epsilon=1e-3, iterations=30)[0]).all()
