@@ -121,6 +121,11 @@ def sinkhorn_plan(
     Returns:
         ``(B,M,M)`` log-plan ``log P_ij`` whose row sums are ``w_i`` and column
         sums ``1/M`` (the columns exactly, as the last half-step fixes them).
+
+    The iterations are the log-domain updates; when every kernel entry
+    ``exp(-cost/epsilon)`` is representable in float64 they are evaluated as
+    batched kernel products (``bmm``, several times faster), otherwise as
+    log-sum-exps over ``(B,M,M)``. Cost: ``O(B M^2)`` per iteration.
     """
     x, lw = _check_cloud(particles, log_weights)
     if not float(epsilon) > 0.0:
