@@ -139,20 +139,19 @@ def torch_isfinite_rows(x):
 
 
 def write_cloud_outputs(result, out_dir: Path) -> list[str]:
-    """The target cloud before/after simplification (Figure 12 a, b) and its mesh (c), as PNG and PLY."""
-    from dkpos.geometry import mesh_cloud, write_ply
-    from dkpos.viz.clouds import plot_simplification
+    """The target cloud before/after simplification and its mesh (paper, Figure 12), as PNG and PLY (base frame)."""
+    from dkpos.geometry import mesh_cloud, transform_points, write_ply
+    from dkpos.viz.pipeline import plot_target_cloud
 
     tgt = result.output.target
     if tgt is None or not bool(tgt.ok[0]):
         return []
+    T = result.output.extras["T_base_cam"][0].to(tgt.points.dtype)
     pts, valid, kept = tgt.points[0], tgt.valid[0], tgt.kept[0]
-    fig = plot_simplification(pts[valid], pts[kept])
+    verts, faces = mesh_cloud(pts[None], kept[None])[0]
+    verts_base = transform_points(T, verts)
+    write_ply(out_dir / "target_mesh.ply", verts_base, faces)
+    write_ply(out_dir / "target_cloud.ply", transform_points(T, pts[kept]))
+    fig = plot_target_cloud(transform_points(T, pts[valid]), transform_points(T, pts[kept]), verts_base, faces)
     fig.savefig(out_dir / "target_cloud.png", dpi=110)
-    verts, faces = mesh_cloud(pts[None], kept[None])
-    write_ply(
-        out_dir / "target_mesh.ply",
-        verts[0] if isinstance(verts, list) else verts,
-        faces[0] if isinstance(faces, list) else faces,
-    )
-    return ["target_cloud.png", "target_mesh.ply"]
+    return ["target_cloud.png", "target_mesh.ply", "target_cloud.ply"]

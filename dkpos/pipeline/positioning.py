@@ -363,7 +363,7 @@ class PositioningSession:
         target_ok = self.target.ok if self.target is not None else torch.zeros(B, dtype=torch.bool)
         status = torch.where(~target_ok, torch.full_like(status, int(Status.TARGET_NOT_FOUND)), status)
         tgt = self.target
-        extras = {"estimated_error": self.estimated_error}
+        extras = {"estimated_error": self.estimated_error, "T_base_cam": self.T_base_cam}
         if self.keep:
             if self.motion_masks:
                 extras["motion_masks"] = torch.stack(self.motion_masks, 1)
