@@ -73,8 +73,8 @@ def otsu_threshold(x: Tensor) -> Tensor:
     x = check_image("x", x, None)
     q, scale = _levels(x)
     b = q.shape[0]
-    hist = torch.zeros(b, 256, dtype=torch.float64, device=x.device)
-    hist.scatter_add_(1, q.reshape(b, -1), torch.ones(q.reshape(b, -1).shape, dtype=torch.float64, device=x.device))
+    offset = (torch.arange(b, device=x.device) * 256).view(b, *([1] * (q.dim() - 1)))
+    hist = torch.bincount((q + offset).reshape(-1), minlength=b * 256).view(b, 256)
     t = otsu_from_histogram(hist)
     if x.dtype == torch.uint8:
         return t.to(torch.float64)

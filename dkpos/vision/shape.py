@@ -83,7 +83,8 @@ def _region_canvas(m: Tensor, largest: bool) -> tuple[Tensor, Tensor, Tensor, Te
     r = runs.start.numel()
     if r == 0:
         z = torch.zeros(b, dtype=torch.int64, device=dev)
-        return torch.zeros(b, 2, 2, dtype=torch.bool, device=dev), torch.zeros(b, 4, dtype=torch.int64), z.bool(), z
+        canvas = torch.zeros(b, 2, 2, dtype=torch.bool, device=dev)
+        return canvas, torch.zeros(b, 4, dtype=torch.int64, device=dev), z.bool(), z
     keep = largest_runs(runs, b) if largest else torch.ones(r, dtype=torch.bool, device=dev)
     start, end, img = runs.start[keep], runs.end[keep], runs.image[keep]
     row = (start // w) % h

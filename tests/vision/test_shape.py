@@ -43,9 +43,9 @@ def _check_against_opencv(masks):
             continue
         n, per, diam = _opencv(region)
         assert props.contour_points[i].item() == n
-        assert props.perimeter[i].item() == pytest.approx(per, abs=1e-5)
+        assert props.perimeter[i].item() == pytest.approx(per, rel=1e-6, abs=1e-5)  # float32 features
         assert props.area[i].item() == region.sum()
-        assert props.longest_axis[i].item() == pytest.approx(diam, abs=1e-6)
+        assert props.longest_axis[i].item() == pytest.approx(diam, rel=1e-6, abs=1e-6)
 
 
 def test_figure2():
@@ -156,3 +156,18 @@ def test_errors():
         shape_features(torch.zeros(2, 5, 5, dtype=torch.bool))
     with pytest.raises(TypeError, match="mask"):
         shape_features(torch.zeros(1, 1, 5, 5, dtype=torch.uint8))
+
+
+def test_larger_smooth_blobs_with_holes_match_opencv(rng):
+    field = ndi.gaussian_filter(rng.random((6, 60, 80)), (0, 3, 3))
+    masks = field > np.quantile(field, 0.45, axis=(1, 2), keepdims=True)
+    masks[:3] &= ~(field[:3] > np.quantile(field[:3], 0.8, axis=(1, 2), keepdims=True))  # carve holes
+    _check_against_opencv(masks)
+
+
+def test_batch_results_equal_per_image_results(rng):
+    masks = rng.random((5, 1, 12, 14)) < 0.5
+    masks[2] = False
+    batched = region_properties(torch.from_numpy(masks)).features()
+    for i in range(5):
+        torch.testing.assert_close(batched[i], region_properties(torch.from_numpy(masks[i : i + 1])).features()[0])
