@@ -30,6 +30,7 @@ data:
   cache_dir: null                            # ours: feature cache ($DKPOS_CACHE or ~/.cache/dkpos)
   use_cache: true                            # ours: reuse features while the simulator and vision code are unchanged
   robustness_seed: 1                         # ours: fresh scenes for the robustness check (null: skip)
+  robustness_segmented: true                 # ours: also on masks segmented from the fresh RGB (vision TargetSegmenter)
 
 seed: 0                                      # ours: seed of the initial weights (the shipped model's)
 dtype: float64                               # MATLAB computes in double

@@ -59,6 +59,7 @@ class DataConfig:
     cache_dir: str | None = None  # ours: feature cache (default $DKPOS_CACHE or ~/.cache/dkpos)
     use_cache: bool = True  # ours: reuse the extracted features of an unchanged simulator + vision stage
     robustness_seed: int | None = 1  # ours: fresh scenes (new sizes, colours, poses, noise) for the robustness check
+    robustness_segmented: bool = True  # ours: also classify masks segmented from the fresh RGB images (TargetSegmenter)
 
 
 @dataclass

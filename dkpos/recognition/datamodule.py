@@ -138,6 +138,8 @@ def simulated_shape_features(
     batch_size: int = 50,
     use_cache: bool = True,
     progress: bool = False,
+    source: str = "mask",
+    segmenter: dict | None = None,
     **dataset_kwargs,
 ) -> ShapeFeatures:
     """Render ``dkpos.sim.ShapeSampleDataset(seed, **dataset_kwargs)`` and extract the 7 shape features.
@@ -147,7 +149,13 @@ def simulated_shape_features(
         cache_dir: where to cache the table (default :func:`default_cache_dir`).
         batch_size: masks per ``shape_features`` call.
         use_cache: read / write the cache.
-        progress: show a progress bar while rendering.
+        progress: show a progress bar while extracting.
+        source: ``"mask"``: the rendered target silhouettes (the paper's
+            binary segmentation, Figure 3(d)-(f)); ``"segmented"``: masks that
+            ``dkpos.vision.TargetSegmenter`` segments from the rendered RGB
+            images (colours, texture and sensor noise then matter).
+        segmenter: ``TargetSegmenter`` overrides for ``source="segmented"``
+            (default ``{"invert": True}``: the targets are darker than the table).
         dataset_kwargs: passed to ``ShapeSampleDataset``.
 
     Returns:
@@ -156,7 +164,11 @@ def simulated_shape_features(
     from dkpos.sim import ShapeSampleDataset
     from dkpos.vision import shape_features
 
-    key = hashlib.sha256(repr((int(seed), sorted(dataset_kwargs.items()), source_digest())).encode()).hexdigest()[:20]
+    if source not in ("mask", "segmented"):
+        raise ValueError(f"source: expected 'mask' or 'segmented', got {source!r}")
+    seg_kw = dict(segmenter) if segmenter is not None else {"invert": True}
+    ident = (int(seed), sorted(dataset_kwargs.items()), source, sorted(seg_kw.items()) if source != "mask" else None)
+    key = hashlib.sha256(repr((ident, source_digest())).encode()).hexdigest()[:20]
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     path = cache / f"shape_features_{key}.pt"
     if use_cache and path.is_file():
@@ -174,8 +186,14 @@ def simulated_shape_features(
         from tqdm.auto import tqdm
 
         starts = tqdm(starts, desc="shape features", unit="batch")
+    seg = None
+    if source == "segmented":
+        from dkpos.vision import TargetSegmenter
+
+        seg = TargetSegmenter(**seg_kw)
     for s in starts:
-        f, v = shape_features(masks[s : s + batch_size])
+        m = masks[s : s + batch_size] if seg is None else seg(ds.images[s : s + batch_size])
+        f, v = shape_features(m)
         feats.append(f.to(torch.float64))
         valids.append(v.to(torch.bool))
     out = ShapeFeatures(

@@ -81,7 +81,7 @@ class ClassifierModule(L.LightningModule):
 
     # -- setup -------------------------------------------------------------------------------------------------------
     def setup(self, stage: str) -> None:
-        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        dm = getattr(self.trainer, "datamodule", None)
         if dm is None:
             return
         dm.setup(stage)

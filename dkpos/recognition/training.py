@@ -384,10 +384,10 @@ def run_training(
             out / "fig11_test_predictions.png",
         )
         figures = {"fig10": str(out / "fig10_mse.png"), "fig11": str(out / "fig11_test_predictions.png")}
-    robustness = None
+    robustness = robustness_seg = None
     t_rob = 0.0
+    t0 = time.perf_counter()
     if robustness_data is None and cfg.data.robustness_seed is not None:
-        t0 = time.perf_counter()
         robustness_data = simulated_shape_features(
             cfg.data.robustness_seed,
             cfg.data.cache_dir,
@@ -395,9 +395,21 @@ def run_training(
             progress=cfg.progress,
             **_protocol(cfg),
         )
-        t_rob = time.perf_counter() - t0
+        if cfg.data.robustness_segmented:
+            robustness_seg = evaluate(
+                clf,
+                simulated_shape_features(
+                    cfg.data.robustness_seed,
+                    cfg.data.cache_dir,
+                    use_cache=cfg.data.use_cache,
+                    progress=cfg.progress,
+                    source="segmented",
+                    **_protocol(cfg),
+                ),
+            )
     if robustness_data is not None:
         robustness = evaluate(clf, robustness_data)
+    t_rob = time.perf_counter() - t0
     wall_total = time.perf_counter() - t_start - t_rob
     report = {
         "epochs": run.epochs,
@@ -415,6 +427,9 @@ def run_training(
         "test": ev_test.to_dict(),
         "train": ev_train.to_dict(),
         "robustness": None if robustness is None else {**robustness.to_dict(), "seed": cfg.data.robustness_seed},
+        "robustness_segmented": None
+        if robustness_seg is None
+        else {**robustness_seg.to_dict(), "seed": cfg.data.robustness_seed},
         "robustness_wall_time_s": t_rob,
         "paper": {**PAPER_RESULT, "correct": {k: list(v) for k, v in PAPER_RESULT["correct"].items()}},
         "checkpoint": str(ckpt),
@@ -437,5 +452,8 @@ def run_training(
         )
         if robustness is not None:
             echo(format_evaluation(robustness, names, f"Robustness: fresh scenes (seed {cfg.data.robustness_seed}):"))
+        if robustness_seg is not None:
+            title = f"Robustness: fresh scenes (seed {cfg.data.robustness_seed}), masks segmented from RGB:"
+            echo(format_evaluation(robustness_seg, names, title))
         echo(f"checkpoint: {ckpt}" + (f"; shipped: {shipped}" if shipped else ""))
     return report

@@ -33,8 +33,20 @@ def test_features_are_the_vision_stage_features_of_the_dataset_masks(cache):
     assert data.labels.tolist() == [0] * 20 + [1] * 10 + [2] * 10
 
 
+def test_segmented_source_runs_the_vision_segmenter_on_the_rgb(cache):
+    from dkpos.vision import TargetSegmenter
+
+    data = simulated_shape_features(0, cache, config=TINY, source="segmented", batch_size=16)
+    ds = ShapeSampleDataset(0, config=TINY)
+    f, v = shape_features(TargetSegmenter(invert=True)(ds.images))
+    torch.testing.assert_close(data.features, f.to(torch.float64), rtol=0, atol=0)
+    assert torch.equal(data.valid, v)
+    with pytest.raises(ValueError, match="source"):
+        simulated_shape_features(0, cache, config=TINY, source="depth")
+
+
 def test_feature_cache_is_reused(cache, monkeypatch):
-    assert len(list(cache.glob("shape_features_*.pt"))) == 1
+    assert len(list(cache.glob("shape_features_*.pt"))) >= 1
 
     def no_render(*args, **kwargs):
         raise AssertionError("rendered again despite the cache")
@@ -78,6 +90,8 @@ def test_cli_train_classifier_runs_end_to_end(tmp_path, cache, capsys):
     assert report["robustness"]["seed"] == 0 and sum(t for _, t in report["robustness"]["correct"].values()) == 40
     assert (out / "fig10_mse.png").is_file() and (out / "fig11_test_predictions.png").is_file()
     assert (out / "classifier.pt").is_file()
+    assert sum(t for _, t in report["robustness_segmented"]["correct"].values()) == 40
+    assert "masks segmented from RGB" in text
 
 
 def test_bad_cli_config_key_is_reported(tmp_path, capsys):
