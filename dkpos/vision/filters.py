@@ -112,22 +112,63 @@ def _extract_min_max(vals: list[Tensor]) -> list[Tensor]:
     return lows[1:] + highs[1:] + neutral
 
 
-def _median_forgetful(p: Tensor, k: int, h: int, w: int) -> Tensor:
-    views = [p[..., i : i + h, j : j + w] for i in range(k) for j in range(k)]
-    n = len(views)
+def _median_of_list(vals: list[Tensor]) -> Tensor:
+    """Elementwise median of an odd number of same-shaped tensors by forgetful selection."""
+    n = len(vals)
     half = n // 2  # the median is the element of rank ``half`` (0-based)
-    cur = views[: half + 2]
+    if n <= 3:
+        return vals[0] if n == 1 else _med3(*vals)
+    cur = vals[: half + 2]
     nxt = half + 2
     while True:
         cur = _extract_min_max(cur)
         if nxt < n:
-            cur.append(views[nxt])
+            cur.append(vals[nxt])
             nxt += 1
         if len(cur) <= 3 and nxt >= n:
             break
-    if len(cur) == 1:
-        return cur[0]
-    return _med3(*cur)
+    return cur[0] if len(cur) == 1 else _med3(*cur)
+
+
+def _median_forgetful(p: Tensor, k: int, h: int, w: int) -> Tensor:
+    return _median_of_list([p[..., i : i + h, j : j + w] for i in range(k) for j in range(k)])
+
+
+# an optimal 5-input sorting network (9 compare-exchanges)
+_NET5 = ((0, 1), (3, 4), (2, 4), (2, 3), (0, 3), (0, 2), (1, 4), (1, 3), (1, 2))
+
+
+def _run_network(vals: list[Tensor], net, needed: list[int]) -> list[Tensor]:
+    """Evaluate a compare-exchange network, computing only what the ``needed`` outputs depend on."""
+    need = set(needed)
+    live = []
+    for i, j in reversed(net):
+        li, lj = i in need, j in need
+        live.append((li, lj))
+        if li or lj:
+            need |= {i, j}
+    vals = list(vals)
+    for (i, j), (li, lj) in zip(net, reversed(live)):
+        a, b = vals[i], vals[j]
+        if li:
+            vals[i] = torch.minimum(a, b)
+        if lj:
+            vals[j] = torch.maximum(a, b)
+    return [vals[q] for q in needed]
+
+
+# after sorting the columns of a 5x5 window and then its rows, the median of the 25 values is the median of
+# these 13 entries (row -> sorted columns kept): the 6 others on each side are provably below / above it
+_MED5_KEEP = {0: [3, 4], 1: [2, 3, 4], 2: [1, 2, 3], 3: [0, 1, 2], 4: [0, 1]}
+
+
+def _median5x5(p: Tensor, h: int, w: int) -> Tensor:
+    """5x5 median: columns sorted once (shared by five windows), rows partially sorted, then 13 candidates."""
+    cols = _run_network([p[..., i : i + h, :] for i in range(5)], _NET5, [0, 1, 2, 3, 4])
+    cand: list[Tensor] = []
+    for r, keep in _MED5_KEEP.items():
+        cand += _run_network([cols[r][..., c : c + w] for c in range(5)], _NET5, keep)
+    return _median_of_list(cand)
 
 
 def median_blur(x: Tensor, ksize: int = 3) -> Tensor:
@@ -151,6 +192,8 @@ def median_blur(x: Tensor, ksize: int = 3) -> Tensor:
     p = pad_replicate(x, r)
     if k == 3:
         return _median3x3(p)
+    if k == 5:
+        return _median5x5(p, x.shape[-2], x.shape[-1])
     return _median_forgetful(p, k, x.shape[-2], x.shape[-1])
 
 
