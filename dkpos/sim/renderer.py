@@ -194,10 +194,18 @@ class _Layers:
     ok: Tensor  # (B,H*W) bool, a reading exists (surface, range, incidence)
     edge: Tensor  # (B,H*W) bool, on the far side of a depth jump (before the random thinning)
 
-    def take(self, idx: Tensor) -> _Layers:
-        """Copies of the views ``idx`` (so a frame can be drawn over them)."""
-        names = ("z", "color", "instance", "raw_c", "sigma_raw", "ok", "edge")
-        return _Layers(*(getattr(self, f).index_select(0, idx) for f in names))  # copies
+
+@dataclass
+class _ArmHits:
+    """What the arm contributes at the M pixels it covers in a frame batch."""
+
+    frame: Tensor  # (M,) view index
+    pixel: Tensor  # (M,) flat pixel index in the view
+    lin: Tensor  # (M,) frame * H*W + pixel
+    color: Tensor  # (M,3) shaded RGB as 255 * rgb + 0.5
+    raw_c: Tensor  # (M,) continuous raw disparity
+    sigma_raw: Tensor  # (M,) its noise std
+    ok: Tensor  # (M,) bool, a reading exists
 
 
 class Renderer:
@@ -456,12 +464,24 @@ class Renderer:
         hi_px = torch.where(behind, torch.full_like(hi_px, -big), hi_px)
         return lo_px, hi_px
 
-    def _cast_arm(self, layers: _Layers, T_base_cam: Tensor, q: Tensor, light_base: Tensor, ambient, diffuse) -> None:
-        """Cast the arm of every view ``n`` at joints ``q (N,n)`` and composite it into ``layers`` in place."""
+    def _cast_arm(
+        self,
+        z: Tensor,
+        instance: Tensor | None,
+        edge: Tensor | None,
+        T_base_cam: Tensor,
+        q: Tensor,
+        light_base: Tensor,
+        ambient: Tensor,
+        diffuse: Tensor,
+    ) -> _ArmHits | None:
+        """Cast the arm of every view ``n`` at joints ``q (N,n)`` over the per-view copies ``z``,
+        ``instance`` and ``edge`` ``(N,H*W)`` of the static layer (updated in place) and return what
+        the arm contributes at the pixels it covers (``None`` when it covers none)."""
         cam = self.camera
         H, W, ts = cam.height, cam.width, self.tile
         N = q.shape[0]
-        dt, dev = layers.z.dtype, layers.z.device
+        dt, dev = z.dtype, z.device
         a, b, r = arm_segments(self.arm, q.to(dt), self.style)  # (N,S,3)
         S = a.shape[1]
         T_cam_base = invert(T_base_cam)
@@ -483,7 +503,7 @@ class Renderer:
         cover = cov_v[..., :, None] & cov_u[..., None, :]  # (N,S,TY,TX)
         pn, ps, pty, ptx = cover.nonzero(as_tuple=True)
         if pn.numel() == 0:
-            return
+            return None
         tile_id = (pn * TY + pty) * TX + ptx
         tiles, inv = torch.unique(tile_id, return_inverse=True)
         K = tiles.numel()
@@ -510,12 +530,12 @@ class Renderer:
         winner = torch.zeros((K, ts * ts), dtype=torch.int64, device=dev)
         winner.scatter_reduce_(0, idx, win, reduce="amax")
         # composite: nearer than the static surface
-        z_flat = layers.z.reshape(-1)
+        z_flat = z.reshape(-1)
         lin = tn[:, None] * (H * W) + pix
         take = valid & torch.isfinite(t_min) & (t_min < z_flat[lin])
         kk, jj = take.nonzero(as_tuple=True)
         if kk.numel() == 0:
-            return
+            return None
         n_idx = tn[kk]
         s_idx = winner[kk, jj] - 1
         t_hit = t_min[kk, jj]
@@ -535,17 +555,13 @@ class Renderer:
         albedo = torch.where(is_grip[:, None], grip_col, link_col)
         shade = ambient[n_idx] + diffuse[n_idx] * lam
         col = (albedo * shade[:, None] + self.style.specular * spec[:, None]).clamp(0.0, 1.0) * 255.0 + 0.5
-        pix_hit = pix[kk, jj]
         lin_hit = lin[kk, jj]
         z_flat[lin_hit] = t_hit
-        layers.color[n_idx, :, pix_hit] = col
-        inst = torch.where(is_grip, int(Instance.GRIPPER), int(Instance.ARM))
-        layers.instance.reshape(-1)[lin_hit] = inst
+        if instance is not None:
+            instance.reshape(-1)[lin_hit] = torch.where(is_grip, int(Instance.GRIPPER), int(Instance.ARM))
         raw_c, sigma, ok = self.sensor.raw_parameters(t_hit, self.camera.depth, (nrm * view).sum(-1))
-        layers.raw_c.reshape(-1)[lin_hit] = raw_c
-        layers.sigma_raw.reshape(-1)[lin_hit] = sigma
-        layers.ok.reshape(-1)[lin_hit] = ok
-        if self.sensor.edge_dropout and self.sensor.edge_dropout_prob > 0:
+        hits = _ArmHits(frame=n_idx, pixel=pix[kk, jj], lin=lin_hit, color=col, raw_c=raw_c, sigma_raw=sigma, ok=ok)
+        if edge is not None:
             # depth jumps can only have changed within the arm's tiles (their bounds carry a 1-pixel
             # margin): recompute the edge candidates there, from 3x3 windows of the new depth
             wy = (tty[:, None] * ts - 1 + torch.arange(ts + 2, device=dev)).clamp(0, H - 1)  # (K,ts+2)
@@ -554,8 +570,9 @@ class Renderer:
             zw = z_flat[win]
             near = -torch.nn.functional.max_pool2d(-zw[:, None], 3, stride=1)[:, 0]  # (K,ts,ts)
             zc = zw[:, 1:-1, 1:-1]
-            edge = ((zc - near) > self.sensor.edge_jump * zc).reshape(K, -1)
-            layers.edge.reshape(-1)[lin[valid]] = edge[valid]
+            edge_t = ((zc - near) > self.sensor.edge_jump * zc).reshape(K, -1)
+            edge.reshape(-1)[lin[valid]] = edge_t[valid]
+        return hits
 
     # ------------------------------------------------------------------ frames
 
@@ -569,32 +586,71 @@ class Renderer:
         return q.to(dtype=batch.dtype, device=batch.device)
 
     def _frames(
-        self, batch: SceneBatch, scene_idx: Tensor, q: Tensor, generator: torch.Generator | None
+        self, batch: SceneBatch, reps: int, q: Tensor, generator: torch.Generator | None
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """Render views ``(N,)`` of scenes ``scene_idx`` at joints ``q (N,n)``; returns rgb, raw, depth, instance."""
-        cam = self.camera
+        """Render ``reps`` views of every scene (scene-major, ``q (B*reps,n)``).
+
+        Only the per-frame outputs are materialised (depth, instances, edges, and the noisy raw and
+        RGB values); the static layer's colour and sensor parameters are read through broadcast
+        views, and the arm's pixels are written over them.
+
+        Returns rgb ``(N,3,H,W)`` uint8, raw ``(N,1,H,W)`` int64, depth ``(N,1,H,W)`` (NaN = none)
+        and instance ``(N,1,H,W)`` int64, ``N = B * reps``.
+        """
+        cam, sensor = self.camera, self.sensor
         H, W = cam.height, cam.width
-        layers = self.static_layers(batch).take(scene_idx)
-        T = batch.T_base_cam[scene_idx]
-        light, amb, dif = batch.light_direction[scene_idx], batch.ambient[scene_idx], batch.diffuse[scene_idx]
-        self._cast_arm(layers, T, q, light, amb, dif)
-        if self.sensor.rgb_offset:
-            T_rgb = self._rgb_offset_transform(batch)
-            rgb_layers = self.static_layers(batch, T_rgb).take(scene_idx)
-            self._cast_arm(rgb_layers, T_rgb[scene_idx], q, light, amb, dif)
-            color = rgb_layers.color
+        P = H * W
+        B = len(batch)
+        N = B * reps
+        st = self.static_layers(batch)
+        idx = torch.arange(B, device=batch.device).repeat_interleave(reps)
+        z = st.z.index_select(0, idx)
+        instance = st.instance.index_select(0, idx)
+        use_edges = sensor.edge_dropout and sensor.edge_dropout_prob > 0
+        edge = st.edge.index_select(0, idx) if use_edges else None
+        T = batch.T_base_cam.index_select(0, idx)
+        light, amb, dif = (v.index_select(0, idx) for v in (batch.light_direction, batch.ambient, batch.diffuse))
+        hits = self._cast_arm(z, instance, edge, T, q, light, amb, dif)
+        # raw depth: static parameters broadcast over the frames, the arm's pixels written over them
+        model = cam.depth
+        noisy = sensor.depth_noise and sensor.depth_noise_coeff > 0
+        if noisy:
+            n = sensor.standard_normal((N, P), generator, z.dtype, z.device)
+            n_arm = n.reshape(-1)[hits.lin] if hits is not None else None
+            x = n.view(B, reps, P).mul_(st.sigma_raw.view(B, 1, P)).add_(st.raw_c.view(B, 1, P))
         else:
-            color = layers.color
-        N = q.shape[0]
-        z = layers.z.reshape(N, 1, H, W)
-        lost = self.sensor.thin_edges(layers.edge.reshape(N, 1, H, W), generator)
-        ok = layers.ok.reshape(N, 1, H, W) & ~lost
-        raw = self.sensor.quantize(
-            layers.raw_c.reshape(N, 1, H, W), layers.sigma_raw.reshape(N, 1, H, W), ok, cam.depth, generator
-        )
-        rgb = self.sensor.rgb_from_scaled(color.reshape(N, 3, H, W), generator)
-        depth = torch.where(torch.isfinite(z), z, torch.full_like(z, float("nan")))
-        return rgb, raw, depth, layers.instance.reshape(N, 1, H, W)
+            x = st.raw_c.view(B, 1, P).expand(B, reps, P).clone()
+        ok = st.ok.view(B, 1, P).expand(B, reps, P).clone()
+        if hits is not None:
+            x.view(-1)[hits.lin] = hits.raw_c + hits.sigma_raw * n_arm if noisy else hits.raw_c
+            ok.view(-1)[hits.lin] = hits.ok
+        if use_edges:
+            ok &= ~sensor.thin_edges(edge, generator).view(B, reps, P)
+        raw = sensor.to_raw(x, ok, model).view(N, 1, H, W)
+        # RGB
+        if sensor.rgb_offset:
+            T_rgb = self._rgb_offset_transform(batch)
+            st_rgb = self.static_layers(batch, T_rgb)
+            hits_rgb = self._cast_arm(
+                st_rgb.z.index_select(0, idx), None, None, T_rgb.index_select(0, idx), q, light, amb, dif
+            )
+            color_s = st_rgb.color
+        else:
+            hits_rgb, color_s = hits, st.color
+        scale = 255.0 * sensor.rgb_noise_std if sensor.rgb_noise else 0.0
+        if scale > 0:
+            n3 = sensor.standard_normal((N, 3, P), generator, z.dtype, z.device)
+            n3_arm = n3[hits_rgb.frame, :, hits_rgb.pixel] if hits_rgb is not None else None
+            c = n3.view(B, reps, 3, P).mul_(scale).add_(color_s.view(B, 1, 3, P))
+        else:
+            c = color_s.view(B, 1, 3, P).expand(B, reps, 3, P).clone()
+        if hits_rgb is not None:
+            c.view(N, 3, P)[hits_rgb.frame, :, hits_rgb.pixel] = (
+                hits_rgb.color + scale * n3_arm if scale > 0 else hits_rgb.color
+            )
+        rgb = c.clamp_(0.0, 255.0).to(torch.uint8).view(N, 3, H, W)
+        depth = torch.where(torch.isfinite(z), z, torch.full_like(z, float("nan"))).view(N, 1, H, W)
+        return rgb, raw, depth, instance.view(N, 1, H, W)
 
     def _ground_truth(self, batch: SceneBatch, scene_idx: Tensor, q: Tensor) -> dict[str, Tensor]:
         T = batch.T_base_cam[scene_idx]
@@ -621,7 +677,7 @@ class Renderer:
             raise TypeError(f"batch: expected a SceneBatch, got {type(batch).__name__}")
         q = self._check_q(batch, q, (len(batch),))
         idx = torch.arange(len(batch), device=batch.device)
-        rgb, raw, depth, inst = self._frames(batch, idx, q, generator)
+        rgb, raw, depth, inst = self._frames(batch, 1, q, generator)
         gt = self._ground_truth(batch, idx, q)
         gt["depth"] = depth
         gt["instance"] = inst
@@ -669,12 +725,10 @@ class Renderer:
         raw = torch.empty(B, T, 1, H, W, dtype=torch.int64, device=dev)
         depth = torch.empty(B, T, 1, H, W, dtype=batch.dtype, device=dev)
         inst = torch.empty(B, T, 1, H, W, dtype=torch.int64, device=dev)
-        arange = torch.arange(B, device=dev)
         for t0 in range(0, T, chunk):
             t1 = min(T, t0 + chunk)
             qc = q[:, t0:t1].reshape(-1, q.shape[-1])  # (B*c,n), scene-major
-            idx = arange.repeat_interleave(t1 - t0)
-            r, w, dp, ins = self._frames(batch, idx, qc, generator)
+            r, w, dp, ins = self._frames(batch, t1 - t0, qc, generator)
             c = t1 - t0
             rgb[:, t0:t1] = r.reshape(B, c, 3, H, W)
             raw[:, t0:t1] = w.reshape(B, c, 1, H, W)

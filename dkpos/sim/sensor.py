@@ -219,6 +219,11 @@ class SensorModel:
         if self.depth_noise and self.depth_noise_coeff > 0:
             n = self.standard_normal(tuple(raw_c.shape), generator, raw_c.dtype, raw_c.device)
             x = raw_c + sigma_raw * n
+        return self.to_raw(x, ok, model)
+
+    def to_raw(self, x: Tensor, ok: Tensor, model: DepthModel) -> Tensor:
+        """int64 readings from noisy continuous raw values ``x``: rounded where ``ok`` and the
+        11-bit code exists (``0 <= raw < min(2047, pole)``), else 2047."""
         raw = torch.round(x)
         top = min(RAW_INVALID, math.ceil(self.depth_model(model).pole))
         ok = ok & (raw >= 0) & (raw < top)
