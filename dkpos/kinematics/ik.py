@@ -229,7 +229,7 @@ def _planar(geo: PaperArmGeometry, R: Tensor, Z: Tensor, phi: Tensor, elbow_up: 
     """
     rw = R - geo.r3 * torch.cos(phi)
     zw = Z - geo.r3 * torch.sin(phi)
-    c3 = (rw * rw + zw * zw - geo.r1**2 - geo.r2**2) / (2 * geo.r1 * geo.r2)
+    c3 = (torch.addcmul(zw * zw, rw, rw) - (geo.r1**2 + geo.r2**2)) * (0.5 / (geo.r1 * geo.r2))
     eps = torch.finfo(c3.dtype).eps
     reachable = c3.abs() <= 1 + 64 * eps
     c3c = c3.clamp(-1.0, 1.0)
@@ -238,24 +238,20 @@ def _planar(geo: PaperArmGeometry, R: Tensor, Z: Tensor, phi: Tensor, elbow_up: 
     # this plane (rw >= 0), theta3 > 0 when it is behind
     s3 = torch.where(elbow_up == (rw >= 0), -s3, s3)
     th3 = torch.atan2(s3, c3c)
-    # atan2 at the origin (wrist point on the J2 axis) has no gradient: nudge it.
-    tiny = torch.finfo(rw.dtype).tiny ** 0.5
-    at_origin = (rw.abs() < tiny) & (zw.abs() < tiny)
-    rw_s = torch.where(at_origin, torch.ones_like(rw), rw)
+    # atan2(0, 0) has no gradient: move an exact zero (wrist point on the J2 axis) off the origin
+    rw_s = rw + ((rw == 0) & (zw == 0))
     th2 = torch.atan2(zw, rw_s) - torch.atan2(geo.r2 * s3, geo.r1 + geo.r2 * c3c)
-    th4 = phi - th2 - th3 + math.pi / 2
+    th4 = (phi + math.pi / 2) - th2 - th3
     return th2, th3, th4, reachable
 
 
 def _azimuth(x: Tensor, y: Tensor, fallback: Tensor) -> tuple[Tensor, Tensor]:
-    """``atan2(y, x)``, or ``fallback`` on the base axis (where the azimuth is free); and the radius."""
-    rxy2 = x * x + y * y
-    on_axis = rxy2 < 1e-24
-    xs = torch.where(on_axis, torch.ones_like(x), x)
-    ys = torch.where(on_axis, torch.zeros_like(y), y)
-    psi = torch.where(on_axis, fallback, torch.atan2(ys, xs))
-    rxy = torch.sqrt(torch.where(on_axis, torch.ones_like(rxy2), rxy2))
-    return psi, torch.where(on_axis, torch.zeros_like(rxy), rxy)
+    """``atan2(y, x)``, or ``fallback`` exactly on the base axis (where the azimuth is free); and the
+    radius. Finite gradients everywhere (the on-axis point is moved off the origin of atan2/hypot)."""
+    on_axis = (x == 0) & (y == 0)
+    xs = x + on_axis
+    psi = torch.where(on_axis, fallback, torch.atan2(y, xs))
+    return psi, torch.hypot(xs, y).masked_fill(on_axis, 0.0)
 
 
 def _local(chain: DHChain, position: Tensor) -> Tensor:
