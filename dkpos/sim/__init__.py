@@ -10,7 +10,7 @@
 """
 
 from dkpos.sim.datasets import SequenceDataset, ShapeSampleConfig, ShapeSampleDataset, shape_kinds
-from dkpos.sim.renderer import ArmStyle, RenderedFrame, Renderer, arm_segments, camera_rays
+from dkpos.sim.renderer import ArmStyle, RenderedFrame, Renderer, arm_segments, camera_rays, downscaled_camera
 from dkpos.sim.scene import (
     DEFAULT_CAMERA_EYE,
     PAPER_TC_PIXEL,
@@ -42,6 +42,7 @@ __all__ = [
     "camera_rays",
     "cosine_profile",
     "default_scene",
+    "downscaled_camera",
     "place_camera",
     "sample_scenes",
     "shape_kinds",

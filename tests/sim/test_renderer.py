@@ -4,6 +4,8 @@ pinhole formula, ground truth against forward kinematics, the sensor path, batch
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dkpos.geometry.camera import RAW_INVALID, depth_to_raw, raw_to_depth
 from dkpos.kinematics import paper_arm
@@ -277,3 +279,24 @@ def test_bad_input(paper_scene, small_camera):
         r.render_sequence(batch, torch.zeros(1, 0, 5))
     with pytest.raises(TypeError, match="camera"):
         Renderer(camera="kinect")
+
+
+_ARM = paper_arm()
+_LIM = _ARM.qlim
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.lists(st.floats(0.0, 1.0), min_size=5, max_size=5))
+def test_any_joint_configuration_renders_valid_frames(paper_scene, u):
+    """Arbitrary joint angles within the limits (the arm may leave the view, cross the table or
+    face away): outputs keep their types and ranges, ground truth stays consistent."""
+    q = (_LIM[:, 0] + torch.tensor(u, dtype=torch.float64) * (_LIM[:, 1] - _LIM[:, 0]))[None]
+    cam = scaled_camera(8)
+    f = Renderer(camera=cam).render(SceneBatch.from_scenes([paper_scene]), q, torch.Generator().manual_seed(0))
+    raw, depth, inst = f.raw_depth, f.ground_truth["depth"], f.ground_truth["instance"]
+    assert int(raw.min()) >= 0 and int(raw.max()) <= RAW_INVALID
+    assert int(inst.min()) >= 0 and int(inst.max()) <= max(Instance)
+    assert bool((torch.isnan(depth) == (inst == Instance.NONE)).all())
+    assert bool((raw[inst == Instance.NONE] == RAW_INVALID).all())
+    eec = _ARM.forward_kinematics(q)[0, :3, 3]
+    torch.testing.assert_close(f.ground_truth["eec_base"][0].double(), eec, atol=1e-5, rtol=0)
