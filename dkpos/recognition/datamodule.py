@@ -111,17 +111,72 @@ class ShapeFeatures:
         return d
 
 
-def source_digest() -> str:
-    """A digest of the simulator's and the vision stage's source: a change to either invalidates the cache."""
-    import dkpos.sim
-    import dkpos.vision
+#: The modules whose code determines the features: the sample set's renderer and the shape features
+#: (``"mask"`` source); the target segmenter too for the ``"segmented"`` source.
+FEATURE_ROOTS = {"mask": ("dkpos.sim.datasets", "dkpos.vision.shape"), "segmented": ("dkpos.vision.modules",)}
+#: Stages the walk does not enter: imported along the way (the scene module knows the arm) but no part of
+#: rendering a lone target or measuring its silhouette.
+_NOT_FEATURE_CODE = (
+    "dkpos.kinematics",
+    "dkpos.tracking",
+    "dkpos.pipeline",
+    "dkpos.io",
+    "dkpos.viz",
+    "dkpos.recognition",
+)
 
+
+def _imported_dkpos_modules(source_file: Path, package: str) -> set[str]:
+    """``dkpos`` modules that a file imports (``from dkpos.x import y`` / ``import dkpos.x`` / relative)."""
+    import ast
+
+    out: set[str] = set()
+    tree = ast.parse(source_file.read_bytes())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            mod = node.module or ""
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                mod = ".".join(base + ([mod] if mod else []))
+            if mod.startswith("dkpos"):
+                out.add(mod)
+                out.update(f"{mod}.{a.name}" for a in node.names)  # "from dkpos.x import module"
+        elif isinstance(node, ast.Import):
+            out.update(a.name for a in node.names if a.name.startswith("dkpos"))
+    return out
+
+
+def feature_source_files(source: str = "mask") -> list[Path]:
+    """The source files (transitive ``dkpos`` imports of :data:`FEATURE_ROOTS`) the features depend on."""
+    import importlib.util
+
+    roots = list(FEATURE_ROOTS["mask"]) + (list(FEATURE_ROOTS["segmented"]) if source == "segmented" else [])
+    seen: dict[str, Path] = {}
+    todo = list(roots)
+    while todo:
+        name = todo.pop()
+        if name in seen or name.startswith(_NOT_FEATURE_CODE):
+            continue
+        try:
+            spec = importlib.util.find_spec(name)
+        except (ImportError, ValueError):
+            spec = None
+        if spec is None or not spec.origin or not spec.origin.endswith(".py"):
+            continue  # a name imported from a module, not a module
+        path = Path(spec.origin)
+        seen[name] = path
+        pkg = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        todo.extend(_imported_dkpos_modules(path, pkg) - seen.keys())
+    return [seen[k] for k in sorted(seen)]
+
+
+def source_digest(source: str = "mask") -> str:
+    """A digest of the code the features depend on (:func:`feature_source_files`): a change invalidates the
+    feature cache and marks a model trained on the old features as stale."""
     h = hashlib.sha256()
-    for pkg in (dkpos.sim, dkpos.vision):
-        root = Path(pkg.__file__).parent
-        for p in sorted(root.rglob("*.py")):
-            h.update(str(p.relative_to(root)).encode())
-            h.update(p.read_bytes())
+    for p in feature_source_files(source):
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
     return h.hexdigest()[:16]
 
 
@@ -168,7 +223,7 @@ def simulated_shape_features(
         raise ValueError(f"source: expected 'mask' or 'segmented', got {source!r}")
     seg_kw = dict(segmenter) if segmenter is not None else {"invert": True}
     ident = (int(seed), sorted(dataset_kwargs.items()), source, sorted(seg_kw.items()) if source != "mask" else None)
-    key = hashlib.sha256(repr((ident, source_digest())).encode()).hexdigest()[:20]
+    key = hashlib.sha256(repr((ident, source_digest(source))).encode()).hexdigest()[:20]
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     path = cache / f"shape_features_{key}.pt"
     if use_cache and path.is_file():

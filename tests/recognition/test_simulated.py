@@ -125,3 +125,13 @@ def test_shipped_model_regenerates_bit_for_bit(tmp_path):
     run_training(cfg, echo=None)
     assert (tmp_path / "classifier.pt").read_bytes() == default_classifier_path().read_bytes()
     assert shipped.metadata["test_accuracy"] == Classifier.load(tmp_path / "classifier.pt").metadata["test_accuracy"]
+
+
+def test_feature_digest_follows_the_feature_code():
+    from dkpos.recognition.datamodule import feature_source_files
+
+    names = {p.relative_to(p.parents[1]).as_posix() for p in feature_source_files("mask")}
+    assert {"sim/datasets.py", "vision/shape.py", "vision/components.py", "geometry/camera.py"} <= names
+    assert not any(n.startswith(("kinematics/", "recognition/", "pipeline/")) for n in names)
+    seg = {p.name for p in feature_source_files("segmented")}
+    assert {"modules.py", "filters.py", "segment.py"} <= seg
