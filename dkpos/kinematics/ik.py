@@ -368,6 +368,13 @@ def _batch_arg(name: str, x: Tensor | float, like: Tensor) -> Tensor | float:
     return x.to(dtype=like.dtype, device=like.device)[:, None]
 
 
+def _safe_norm(v: Tensor) -> Tensor:
+    """Euclidean norm over the last dimension with a finite gradient at zero."""
+    sq = (v * v).sum(-1)
+    tiny = torch.finfo(v.dtype).tiny
+    return torch.sqrt(sq.clamp_min(tiny)).masked_fill(sq < tiny, 0.0)
+
+
 def _pitch_interval(geo: PaperArmGeometry, R: Tensor, Z: Tensor, c3_min: float):
     """Centre ``beta`` and half-widths ``[lo, hi]`` of the pitches whose wrist point is reachable.
 
@@ -375,8 +382,9 @@ def _pitch_interval(geo: PaperArmGeometry, R: Tensor, Z: Tensor, c3_min: float):
     ``D^2 = rho^2 + r3^2 - 2 rho r3 cos(phi - beta)`` and must lie in ``[L^2, U^2]``,
     ``U = r1 + r2``, ``L^2 = r1^2 + r2^2 + 2 r1 r2 c3_min``. Returns also ``feasible``.
     """
-    rho = torch.sqrt(R * R + Z * Z)
-    beta = torch.atan2(Z, R)
+    at_origin = (R == 0) & (Z == 0)
+    rho = _safe_norm(torch.stack(torch.broadcast_tensors(R, Z), dim=-1))
+    beta = torch.atan2(Z, R + at_origin)
     U2 = (geo.r1 + geo.r2) ** 2
     L2 = geo.r1**2 + geo.r2**2 + 2 * geo.r1 * geo.r2 * c3_min
     denom = (2 * rho * geo.r3).clamp_min(1e-300)
@@ -506,7 +514,7 @@ def _best_candidate(ctx, phi: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, T
     rr = geo.r1 * c2 + geo.r2 * c23 + geo.r3 * torch.cos(ap)
     zz = geo.d1 + geo.r1 * s2 + geo.r2 * s23 + geo.r3 * torch.sin(ap)
     pc = torch.stack([rr * torch.cos(th[..., 0]), rr * torch.sin(th[..., 0]), zz], dim=-1)
-    err = (pc - p[:, None, None, None, :]).norm(dim=-1)
+    err = _safe_norm(pc - p[:, None, None, None, :])
     # any valid candidate (cost < 10) beats all invalid ones; disallowed branches come last
     # (ties among invalid ones, e.g. equally far, again go to the candidate nearest q_ref)
     cost = torch.where(valid, cost_valid, 1e6 + err + 1e-6 * dist + 1e9 * (~allowed).to(dtype))

@@ -211,3 +211,14 @@ def test_paper_arm_ik_module_matches_function(tgen):
     assert torch.equal(a.valid, b.valid)
     with pytest.raises(ValueError, match="chain"):
         PaperArmIK(puma560())
+
+
+def test_gradients_finite_on_the_base_axis_and_out_of_reach():
+    p = torch.tensor([[0.0, 0.0, 0.9], [3.0, 0.0, 0.5], [0.0, 0.0, 0.076]], dtype=torch.float64, requires_grad=True)
+    sol = paper_arm_ik(p, 0.3, 0.0)
+    sol.q.sum().backward()
+    assert bool(torch.isfinite(p.grad).all())
+    p.grad = None
+    res = paper_arm_ik_position(p)
+    (res.q.sum() + res.position_error.sum()).backward()
+    assert bool(torch.isfinite(p.grad).all())
