@@ -12,12 +12,12 @@ DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "evaluate.yam
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+
     parser.add_argument("--config", type=Path, default=None, help="evaluation YAML (default configs/evaluate.yaml)")
     parser.add_argument("--count", type=int, default=None, help="number of random scenes")
     parser.add_argument("--seed", type=int, default=None, help="scene seed")
     parser.add_argument("--batch-size", type=int, default=None, help="scenes per closed-loop batch")
     parser.add_argument("--devices", type=int, default=None, help="processes (CPU, DDP over gloo) or GPUs")
-    parser.add_argument("--input", type=Path, nargs="+", default=None, help="recordings to run open loop instead")
     parser.add_argument("--output", type=Path, default=Path("outputs/evaluate"), help="report folder")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument(
@@ -45,7 +45,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"dkpos evaluate: {e}", file=sys.stderr)
         return 2
     if args.input:
-        return run_recording(cfg.pipeline, args.input, args.output, quiet=args.quiet)
+        return run_recording(cfg.pipeline, args, args.output)
     return run_scenes(cfg, args.output, quiet=args.quiet)
 
 
@@ -84,66 +84,74 @@ def format_aggregate(agg: dict) -> str:
     return "\n".join(lines)
 
 
-def run_recording(pipeline_cfg, paths, out_dir: Path, quiet: bool = False) -> int:
-    """Open-loop positioning on recordings: the positions come from the recording."""
+def run_recording(pipeline_cfg, args: argparse.Namespace, out_dir: Path) -> int:
+    """Open-loop positioning on recordings (``--input``): the arm's positions come from the recording.
+
+    Several recordings run as one batch (see ``--length`` for unequal lengths).
+    Ground truth, where the recording carries it, is used for the errors.
+    """
     import torch
 
-    from dkpos.io import RecordingError, read_recording
+    from dkpos.io import RecordingError
+    from dkpos.io.cli import read_inputs
     from dkpos.pipeline.positioning import PositioningPipeline, Status
 
+    try:
+        seq = read_inputs(args)
+    except (RecordingError, ValueError) as e:
+        print(f"dkpos: {e}", file=sys.stderr)
+        return 2
+    gt = seq.ground_truth
+    T_base_cam = gt.get("T_base_cam")
+    if T_base_cam is None and pipeline_cfg.T_base_cam is None:
+        print("dkpos: the recording has no camera pose; set T_base_cam in the config", file=sys.stderr)
+        return 2
     out_dir.mkdir(parents=True, exist_ok=True)
     pipeline = PositioningPipeline(pipeline_cfg)
+    out = pipeline(seq, T_base_cam=T_base_cam, q=gt.get("q"))
+    paths = args.input if isinstance(args.input, list) else [args.input]
     summaries = []
-    for path in paths:
-        try:
-            seq = read_recording(path)
-        except RecordingError as e:
-            print(f"dkpos: {e}", file=sys.stderr)
-            return 2
-        gt = seq.ground_truth
-        T_base_cam = gt.get("T_base_cam")
-        if T_base_cam is None and pipeline_cfg.T_base_cam is None:
-            print(f"dkpos: {path}: the recording has no camera pose; set T_base_cam in the config", file=sys.stderr)
-            return 2
-        out = pipeline(seq, T_base_cam=T_base_cam, q=gt.get("q"))
-        est = out.error_base[0]
+    for b, path in enumerate(paths):
+        est = out.error_base[b]
         ok = torch.isfinite(est).all(-1)
         last = int(ok.nonzero().max()) if bool(ok.any()) else -1
         s = {
             "recording": str(path),
             "frames": seq.num_frames,
             "skipped_frames": seq.meta.get("skipped_frames", []),
-            "status": Status(int(out.status[0])).name.lower(),
-            "target_class": int(out.target_label[0]),
-            "tc_px": out.tc_px[0].tolist(),
-            "tc_base_mm": [round(1000 * v, 2) for v in out.tc_base[0].tolist()],
+            "status": Status(int(out.status[b])).name.lower(),
+            "target_class": int(out.target_label[b]),
+            "tc_px": [round(v, 2) for v in out.tc_px[b].tolist()],
+            "tc_base_mm": _mm(out.tc_base[b]),
             "last_estimated_frame": last,
-            "estimated_error_mm": [round(1000 * v, 2) for v in est[last].tolist()] if last >= 0 else None,
+            "estimated_error_mm": _mm(est[last]) if last >= 0 else None,
         }
-        if "eec_base" in gt and "tc_base" in gt and last >= 0:
-            true = gt["eec_base"][0, last].double() - gt["tc_base"][0].double()
-            s["true_error_mm"] = [round(1000 * v, 2) for v in true.tolist()]
-            eec_err = (out.eec_base[0] - gt["eec_base"][0].double()).norm(dim=-1)
+        if "eec_base" in gt and "tc_base" in gt:
+            true_err = gt["eec_base"][b].double() - gt["tc_base"][b].double()
+            s["true_error_mm"] = _mm(true_err[last]) if last >= 0 else None
+            eec_err = (out.eec_base[b] - gt["eec_base"][b].double()).norm(dim=-1)
             fin = eec_err[torch.isfinite(eec_err)]
-            s["eec_error_mm"] = {
-                "mean": round(1000 * float(fin.mean()), 2) if fin.numel() else None,
-                "max": round(1000 * float(fin.max()), 2) if fin.numel() else None,
-            }
+            s["eec_error_mm"] = {"mean": _scalar_mm(fin.mean()), "max": _scalar_mm(fin.max())} if fin.numel() else None
+            s["tc_error_mm"] = _mm(out.tc_base[b] - gt["tc_base"][b].double())
         rows = [
             {
                 "frame": t,
-                "observed": bool(out.eec_observed[0, t]),
-                **{
-                    f"eec_{a}_mm": (None if not math.isfinite(v) else round(1000 * v, 2))
-                    for a, v in zip("xyz", out.eec_base[0, t].tolist())
-                },
+                "observed": bool(out.eec_observed[b, t]),
+                **dict(zip(("eec_x_mm", "eec_y_mm", "eec_z_mm"), _mm(out.eec_base[b, t]))),
             }
             for t in range(seq.num_frames)
         ]
-        name = Path(path).name or "recording"
-        (out_dir / f"{name}_frames.json").write_text(json.dumps(rows, indent=1))
+        (out_dir / f"{Path(path).name or 'recording'}_frames.json").write_text(json.dumps(rows, indent=1))
         summaries.append(s)
         print(json.dumps(s, indent=2))
     (out_dir / "summary.json").write_text(json.dumps(summaries, indent=2))
     print(f"\nwrote summary.json and per-recording frame tables to {out_dir}/")
     return 0
+
+
+def _mm(x) -> list[float | None]:
+    return [None if not math.isfinite(v) else round(1000 * v, 2) for v in x.tolist()]
+
+
+def _scalar_mm(x) -> float:
+    return round(1000 * float(x), 2)

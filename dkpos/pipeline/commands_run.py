@@ -16,14 +16,16 @@ DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "pipeline.yam
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from dkpos.io.cli import add_input_arguments
+
     parser.add_argument("--config", type=Path, default=None, help="pipeline YAML (default configs/pipeline.yaml)")
     parser.add_argument("--output", type=Path, default=Path("outputs/run"), help="report folder")
-    parser.add_argument("--input", type=Path, default=None, help="a recording to run open loop (any dkpos format)")
     parser.add_argument("--seed", type=int, default=0, help="sensor-noise seed of the simulation")
     parser.add_argument("--scene-seed", type=int, default=None, help="a random scene instead of the paper's")
     parser.add_argument("--no-figures", action="store_true", help="skip the figures and the mesh")
     parser.add_argument("--every", type=int, default=4, help="print every N-th frame of the table")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_input_arguments(parser)
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. control.gain=0.4")
 
 
@@ -49,7 +51,7 @@ def main(args: argparse.Namespace) -> int:
     if args.input is not None:
         from dkpos.pipeline.commands_evaluate import run_recording
 
-        return run_recording(cfg, [args.input], args.output, quiet=args.quiet)
+        return run_recording(cfg, args, args.output)
 
     from dkpos.pipeline.loop import run_closed_loop
     from dkpos.pipeline.positioning import PositioningPipeline

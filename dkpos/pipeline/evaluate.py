@@ -23,7 +23,15 @@ from torch import Tensor
 
 from dkpos.pipeline.positioning import PipelineConfig, Status
 
-__all__ = ["EvaluationConfig", "scene_seed", "SceneBatches", "EvaluationModule", "evaluate_scenes", "aggregate"]
+__all__ = [
+    "EvaluationConfig",
+    "scene_seed",
+    "SceneBatches",
+    "EvaluationModule",
+    "evaluate_scenes",
+    "merge_rank_files",
+    "aggregate",
+]
 
 
 @dataclass
@@ -145,6 +153,7 @@ def evaluate_scenes(cfg: EvaluationConfig, work_dir: Path, progress: bool = True
         enable_checkpointing=False,
         enable_progress_bar=progress,
         enable_model_summary=False,
+        inference_mode=False,  # plain no_grad: the kinematics caches need version counters
         callbacks=[RankWriter(parts)],
     )
     module = EvaluationModule(cfg)
@@ -152,10 +161,19 @@ def evaluate_scenes(cfg: EvaluationConfig, work_dir: Path, progress: bool = True
     trainer.strategy.barrier()  # every rank's file is on disk before rank 0 merges
     if trainer.global_rank != 0:
         return None
+    return merge_rank_files(parts)
+
+
+def merge_rank_files(folder: Path) -> list[dict]:
+    """The rows of every ``rank*.json`` in ``folder``, one per scene index, in index order.
+
+    ``DistributedSampler`` pads the last round with repeated items; their
+    duplicate rows collapse here.
+    """
     rows: dict[int, dict] = {}
-    for f in sorted(parts.glob("rank*.json")):
+    for f in sorted(Path(folder).glob("rank*.json")):
         for r in json.loads(f.read_text()):
-            rows.setdefault(r["index"], r)  # padded duplicates collapse here
+            rows.setdefault(r["index"], r)
     return [rows[i] for i in sorted(rows)]
 
 
