@@ -12,6 +12,7 @@ DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "evaluate.yam
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from dkpos.io.cli import add_input_arguments
 
     parser.add_argument("--config", type=Path, default=None, help="evaluation YAML (default configs/evaluate.yaml)")
     parser.add_argument("--count", type=int, default=None, help="number of random scenes")
@@ -20,6 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--devices", type=int, default=None, help="processes (CPU, DDP over gloo) or GPUs")
     parser.add_argument("--output", type=Path, default=Path("outputs/evaluate"), help="report folder")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_input_arguments(parser, multiple=True)
     parser.add_argument(
         "overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. pipeline.control.gain=0.4"
     )
