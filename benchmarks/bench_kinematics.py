@@ -193,14 +193,20 @@ def main(argv: list[str] | None = None) -> int:
     note = f"success ours {success(q_dlsp, False):.1%}, pk {success(q_pk_pos, False):.1%}"
     row(f"IK position, DLS vs pk ({n_ik})", n_ik / t_dlsp, n_ik / t_pk_pos, "solves/s", note)
 
-    # closed form at scale (no peer run: pk would take minutes)
+    # closed form at scale; pk would take minutes on these, so its column repeats its rate on the
+    # targets above (pk's solves/s is flat in the number of targets: 340-370/s at 300, 1000 and 3000)
     B = 10_000 if args.quick else 100_000
     qb = chain.random_configurations(B, g)
     Tb = chain.forward_kinematics(qb)
-    t_big = best_time(lambda: paper_arm_ik(Tb[:, :3, 3], 0.0, 0.0), repeat)
-    row(f"IK closed form, batch {B} (all 4 branches)", B / t_big, None, "solves/s")
-    t_big = best_time(lambda: paper_arm_ik_position(Tb[:, :3, 3]), max(1, repeat // 2))
-    row(f"IK position-only closed form, batch {B}", B / t_big, None, "solves/s")
+    pb = Tb[:, :3, 3]
+    zb = Tb[:, :3, 2]
+    psib = torch.atan2(pb[:, 1], pb[:, 0])
+    pitchb = torch.atan2(zb[:, 2], zb[:, 0] * torch.cos(psib) + zb[:, 1] * torch.sin(psib))
+    t_big = best_time(lambda: paper_arm_ik(pb, pitchb, 0.0), repeat)
+    note = f"pk column: its rate on the {n_ik} targets above"
+    row(f"IK pose closed form, batch {B} (4 branches)", B / t_big, n_ik / t_pk_pose, "solves/s", note)
+    t_big = best_time(lambda: paper_arm_ik_position(pb), max(1, repeat // 2))
+    row(f"IK position-only closed form, batch {B}", B / t_big, n_ik / t_pk_pos, "solves/s", note)
     t_one = best_time(lambda: paper_arm_ik_position(Tb[:1, :3, 3], q_ref=qb[:1]), repeat * 5)
     row("IK position-only closed form, batch 1 (closed loop)", 1 / t_one, None, "solves/s", f"{t_one * 1e3:.2f} ms")
     return 0
