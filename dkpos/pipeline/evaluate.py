@@ -139,6 +139,14 @@ class RankWriter(pl.callbacks.BasePredictionWriter):
 
 def evaluate_scenes(cfg: EvaluationConfig, work_dir: Path, progress: bool = True) -> list[dict] | None:
     """Run the evaluation; returns the merged per-scene rows on rank 0 (``None`` on other ranks)."""
+    import logging
+    import warnings
+
+    # Lightning's banners and two warnings that do not apply here (no batch indices are needed).
+    logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
+    warnings.filterwarnings("ignore", message=".*LeafSpec.*")
+    warnings.filterwarnings("ignore", message=".*infer the batch indices.*")
+    warnings.filterwarnings("ignore", message=".*litlogger.*")
     torch.set_num_threads(max(1, torch.get_num_threads() // max(1, cfg.devices)))
     parts = Path(work_dir) / "parts"
     if parts.exists():
