@@ -90,16 +90,15 @@ def test_sor_batched_with_invalid_points_equals_per_sample(frame):
 
 def test_organized_sor_equals_window_knn_reference_and_agrees_with_exact(frame):
     keep, s = statistical_outlier_removal_organized(frame, return_scores=True)
-    # independent reference: explicit loops over the radius-3 disk, NumPy
+    # independent reference in NumPy: every pixel's distances to the radius-3 disk, sorted, first 25
     F = frame[0].numpy()
     H, W, _ = F.shape
     offs = [(dy, dx) for dy in range(-3, 4) for dx in range(-3, 4) if 0 < dy * dy + dx * dx <= 9]
-    ref = np.full((H, W), np.nan)
-    for y in range(H):
-        for x in range(W):
-            d = [np.linalg.norm(F[y, x] - F[y + dy, x + dx]) for dy, dx in offs if 0 <= y + dy < H and 0 <= x + dx < W]
-            d = np.sort(np.array(d))[:25]
-            ref[y, x] = d.mean()
+    pad = np.full((H + 6, W + 6, 3), np.nan)
+    pad[3:-3, 3:-3] = F
+    D = np.stack([np.linalg.norm(F - pad[3 + dy : 3 + dy + H, 3 + dx : 3 + dx + W], axis=-1) for dy, dx in offs], -1)
+    D = np.sort(np.where(np.isnan(D), np.inf, D), axis=-1)[..., :25]
+    ref = np.where(np.isfinite(D), D, 0).sum(-1) / np.isfinite(D).sum(-1)
     np.testing.assert_allclose(s[0].numpy(), ref, rtol=1e-12)
     thr = np.nanmean(ref) + 4 * np.nanstd(ref, ddof=1)
     assert (keep[0].numpy() == (ref <= thr)).all()
@@ -143,8 +142,8 @@ def test_sor_rejects_bad_arguments():
         statistical_outlier_removal(p, torch.ones(1, 10))
 
 
-def _brute_simplify(P, L, ratio):
-    """Per cube: mean distance to the others; keep the largest (a NumPy reference, proportional quotas)."""
+def _cube_groups(P, L):
+    """Point indices per cube of side L over the bounding box (NumPy, for the reference checks)."""
     lo = P.min(0)
     cells = np.floor((P - lo) / L).astype(int)
     keys = [tuple(c) for c in cells]
@@ -167,7 +166,7 @@ def test_simplify_keeps_ratio_prefers_spread_points_and_dense_cubes_lose_more():
     assert eq[0, :800].float().mean() < eq[0, 800:].float().mean()  # and a larger fraction with equalize
     # in each cube the dropped points are those with the smallest mean distance to the others
     P = p[0].numpy()
-    groups = _brute_simplify(P, 0.1, 0.3)
+    groups = _cube_groups(P, 0.1)
     for idx in groups.values():
         if len(idx) < 2:
             continue
