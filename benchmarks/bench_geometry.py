@@ -5,7 +5,8 @@ plus accuracy figures (SOR agreement, class-aware centroids, mesh distance) and 
     python benchmarks/bench_geometry.py --quick    # 320x240 frame, fewer targets
 
 Each timing row: ours, the peer on the same work in the same run, and peer/ours (>1: ours faster).
-One run each (``--repeat`` for best of n). Timings on a busy machine are noisy; compare ratios.
+One run each (``--repeat`` for best of n). Timings on a busy machine are noisy; compare ratios. On an
+oversubscribed machine pass ``--threads 1``: torch's OpenMP threads then stop fighting other processes.
 """
 
 from __future__ import annotations

@@ -151,6 +151,12 @@ def statistical_outlier_removal(
     Returns:
         ``keep`` ``(B,N)`` bool (False for invalid points), and the scores if
         asked. The kNN is exact (grid search, linear memory).
+
+    Speed: on a 2-core CPU this is far slower than Open3D's KD-tree on a
+    Kinect frame (about 20x on 76,800 points, ``benchmarks/bench_geometry.py``);
+    for whole frames use :func:`statistical_outlier_removal_organized`, and
+    this exact mode for target clouds (thousands of points) and as the
+    reference.
     """
     scores = neighbour_mean_distance(points, valid, k)
     _check_sor_args(k, std_mul)
