@@ -143,7 +143,7 @@ class _Blocks:
             return out_d2, out_id
         nbmax = int(self.nblk.max())
         per = max(1, budget // max(nbmax, 1))
-        m0 = min(nbmax, -(-k // self.S) + 1)
+        m0 = min(nbmax, 8 * (-(-k // self.S)) + 8)  # extra blocks tighten the bound a lot
         jb = torch.arange(nbmax, device=dev)
         for s in range(0, Qh, per):
             qs, bs = q[s : s + per], qb[s : s + per]
