@@ -480,7 +480,7 @@ def _search(grid: _Grid, pq_xyz, pq_b, pq_self, r_flat, n_ref, k, chunk_elements
 def _initial_cell_size(
     xyz: Tensor, b: Tensor, lo: Tensor, ext3: Tensor, extent: Tensor, n: Tensor, k: int, B: int
 ) -> Tensor:
-    """Per-sample cell side so that a point's own cell holds about ``k/2`` points.
+    """Per-sample cell side so that a point's own cell holds about ``k/3`` points.
 
     Occupancy is measured point-weighted (sum of squared cell counts over N),
     so the dense regions, which dominate the work, set the size; sparse points
@@ -489,7 +489,7 @@ def _initial_cell_size(
     curves and volumes too).
     """
     nf = n.clamp_min(1).to(xyz.dtype)
-    target = max(k / 2.0, 1.0)
+    target = max(k / 3.0, 1.0)
     h = extent * (k / nf).sqrt()  # about the k-th neighbour distance of a surface spanning the box
     if xyz.numel() == 0:
         return h
