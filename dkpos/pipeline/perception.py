@@ -53,6 +53,7 @@ __all__ = [
     "TargetEstimate",
     "color_mask",
     "fit_sphere_known_radius",
+    "fit_sphere_robust",
     "lift_pixel",
     "preprocess_gray",
     "motion_mask",
@@ -77,6 +78,9 @@ class EndEffectorConfig:
     )
     min_visible_fraction: float = 0.6  # blob area / expected area below this: occluded, not observed
     min_blob_px: int = 8
+    fit_inlier_m: float = 0.008  # sphere-fit inliers: within this of the surface (depth noise ~1.5 mm at 1 m)
+    fit_max_rms_m: float = 0.004  # a blob whose inliers fit worse than this is not the gripper
+    fit_min_inliers: float = 0.8
 
 
 @dataclass
@@ -96,6 +100,7 @@ class TargetConfig:
     simplify_cell_m: float = 0.01  # paper: cube mesh side L (value ours: 1 cm)
     simplify_keep_ratio: float = 0.5  # paper: rate xi (value ours)
     centroid: Literal["class_aware", "surface"] = "class_aware"
+    max_fit_offset_m: float = 0.06  # a fitted centre farther than this from the surface centroid is rejected
 
 
 @dataclass
@@ -262,6 +267,26 @@ def fit_sphere_known_radius(
     return c, ok
 
 
+def fit_sphere_robust(
+    points: Tensor, valid: Tensor, radius: float, init: Tensor, inlier_m: float, max_rms_m: float, min_inliers: float
+) -> tuple[Tensor, Tensor]:
+    """:func:`fit_sphere_known_radius`, refitted on the points within ``inlier_m`` of the first sphere.
+
+    ``ok`` also needs the inliers' RMS distance to the sphere below ``max_rms_m`` and at least a
+    ``min_inliers`` share of the points inliers: a blob that is not a sphere of that radius (another
+    object of the marker's colour, pixels of an occluder) is not an observation.
+    """
+    centre, ok = fit_sphere_known_radius(points, valid, radius, init)
+    resid = ((points - centre[:, None]).norm(dim=-1) - radius).abs()
+    inl = valid & (resid < inlier_m)
+    centre, ok2 = fit_sphere_known_radius(points, inl, radius, centre)
+    resid = (points - centre[:, None]).norm(dim=-1) - radius
+    n_in = inl.sum(1).clamp_min(1)
+    rms = ((resid**2) * inl).sum(1).div(n_in).sqrt()
+    share = inl.sum(1) / valid.sum(1).clamp_min(1)
+    return centre, ok & ok2 & (rms < max_rms_m) & (share >= min_inliers)
+
+
 def observe_end_effector(
     motion: Tensor, rgb: Tensor, depth: Tensor, camera: KinectV1, cfg: EndEffectorConfig
 ) -> EndEffectorObservation:
@@ -303,7 +328,9 @@ def observe_end_effector(
         expected = math.pi * (camera.fx * cfg.radius_m / z) * (camera.fy * cfg.radius_m / z)
         valid = valid & (area >= cfg.min_visible_fraction * expected)
         pts, pvalid = _blob_points(blob & torch.isfinite(depth), depth, camera)
-        centre, ok = fit_sphere_known_radius(pts, pvalid, cfg.radius_m, torch.nan_to_num(point))
+        centre, ok = fit_sphere_robust(
+            pts, pvalid, cfg.radius_m, torch.nan_to_num(point), cfg.fit_inlier_m, cfg.fit_max_rms_m, cfg.fit_min_inliers
+        )
         valid = valid & ok & torch.isfinite(centre).all(-1)
         point = centre
         uv = cam_mod.project(centre, camera)
@@ -402,6 +429,11 @@ def perceive_target(
     surface, surf_ok = cloud_centroid(points, kept)
     if cfg.centroid == "class_aware":
         centroid, cent_ok = class_aware_centroid(points, keep, out.label, up=up_cam)
+        # A wrong class can fit a wild primitive (a box face read as a huge cylinder): the true centre is
+        # never farther behind the visible surface than the target's size.
+        wild = ~((centroid - surface).norm(dim=-1) <= cfg.max_fit_offset_m)
+        centroid = torch.where(wild[:, None], surface, centroid)
+        cent_ok = cent_ok | (wild & surf_ok)
     else:
         centroid, cent_ok = surface, surf_ok
     # An unrecognised target is still positioned on (its label is -1, so its centroid is the surface one).
