@@ -153,7 +153,8 @@ def statistical_outlier_removal(
         asked. The kNN is exact (grid search, linear memory).
 
     Speed: on a 2-core CPU this is far slower than Open3D's KD-tree on a
-    Kinect frame (about 20x on 76,800 points, ``benchmarks/bench_geometry.py``);
+    Kinect frame (measured 4x on 76,800 points and 20x on a full 640x480 frame,
+    ``benchmarks/bench_geometry.py``);
     for whole frames use :func:`statistical_outlier_removal_organized`, and
     this exact mode for target clouds (thousands of points) and as the
     reference.
