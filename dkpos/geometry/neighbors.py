@@ -11,9 +11,10 @@ answer is always the true kNN (ties aside) whatever the density.
 Work is grouped by query cell: all queries of one cell share one candidate
 list, and cells of similar size are padded together into chunks of bounded
 size (``chunk_elements`` distances), so memory stays linear in N. Distances
-come from one batched matrix product on coordinates centred on each cell
-(well conditioned, since all lie within about 2h of the centre), accurate to
-about 1e-6 relative in float32 and 1e-15 in float64. Queries far from
+of the candidates come from one batched matrix product on coordinates centred
+on each cell (well conditioned, since all lie within about 2h of the centre);
+the k selected are recomputed as coordinate differences, so returned
+distances are exact to rounding (and exactly 0 for duplicates). Queries far from
 everything else (whose grid block would hold most of the cloud) go to a
 second index: Morton-sorted blocks of 32 points with bounding boxes, opened
 only where a box is nearer than an upper bound of the k-th distance.
@@ -447,8 +448,8 @@ def _search(grid: _Grid, pq_xyz, pq_b, pq_self, r_flat, n_ref, k, chunk_elements
         c_pos = st[cs].gather(1, o) + jc - (cum - c_cnt).gather(1, o)
         c_ok = jc < tc[cs, None]
         c_pos = torch.where(c_ok, c_pos, torch.zeros_like(c_pos))
-        # Distances by one batched matmul on coordinates centred on each cell: well conditioned, as all
-        # lie within ~2h of the centre (relative error ~1e-6 in float32, ~1e-15 in float64).
+        # Candidate distances by one batched matmul on coordinates centred on each cell: well
+        # conditioned, as all lie within ~2h of the centre; the k selected are recomputed exactly.
         centre = grid.lo[cell_b[cs]] + (cells[cs].to(dtype) + 0.5) * grid.h[cell_b[cs], None]  # (C,3)
         C = cs.numel()
         qx = pq_xyz.index_select(0, q_loc.reshape(-1)).view(C, nqm, 3) - centre[:, None]
@@ -459,8 +460,15 @@ def _search(grid: _Grid, pq_xyz, pq_b, pq_self, r_flat, n_ref, k, chunk_elements
         d2.masked_fill_(~c_ok[:, None, :], math.inf)
         if pq_self is not None:
             d2.masked_fill_(c_gid[:, None, :] == pq_self.index_select(0, q_loc.reshape(-1)).view(C, nqm, 1), math.inf)
-        vals, arg = torch.topk(d2, k, dim=-1, largest=False, sorted=True)
+        vals, arg = torch.topk(d2, k, dim=-1, largest=False, sorted=False)
         ids = torch.gather(c_gid[:, None, :].expand(-1, nqm, -1), 2, arg)
+        # the k selected, recomputed by coordinate differences (exact zeros for duplicates)
+        pos_k = torch.gather(c_pos[:, None, :].expand(-1, nqm, -1), 2, arg)
+        ck = grid.coords_sorted.index_select(0, pos_k.reshape(-1)).view(C, nqm, k, 3)
+        qk = pq_xyz.index_select(0, q_loc.reshape(-1)).view(C, nqm, 1, 3)
+        vals = torch.where(torch.isfinite(vals), (ck - qk).square().sum(-1), vals)
+        vals, o2 = torch.sort(vals, dim=-1)
+        ids = torch.gather(ids, 2, o2)
         ids = torch.where(torch.isfinite(vals), ids, torch.full_like(ids, -1))
         sel = q_loc[q_ok]
         res_d2[sel] = vals[q_ok]
