@@ -11,3 +11,17 @@ def rng():
 @pytest.fixture
 def gen():
     return torch.Generator().manual_seed(0)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Deselect ``@pytest.mark.slow`` tests unless a marker expression is given (``pytest -m slow``).
+
+    Deselected, not skipped: the default suite stays fast and ``-m slow`` (or ``-m "slow or not slow"``)
+    runs them.
+    """
+    if config.getoption("markexpr", ""):
+        return
+    slow = [it for it in items if it.get_closest_marker("slow")]
+    if slow:
+        config.hook.pytest_deselected(items=slow)
+        items[:] = [it for it in items if not it.get_closest_marker("slow")]

@@ -143,7 +143,7 @@ def torch_isfinite_rows(x):
 def write_cloud_outputs(result, out_dir: Path) -> list[str]:
     """The target cloud before/after simplification and its mesh (paper, Figure 12), as PNG and PLY (base frame)."""
     from dkpos.geometry import mesh_cloud, transform_points, write_ply
-    from dkpos.viz.pipeline import plot_target_cloud
+    from dkpos.viz.clouds import figure_tpc
 
     tgt = result.output.target
     if tgt is None or not bool(tgt.ok[0]):
@@ -154,6 +154,7 @@ def write_cloud_outputs(result, out_dir: Path) -> list[str]:
     verts_base = transform_points(T, verts)
     write_ply(out_dir / "target_mesh.ply", verts_base, faces)
     write_ply(out_dir / "target_cloud.ply", transform_points(T, pts[kept]))
-    fig = plot_target_cloud(transform_points(T, pts[valid]), transform_points(T, pts[kept]), verts_base, faces)
-    fig.savefig(out_dir / "target_cloud.png", dpi=110)
+    figure_tpc(
+        transform_points(T, pts), valid=valid, keep=kept, mesh=(verts_base, faces), path=out_dir / "target_cloud.png"
+    )
     return ["target_cloud.png", "target_mesh.ply", "target_cloud.ply"]

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["plot_approach", "plot_errors", "plot_frames", "plot_target_cloud"]
+__all__ = ["plot_approach", "plot_errors", "plot_frames"]
 
 
 def _np(x):
@@ -75,39 +75,3 @@ def plot_frames(frames: dict, figsize_per=(3.2, 2.4), title: str = "Rendered fra
     fig.suptitle(title)
     return fig
 
-
-def plot_target_cloud(before, after, vertices=None, faces=None, figsize=(13.0, 4.4)):
-    """The target point cloud before (a) and after (b) simplification, and (c) its mesh (paper, Figure 12).
-
-    Args:
-        before, after: ``(N,3)`` / ``(M,3)`` points (m, base frame); plotted in mm.
-        vertices, faces: optional mesh ``(V,3)`` (m) and ``(F,3)``.
-    """
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=figsize, layout="constrained")
-    panels = 3 if vertices is not None else 2
-    b = _np(before) * 1000
-    a = _np(after) * 1000
-    lo, hi = b.min(0), b.max(0)
-    for k in range(panels):
-        ax = fig.add_subplot(1, panels, k + 1, projection="3d")
-        if k == 0:
-            ax.scatter(b[:, 0], b[:, 1], b[:, 2], s=1, c=b[:, 2], cmap="viridis")
-            ax.set_title(f"(a) TPC before compression ({len(b)} points)", fontsize=9)
-        elif k == 1:
-            ax.scatter(a[:, 0], a[:, 1], a[:, 2], s=2, c=a[:, 2], cmap="viridis")
-            ax.set_title(f"(b) after compression ({len(a)} points)", fontsize=9)
-        else:
-            v = _np(vertices) * 1000
-            f = faces.detach().cpu().numpy()
-            ax.plot_trisurf(v[:, 0], v[:, 1], v[:, 2], triangles=f, color="tab:red", alpha=0.8, linewidth=0.1)
-            ax.set_title(f"(c) triangular facets ({len(f)})", fontsize=9)
-        ax.set_xlim(lo[0], hi[0])
-        ax.set_ylim(lo[1], hi[1])
-        ax.set_zlim(lo[2], hi[2])
-        ax.set_box_aspect(np.maximum(hi - lo, 1e-3))  # true proportions
-        ax.set_xlabel("x (mm)", fontsize=8)
-        ax.set_ylabel("y (mm)", fontsize=8)
-        ax.set_zlabel("z (mm)", fontsize=8)
-    return fig
