@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import Literal
 
 import torch
 from torch import Tensor, nn
@@ -86,6 +87,9 @@ class PipelineConfig:
     # Camera pose T_base_cam (row-major 4x4) when the data carries none; None: use the data's.
     T_base_cam: list[list[float]] | None = None
     classifier: str | None = None  # checkpoint path; None: the model shipped with dkpos
+    # What re-aims the control goal: the frame's measured EEC (fresh), or the particle centre (the paper's
+    # EEC estimate, which lags a fast-moving arm). The particle centre is the reported EEC either way.
+    goal_from: Literal["measurement", "particle_centre"] = "measurement"
     seed: int = 0
 
 
@@ -291,10 +295,14 @@ class PositioningSession:
             if self.keep:
                 self.motion_masks.append(m)
                 self.particles.append(self.pf_state.particles[..., :2].clone())
-            # A fresh measurement paired with the joints of the same frame re-aims the goal.
-            measured = obs.valid & torch.isfinite(eec_base).all(-1) & torch.isfinite(self.tc_base).all(-1)
+            # A fresh measurement paired with the joints of the same frame re-aims the goal. The goal uses
+            # the measured centre itself: the particle centre lags an arm moving ~10 px/frame by a few
+            # pixels (its random walk has sigma sqrt(10) px), a centimetre at 1 m.
+            measured_base = transform_points(self.T_base_cam, obs.point)
+            source = measured_base if self.cfg.goal_from == "measurement" else eec_base
+            measured = obs.valid & torch.isfinite(source).all(-1) & torch.isfinite(self.tc_base).all(-1)
             if prev_q is not None:
-                goal = self._fk(prev_q) + (self.tc_base - eec_base)
+                goal = self._fk(prev_q) + (self.tc_base - source)
                 self.goal = torch.where(measured[:, None], goal, self.goal)
             self.has_measurement |= measured
         elif self.t >= 1:
