@@ -30,7 +30,7 @@ tracking:
   num_particles: 100         # paper: M = 100
   process_noise_var: 10.0    # paper: process noise covariance 10 (px^2)
   measurement_noise_var: 1.0 # paper: measurement noise covariance 1 (px^2)
-  motion_model: position_velocity   # ours: the arm moves several pixels per frame
+  motion_model: position     # paper: the state is the EEC position (position_velocity is available)
 control:
   gain: 0.5                  # fraction of the remaining error commanded per frame (ours)
   max_step_m: 0.02           # largest commanded EE step per frame (ours)

@@ -228,6 +228,7 @@ class PositioningSession:
         self.within = torch.zeros(batch_size, dtype=torch.int64)
         self.positioned_frame = torch.full((batch_size,), -1, dtype=torch.int64)
         self.estimated_error = torch.full((batch_size, 3), math.nan, dtype=torch.float64)
+        self._est_hist: list[Tensor] = []
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -341,6 +342,7 @@ class PositioningSession:
         else:
             return
         self.estimated_error = est
+        self._est_hist.append(est)
         tol = self.p.permissible.to(est.dtype) * self.cfg.control.tolerance_fraction
         inside = (est.abs() <= tol).all(-1) & torch.isfinite(est).all(-1)
         self.within = torch.where(inside, self.within + 1, torch.zeros_like(self.within))
@@ -372,6 +374,9 @@ class PositioningSession:
         status = torch.where(~target_ok, torch.full_like(status, int(Status.TARGET_NOT_FOUND)), status)
         tgt = self.target
         extras = {"estimated_error": self.estimated_error, "T_base_cam": self.T_base_cam}
+        if len(self._est_hist) == T:
+            # (B,T,3): the error the controller sees, FK(q_t) - goal (vision-corrected kinematics)
+            extras["controller_error"] = torch.stack(self._est_hist, 1)
         if self.keep:
             if self.motion_masks:
                 extras["motion_masks"] = torch.stack(self.motion_masks, 1)

@@ -48,11 +48,15 @@ def plot_errors(result, permissible_mm, index: int = 0, figsize=(8.0, 4.5)):
     axes = fig.subplots(1, 3, sharex=True)
     true = _np(result.true_error[index]) * 1000
     est = _np(result.output.error_base[index]) * 1000
+    ctrl = result.output.extras.get("controller_error")
+    ctrl = _np(ctrl[index]) * 1000 if ctrl is not None else None
     t = np.arange(true.shape[0])
     for k, (ax, name) in enumerate(zip(axes, "xyz")):
         ax.axhspan(-permissible_mm[k], permissible_mm[k], color="g", alpha=0.12, label="permissible")
         ax.plot(t, true[:, k], "-", c="r", lw=1.2, label="true")
-        ax.plot(t, est[:, k], ".", c="b", ms=2.5, label="estimated")
+        ax.plot(t, est[:, k], ".", c="b", ms=2.5, label="particle-centre EEC - TC")
+        if ctrl is not None:
+            ax.plot(t, ctrl[:, k], "-", c="g", lw=1.0, label="controller's estimate")
         ax.axhline(0, c="k", lw=0.5)
         ax.set_title(f"{name} error (mm)")
         ax.set_xlabel("frame")
@@ -74,4 +78,3 @@ def plot_frames(frames: dict, figsize_per=(3.2, 2.4), title: str = "Rendered fra
         ax.axis("off")
     fig.suptitle(title)
     return fig
-
