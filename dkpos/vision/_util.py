@@ -148,3 +148,15 @@ def compare_scalar(x: Tensor, op: str, value: int | float) -> Tensor:
     if op == "le":
         return torch.le(x, other)
     raise ValueError(f"op: unknown comparison {op!r}")
+
+
+def chunk_slices(n: int, h: int, w: int, pixels: int) -> tuple[int, int]:
+    """Block shape ``(frames, rows)`` of about ``pixels`` pixels for cache-sized passes over ``(n, ., h, w)``.
+
+    Whole frames are grouped while they fit (``rows == h``); a larger frame is
+    cut into bands of ``rows`` full-width rows (at least one).
+    """
+    per_frame = max(h * w, 1)
+    if per_frame <= pixels:
+        return max(1, min(n, pixels // per_frame)), h
+    return 1, max(1, min(h, pixels // max(w, 1)))
