@@ -92,6 +92,11 @@ class _Grid:
         return self.starts[pos], torch.where(found, self.counts[pos], torch.zeros_like(pos))
 
 
+def _box_lb2(q: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
+    """Squared distance from points ``q`` (...,3) to the boxes ``[lo, hi]`` (...,3), broadcast."""
+    return ((lo - q).clamp_min(0) + (q - hi).clamp_min(0)).square().sum(-1)
+
+
 def _spread_bits(x: Tensor) -> Tensor:
     """Spread the low 16 bits of ``x`` (int64) to every third bit (Morton encoding)."""
     x = x & 0xFFFF
@@ -133,6 +138,130 @@ class _Blocks:
         )
         self.count = torch.bincount(blk, minlength=M)
         self.lo, self.hi = _segment_minmax(self.xyz, blk, M, 0.0)
+        # second level: G consecutive blocks of a sample make a superblock (G*S consecutive points)
+        G = self.G = 32
+        blk_b = torch.repeat_interleave(torch.arange(B, device=dev), nblk)
+        nsb = torch.div(nblk + G - 1, G, rounding_mode="floor")
+        self.nsb = nsb
+        self.sb_first = torch.cumsum(nsb, 0) - nsb
+        local = torch.arange(M, device=dev) - self.blk_first[blk_b]
+        sb_of_blk = self.sb_first[blk_b] + torch.div(local, G, rounding_mode="floor")
+        n_sb = int(nsb.sum())
+        self.sb_blk_first = torch.zeros(n_sb, dtype=torch.int64, device=dev).scatter_reduce(
+            0, sb_of_blk, torch.arange(M, device=dev), "amin", include_self=False
+        )
+        self.sb_nblk = torch.bincount(sb_of_blk, minlength=n_sb)
+        self.sb_start = self.start[self.sb_blk_first] if n_sb else self.start[:0]
+        self.sb_count = torch.zeros(n_sb, dtype=torch.int64, device=dev).index_add_(0, sb_of_blk, self.count)
+        lo2, _ = _segment_minmax(self.lo, sb_of_blk, n_sb, 0.0)
+        _, hi2 = _segment_minmax(self.hi, sb_of_blk, n_sb, 0.0)
+        self.sb_lo, self.sb_hi = lo2, hi2
+
+    def search_tree(self, q: Tensor, qb: Tensor, qself: Tensor | None, k: int, budget: int) -> tuple[Tensor, Tensor]:
+        """Exact kNN of queries ``q`` (Qh,3) in samples ``qb`` through the two-level hierarchy.
+
+        An upper bound of the k-th distance from the points of the two nearest superblocks; then the
+        superblocks, and inside them the blocks, whose boxes are within it; then the points of those
+        blocks. Returns squared distances and global reference ids ``(Qh,k)`` like :meth:`search`.
+        """
+        dev, dtype = q.device, q.dtype
+        Qh = q.shape[0]
+        out_d2 = torch.full((Qh, k), math.inf, dtype=dtype, device=dev)
+        out_id = torch.full((Qh, k), -1, dtype=torch.int64, device=dev)
+        if Qh == 0 or self.count.numel() == 0:
+            return out_d2, out_id
+        S, G = self.S, self.G
+        nsbmax = int(self.nsb.max())
+        m1 = min(4, nsbmax)
+        per = max(1, budget // max(nsbmax, m1 * G, 64 * S))
+        js = torch.arange(nsbmax, device=dev)
+        jg = torch.arange(G, device=dev)
+        for s in range(0, Qh, per):
+            e = min(Qh, s + per)
+            qs, bs = q[s:e], qb[s:e]
+            qsf = None if qself is None else qself[s:e]
+            sb_ok = js < self.nsb[bs, None]
+            sb = torch.where(sb_ok, self.sb_first[bs, None] + js, torch.zeros_like(js))
+            lbS = _box_lb2(qs[:, None], self.sb_lo[sb], self.sb_hi[sb]).masked_fill_(~sb_ok, math.inf)
+            # 1) an upper bound of the k-th distance: the points of the m0 nearest blocks of the m1
+            # nearest superblocks
+            near = torch.topk(lbS, m1, dim=1, largest=False)
+            sbn = sb.gather(1, near.indices)  # (q,m1)
+            bok = (jg < self.sb_nblk[sbn][..., None]) & torch.isfinite(near.values)[..., None]
+            blk = torch.where(bok, self.sb_blk_first[sbn][..., None] + jg, torch.zeros_like(jg)).flatten(1)
+            lbB = _box_lb2(qs[:, None], self.lo[blk], self.hi[blk]).masked_fill_(~bok.flatten(1), math.inf)
+            m0 = min(blk.shape[1], 8 * (-(-k // S)) + 8)
+            nearB = torch.topk(lbB, m0, dim=1, largest=False)
+            d2, _ = self._distances(qs, qsf, blk.gather(1, nearB.indices), torch.isfinite(nearB.values))
+            if d2.shape[1] >= k:
+                ub = torch.topk(d2, k, dim=1, largest=False).values[:, -1]
+            else:
+                ub = torch.full((e - s,), math.inf, dtype=dtype, device=dev)
+            # 2) superblocks, then blocks, whose boxes come within the bound
+            qi, sj = (lbS <= ub[:, None]).nonzero(as_tuple=True)
+            sbp = sb[qi, sj]
+            bok = jg < self.sb_nblk[sbp, None]
+            blk = torch.where(bok, self.sb_blk_first[sbp, None] + jg, torch.zeros_like(jg))
+            lbB = _box_lb2(qs[qi][:, None], self.lo[blk], self.hi[blk]).masked_fill_(~bok, math.inf)
+            pi, bj = (lbB <= ub[qi, None]).nonzero(as_tuple=True)
+            pq = qi[pi]  # sorted by query
+            pblk = blk[pi, bj]
+            plb = lbB[pi, bj]
+            # 2b) a tighter bound from the m0 nearest of those blocks (a segmented sort by box distance)
+            if pq.numel():
+                top = float(plb.max()) * 1.0001 + 1e-300
+                o = torch.argsort(pq.to(torch.float64) + plb.to(torch.float64) / top)
+                cnt_b = torch.bincount(pq, minlength=e - s)
+                rank_b = torch.arange(pq.numel(), device=dev) - (torch.cumsum(cnt_b, 0) - cnt_b)[pq]
+                first = o[rank_b < m0]  # o is sorted by query then box distance: rank in o is rank_b
+                tbl = torch.zeros((e - s, m0), dtype=torch.int64, device=dev)
+                tok = torch.zeros((e - s, m0), dtype=torch.bool, device=dev)
+                rq = pq[first]
+                rk = rank_b[rank_b < m0]
+                tbl[rq, rk] = pblk[first]
+                tok[rq, rk] = True
+                d2, _ = self._distances(qs, qsf, tbl, tok)
+                if d2.shape[1] >= k:
+                    ub = torch.minimum(ub, torch.topk(d2, k, dim=1, largest=False).values[:, -1])
+                keep = plb <= ub[pq]
+                pq, pblk = pq[keep], pblk[keep]
+            # 3) the points of the opened blocks within the bound, then the k nearest of each query
+            jp = torch.arange(S, device=dev)
+            pos = self.start[pblk, None] + jp
+            ok = jp < self.count[pblk, None]
+            pos = torch.where(ok, pos, torch.zeros_like(pos))
+            d2 = (self.xyz.index_select(0, pos.reshape(-1)).view(*pos.shape, 3) - qs[pq][:, None]).square().sum(-1)
+            ok &= d2 <= ub[pq, None]
+            if qsf is not None:
+                ok &= self.gid.index_select(0, pos.reshape(-1)).view(pos.shape) != qsf[pq, None]
+            fi, fj = ok.nonzero(as_tuple=True)
+            cq = pq[fi]  # sorted by query
+            cd = d2[fi, fj]
+            cid = self.gid[pos[fi, fj]]
+            cnt = torch.bincount(cq, minlength=e - s)
+            rank = torch.arange(cq.numel(), device=dev) - (torch.cumsum(cnt, 0) - cnt)[cq]
+            order = torch.argsort(cnt)
+            c_sorted = cnt[order]
+            row_of = torch.empty_like(order)
+            row_of[order] = torch.arange(order.numel(), device=dev)
+            i, n_q = 0, order.numel()
+            while i < n_q:
+                j = min(n_q, i + max(1, budget // max(int(c_sorted[min(n_q - 1, i + 255)]), k, 1)))
+                j = i + max(1, min(j - i, budget // max(int(c_sorted[j - 1]), k, 1)))
+                width = max(int(c_sorted[j - 1]), k)
+                sel = (row_of[cq] >= i) & (row_of[cq] < j)
+                rr = row_of[cq[sel]] - i
+                table = torch.full((j - i, width), math.inf, dtype=dtype, device=dev)
+                tid = torch.full((j - i, width), -1, dtype=torch.int64, device=dev)
+                table[rr, rank[sel]] = cd[sel]
+                tid[rr, rank[sel]] = cid[sel]
+                vals, arg = torch.topk(table, k, dim=1, largest=False)
+                gid = tid.gather(1, arg)
+                qrows = order[i:j]
+                out_d2[s + qrows] = vals
+                out_id[s + qrows] = torch.where(torch.isfinite(vals), gid, torch.full_like(gid, -1))
+                i = j
+        return out_d2, out_id
 
     def search(self, q: Tensor, qb: Tensor, qself: Tensor | None, k: int, budget: int) -> tuple[Tensor, Tensor]:
         """Exact kNN of queries ``q`` (Qh,3) in samples ``qb``: squared distances and global ref ids (Qh,k)."""
@@ -520,3 +649,336 @@ def knn_self(points: Tensor, k: int, valid: Tensor | None = None, **kwargs) -> t
     """
     _check_cloud("points", points, valid)
     return knn(points, points, k, valid, valid, exclude_self=True, **kwargs)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Organized clouds (one point per pixel): exact kNN distance sums from an image window, certified per
+# pixel, with the grid search above for the pixels the certificate does not cover.
+
+
+def _window_order(window: int) -> list[int]:
+    """Flat indices into the ``window x window`` square of its cells, centre excluded, nearest first."""
+    R = window // 2
+    offs = [(dy, dx) for dy in range(-R, R + 1) for dx in range(-R, R + 1) if (dy, dx) != (0, 0)]
+    offs.sort(key=lambda o: (o[0] ** 2 + o[1] ** 2, o))
+    return [(dy + R) * window + (dx + R) for dy, dx in offs]
+
+
+def _padded_planes(cloud: Tensor, pad: int) -> tuple[Tensor, Tensor, float]:
+    """``(3,B,H+2p,W+2p)`` contiguous coordinate planes; invalid and off-image pixels are moved far away.
+
+    The far point is ``(F,F,F)`` with ``F = 1000 (1 + max |coordinate|)``: it lies more than ``F``
+    from every valid point, while two valid points are less than ``F / 100`` apart, so a distance
+    above ``F / 2`` marks a neighbour that does not exist. Returns the planes, the ``(B,H,W)`` bool
+    validity and ``F``.
+    """
+    B, H, W, _ = cloud.shape
+    valid = torch.isfinite(cloud).all(-1)
+    m = float(cloud.detach().nan_to_num(0.0, 0.0, 0.0).abs().amax()) if cloud.numel() else 0.0
+    far = 1000.0 * (1.0 + m)
+    planes = cloud.new_full((3, B, H + 2 * pad, W + 2 * pad), far)
+    inner = planes[:, :, pad : pad + H, pad : pad + W]
+    inner.copy_(cloud.permute(3, 0, 1, 2))
+    inner.masked_fill_(~valid[None].expand(3, -1, -1, -1), far)
+    return planes, valid, far
+
+
+def _shifted(plane: Tensor, pad: int, r0: int, r1: int, W: int, R: int) -> Tensor:
+    """``(2R+1,2R+1,B,r1-r0,W)`` strided view of one padded plane ``(B,Hp,Wp)``: entry ``[dy+R, dx+R, b, r, u]``
+    is the plane at pixel ``(r0 + r + dy, u + dx)`` (no copy)."""
+    B, Hp, Wp = plane.shape
+    s = plane.stride()
+    return plane.as_strided(
+        (2 * R + 1, 2 * R + 1, B, r1 - r0, W),
+        (s[1], s[2], s[0], s[1], s[2]),
+        plane.storage_offset() + (pad + r0 - R) * s[1] + (pad - R) * s[2],
+    )
+
+
+class _RayBounds:
+    """Lower bounds on the distance from a pixel's point to every point ``m`` or more rows or columns away.
+
+    Derived from the data, with no camera model: the points of the columns ``>= u + m`` all satisfy
+    ``x / z >= a``, ``a`` the smallest ``x / z`` there, so they lie in the half-space ``x - a z >= 0``,
+    whose distance from a point is ``max(0, a z - x) / sqrt(1 + a^2)``; likewise to the left (largest
+    ``x / z`` of the columns ``<= u - m``) and for the rows with ``y / z``. The bound is the smallest of
+    the four. It needs ``z > 0`` for every valid point: a sample with any other point gets 0 (nothing
+    is certified there, the grid search takes over).
+    """
+
+    def __init__(self, cloud: Tensor, valid: Tensor):
+        B, H, W, _ = cloud.shape
+        self.H, self.W = H, W
+        x, y, z = cloud.unbind(-1)
+        zs = torch.where(valid, z, torch.ones_like(z))
+        inf = math.inf
+        lines = []
+        for slope, dim in ((x / zs, 1), (y / zs, 2)):  # columns (reduce over rows), then rows
+            lo = torch.where(valid, slope, torch.full_like(slope, inf)).amin(dim)  # (B,n)
+            hi = torch.where(valid, slope, torch.full_like(slope, -inf)).amax(dim)
+            suf = torch.flip(torch.cummin(torch.flip(lo, [1]), 1).values, [1])  # min over lines >= i
+            pre = torch.cummax(hi, 1).values  # max over lines <= i
+            lines.append((suf, pre))
+        self.lines = lines
+        self.bad = (valid & ~(z > 0)).flatten(1).any(1)  # (B,)
+        self.eps = torch.finfo(cloud.dtype).eps
+
+    def radius(self, p: Tensor, b: Tensor, row: Tensor, col: Tensor, m: Tensor | int) -> Tensor:
+        """The bound for points ``p`` (Q,3) at pixels ``(row, col)`` of samples ``b`` (Q,), offset ``m``."""
+        x, y, z = p.unbind(-1)
+        g = torch.full_like(x, math.inf)
+        for (suf, pre), pos, n, coord in ((self.lines[0], col, self.W, x), (self.lines[1], row, self.H, y)):
+            for side in (1, -1):
+                j = pos + side * m
+                inside = (j >= 0) & (j < n)
+                jc = j.clamp(0, n - 1)
+                a = (suf if side > 0 else pre)[b, jc]
+                fin = inside & torch.isfinite(a)
+                af = torch.where(fin, a, torch.zeros_like(a))
+                d = (side * (af * z - coord) / torch.sqrt(1 + af * af)).clamp_min(0)
+                g = torch.minimum(g, torch.where(fin, d, torch.full_like(d, math.inf)))
+        g = torch.where(self.bad[b], torch.zeros_like(g), g)
+        # round-off margin: computed coordinates and distances are a few ulps off
+        return g * (1 - 64 * self.eps) - 64 * self.eps * (x.abs() + y.abs() + z.abs())
+
+
+def _window_pass(planes: Tensor, far: float, H: int, W: int, pad: int, k: int, window: int, depth: int, rows: int):
+    """The k-distance sum of each pixel's point among its window's points, with an exact count check.
+
+    Per band of rows: the distances to all ``n = window^2 - 1`` window points (strided views, a few
+    large ops); a guess ``t`` of the k-th smallest by a streaming pass over them, nearest pixels first,
+    that keeps the ``depth`` largest of the k smallest seen so far (each update a median of three, one
+    ``clamp``); then the exact check ``#{d < t} < k <= #{d <= t}`` (``t`` is the k-th smallest), under
+    which ``t`` maximizes the concave ``F(t) = sum_i min(d_i, t) - (n - k) t`` and ``F(t)`` is the sum
+    of the k smallest.
+
+    Returns ``t`` (B,H,W) (where the check holds, the k-th smallest), the sum ``F(t)``
+    (B,H,W), ``ok`` (B,H,W) bool (the check held and ``t`` is a real distance) and ``ub`` (B,H,W), an
+    upper bound on the true k-th distance (the largest of the first k window distances; ``inf`` if
+    one of them is missing).
+    """
+    B = planes.shape[1]
+    R = window // 2
+    n_all = window * window
+    order = _window_order(window)
+    centre = R * window + R
+    D = min(depth, k)
+    X, Y, Z = planes.unbind(0)
+    t_out = planes.new_empty((B, H, W))
+    s_out = planes.new_empty((B, H, W))
+    ok_out = torch.empty((B, H, W), dtype=torch.bool, device=planes.device)
+    ub_out = planes.new_empty((B, H, W))
+    rows = max(1, min(rows, H))
+    dbuf = planes.new_empty((window, window, B, rows, W))
+    tbuf = torch.empty_like(dbuf)
+    slots = planes.new_empty((D, B, rows, W))
+    for r0 in range(0, H, rows):
+        r1 = min(H, r0 + rows)
+        h = r1 - r0
+        d, tmp = dbuf[:, :, :, :h], tbuf[:, :, :, :h]
+        for plane, first in ((X, True), (Y, False), (Z, False)):
+            c = plane[:, pad + r0 : pad + r1, pad : pad + W]
+            torch.sub(_shifted(plane, pad, r0, r1, W, R), c, out=d if first else tmp)
+            if first:
+                d.square_()
+            else:
+                d.addcmul_(tmp, tmp)
+        d.sqrt_()
+        d = d.view(n_all, B, h, W)
+        tmp = tmp.view(n_all, B, h, W)
+        d[centre] = math.inf  # the point itself
+        t = list(slots[:, :, :h].unbind(0))
+        for x in t:
+            x.fill_(-math.inf)
+        for i in order[:k]:  # the D largest of the first k, sorted: insert v, drop the smallest
+            v = d[i]
+            for level in range(D - 1, 0, -1):
+                torch.clamp(v, min=t[level], max=t[level - 1], out=t[level])
+            torch.maximum(t[0], v, out=t[0])
+        ub = t[0].clone()
+        for i in order[k:]:  # a nearer one replaces the largest kept: keep the D largest of the k smallest
+            v = d[i]
+            for level in range(D - 1):
+                torch.clamp(v, min=t[level + 1], max=t[level], out=t[level])
+            torch.minimum(t[D - 1], v, out=t[D - 1])
+        g = t[0]
+        torch.sub(g, d, out=tmp).sign_()
+        p = tmp.sum(0)
+        q = tmp.abs_().sum(0)
+        n_lt, n_gt = (q + p) * 0.5, (q - p) * 0.5
+        torch.minimum(d, g, out=tmp)
+        total = tmp.sum(0).sub_(g, alpha=n_all - k)
+        t_out[:, r0:r1] = g
+        s_out[:, r0:r1] = total
+        ok_out[:, r0:r1] = (n_lt < k) & (n_gt <= n_all - k) & (g < 0.5 * far)
+        ub_out[:, r0:r1] = torch.where(ub < 0.5 * far, ub, math.inf)
+    return t_out, s_out, ok_out, ub_out
+
+
+def _window_brute_force(
+    flat: Tensor, b: Tensor, row: Tensor, col: Tensor, M: int, H: int, W: int, k: int, budget: int
+) -> tuple[Tensor, Tensor, Tensor]:
+    """k nearest among the points of the ``(2M+1)^2`` window around each query pixel (itself excluded).
+
+    ``flat`` is the ``(B*H*W,3)`` cloud (NaN invalid). Returns the sum of the distances, their count
+    (finite ones) and the k-th distance (``inf`` if fewer), each ``(Q,)``.
+    """
+    L = 2 * M + 1
+    Q = b.numel()
+    dev = flat.device
+    s_out = flat.new_empty(Q)
+    n_out = torch.empty(Q, dtype=torch.int64, device=dev)
+    t_out = flat.new_empty(Q)
+    off = torch.arange(-M, M + 1, device=dev)
+    per = max(1, budget // (L * L))
+    kk = min(k, L * L)
+    for s in range(0, Q, per):
+        e = min(Q, s + per)
+        rr = row[s:e, None, None] + off[None, :, None]  # (q,L,1)
+        cc = col[s:e, None, None] + off[None, None, :]  # (q,1,L)
+        inside = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
+        me = (rr == row[s:e, None, None]) & (cc == col[s:e, None, None])
+        pix = (b[s:e, None, None] * H + rr.clamp(0, H - 1)) * W + cc.clamp(0, W - 1)
+        cand = flat.index_select(0, pix.reshape(-1)).view(e - s, L * L, 3)
+        q = flat.index_select(0, ((b[s:e] * H + row[s:e]) * W + col[s:e]))
+        d2 = (cand - q[:, None]).square().sum(-1)
+        d2 = d2.masked_fill((~inside | me).reshape(e - s, L * L), math.inf).nan_to_num_(nan=math.inf)
+        v = torch.topk(d2, kk, dim=1, largest=False).values.sqrt_()
+        fin = torch.isfinite(v)
+        s_out[s:e] = torch.where(fin, v, torch.zeros_like(v)).sum(1)
+        n_out[s:e] = fin.sum(1)
+        t_out[s:e] = v[:, -1] if kk == k else math.inf
+    return s_out, n_out, t_out
+
+
+def organized_knn_sum(
+    cloud: Tensor,
+    k: int,
+    window: int | None = None,
+    *,
+    depth: int = 16,
+    band_elements: int = 1 << 15,
+    chunk_elements: int = 1 << 21,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Exact sum of the distances from each point of an organized cloud to its k nearest other points.
+
+    The k nearest neighbours (in 3-D, among all the points of the sample, itself excluded) of a pixel's
+    point usually project near it. So the search runs first over the ``window x window`` image square,
+    as dense, batched tensor operations, and each pixel's result is *certified* before it is used:
+
+    1. the k-th smallest window distance ``t`` is found and checked exactly (``#{d < t} < k`` and
+       ``#{d > t} <= n - k`` over the window's ``n`` distances), and the sum of the k smallest is read
+       from the concave function ``F(t) = sum_i min(d_i, t) - (n - k) t``, which ``t`` maximizes;
+    2. every point outside the window (``window // 2 + 1`` or more rows or columns away) is farther
+       than a lower bound ``g`` taken from the data alone (the point lies outside the half-spaces that
+       hold those pixels' rays: see :class:`_RayBounds`; no camera model, needs ``z > 0``); ``t <= g``
+       proves the window's k nearest are the true k nearest.
+
+    Pixels that fail (depth edges, grazing surfaces, isolated "flying" pixels) are searched again in
+    image squares grown until the same bound covers their known upper bound on the k-th distance, and
+    the rest (isolated points whose neighbours are far in the image too) by :func:`knn` over the whole
+    sample. The result is the exact kNN sum (float round-off aside) whatever the cloud; the speed
+    comes from clouds where most neighbours are image neighbours (Kinect frames).
+
+    Args:
+        cloud: ``(B,H,W,3)`` organized points (m), NaN where invalid.
+        k: neighbours, ``>= 1`` (the point itself excluded: PCL's ``setMeanK``).
+        window: odd side of the first image square (default: the smallest with at least ``3k``
+            other pixels, 9 for ``k = 25``).
+        depth: largest-values tracked by the streaming guess of the k-th window distance.
+        band_elements: pixels per band of rows (memory and cache locality).
+        chunk_elements: bound on the distances held at once in the fallback searches.
+
+    Returns:
+        ``sum`` ``(B,H,W)``: the sum of the distances to the ``count`` nearest other points, ``count``
+        ``(B,H,W)`` int64: ``min(k, valid points of the sample - 1)`` (0 for invalid pixels), and
+        ``kth`` ``(B,H,W)``: the k-th distance where all k exist (an upper bound on it where certified
+        by the window with ties at the k-th, exact otherwise; ``inf`` where fewer). Not differentiated.
+    """
+    check_shape("cloud", cloud, ["B", "H", "W", 3], expected="(B,H,W,3)")
+    check_floating("cloud", cloud)
+    if not isinstance(k, int) or isinstance(k, bool) or k < 1:
+        raise ValueError(f"k: expected an int >= 1, got {k!r}")
+    if window is None:
+        window = 3
+        while window * window - 1 < 3 * k:
+            window += 2
+    if not isinstance(window, int) or isinstance(window, bool) or window < 3 or window % 2 == 0:
+        raise ValueError(f"window: expected an odd int >= 3, got {window!r}")
+    if window * window - 1 < k:
+        raise ValueError(f"window: a {window}x{window} square holds fewer than k = {k} other pixels")
+    if not isinstance(depth, int) or depth < 1:
+        raise ValueError(f"depth: expected an int >= 1, got {depth!r}")
+    with torch.no_grad():
+        return _organized_knn_sum(cloud.detach(), k, window, depth, band_elements, chunk_elements)
+
+
+def _organized_knn_sum(cloud, k, window, depth, band_elements, chunk_elements, max_window_pixels=4096):
+    B, H, W, _ = cloud.shape
+    dev = cloud.device
+    R = window // 2
+    planes, valid, far = _padded_planes(cloud, R)
+    rows = max(1, band_elements // max(B * W, 1))
+    t, total, ok, ub = _window_pass(planes, far, H, W, R, k, window, depth, rows)
+    del planes
+    n_valid = valid.flatten(1).sum(1)  # (B,)
+    count = torch.minimum(n_valid - 1, torch.full_like(n_valid, k)).clamp_min(0)
+    count = torch.where(valid, count[:, None, None], torch.zeros_like(count)[:, None, None])
+    kth = torch.where(count == k, t, torch.full_like(t, math.inf))
+    total = torch.where(valid, total, torch.full_like(total, math.nan))
+    flat_valid = valid.reshape(-1)
+    todo = flat_valid.clone()
+    if not bool(todo.any()):
+        return total, count, kth
+    bounds = _RayBounds(cloud, valid)
+    pix = torch.arange(B * H * W, device=dev)
+    b_all = torch.div(pix, H * W, rounding_mode="floor")
+    rc = pix - b_all * (H * W)
+    r_all = torch.div(rc, W, rounding_mode="floor")
+    c_all = rc - r_all * W
+    flat = cloud.reshape(-1, 3)
+    # 1) certify the window results
+    cand = (ok.reshape(-1) & flat_valid).nonzero().squeeze(1)
+    g = bounds.radius(flat[cand], b_all[cand], r_all[cand], c_all[cand], R + 1)
+    good = cand[t.reshape(-1)[cand] <= g]
+    todo[good] = False
+    # 2) grown image squares: the smallest M (doubling) whose bound covers the known upper bound
+    rest = todo.nonzero().squeeze(1)
+    if rest.numel():
+        t_f = t.reshape(-1)[rest]
+        U = torch.where(ok.reshape(-1)[rest], t_f, ub.reshape(-1)[rest])  # upper bounds on the k-th distance
+        level_M = torch.full_like(rest, -1)
+        M = 2 * R + 1
+        while (2 * M + 1) ** 2 <= max_window_pixels:
+            open_ = (level_M < 0) & torch.isfinite(U)
+            if not bool(open_.any()):
+                break
+            sel = open_.nonzero().squeeze(1)
+            p = rest[sel]
+            gm = bounds.radius(flat[p], b_all[p], r_all[p], c_all[p], M + 1)
+            level_M[sel[U[sel] <= gm]] = M
+            M *= 2
+        sums = total.reshape(-1)
+        kths = kth.reshape(-1)
+        for M in sorted(set(level_M.tolist()) - {-1}):
+            p = rest[level_M == M]
+            s_m, n_m, t_m = _window_brute_force(flat, b_all[p], r_all[p], c_all[p], M, H, W, k, chunk_elements)
+            sums[p] = s_m
+            kths[p] = t_m
+            todo[p] = False
+    # 3) the rest (isolated points: their neighbours are far in the image too): the exact bounding-box
+    # search over Morton blocks of the whole sample
+    rest = todo.nonzero().squeeze(1)
+    if rest.numel():
+        r_flat = flat_valid.nonzero().squeeze(1)
+        r_b = b_all[r_flat]
+        r_xyz = flat[r_flat]
+        lo, hi = _segment_minmax(r_xyz, r_b, B, 0.0)
+        extent = (hi - lo).amax(-1).clamp_min(torch.finfo(cloud.dtype).tiny * 1e6)
+        blocks = _Blocks(r_xyz, r_b, r_flat, lo, extent, B)
+        d2, _ = blocks.search_tree(flat[rest], b_all[rest], rest, k, chunk_elements)
+        d = d2.sqrt()
+        fin = torch.isfinite(d)
+        total.reshape(-1)[rest] = torch.where(fin, d, torch.zeros_like(d)).sum(1)
+        kth.reshape(-1)[rest] = d[:, -1]
+    return total, count, kth
