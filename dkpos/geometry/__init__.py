@@ -22,7 +22,16 @@ from dkpos.geometry.cloud import (
     target_cloud,
     transform_cloud,
 )
-from dkpos.geometry.fitting import class_aware_centroid, fit_box, fit_cylinder, fit_primitive, fit_sphere
+from dkpos.geometry.fitting import (
+    class_aware_centroid,
+    fit_box,
+    fit_cylinder,
+    fit_primitive,
+    fit_sphere,
+    primitive_centroid,
+    select_primitive,
+    support_height,
+)
 from dkpos.geometry.neighbors import knn, knn_self
 from dkpos.geometry.surface import (
     cloud_sdf_grid,
@@ -78,6 +87,9 @@ __all__ = [
     "fit_box",
     "fit_primitive",
     "class_aware_centroid",
+    "primitive_centroid",
+    "select_primitive",
+    "support_height",
     "marching_tetrahedra",
     "estimate_normals",
     "cloud_sdf_grid",

@@ -31,7 +31,17 @@ from torch import Tensor
 from dkpos._checks import check_floating, check_shape
 from dkpos.geometry.cloud import cloud_centroid
 
-__all__ = ["fit_sphere", "fit_cylinder", "fit_box", "fit_primitive", "class_aware_centroid", "masked_quantile"]
+__all__ = [
+    "fit_sphere",
+    "fit_cylinder",
+    "fit_box",
+    "fit_primitive",
+    "select_primitive",
+    "class_aware_centroid",
+    "primitive_centroid",
+    "support_height",
+    "masked_quantile",
+]
 
 
 def _check(points: Tensor, valid: Tensor | None) -> Tensor:
@@ -143,6 +153,7 @@ def fit_cylinder(
     iters: int = 10,
     cap_fraction: float = 0.15,
     trim: float = 0.005,
+    support: Tensor | None = None,
 ) -> dict[str, Tensor]:
     """Upright cylinder (axis along ``up``) through the visible points.
 
@@ -155,9 +166,14 @@ def fit_cylinder(
         points: ``(B,N,3)`` (m). valid: ``(B,N)`` bool.
         up: ``(3,)`` or ``(B,3)`` the table normal in the points' frame
             (default ``(0,0,1)``: base frame).
+        support: ``(B,)`` height along ``up`` of the plane the cylinder stands
+            on (see :func:`support_height`; NaN: unknown). Where known it is
+            the bottom: the lowest visible rim is often lost to the mask's
+            erosion and the depth edge.
 
     Returns:
-        ``{"center" (B,3), "radius" (B,), "height" (B,), "axis" (B,3), "ok" (B,)}``.
+        ``{"center" (B,3), "radius" (B,), "height" (B,), "axis" (B,3),
+        "rms" (B,) side points' RMS distance to the lateral surface (m), "ok" (B,)}``.
     """
     valid = _check(points, valid)
     B = points.shape[0]
@@ -165,14 +181,29 @@ def fit_cylinder(
     p = torch.where(valid[..., None], points, torch.zeros_like(points))
     h = (p * u[:, None]).sum(-1)
     h_lo, h_hi = _height_range(h, valid, trim)
+    h_lo = _supported_bottom(h_lo, h_hi, support)
     side = valid & (h <= (h_hi - cap_fraction * (h_hi - h_lo))[:, None])
     side = torch.where((side.sum(1) >= 3)[:, None], side, valid)
     xy = torch.stack([(p * e1[:, None]).sum(-1), (p * e2[:, None]).sum(-1)], -1)
-    c2, r = _fit_circle_nd(xy, side.to(points.dtype), iters)
+    w = side.to(points.dtype)
+    c2, r = _fit_circle_nd(xy, w, iters)
+    res = ((xy - c2[:, None]).norm(dim=-1) - r[:, None]) * w
+    rms = (res.square().sum(1) / w.sum(1).clamp_min(1)).sqrt()
     h_mid = 0.5 * (h_lo + h_hi)
     center = c2[:, :1] * e1 + c2[:, 1:] * e2 + h_mid[:, None] * u
     ok = (valid.sum(1) >= 5) & torch.isfinite(center).all(-1)
-    return {"center": center, "radius": r, "height": h_hi - h_lo, "axis": u, "ok": ok}
+    return {"center": center, "radius": r, "height": h_hi - h_lo, "axis": u, "rms": rms, "ok": ok}
+
+
+def _supported_bottom(h_lo: Tensor, h_hi: Tensor, support: Tensor | None, reach: float = 0.08) -> Tensor:
+    """The bottom height: the support plane where it is known, lies below the lowest point and not
+    farther than ``reach`` (m) below it (beyond that the "support" is another surface), else ``h_lo``."""
+    if support is None:
+        return h_lo
+    support = torch.as_tensor(support, dtype=h_lo.dtype, device=h_lo.device)
+    check_shape("support", support, list(h_lo.shape), expected=str(tuple(h_lo.shape)))
+    use = torch.isfinite(support) & (support <= h_lo + 0.002) & (support >= h_lo - reach) & (support < h_hi)
+    return torch.where(use, support, h_lo)
 
 
 def fit_box(
@@ -184,6 +215,8 @@ def fit_box(
     trim: float = 0.005,
     thin_ratio: float = 0.25,
     closeness_floor: float = 0.002,
+    cap_fraction: float = 0.15,
+    support: Tensor | None = None,
 ) -> dict[str, Tensor]:
     """Upright box (one axis along ``up``) through the visible points.
 
@@ -199,10 +232,14 @@ def fit_box(
         up: ``(3,)``/``(B,3)`` table normal (default ``(0,0,1)``).
         viewpoint: ``(3,)``/``(B,3)`` camera centre in the points' frame
             (default the origin: points in the camera frame).
+        cap_fraction: the top share of the height range left out of the
+            residual (a visible top face lies inside the footprint).
+        support: ``(B,)`` support-plane height along ``up`` (see :func:`fit_cylinder`).
 
     Returns:
         ``{"center" (B,3), "size" (B,3) footprint a, b and height, "yaw" (B,)
-        rad about ``up`` from the plane basis, "ok" (B,)}``.
+        rad about ``up`` from the plane basis, "rms" (B,) the side points' RMS
+        distance to the nearest footprint edge (m), "ok" (B,)}``.
     """
     valid = _check(points, valid)
     B = points.shape[0]
@@ -211,6 +248,7 @@ def fit_box(
     p = torch.where(valid[..., None], points, torch.zeros_like(points))
     h = (p * u[:, None]).sum(-1)
     h_lo, h_hi = _height_range(h, valid, trim)
+    h_lo = _supported_bottom(h_lo, h_hi, support)
     x = (p * e1[:, None]).sum(-1)
     y = (p * e2[:, None]).sum(-1)
     th = torch.arange(n_angles, dtype=points.dtype, device=points.device) * (math.pi / 2 / n_angles)
@@ -230,6 +268,21 @@ def fit_box(
     score = torch.where(m, 1.0 / d, 0.0).sum(-1)  # (B,A)
     best = score.argmax(-1)
     gi = best[:, None]
+    side = valid & (h <= (h_hi - cap_fraction * (h_hi - h_lo))[:, None])
+    side = torch.where((side.sum(1) >= 3)[:, None], side, valid)
+    # Residual: each side point belongs to its nearest edge; the edges are placed by least squares (the mean
+    # inward offset of their points), since the extreme points that bound the rectangle sit in the noise tail.
+    n_pts = dx.shape[-1]
+    xg = xr.gather(1, gi[..., None].expand(-1, 1, n_pts))[:, 0]
+    yg = yr.gather(1, gi[..., None].expand(-1, 1, n_pts))[:, 0]
+    lo_hi = [x_lo.gather(1, gi), x_hi.gather(1, gi), y_lo.gather(1, gi), y_hi.gather(1, gi)]
+    d4 = torch.stack([xg - lo_hi[0], lo_hi[1] - xg, yg - lo_hi[2], lo_hi[3] - yg], -1)  # (B,N,4)
+    d_edge, edge = d4.min(-1)
+    w_side = side.to(points.dtype)
+    s1 = torch.zeros(B, 4, dtype=points.dtype, device=points.device).scatter_add_(1, edge, d_edge * w_side)
+    n1 = torch.zeros(B, 4, dtype=points.dtype, device=points.device).scatter_add_(1, edge, w_side)
+    offset = (s1 / n1.clamp_min(1)).gather(1, edge)
+    rms = (((d_edge - offset).square() * w_side).sum(1) / w_side.sum(1).clamp_min(1)).sqrt()
     cb, sb = c[best], s[best]
     xl, xh = x_lo.gather(1, gi)[:, 0], x_hi.gather(1, gi)[:, 0]
     yl, yh = y_lo.gather(1, gi)[:, 0], y_hi.gather(1, gi)[:, 0]
@@ -255,7 +308,129 @@ def fit_box(
     center = ex[:, None] * e1 + ey[:, None] * e2 + h_mid[:, None] * u
     size = torch.stack([a_len, b_len, h_hi - h_lo], -1)
     ok = (valid.sum(1) >= 4) & torch.isfinite(center).all(-1)
-    return {"center": center, "size": size, "yaw": th[best], "ok": ok}
+    return {"center": center, "size": size, "yaw": th[best], "rms": rms, "ok": ok}
+
+
+def support_height(
+    cloud: Tensor,
+    mask: Tensor,
+    up: Tensor,
+    radius_m: float = 0.3,
+    below_m: float = 0.2,
+    bin_m: float = 0.002,
+    min_points: int = 200,
+    exclude_px: int = 3,
+) -> Tensor:
+    """Height along ``up`` of the plane an object stands on (a table top), from the organized cloud.
+
+    A horizontal support is the most populated height around the object: of
+    the points within ``radius_m`` of the object horizontally (its own
+    pixels, grown by ``exclude_px``, left out), from ``below_m`` under its
+    lowest point to 5 mm above it, the histogram of heights (bins of
+    ``bin_m``) peaks at the support; the peak is refined to the median of
+    the heights within two bins of it. A wall or the arm spread over many
+    heights and do not make a peak. This is the table-plane step of tabletop
+    perception (PCL's tabletop detectors fit the plane first), restricted
+    to planes orthogonal to the known ``up``.
+
+    Args:
+        cloud: ``(B,H,W,3)`` organized cloud (m, NaN invalid).
+        mask: ``(B,1,H,W)`` bool object region.
+        up: ``(3,)`` or ``(B,3)`` the support's normal in the cloud's frame.
+        min_points: fewer points in the peak: no support found.
+
+    Returns:
+        ``(B,)`` support height (m) along the unit ``up``; NaN where none was found.
+    """
+    check_shape("cloud", cloud, ["B", "H", "W", 3], expected="(B,H,W,3)")
+    check_floating("cloud", cloud)
+    B, H, W, _ = cloud.shape
+    check_shape("mask", mask, [B, 1, H, W], expected=f"({B},1,{H},{W})")
+    if mask.dtype != torch.bool:
+        raise TypeError(f"mask: expected bool, got {mask.dtype}")
+    if bin_m <= 0 or below_m <= 0 or radius_m <= 0:
+        raise ValueError(f"bin_m, below_m, radius_m: expected > 0, got {bin_m}, {below_m}, {radius_m}")
+    u = _vec("up", up, B, cloud, (0.0, 0.0, 1.0))
+    u = u / u.norm(dim=-1, keepdim=True).clamp_min(1e-30)
+    pts = cloud.reshape(B, -1, 3)
+    finite = torch.isfinite(pts).all(-1)
+    p = torch.where(finite[..., None], pts, torch.zeros_like(pts))
+    h = (p * u[:, None]).sum(-1)
+    obj = mask[:, 0].reshape(B, -1) & finite
+    grown = mask.to(torch.float32)
+    if exclude_px > 0:
+        grown = torch.nn.functional.max_pool2d(grown, 2 * exclude_px + 1, 1, exclude_px)
+    around = finite & ~(grown[:, 0].reshape(B, -1) > 0)
+    n_obj = obj.sum(1).clamp_min(1).to(p.dtype)
+    centre = (torch.where(obj[..., None], p, torch.zeros_like(p))).sum(1) / n_obj[:, None]
+    horiz = (p - centre[:, None]) - ((p - centre[:, None]) * u[:, None]).sum(-1, keepdim=True) * u[:, None]
+    low = masked_quantile(h, obj, 0.01)
+    lo = low - below_m
+    n_bins = int(math.ceil((below_m + 0.005) / bin_m))
+    k = torch.floor((h - lo[:, None]) / bin_m)
+    sel = around & (horiz.norm(dim=-1) <= radius_m) & (k >= 0) & (k < n_bins) & torch.isfinite(low)[:, None]
+    k = torch.where(sel, k, torch.zeros_like(k)).to(torch.int64)
+    counts = torch.zeros(B, n_bins, dtype=torch.int64, device=cloud.device).scatter_add_(1, k, sel.to(torch.int64))
+    peak = counts.argmax(1)
+    found = counts.gather(1, peak[:, None])[:, 0] >= min_points
+    near = sel & ((k - peak[:, None]).abs() <= 2)
+    height = masked_quantile(h, near, 0.5)
+    return torch.where(found, height, torch.full_like(height, math.nan))
+
+
+def _fits(points, valid, up, viewpoint, support):
+    if support is not None:
+        valid = _above_support(points, valid, up, support)
+    return (
+        fit_cylinder(points, valid, up, support=support),
+        fit_box(points, valid, up, viewpoint, support=support),
+        fit_sphere(points, valid),
+    )
+
+
+def _above_support(points: Tensor, valid: Tensor, up: Tensor | None, support: Tensor, margin: float = 0.005) -> Tensor:
+    """Drop the points more than ``margin`` (m) under the support plane (a leak of the mask onto the table's
+    front face or the floor): nothing of an object standing on it lies there."""
+    B = points.shape[0]
+    u = _vec("up", up, B, points, (0.0, 0.0, 1.0))
+    u = u / u.norm(dim=-1, keepdim=True).clamp_min(1e-30)
+    support = torch.as_tensor(support, dtype=points.dtype, device=points.device)
+    h = (torch.nan_to_num(points) * u[:, None]).sum(-1)
+    below = torch.isfinite(support)[:, None] & (h < (support - margin)[:, None])
+    kept = valid & ~below
+    return torch.where((kept.sum(1) >= 5)[:, None], kept, valid)
+
+
+def select_primitive(
+    fits: tuple[dict, dict, dict],
+    surface: Tensor,
+    label: Tensor,
+    label_margin: float = 1.5,
+    max_offset_m: float = 0.06,
+    max_sphere_radius_m: float = 0.15,
+) -> Tensor:
+    """The class (index into ``TARGET_CLASSES``) whose fitted primitive explains the cloud best.
+
+    A primitive is plausible when its fit succeeded, its centre lies within
+    ``max_offset_m`` of the visible-surface centroid ``surface`` ``(B,3)``
+    (the camera sees the front of an object of that size) and, for a
+    sphere, its radius is at most ``max_sphere_radius_m`` (a flat face fits
+    a huge sphere well). Of the plausible ones the smallest RMS residual
+    wins, the recognised ``label`` ``(B,)``'s residual being divided by
+    ``label_margin`` first: the geometry overrides the classifier only
+    when it is clearly better. ``-1`` where none is plausible.
+    """
+    rms = torch.stack([f["rms"] for f in fits], 1)  # (B,3)
+    centers = torch.stack([f["center"] for f in fits], 1)
+    ok = torch.stack([f["ok"] for f in fits], 1)
+    near = (centers - surface[:, None]).norm(dim=-1) <= max_offset_m
+    ok = ok & near & torch.isfinite(rms)
+    ok[:, 2] &= fits[2]["radius"] <= max_sphere_radius_m
+    classes = torch.arange(3, device=label.device)
+    cost = torch.where(classes[None] == label[:, None], rms / label_margin, rms)
+    cost = torch.where(ok, cost, torch.full_like(cost, math.inf))
+    best = cost.argmin(1)
+    return torch.where(ok.any(1), best, torch.full_like(best, -1))
 
 
 def fit_primitive(
@@ -264,6 +439,7 @@ def fit_primitive(
     label: Tensor,
     up: Tensor | None = None,
     viewpoint: Tensor | None = None,
+    support: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
     """Centre of the primitive of class ``label`` fitted to each cloud.
 
@@ -271,7 +447,7 @@ def fit_primitive(
         points: ``(B,N,3)`` (m). valid: ``(B,N)`` bool or None.
         label: ``(B,)`` int64 index into ``TARGET_CLASSES`` (cylinder, box,
             sphere); any other value means "not recognised".
-        up, viewpoint: see :func:`fit_cylinder` / :func:`fit_box`.
+        up, viewpoint, support: see :func:`fit_cylinder` / :func:`fit_box`.
 
     Returns:
         ``center`` ``(B,3)`` and ``ok`` ``(B,)`` (False for unrecognised labels
@@ -282,9 +458,11 @@ def fit_primitive(
     check_shape("label", label, [B], expected=f"({B},)")
     if label.is_floating_point():
         raise TypeError(f"label: expected integer class indices, got {label.dtype}")
-    cyl = fit_cylinder(points, valid, up)
-    box = fit_box(points, valid, up, viewpoint)
-    sph = fit_sphere(points, valid)
+    return _pick(_fits(points, valid, up, viewpoint, support), label)
+
+
+def _pick(fits: tuple[dict, dict, dict], label: Tensor) -> tuple[Tensor, Tensor]:
+    cyl, box, sph = fits
     centers = torch.stack([cyl["center"], box["center"], sph["center"]], 1)  # (B,3,3)
     oks = torch.stack([cyl["ok"], box["ok"], sph["ok"]], 1)
     known = (label >= 0) & (label < 3)
@@ -292,6 +470,51 @@ def fit_primitive(
     center = centers.gather(1, li[:, None, None].expand(-1, 1, 3))[:, 0]
     ok = known & oks.gather(1, li[:, None])[:, 0]
     return torch.where(ok[:, None], center, torch.full_like(center, math.nan)), ok
+
+
+def primitive_centroid(
+    points: Tensor,
+    valid: Tensor | None,
+    label: Tensor,
+    up: Tensor | None = None,
+    viewpoint: Tensor | None = None,
+    support: Tensor | None = None,
+    select: str = "label",
+    label_margin: float = 1.5,
+    max_offset_m: float = math.inf,
+) -> dict[str, Tensor]:
+    """The target centroid from a fitted primitive, falling back to the visible-surface centroid.
+
+    Args:
+        points, valid, up, viewpoint, support: see :func:`fit_primitive`.
+        label: ``(B,)`` the recognised class (-1: not recognised).
+        select: ``"label"`` fits the recognised class; ``"residual"`` lets
+            :func:`select_primitive` pick the class whose fit explains the
+            points best, the recognised one favoured by ``label_margin``.
+        max_offset_m: a fitted centre farther than this from the surface
+            centroid is implausible (a box face read as a huge cylinder) and
+            is not used.
+
+    Returns:
+        ``{"centroid" (B,3), "ok" (B,) some valid point exists, "shape" (B,)
+        the class whose fit gave the centroid (-1: the surface centroid),
+        "surface" (B,3) the visible-surface centroid}``.
+    """
+    if select not in ("label", "residual"):
+        raise ValueError(f"select: expected 'label' or 'residual', got {select!r}")
+    valid = _check(points, valid)
+    B = points.shape[0]
+    check_shape("label", label, [B], expected=f"({B},)")
+    if label.is_floating_point():
+        raise TypeError(f"label: expected integer class indices, got {label.dtype}")
+    surf, ok = cloud_centroid(points, valid)
+    fits = _fits(points, valid, up, viewpoint, support)
+    shape = select_primitive(fits, surf, label, label_margin, max_offset_m) if select == "residual" else label
+    fitted, fit_ok = _pick(fits, shape)
+    fit_ok = fit_ok & ~((fitted - surf).norm(dim=-1) > max_offset_m)
+    shape = torch.where(fit_ok, shape, torch.full_like(shape, -1))
+    centroid = torch.where(fit_ok[:, None], fitted, surf)
+    return {"centroid": centroid, "ok": ok | fit_ok, "shape": shape, "surface": surf}
 
 
 def class_aware_centroid(
@@ -306,8 +529,7 @@ def class_aware_centroid(
     :func:`fit_primitive` where the label is known and the fit succeeded;
     elsewhere :func:`~dkpos.geometry.cloud.cloud_centroid` of the visible
     points. Returns ``centroid`` ``(B,3)`` and ``ok`` ``(B,)`` (some valid
-    point exists).
+    point exists). :func:`primitive_centroid` has the other options.
     """
-    fitted, fit_ok = fit_primitive(points, valid, label, up, viewpoint)
-    surf, ok = cloud_centroid(points, _check(points, valid))
-    return torch.where(fit_ok[:, None], fitted, surf), ok | fit_ok
+    out = primitive_centroid(points, valid, label, up, viewpoint)
+    return out["centroid"], out["ok"]

@@ -6,7 +6,17 @@ import numpy as np
 import pytest
 import torch
 
-from dkpos.geometry import class_aware_centroid, cloud_centroid, fit_box, fit_cylinder, fit_primitive, fit_sphere
+from dkpos.geometry import (
+    class_aware_centroid,
+    cloud_centroid,
+    fit_box,
+    fit_cylinder,
+    fit_primitive,
+    fit_sphere,
+    primitive_centroid,
+    select_primitive,
+    support_height,
+)
 from dkpos.types import TARGET_CLASSES
 
 from ._synth import random_target
@@ -116,3 +126,109 @@ def test_unknown_label_falls_back_to_the_surface_centroid():
         fit_primitive(P, V, torch.tensor([0.0, 1.0]), U)
     with pytest.raises(ValueError, match="up"):
         fit_cylinder(P, V, up=torch.zeros(3, 2))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# choosing the primitive by its residual, and the support plane
+
+
+def _wrong(label: torch.Tensor) -> torch.Tensor:
+    return (label + 1) % 3
+
+
+@pytest.mark.parametrize("kind", TARGET_CLASSES)
+def test_true_primitive_has_the_smallest_residual(kind):
+    P, V, C, U = _batch(kind, 4, seed=10 + TARGET_CLASSES.index(kind))
+    cyl, box, sph = fit_cylinder(P, V, U), fit_box(P, V, U), fit_sphere(P, V)
+    rms = torch.stack([cyl["rms"], box["rms"], sph["rms"]], 1)
+    k = TARGET_CLASSES.index(kind)
+    assert (rms[:, k] < 0.003).all(), rms  # Kinect noise at 1 m is ~1.4 mm
+    others = torch.cat([rms[:, :k], rms[:, k + 1 :]], 1)
+    # a box seen face-on is a plane, which a huge cylinder fits as well (select_primitive rejects that one
+    # as implausible); otherwise the true primitive is clearly best
+    assert (rms[:, k] <= 1.05 * others.amin(1)).all(), rms
+    assert int((others.amin(1) > 1.3 * rms[:, k]).sum()) >= 3, rms
+
+
+@pytest.mark.parametrize("kind", TARGET_CLASSES)
+def test_residual_selection_corrects_a_wrong_label(kind):
+    P, V, C, U = _batch(kind, 4, seed=20 + TARGET_CLASSES.index(kind))
+    k = TARGET_CLASSES.index(kind)
+    wrong = _wrong(torch.full((P.shape[0],), k))
+    out = primitive_centroid(P, V, wrong, U, select="residual", max_offset_m=0.08)
+    assert (out["shape"] == k).all(), out["shape"]
+    assert float((out["centroid"] - C).norm(dim=-1).max()) < 0.010
+    # with the label trusted, the wrong primitive is fitted (or rejected as implausible)
+    trusted = primitive_centroid(P, V, wrong, U, select="label", max_offset_m=0.08)
+    assert not (trusted["shape"] == k).any()
+
+
+def test_select_primitive_rejects_huge_spheres_and_far_centres():
+    # a flat patch: a huge sphere fits it well, but is not plausible; nothing else fits a plane's centre either
+    g = torch.Generator().manual_seed(3)
+    xy = torch.rand(1, 400, 2, generator=g, dtype=torch.float64) * 0.08
+    P = torch.cat([xy, torch.full((1, 400, 1), 1.0, dtype=torch.float64)], -1)
+    P[..., 2] += 1e-4 * torch.randn(1, 400, generator=g, dtype=torch.float64)
+    up = torch.tensor([[0.0, -1.0, 0.0]], dtype=torch.float64)
+    fits = (fit_cylinder(P, None, up), fit_box(P, None, up), fit_sphere(P, None))
+    assert float(fits[2]["radius"][0]) > 0.15
+    surf, _ = cloud_centroid(P)
+    shape = select_primitive(fits, surf, torch.tensor([2]), max_sphere_radius_m=0.15)
+    assert int(shape[0]) != 2
+
+
+def _table_scene(occlude_m: float = 0.0, table: bool = True):
+    """An upright cylinder on a table plane, camera pitched down 30 deg; its lowest ``occlude_m`` hidden."""
+    from dkpos.geometry import KinectV1
+
+    from ._synth import hit_cylinder, hit_plane, quantise, rays, tilt
+
+    g = torch.Generator().manual_seed(7)
+    cam = KinectV1().with_depth_model("burrus")
+    d = rays(cam, cam.height, cam.width)
+    up = tilt(math.radians(30)) @ torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64)
+    centre = torch.tensor([0.02, 0.0, 1.0], dtype=torch.float64)
+    r, h = 0.04, 0.12
+    base = centre - 0.5 * h * up
+    t_obj = hit_cylinder(d, base, up, r, h)
+    table_h = float(base @ up)  # the plane {x : x . up = table_h}
+    t_bg = hit_plane(d, torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64), 2.5)  # a wall
+    if table:
+        t_bg = torch.minimum(t_bg, hit_plane(d, up, table_h))
+    t = torch.minimum(t_obj, t_bg)
+    z = quantise(t, cam, 1.4e-3, g)
+    cloud = d * z[..., None]
+    mask = torch.isfinite(t_obj) & (t_obj <= t_bg)
+    pts_h = (cloud * up).sum(-1)
+    mask_fit = mask & (pts_h >= table_h + occlude_m)
+    return cloud[None], mask[None, None], mask_fit, up, table_h, centre
+
+
+def test_support_height_finds_the_table_plane():
+    cloud, mask, _, up, table_h, _ = _table_scene()
+    s = support_height(cloud, mask, up)
+    assert abs(float(s[0]) - table_h) < 0.002, (float(s[0]), table_h)
+    cloud2, mask2, _, up2, _, _ = _table_scene(table=False)
+    assert torch.isnan(support_height(cloud2, mask2, up2)).all()  # a wall behind, no support
+
+
+def test_support_plane_restores_an_occluded_bottom():
+    cloud, mask, mask_fit, up, table_h, centre = _table_scene(occlude_m=0.04)
+    P = cloud[0][mask_fit][None]
+    sup = support_height(cloud, mask, up)
+    label = torch.tensor([0])
+    without = primitive_centroid(P, None, label, up[None])["centroid"]
+    with_sup = primitive_centroid(P, None, label, up[None], support=sup)["centroid"]
+    assert float((without - centre).norm()) > 0.015  # the hidden 4 cm lift the centre by 2 cm
+    assert float((with_sup - centre).norm()) < 0.005
+
+
+def test_fitting_options_are_checked():
+    P, V, C, U = _batch("sphere", 1, seed=0)
+    with pytest.raises(ValueError, match="select"):
+        primitive_centroid(P, V, torch.tensor([2]), U, select="best")
+    cloud, mask, _, up, _, _ = _table_scene()
+    with pytest.raises(TypeError, match="mask"):
+        support_height(cloud, mask.float(), up)
+    with pytest.raises(ValueError, match="cloud"):
+        support_height(cloud[0], mask, up)
