@@ -100,6 +100,13 @@ class TargetConfig:
     simplify_cell_m: float = 0.01  # paper: cube mesh side L (value ours: 1 cm)
     simplify_keep_ratio: float = 0.5  # paper: rate xi (value ours)
     centroid: Literal["class_aware", "surface"] = "class_aware"
+    #: which primitive gives the class-aware centroid: the recognised class ("label"), or the one whose fit
+    #: explains the cleaned cloud best, the recognised class favoured by ``label_margin`` ("residual")
+    primitive: Literal["label", "residual"] = "residual"
+    label_margin: float = 1.5
+    #: estimate the table plane the target stands on and use it as the target's bottom (the lowest rim is
+    #: often hidden by the arm or lost at the depth edge); points under it are dropped from the fit
+    support_plane: bool = True
     max_fit_offset_m: float = 0.06  # a fitted centre farther than this from the surface centroid is rejected
 
 
@@ -135,6 +142,9 @@ class TargetEstimate:
         surface_centroid: ``(B,3)`` centroid of the kept points (front surface).
         centroid: ``(B,3)`` the TC used downstream (class-aware or surface), camera frame.
         ok: ``(B,)`` bool, everything above succeeded.
+        shape: ``(B,)`` the primitive whose fit gave ``centroid`` (index into TARGET_CLASSES; -1: the
+            surface centroid).
+        support: ``(B,)`` height of the table plane along ``up_cam`` (m, camera frame; NaN: not found).
     """
 
     mask: Tensor
@@ -150,6 +160,8 @@ class TargetEstimate:
     surface_centroid: Tensor
     centroid: Tensor
     ok: Tensor
+    shape: Tensor | None = None
+    support: Tensor | None = None
     extras: dict = field(default_factory=dict)
 
 
@@ -159,16 +171,42 @@ def color_mask(
     """Pixels of a given hue, saturated and bright enough (the HSV cone test), ``(N,3,H,W)`` -> ``(N,1,H,W)`` bool.
 
     ``rgb`` is uint8 or float in [0,1]. Hue in degrees (0 red, 120 green, 240
-    blue); saturation ``(max - min) / max`` and value ``max`` in [0,1]. The
-    test runs without a division: with ``d = max - min``, the hue times ``d``
-    is a linear form of the channels in each of the three sectors, compared
-    against ``(hue_deg +- tolerance) * d``.
+    blue); saturation ``(max - min) / max`` and value ``max`` in [0,1].
+
+    A scene is mostly unsaturated (table, wall, a grey arm), so a uint8
+    prefilter first keeps only pixels that can pass: bright enough, and
+    ``min <= max >> j`` with ``2^-j >= 1 - min_saturation`` (a necessary
+    condition of the saturation test). The exact test then runs on those
+    pixels alone, without a division: with ``d = max - min`` the hue times
+    ``d`` is a linear form of the channels in each of the three sectors,
+    compared against ``(hue_deg +- tolerance) * d``.
     """
     check_shape("rgb", rgb, ["N", 3, "H", "W"], expected="(N,3,H,W)")
     if not 0 < hue_tolerance_deg < 180:
         raise ValueError(f"hue_tolerance_deg: expected in (0, 180), got {hue_tolerance_deg}")
-    x = rgb.to(torch.int32) if not rgb.is_floating_point() else (rgb.clamp(0, 1) * 255).round().to(torch.int32)
+    x = rgb if not rgb.is_floating_point() else (rgb.clamp(0, 1) * 255).round().to(torch.uint8)
+    if x.dtype != torch.uint8:
+        x = x.clamp(0, 255).to(torch.uint8)
+    N, _, H, W = x.shape
     r, g, b = x.unbind(1)
+    mx = torch.maximum(torch.maximum(r, g), b)
+    mn = torch.minimum(torch.minimum(r, g), b)
+    cand = mx > mn
+    cand &= mx >= max(0, math.ceil(min_value * 255.0 - 1e-6))
+    j = int(math.floor(-math.log2(max(1.0 - min_saturation, 1e-6)))) if min_saturation > 0 else 0
+    if j > 0:
+        cand &= mn <= (mx >> min(j, 7))
+    idx = cand.reshape(-1).nonzero()[:, 0]
+    out = torch.zeros(N * H * W, dtype=torch.bool, device=x.device)
+    if idx.numel():
+        flat = x.permute(1, 0, 2, 3).reshape(3, -1)
+        out[idx] = _hsv_test(flat[:, idx].to(torch.int32), hue_deg, hue_tolerance_deg, min_saturation, min_value)
+    return out.reshape(N, 1, H, W)
+
+
+def _hsv_test(rgb: Tensor, hue_deg: float, tol_deg: float, min_saturation: float, min_value: float) -> Tensor:
+    """The exact HSV cone test of int32 pixels ``(3,P)`` in 0..255 -> ``(P,)`` bool."""
+    r, g, b = rgb.unbind(0)
     mx = torch.maximum(torch.maximum(r, g), b)
     mn = torch.minimum(torch.minimum(r, g), b)
     d = mx - mn
@@ -177,9 +215,9 @@ def color_mask(
     hd = torch.where(mx == r, 60 * (g - b), torch.where(mx == g, 120 * d + 60 * (b - r), 240 * d + 60 * (r - g)))
     hd = torch.where(hd < 0, hd + 360 * d, hd).float()
     df = d.float()
-    lo, hi = (hue_deg - hue_tolerance_deg) % 360.0, (hue_deg + hue_tolerance_deg) % 360.0
+    lo, hi = (hue_deg - tol_deg) % 360.0, (hue_deg + tol_deg) % 360.0
     in_hue = (hd >= lo * df) & (hd <= hi * df) if lo <= hi else (hd >= lo * df) | (hd <= hi * df)
-    return (ok & in_hue)[:, None]
+    return ok & in_hue
 
 
 def preprocess_gray(rgb: Tensor, median_ksize: int) -> Tensor:
@@ -212,11 +250,14 @@ def _component_touching(labels: Tensor, touch: Tensor) -> Tensor:
     return (labels == best[:, None, None, None]) & has[:, None, None, None]
 
 
-def _blob_points(blob: Tensor, depth: Tensor, camera: KinectV1) -> tuple[Tensor, Tensor]:
+def _blob_points(
+    blob: Tensor, depth: Tensor, camera: KinectV1, offset: tuple[int, int] = (0, 0)
+) -> tuple[Tensor, Tensor]:
     """Camera-frame points ``(N,P,3)`` float64 and validity ``(N,P)`` of the pixels of small masks ``(N,1,H,W)``.
 
     Packs only the selected pixels (a blob is a few hundred of 307,200), so
-    it costs O(pixels selected) rather than a sort of the whole frame.
+    it costs O(pixels selected) rather than a sort of the whole frame. The
+    masks may cover an image window whose top-left pixel is ``offset`` (u, v).
     """
     N, _, H, W = blob.shape
     n, pix = blob.reshape(N, H * W).nonzero(as_tuple=True)
@@ -225,8 +266,8 @@ def _blob_points(blob: Tensor, depth: Tensor, camera: KinectV1) -> tuple[Tensor,
     start = torch.cumsum(counts, 0) - counts
     slot = torch.arange(n.numel(), device=blob.device) - start[n]
     z = depth.reshape(N, H * W)[n, pix].to(torch.float64)
-    u = (pix % W).to(torch.float64)
-    v = torch.div(pix, W, rounding_mode="floor").to(torch.float64)
+    u = (pix % W).to(torch.float64) + offset[0]
+    v = torch.div(pix, W, rounding_mode="floor").to(torch.float64) + offset[1]
     xyz = torch.stack([(u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z], -1)
     pts = torch.zeros(N, P, 3, dtype=torch.float64, device=blob.device)
     valid = torch.zeros(N, P, dtype=torch.bool, device=blob.device)
@@ -288,16 +329,24 @@ def fit_sphere_robust(
 
 
 def observe_end_effector(
-    motion: Tensor, rgb: Tensor, depth: Tensor, camera: KinectV1, cfg: EndEffectorConfig
+    motion: Tensor,
+    rgb: Tensor,
+    depth: Tensor,
+    camera: KinectV1,
+    cfg: EndEffectorConfig,
+    depth_lut: Tensor | None = None,
 ) -> EndEffectorObservation:
     """The end-effector observation of frames whose motion masks are known.
 
     Args:
         motion: ``(N,1,H,W)`` bool motion masks.
         rgb: ``(N,3,H,W)`` the same frames (uint8 or float).
-        depth: ``(N,1,H,W)`` metric depth of those frames (m, NaN invalid).
+        depth: ``(N,1,H,W)`` metric depth of those frames (m, NaN invalid), or
+            their raw 11-bit readings when ``depth_lut`` is given.
         camera: depth camera intrinsics.
         cfg: observation settings.
+        depth_lut: ``(2048,)`` metres of each raw reading (NaN invalid): only
+            the pixels near the marker are converted, not whole frames.
 
     Returns:
         :class:`EndEffectorObservation`. With ``"motion_color"`` the 3-D
@@ -305,29 +354,83 @@ def observe_end_effector(
         points, and ``uv`` its projection; with ``"motion"``, the blob's
         centroid and its mean depth.
     """
-    N = motion.shape[0]
+    N, _, H, W = motion.shape
+    if depth_lut is not None:
+        if depth.is_floating_point():
+            raise TypeError(f"depth: expected raw integer readings with depth_lut, got {depth.dtype}")
+        depth = _Raw(depth, depth_lut)
     if cfg.observation == "motion":
         blob = largest_component(motion)
-    elif cfg.observation == "motion_color":
-        marker = color_mask(rgb, cfg.hue_deg, cfg.hue_tolerance_deg, cfg.min_saturation, cfg.min_value)
-        near_motion = dilate(motion, 2 * cfg.motion_reach_px + 1) if cfg.motion_reach_px > 0 else motion
-        blob = _component_touching(connected_components(marker), near_motion & marker)
-    else:
+        depth = depth.metric() if isinstance(depth, _Raw) else depth
+        return _observe_blob(blob, depth, camera, cfg)
+    if cfg.observation != "motion_color":
         raise ValueError(f"observation: expected 'motion_color' or 'motion', got {cfg.observation!r}")
+    marker = color_mask(rgb, cfg.hue_deg, cfg.hue_tolerance_deg, cfg.min_saturation, cfg.min_value)
+    # The marker is a few hundred pixels of the frame: label and fit inside the box that holds every
+    # marker pixel of the batch, grown by the motion reach (motion farther out cannot touch a marker).
+    box = _bounding_box(marker, cfg.motion_reach_px)
+    if box is None:
+        empty = torch.zeros_like(marker[..., :1, :1])
+        obs = _observe_blob(empty, torch.full(empty.shape, math.nan, device=marker.device), camera, cfg)
+        obs.blob = torch.zeros_like(marker)
+        return obs
+    y0, y1, x0, x1 = box
+    m_c, k_c = motion[..., y0:y1, x0:x1], marker[..., y0:y1, x0:x1]
+    near_motion = dilate(m_c, 2 * cfg.motion_reach_px + 1) if cfg.motion_reach_px > 0 else m_c
+    blob_c = _component_touching(connected_components(k_c), near_motion & k_c)
+    d_c = depth[..., y0:y1, x0:x1]
+    obs = _observe_blob(blob_c, d_c.metric() if isinstance(d_c, _Raw) else d_c, camera, cfg, offset=(x0, y0))
+    blob = torch.zeros_like(marker)
+    blob[..., y0:y1, x0:x1] = blob_c
+    obs.blob = blob
+    return obs
+
+
+class _Raw:
+    """Raw depth readings converted through a table on demand (slicing stays raw)."""
+
+    def __init__(self, raw: Tensor, lut: Tensor):
+        self.raw, self.lut = raw, lut
+
+    def __getitem__(self, index) -> _Raw:
+        return _Raw(self.raw[index], self.lut)
+
+    def metric(self) -> Tensor:
+        return torch.take(self.lut, self.raw.clamp(0, self.lut.numel() - 1))
+
+
+def _bounding_box(mask: Tensor, margin: int) -> tuple[int, int, int, int] | None:
+    """Rows ``[y0, y1)`` and columns ``[x0, x1)`` holding every set pixel of ``(N,1,H,W)``, grown by ``margin``."""
+    H, W = mask.shape[-2:]
+    rows = mask.any(dim=-1).flatten(0, 1).any(0).nonzero()[:, 0]
+    if rows.numel() == 0:
+        return None
+    cols = mask.any(dim=-2).flatten(0, 1).any(0).nonzero()[:, 0]
+    y0, y1 = max(int(rows[0]) - margin, 0), min(int(rows[-1]) + 1 + margin, H)
+    x0, x1 = max(int(cols[0]) - margin, 0), min(int(cols[-1]) + 1 + margin, W)
+    return y0, y1, x0, x1
+
+
+def _observe_blob(
+    blob: Tensor, depth: Tensor, camera: KinectV1, cfg: EndEffectorConfig, offset: tuple[int, int] = (0, 0)
+) -> EndEffectorObservation:
+    """The observation of blobs ``(N,1,h,w)`` of an image window whose top-left pixel is ``offset`` (u, v)."""
+    N = blob.shape[0]
     uv, valid = mask_centroid(blob)
-    uv = uv.to(torch.float64)
+    uv = uv.to(torch.float64) + torch.tensor(offset, dtype=torch.float64, device=uv.device)
     area = blob.reshape(N, -1).sum(1)
     finite = blob & torch.isfinite(depth)
     n_d = finite.reshape(N, -1).sum(1)
     d = torch.where(finite, depth, torch.zeros_like(depth)).reshape(N, -1).to(torch.float64)
     mean_depth = torch.where(n_d > 0, d.sum(1) / n_d.clamp_min(1), torch.full_like(d[:, 0], math.nan))
     valid = valid & (area >= cfg.min_blob_px) & (n_d > 0)
-    point = end_effector_point(uv, mean_depth, camera, cfg.radius_m if cfg.observation == "motion_color" else 0.0)
-    if cfg.observation == "motion_color":
+    color = cfg.observation == "motion_color"
+    point = end_effector_point(uv, mean_depth, camera, cfg.radius_m if color else 0.0)
+    if color:
         z = torch.where(torch.isfinite(mean_depth), mean_depth, torch.ones_like(mean_depth))
         expected = math.pi * (camera.fx * cfg.radius_m / z) * (camera.fy * cfg.radius_m / z)
         valid = valid & (area >= cfg.min_visible_fraction * expected)
-        pts, pvalid = _blob_points(blob & torch.isfinite(depth), depth, camera)
+        pts, pvalid = _blob_points(finite, depth, camera, offset)
         centre, ok = fit_sphere_robust(
             pts, pvalid, cfg.radius_m, torch.nan_to_num(point), cfg.fit_inlier_m, cfg.fit_max_rms_m, cfg.fit_min_inliers
         )
@@ -403,9 +506,10 @@ def perceive_target(
     """
     from dkpos.geometry import (
         average_distance_simplify,
-        class_aware_centroid,
         cloud_centroid,
+        primitive_centroid,
         statistical_outlier_removal,
+        support_height,
         target_cloud,
     )
     from dkpos.vision import erode, shape_features, target_centroid
@@ -427,13 +531,23 @@ def perceive_target(
     kept = average_distance_simplify(points, keep, cell_size=cfg.simplify_cell_m, keep_ratio=cfg.simplify_keep_ratio)
     kept = kept & keep
     surface, surf_ok = cloud_centroid(points, kept)
+    B_ = points.shape[0]
+    shape = torch.full((B_,), -1, dtype=torch.int64, device=points.device)
+    support = torch.full((B_,), math.nan, dtype=points.dtype, device=points.device)
     if cfg.centroid == "class_aware":
-        centroid, cent_ok = class_aware_centroid(points, keep, out.label, up=up_cam)
-        # A wrong class can fit a wild primitive (a box face read as a huge cylinder): the true centre is
-        # never farther behind the visible surface than the target's size.
-        wild = ~((centroid - surface).norm(dim=-1) <= cfg.max_fit_offset_m)
-        centroid = torch.where(wild[:, None], surface, centroid)
-        cent_ok = cent_ok | (wild & surf_ok)
+        if cfg.support_plane and up_cam is not None:
+            support = support_height(cloud, mask, up_cam.to(cloud.dtype)).to(points.dtype)
+        fit = primitive_centroid(
+            points,
+            keep,
+            out.label,
+            up=up_cam,
+            support=support if cfg.support_plane else None,
+            select=cfg.primitive,
+            label_margin=cfg.label_margin,
+            max_offset_m=cfg.max_fit_offset_m,
+        )
+        centroid, cent_ok, shape = fit["centroid"], fit["ok"], fit["shape"]
     else:
         centroid, cent_ok = surface, surf_ok
     # An unrecognised target is still positioned on (its label is -1, so its centroid is the surface one).
@@ -452,4 +566,6 @@ def perceive_target(
         surface_centroid=surface,
         centroid=centroid,
         ok=ok,
+        shape=shape,
+        support=support,
     )

@@ -205,7 +205,7 @@ class PositioningSession:
         self.keep = keep_intermediates
         self.t = 0
         self._gray: list[Tensor] = []  # the last two frames' gray
-        self._prev: tuple[Tensor, Tensor, Tensor | None] | None = None  # rgb, depth, q of frame t-1
+        self._prev: tuple[Tensor, Tensor, Tensor | None] | None = None  # rgb, raw depth, q of frame t-1
         self._depths: list[Tensor] = []
         self._first_rgb: Tensor | None = None
         self.target: TargetEstimate | None = None
@@ -262,20 +262,21 @@ class PositioningSession:
         """Feed frame ``t`` of every sequence: ``rgb (B,3,H,W)``, ``raw_depth (B,1,H,W)``, joints ``q (B,n)``."""
         check_shape("rgb", rgb, [self.B, 3, None, None], expected=f"({self.B},3,H,W)")
         check_shape("raw_depth", raw_depth, [self.B, 1, rgb.shape[-2], rgb.shape[-1]], expected="(B,1,H,W)")
-        depth = self._depth_lut[raw_depth.clamp(0, 2047)]
         gray = preprocess_gray(rgb, self.cfg.vision.motion.median_ksize)
         if self.t == 0:
             self._first_rgb = rgb
         if self.target is None:
-            self._depths.append(depth)
+            self._depths.append(torch.take(self._depth_lut, raw_depth.clamp(0, 2047)))
             if len(self._depths) >= self.cfg.target.depth_frames:
                 self._run_target()
 
         nan2 = torch.full((self.B, 2), math.nan, dtype=torch.float64)
         if len(self._gray) == 2 and self._prev is not None:
-            prev_rgb, prev_depth, prev_q = self._prev
+            prev_rgb, prev_raw, prev_q = self._prev
             m = motion_mask(self._gray[0], self._gray[1], gray, self.cfg.vision.motion)
-            obs = observe_end_effector(m, prev_rgb, prev_depth, self.camera, self.cfg.end_effector)
+            obs = observe_end_effector(
+                m, prev_rgb, prev_raw, self.camera, self.cfg.end_effector, depth_lut=self._depth_lut
+            )
             uv = obs.uv.to(torch.float64)
             if self.pf_state is None:
                 self.pf_state = self.p.tracker.initial_state(
@@ -312,7 +313,7 @@ class PositioningSession:
             )
 
         self._gray = (self._gray + [gray])[-2:]
-        self._prev = (rgb, depth, q)
+        self._prev = (rgb, raw_depth, q)
         self.q_hist.append(None if q is None else q.to(torch.float64))
         self._update_estimate(q)
         self.t += 1

@@ -1,5 +1,6 @@
 import cv2
 import numpy as np
+import pytest
 import torch
 
 from dkpos.geometry.camera import KinectV1, project
@@ -53,3 +54,22 @@ def test_sphere_fit_flags_too_few_points():
     centre, ok = fit_sphere_known_radius(pts, valid, 0.03, torch.tensor([[0, 0, 1.03]], dtype=torch.float64))
     assert not bool(ok[0])
     assert torch.isfinite(centre).all()
+
+
+@pytest.mark.parametrize("sat,val", [(0.55, 0.45), (0.0, 0.0), (0.8, 0.1), (0.3, 0.9)])
+def test_color_mask_prefilter_is_exact(rng, sat, val):
+    """The sparse path equals the plain HSV cone test (float HSV, as colorsys defines it) on every pixel."""
+    import colorsys
+
+    img = rng.integers(0, 256, size=(3, 20, 30, 3), dtype=np.uint8)
+    img[0, :5] = [200, 120, 40]  # some orange
+    ours = color_mask(torch.from_numpy(img).permute(0, 3, 1, 2), 25.0, 18.0, sat, val)[:, 0].numpy()
+    flat = img.reshape(-1, 3) / 255.0
+    hsv = np.array([colorsys.rgb_to_hsv(*p) for p in flat])
+    hue = hsv[:, 0] * 360
+    dh = (hue - 25 + 180) % 360 - 180
+    ref = (np.abs(dh) <= 18) & (hsv[:, 1] >= sat) & (hsv[:, 2] >= val) & (hsv[:, 1] > 0)
+    # float round-off at the exact tolerance edges only
+    edge = (np.abs(np.abs(dh) - 18) < 1e-6) | (np.abs(hsv[:, 1] - sat) < 1e-6) | (np.abs(hsv[:, 2] - val) < 1e-6)
+    np.testing.assert_array_equal(ours.reshape(-1)[~edge], ref[~edge])
+    assert ours.reshape(-1)[~edge].any()
