@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from dkpos._checks import check_floating, check_shape
-from dkpos.geometry.neighbors import knn_self
+from dkpos.geometry.neighbors import knn_self, organized_knn_sum
 from dkpos.geometry.transforms import transform_points
 
 __all__ = [
@@ -56,17 +56,40 @@ def _check_sor_args(k: int, std_mul: float) -> None:
         raise ValueError(f"std_mul: expected a finite number, got {std_mul!r}")
 
 
+def _organized_input(points: Tensor, valid: Tensor | None) -> Tensor:
+    """An organized ``(B,H,W,3)`` cloud with the points outside ``valid`` (B,H,W) set to NaN."""
+    check_floating("points", points)
+    if valid is None:
+        return points
+    check_shape("valid", valid, list(points.shape[:3]), expected=str(tuple(points.shape[:3])))
+    if valid.dtype != torch.bool:
+        raise TypeError(f"valid: expected a bool mask, got {valid.dtype}")
+    return torch.where(valid[..., None], points, torch.full_like(points, math.nan))
+
+
 def neighbour_mean_distance(points: Tensor, valid: Tensor | None = None, k: int = 25) -> Tensor:
     """The paper's neighbourhood average distance (NAD) of each point, exact.
 
     Args:
-        points: ``(B,N,3)`` metres. valid: ``(B,N)`` bool (default: finite points).
+        points: ``(B,N,3)`` metres, or an organized ``(B,H,W,3)`` cloud (a
+            Kinect frame, NaN invalid), whose structure makes the exact search
+            fast (:func:`dkpos.geometry.neighbors.organized_knn_sum`; same
+            result, the neighbours still searched among all the sample's points).
+        valid: ``(B,N)`` / ``(B,H,W)`` bool (default: finite points).
         k: neighbours, the point itself excluded (PCL's ``setMeanK``).
 
     Returns:
-        ``(B,N)``: mean distance to the ``min(k, n_valid - 1)`` nearest other
-        points; NaN for invalid points and where a sample has no other point.
+        ``(B,N)`` / ``(B,H,W)``: mean distance to the ``min(k, n_valid - 1)``
+        nearest other points; NaN for invalid points and where a sample has no
+        other point.
     """
+    if isinstance(points, Tensor) and points.dim() == 4:
+        check_shape("points", points, ["B", "H", "W", 3], expected="(B,N,3) or (B,H,W,3)")
+        cloud = _organized_input(points, valid)
+        _check_sor_args(k, 1.0)
+        total, n, _ = organized_knn_sum(cloud, k)
+        s = total / n.clamp_min(1).to(total.dtype)
+        return torch.where(n > 0, s, torch.full_like(s, math.nan))
     valid = _check_cloud(points, valid)
     _check_sor_args(k, 1.0)
     dist, _ = knn_self(points, k, valid)
@@ -143,21 +166,23 @@ def statistical_outlier_removal(
     Paper: k = 25, std_mul = 4.
 
     Args:
-        points: ``(B,N,3)`` metres (any frame). valid: ``(B,N)`` bool
-            (default: finite points).
+        points: ``(B,N,3)`` metres (any frame), or an organized ``(B,H,W,3)``
+            cloud (NaN invalid): same exact result, much faster on Kinect
+            frames (see :func:`neighbour_mean_distance`).
+        valid: ``(B,N)`` / ``(B,H,W)`` bool (default: finite points).
         k, std_mul: see above. semantics: see :func:`sor_threshold`.
-        return_scores: also return the scores ``s`` ``(B,N)`` (NaN invalid).
+        return_scores: also return the scores ``s`` (NaN invalid).
 
     Returns:
-        ``keep`` ``(B,N)`` bool (False for invalid points), and the scores if
-        asked. The kNN is exact (grid search, linear memory).
+        ``keep`` ``(B,N)`` / ``(B,H,W)`` bool (False for invalid points), and
+        the scores if asked.
 
-    Speed: on a 2-core CPU this is far slower than Open3D's KD-tree on a
-    Kinect frame (measured 4x on 76,800 points and 20x on a full 640x480 frame,
-    ``benchmarks/bench_geometry.py``);
-    for whole frames use :func:`statistical_outlier_removal_organized`, and
-    this exact mode for target clouds (thousands of points) and as the
-    reference.
+    Speed (``benchmarks/bench_geometry.py``, a 640x480 Kinect frame): the
+    organized input runs an image-window search whose every result is
+    certified exact, with a grid / bounding-box search for the rest, about as
+    fast as Open3D's KD-tree; the unorganized input uses the grid search alone
+    and is several times slower. For a fast approximation see
+    :func:`statistical_outlier_removal_organized`.
     """
     scores = neighbour_mean_distance(points, valid, k)
     _check_sor_args(k, std_mul)

@@ -110,11 +110,12 @@ def _spread_bits(x: Tensor) -> Tensor:
 class _Blocks:
     """Reference points sorted along a Morton curve, cut into blocks of ``S`` with bounding boxes.
 
-    A flat, one-level bounding-volume hierarchy: for a query, the distance to
-    a block's box bounds the distance to all its points, so only the blocks
-    nearer than a known upper bound of the k-th distance need be opened. It
-    serves the queries the grid handles badly: isolated points far from the
-    rest, whose neighbourhood in a uniform grid would hold most of the cloud.
+    A two-level bounding-volume hierarchy (blocks of ``S`` points, superblocks
+    of 32 consecutive blocks): for a query, the distance to a box bounds the
+    distance to all its points, so only the boxes nearer than a known upper
+    bound of the k-th distance need be opened. It serves the queries the grid
+    handles badly: isolated points far from the rest, whose neighbourhood in a
+    uniform grid would hold most of the cloud.
     """
 
     def __init__(self, r_xyz: Tensor, r_b: Tensor, r_flat: Tensor, lo: Tensor, extent: Tensor, B: int, S: int = 32):
@@ -162,7 +163,7 @@ class _Blocks:
 
         An upper bound of the k-th distance from the points of the two nearest superblocks; then the
         superblocks, and inside them the blocks, whose boxes are within it; then the points of those
-        blocks. Returns squared distances and global reference ids ``(Qh,k)`` like :meth:`search`.
+        blocks. Returns squared distances and global reference ids ``(Qh,k)`` (``inf`` / -1 where fewer).
         """
         dev, dtype = q.device, q.dtype
         Qh = q.shape[0]
@@ -198,12 +199,12 @@ class _Blocks:
             else:
                 ub = torch.full((e - s,), math.inf, dtype=dtype, device=dev)
             # 2) superblocks, then blocks, whose boxes come within the bound
-            qi, sj = (lbS <= ub[:, None]).nonzero(as_tuple=True)
+            qi, sj = ((lbS <= ub[:, None]) & sb_ok).nonzero(as_tuple=True)
             sbp = sb[qi, sj]
             bok = jg < self.sb_nblk[sbp, None]
             blk = torch.where(bok, self.sb_blk_first[sbp, None] + jg, torch.zeros_like(jg))
             lbB = _box_lb2(qs[qi][:, None], self.lo[blk], self.hi[blk]).masked_fill_(~bok, math.inf)
-            pi, bj = (lbB <= ub[qi, None]).nonzero(as_tuple=True)
+            pi, bj = ((lbB <= ub[qi, None]) & bok).nonzero(as_tuple=True)
             pq = qi[pi]  # sorted by query
             pblk = blk[pi, bj]
             plb = lbB[pi, bj]
@@ -261,58 +262,6 @@ class _Blocks:
                 out_d2[s + qrows] = vals
                 out_id[s + qrows] = torch.where(torch.isfinite(vals), gid, torch.full_like(gid, -1))
                 i = j
-        return out_d2, out_id
-
-    def search(self, q: Tensor, qb: Tensor, qself: Tensor | None, k: int, budget: int) -> tuple[Tensor, Tensor]:
-        """Exact kNN of queries ``q`` (Qh,3) in samples ``qb``: squared distances and global ref ids (Qh,k)."""
-        dev, dtype = q.device, q.dtype
-        Qh = q.shape[0]
-        out_d2 = torch.full((Qh, k), math.inf, dtype=dtype, device=dev)
-        out_id = torch.full((Qh, k), -1, dtype=torch.int64, device=dev)
-        if Qh == 0 or self.count.numel() == 0:
-            return out_d2, out_id
-        nbmax = int(self.nblk.max())
-        per = max(1, budget // max(nbmax, 1))
-        m0 = min(nbmax, 8 * (-(-k // self.S)) + 8)  # extra blocks tighten the bound a lot
-        jb = torch.arange(nbmax, device=dev)
-        for s in range(0, Qh, per):
-            qs, bs = q[s : s + per], qb[s : s + per]
-            blk_ok = jb < self.nblk[bs, None]
-            blk = torch.where(blk_ok, self.blk_first[bs, None] + jb, torch.zeros_like(jb))
-            lb2 = (
-                (self.lo[blk] - qs[:, None]).clamp_min(0).square() + (qs[:, None] - self.hi[blk]).clamp_min(0).square()
-            ).sum(-1)
-            lb2.masked_fill_(~blk_ok, math.inf)
-            # 1) an upper bound on the k-th distance from the few nearest blocks
-            near = torch.topk(lb2, m0, dim=1, largest=False).indices
-            d2, _ = self._distances(qs, None if qself is None else qself[s : s + per], blk.gather(1, near))
-            ub = torch.topk(d2, min(k, d2.shape[1]), dim=1, largest=False).values[:, -1] if d2.shape[1] >= k else None
-            ub = torch.full((qs.shape[0],), math.inf, dtype=dtype, device=dev) if ub is None else ub
-            # 2) every block that can hold a point within the bound
-            opened = lb2 <= ub[:, None]
-            n_open = opened.sum(1)
-            order = torch.argsort(n_open)
-            n_sorted = n_open[order]
-            i = 0
-            while i < order.numel():
-                nmax = int(n_sorted[min(i + max(1, budget // max(int(n_sorted[-1]) * self.S, 1)), order.numel()) - 1])
-                rows = max(1, budget // max(nmax * self.S, 1))
-                sel = order[i : i + rows]
-                nmax = int(n_sorted[min(i + rows, order.numel()) - 1])
-                lb_sel = lb2[sel].masked_fill(~opened[sel], math.inf)
-                pick = torch.topk(lb_sel, max(nmax, 1), dim=1, largest=False)
-                blocks = blk[sel].gather(1, pick.indices)
-                blocks_ok = torch.isfinite(pick.values)
-                d2, ids = self._distances(
-                    qs[sel], None if qself is None else qself[s : s + per][sel], blocks, blocks_ok
-                )
-                kk = min(k, d2.shape[1])
-                vals, arg = torch.topk(d2, kk, dim=1, largest=False)
-                gid = ids.gather(1, arg)
-                gid = torch.where(torch.isfinite(vals), gid, torch.full_like(gid, -1))
-                out_d2[s + sel, :kk] = vals
-                out_id[s + sel, :kk] = gid
-                i += rows
         return out_d2, out_id
 
     def _distances(self, q, qself, blocks, blocks_ok=None):
@@ -526,7 +475,7 @@ def _knn(query, points, k, qvalid, rvalid, self_index, max_radius, cell_size, ra
     if bool(hard.any()):
         blocks = _Blocks(r_xyz, r_b, r_flat, lo, extent, B)
         hq = hard.nonzero().squeeze(1)
-        d2h, idh = blocks.search(q_xyz[hq], q_b[hq], None if q_self is None else q_self[hq], k, chunk_elements)
+        d2h, idh = blocks.search_tree(q_xyz[hq], q_b[hq], None if q_self is None else q_self[hq], k, chunk_elements)
         out_d2[q_flat[hq]] = d2h
         out_idx[q_flat[hq]] = idh
     dist = out_d2.sqrt()
