@@ -14,6 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dkpos.config import load_config, to_dict
+from dkpos.geometry.camera import raw_to_depth
 from dkpos.geometry.transforms import skew
 from dkpos.pipeline.e2e_training import (
     DataConfig,
@@ -388,3 +389,79 @@ def test_lightning_training_moves_the_camera_towards_the_truth(tmp_path, pipelin
     assert hist[-1]["observation_mm"] < hist[0]["observation_mm"]
     assert (tmp_path / "checkpoints" / "last.ckpt").is_file()
     assert any((tmp_path / "logs").rglob("metrics.csv"))
+
+
+def test_cold_soft_path_equals_the_hard_masks(small_data):
+    """At vanishing temperatures the soft motion mask and the soft target region are the hard pipeline's."""
+    from dkpos.pipeline.perception import motion_mask, preprocess_gray
+    from dkpos.vision import TargetSegmenter
+
+    cfg = PipelineConfig()
+    # a level between integers: the hard test on uint8 (x > T) and the sigmoid agree exactly there
+    cfg.vision = replace(
+        cfg.vision,
+        motion=replace(cfg.vision.motion, threshold=3.5 / 255),
+        segment=replace(cfg.vision.segment, fixed_threshold=68.5),
+    )
+    p = PositioningPipeline(cfg)
+    cold = EndToEndConfig(
+        motion_temperature=1e-4,
+        target_temperature=1e-4,
+        min_temperature=1e-5,
+        candidate_margin=0.0,
+        selection_temperature=1e-4,
+        num_particles=8,
+    )
+    e2e = EndToEndPositioning(p, cold)
+    seq, T = batch_to_sequence(dict(small_data.data), small_data.camera)
+    with torch.no_grad():
+        out = e2e(seq, T_base_cam=T, keep_intermediates=True)
+    B, Tn = seq.rgb.shape[:2]
+    gray = preprocess_gray(seq.rgb.flatten(0, 1), 3).unflatten(0, (B, Tn))
+    for t in range(1, Tn - 1):
+        hard = motion_mask(gray[:, t - 1], gray[:, t], gray[:, t + 1], cfg.vision.motion)
+        soft = out.extras["motion"][:, t - 1]
+        np.testing.assert_array_equal(soft.numpy() > 0.5, hard.numpy())
+        assert float(((soft - hard.float()).abs()).max()) < 1e-6
+    region = TargetSegmenter(cfg.vision.segment)(seq.rgb[:, 0])[:, 0]
+    depth = raw_to_depth(seq.raw_depth[:, : cfg.target.depth_frames, 0], small_data.camera)
+    expected = region & torch.isfinite(torch.nanmedian(depth, dim=1).values)
+    w = out.extras["target_weights"][:, 0]
+    assert bool(expected.any())
+    np.testing.assert_array_equal((w > 0.5).numpy(), expected.numpy())
+    assert float((w - expected.double()).abs().max()) < 1e-6
+
+
+def test_command_line_config_and_bad_keys(capsys):
+    import argparse
+
+    from dkpos.pipeline import commands_train
+
+    cfg = commands_train.load_experiment_config(None, ["training.max_epochs=3"], quick=True)
+    assert cfg.training.max_epochs == 3 and cfg.data.train_scenes == 4 and cfg.eval_scenes == 3
+    parser = argparse.ArgumentParser()
+    commands_train.add_arguments(parser)
+    args = parser.parse_args(["--quick", "e2e.no_such_key=1"])
+    assert commands_train.main(args) == 2
+    assert "no_such_key" in capsys.readouterr().err
+
+
+def test_format_report_lists_the_three_pipelines():
+    from dkpos.pipeline.commands_train import format_report
+
+    row = {"eec_open_loop_mm": 1.0, "tc_open_loop_mm": 2.0, "final_error_mm": 3.0, "success_rate": 1.0}
+    s = {
+        "well_calibrated": row,
+        "miscalibrated": dict(row, final_error_mm=30.0),
+        "trained": dict(row, final_error_mm=3.2),
+        "learned": {"target_threshold": 70.0, "motion_threshold": 0.0177},
+        "true_values": {"target_threshold": 68.0, "motion_threshold": 0.0118},
+        "ratio_final_error": 3.2 / 3.0,
+        "camera_error_before": {"translation_mm": 30.0, "rotation_deg": 3.0},
+        "camera_error_after": {"translation_mm": 5.0, "rotation_deg": 0.5},
+        "train_seconds": 100.0,
+    }
+    text = format_report(s)
+    for name in ("well-calibrated", "mis-calibrated", "after training"):
+        assert name in text
+    assert "30.0" in text and "1.07" in text
