@@ -45,6 +45,9 @@ closed-form counts rather than a binary search; see ``benchmarks/bench_tracking.
 from __future__ import annotations
 
 import math
+import os
+import queue
+import threading
 from dataclasses import dataclass, replace
 from typing import Literal
 
@@ -225,14 +228,77 @@ def _check_obs(obs: object, valid: object | None, batch: int | None = None) -> t
     return y, v & torch.isfinite(y).all(dim=-1)
 
 
-def _draw_cloud(center: Tensor, cfg: ParticleFilterConfig, generator: torch.Generator | None) -> Tensor:
-    """``(B,D,M)`` initial particles around ``center (B,2)`` (component-major, see :func:`_step`)."""
-    b, m = center.shape[0], cfg.num_particles
-    eps = torch.randn((b, cfg.state_dim, m), generator=generator, dtype=center.dtype, device=center.device)
+def _cloud(center: Tensor, eps: Tensor, cfg: ParticleFilterConfig) -> Tensor:
+    """``(B,D,M)`` particles around ``center (B,2)`` from standard normals ``eps (B,D,M)`` (component-major)."""
     pos = center[:, :, None] + math.sqrt(cfg.init_position_var) * eps[:, :2]
     if cfg.state_dim == 2:
         return pos
     return torch.cat([pos, math.sqrt(cfg.init_velocity_var) * eps[:, 2:]], dim=1)
+
+
+def _draw_cloud(center: Tensor, cfg: ParticleFilterConfig, generator: torch.Generator | None) -> Tensor:
+    """``(B,D,M)`` initial particles around ``center (B,2)``, freshly drawn (see :func:`_step`)."""
+    b, m = center.shape[0], cfg.num_particles
+    eps = torch.randn((b, cfg.state_dim, m), generator=generator, dtype=center.dtype, device=center.device)
+    return _cloud(center, eps, cfg)
+
+
+def _frame_draws(
+    cfg: ParticleFilterConfig, b: int, generator: torch.Generator | None, dtype: torch.dtype, device: torch.device
+) -> tuple[Tensor, Tensor | None]:
+    """One frame's random numbers, in their fixed order (see :func:`_step`).
+
+    ``(eps (B,D,M) standard normals, u)``: ``u`` the hard resampler's uniforms, ``(B,1)`` for
+    systematic and ``(B,M)`` otherwise, drawn whether or not a row resamples (so the order of
+    the draws never depends on the data); ``None`` for ``"soft"``/``"ot"``, which draw their own.
+    """
+    m = cfg.num_particles
+    eps = torch.randn((b, cfg.state_dim, m), generator=generator, dtype=dtype, device=device)
+    if cfg.resampling in ("soft", "ot"):
+        return eps, None
+    u = torch.rand((b, 1 if cfg.resampling == "systematic" else m), generator=generator, dtype=dtype, device=device)
+    return eps, u
+
+
+class _Prefetch:
+    """Draws the frames' random numbers ahead, in a background thread, in their fixed order.
+
+    :func:`run_filter` uses it on CPU when no step draws anything else (no gate): the
+    generator then gives exactly the numbers the frame-by-frame form draws, while the
+    Mersenne-Twister work (about a third of a step) overlaps the filter's arithmetic
+    (torch releases the GIL inside its kernels).
+    """
+
+    def __init__(self, frames: int, draw) -> None:
+        self._queue: queue.Queue = queue.Queue(maxsize=4)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(frames, draw), daemon=True)
+        self._thread.start()
+
+    def _run(self, frames: int, draw) -> None:
+        try:
+            for _ in range(frames):
+                item = draw()
+                while True:
+                    if self._stop.is_set():
+                        return
+                    try:
+                        self._queue.put(item, timeout=0.05)
+                        break
+                    except queue.Full:
+                        continue
+        except BaseException as exc:  # handed to the consumer
+            self._queue.put(exc)
+
+    def get(self) -> tuple[Tensor, Tensor | None]:
+        item = self._queue.get()
+        if isinstance(item, BaseException):
+            raise item
+        return item
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
 
 
 def initial_state(
@@ -306,8 +372,12 @@ def _resample(
     cfg: ParticleFilterConfig,
     generator: torch.Generator | None,
     need: Tensor | None,
+    u: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
-    """Resample component-major particles ``xs (B,D,M)`` where ``need (B,)`` is True (all when ``None``)."""
+    """Resample component-major particles ``xs (B,D,M)`` where ``need (B,)`` is True (all when ``None``).
+
+    ``u``: the hard resampler's uniforms (see :func:`_frame_draws`).
+    """
     m = xs.shape[2]
     if cfg.resampling in ("ot", "soft"):
         x = xs.transpose(1, 2)
@@ -319,7 +389,7 @@ def _resample(
         if need is None:
             return xs_res, lw_res
         return torch.where(need[:, None, None], xs_res, xs), torch.where(need[:, None], lw_res, lw)
-    idx = _draw_indices(w.detach(), cfg.resampling, generator)
+    idx = _draw_indices(w.detach(), cfg.resampling, generator, u)
     if need is None:
         lw_new = torch.full_like(lw, -math.log(m))
     else:  # rows that keep their particles gather themselves
@@ -381,8 +451,38 @@ def _variances(
     return q, r, qv
 
 
+@dataclass
+class _Hints:
+    """What :func:`_step_fast` needs beyond the state, computed once per sequence by :func:`run_filter`.
+
+    ``all_tracked`` / ``all_valid``: ``True``/``False`` when known for the frame, ``None`` to test it.
+    """
+
+    sqrt_q: float
+    sqrt_qv: float
+    half_inv_r: float
+    log_2pi_r: float
+    all_tracked: bool | None = None
+    all_valid: bool | None = None
+
+    @staticmethod
+    def of(q: Tensor, r: Tensor, qv: Tensor) -> _Hints:
+        rf = float(r)
+        return _Hints(math.sqrt(float(q)), math.sqrt(float(qv)), 0.5 / rf, math.log(2 * math.pi * rf))
+
+
 def _step(
-    state: ParticleFilterState, y: Tensor, v: Tensor, cfg: ParticleFilterConfig, q: Tensor, r: Tensor, qv: Tensor
+    state: ParticleFilterState,
+    y: Tensor,
+    v: Tensor,
+    cfg: ParticleFilterConfig,
+    q: Tensor,
+    r: Tensor,
+    qv: Tensor,
+    out_particles: Tensor | None = None,
+    out_weights: Tensor | None = None,
+    hints: _Hints | None = None,
+    draws: tuple[Tensor, Tensor | None] | None = None,
 ) -> ParticleFilterState:
     """:func:`filter_step` on checked input: ``y (B,2)``, ``v (B,)`` already and-ed with finiteness.
 
@@ -390,28 +490,35 @@ def _step(
     operation then runs over contiguous rows of ``M`` values (several times faster on
     CPU than over ``(B,M,D)`` with its size-2 inner dimension); the state exposes
     them as the ``(B,M,D)`` view ``xs.transpose(1, 2)``.
+
+    Random draws, in a fixed order that does not depend on the data: per frame the
+    process noise ``(B,D,M)``, then the hard resampler's uniforms (:func:`_frame_draws`;
+    ``draws`` passes them in, as :func:`run_filter`'s prefetching does); a sequence that
+    starts this frame takes its cloud from its (otherwise unused) process noise; only a
+    re-initialisation after the gate lost the track draws more (a fresh cloud, after the
+    frame's draws). ``"soft"`` resampling draws its own uniforms after the process noise.
+
+    Two implementations, with the same random draws in the same order: the in-place
+    :func:`_step_fast` when nothing needs a gradient and the resampling is hard (the
+    usual case: tracking, benchmarks, the pipeline), and :func:`_step_general` otherwise.
+    ``out_particles (B,D,M)`` / ``out_weights (B,M)``, when given, receive the new particles
+    and their normalised weights (the fast path writes them there directly).
     """
-    xs_prev = state.particles.transpose(1, 2)
-    b, d, m = xs_prev.shape
-    gen = state.generator
-    tracked = state.tracked
-    lw_prev = state.log_weights
-    all_tracked = bool(tracked.all())
-    grad = torch.is_grad_enabled() and any(t.requires_grad for t in (xs_prev, y, q, r, qv, lw_prev))
+    grad = torch.is_grad_enabled() and any(t.requires_grad for t in (state.particles, y, q, r, qv, state.log_weights))
+    if not grad and cfg.resampling not in ("soft", "ot"):
+        return _step_fast(state, y, v, cfg, q, r, qv, out_particles, out_weights, hints, draws)
+    new = _step_general(state, y, v, cfg, q, r, qv, draws)
+    if out_particles is not None:
+        out_particles.copy_(new.particles.transpose(1, 2))
+    if out_weights is not None:
+        out_weights.copy_(torch.exp(new.log_weights))
+    return new
 
-    # predict (reparameterised, so gradients reach q)
-    eps = torch.randn((b, d, m), generator=gen, dtype=xs_prev.dtype, device=xs_prev.device)
-    if d == 2:
-        xs_pred = xs_prev + eps * torch.sqrt(q) if grad else eps.mul_(float(torch.sqrt(q))).add_(xs_prev)
-    else:
-        pos = xs_prev[:, :2] + xs_prev[:, 2:] + eps[:, :2] * torch.sqrt(q)
-        vel = xs_prev[:, 2:] + eps[:, 2:] * torch.sqrt(qv)
-        xs_pred = torch.cat([pos, vel], dim=1)
-    if not all_tracked:  # untracked sequences stay put at the prior
-        xs_pred = torch.where(tracked[:, None, None], xs_pred, xs_prev)
-    pos_pred = xs_pred[:, :2]  # (B,2,M)
 
-    use = v & tracked
+def _gate(
+    cfg: ParticleFilterConfig, pos_pred: Tensor, lw_prev: Tensor, y: Tensor, v: Tensor, use: Tensor, r: Tensor
+) -> tuple[Tensor, Tensor]:
+    """Innovation test of ``cfg.gate``: ``(use, rejected)``, both ``(B,)`` bool."""
     rejected = torch.zeros_like(use)
     if cfg.gate is not None and bool(use.any()):
         # innovation test against the predicted cloud: |y - mu|^2 / (var + r) per dimension
@@ -422,6 +529,184 @@ def _step(
         d2 = ((y0 - mu) ** 2).sum(dim=-1) / (var + r) / 2.0
         rejected = (use & (d2 > cfg.gate**2)).detach()
         use = use & ~rejected
+    return use, rejected
+
+
+def _step_fast(
+    state: ParticleFilterState,
+    y: Tensor,
+    v: Tensor,
+    cfg: ParticleFilterConfig,
+    q: Tensor,
+    r: Tensor,
+    qv: Tensor,
+    out_particles: Tensor | None,
+    out_weights: Tensor | None,
+    hints: _Hints | None = None,
+    draws: tuple[Tensor, Tensor | None] | None = None,
+) -> ParticleFilterState:
+    """:func:`_step_general` without autograd and with hard resampling, in place where it can be.
+
+    The same draws in the same order and the same arithmetic up to round-off: the
+    process noise is scaled in place; the weights are normalised once and reused for
+    the mean, the ESS and the resampling; every row is resampled and the few that
+    should not be are copied back by index. ``hints`` (from :func:`run_filter`) carry
+    what is known for the whole sequence (the scalars, whether every row is tracked and
+    observed) so that the common frame runs a short, fixed list of tensor operations
+    with one host sync (whether any row resamples).
+    """
+    xs_prev = state.particles.transpose(1, 2)
+    b, d, m = xs_prev.shape
+    gen = state.generator
+    tracked = state.tracked
+    lw_prev = state.log_weights
+    h = hints if hints is not None else _Hints.of(q, r, qv)
+    all_tracked = h.all_tracked if h.all_tracked is not None else bool(tracked.all())
+    all_valid = h.all_valid if h.all_valid is not None else bool(v.all())
+
+    eps, u = draws if draws is not None else _frame_draws(cfg, b, gen, xs_prev.dtype, xs_prev.device)
+    # predict: x + sqrt(q) eps, in the noise buffer itself unless a starting sequence needs its noise
+    xs_pred = eps if all_tracked else torch.empty_like(eps)
+    if d == 2:
+        torch.mul(eps, h.sqrt_q, out=xs_pred).add_(xs_prev)
+    else:
+        torch.mul(eps[:, :2], h.sqrt_q, out=xs_pred[:, :2]).add_(xs_prev[:, :2]).add_(xs_prev[:, 2:])
+        torch.mul(eps[:, 2:], h.sqrt_qv, out=xs_pred[:, 2:]).add_(xs_prev[:, 2:])
+    if not all_tracked:  # untracked sequences stay put at the prior
+        xs_pred = torch.where(tracked[:, None, None], xs_pred, xs_prev)
+    pos_pred = xs_pred[:, :2]  # (B,2,M)
+
+    if cfg.gate is None:
+        use = v if all_tracked else v & tracked
+        rejected, misses = state.rejected, state.misses  # all False / 0 without a gate
+        all_use = all_valid and all_tracked
+    else:
+        use, rejected = _gate(cfg, pos_pred, lw_prev, y, v, v & tracked, r)
+        misses = torch.where(rejected, state.misses + 1, torch.where(use, torch.zeros_like(state.misses), state.misses))
+        all_use = bool(use.all())
+
+    # update: joint = lw - |x - y|^2 / (2 r) (scale 0 where there is no observation)
+    y_safe = y if all_use else torch.where(use[:, None], y, torch.zeros_like(y))
+    diff = torch.sub(pos_pred, y_safe[:, :, None]).square_()
+    sq = torch.add(diff[:, 0], diff[:, 1])  # (B,M)
+    if all_use:
+        joint = torch.add(lw_prev, sq, alpha=-h.half_inv_r)
+    else:
+        joint = torch.addcmul(lw_prev, sq, use.to(sq.dtype)[:, None], value=-h.half_inv_r)
+    peak = joint.amax(dim=-1, keepdim=True)
+    # one sync for "every peak finite": a sum of log-weights (all <= 0) is finite iff each one is,
+    # unless it overflows, which only sends the frame down the guarded branch
+    finite_peak = math.isfinite(float(peak.sum()))
+    if not finite_peak:  # an observation so far that every log-likelihood is -inf: treated as missing
+        bad = ~torch.isfinite(peak)
+        use = use & ~bad[:, 0]
+        joint = torch.where(bad, lw_prev, joint)
+        peak = torch.where(bad, joint.amax(dim=-1, keepdim=True), peak)
+    w = torch.sub(joint, peak, out=out_weights).exp_()  # the frame's weights, written where they are kept
+    total = w.sum(dim=-1, keepdim=True)
+    log_norm = torch.log(total).add_(peak)
+    w.div_(total)  # normalised weights
+    lw = joint.sub_(log_norm)  # normalised log-weights (joint is a fresh tensor)
+    step_ll = log_norm[:, 0].sub_(h.log_2pi_r)
+    if not (all_use and finite_peak):
+        step_ll = torch.where(use, step_ll, torch.zeros_like(step_ll))
+
+    mean = torch.matmul(pos_pred, w[:, :, None])[..., 0]
+    ess = torch.mul(w, w).sum(dim=-1).reciprocal_()
+
+    # resample where the cloud has degenerated: every row is resampled, then the rows that
+    # keep their particles (few, in the paper's setting) are copied back by index
+    need = torch.lt(ess, cfg.resample_threshold * m)
+    if not all_tracked:
+        need &= tracked
+    n_need = int(need.sum())
+    if n_need:
+        idx = _draw_indices(w, cfg.resampling, gen, u)
+        xs_new = torch.gather(xs_pred, 2, idx[:, None, :].expand(-1, d, -1), out=out_particles)
+        if n_need < b:
+            keep = torch.logical_not(need).nonzero()[:, 0]
+            lw_kept, w_kept = lw.index_select(0, keep), w.index_select(0, keep)
+        lw.fill_(-math.log(m))
+        w.fill_(1.0 / m)
+        if n_need < b:
+            xs_new.index_copy_(0, keep, xs_pred.index_select(0, keep))
+            lw.index_copy_(0, keep, lw_kept)
+            w.index_copy_(0, keep, w_kept)
+    else:
+        xs_new = xs_pred
+
+    # (re)initialise sequences whose first valid observation is this one, or that lost the track
+    if cfg.gate is None:
+        lost, any_lost = None, False
+    else:
+        lost = rejected & (misses >= cfg.reinit_after)
+        any_lost = bool(lost.any())
+    if all_tracked and not any_lost:
+        start, any_start = None, False
+    else:
+        start = v & ~tracked if lost is None else (v & ~tracked) | lost
+        any_start = bool(start.any())
+    if any_lost:
+        misses = torch.where(lost, torch.zeros_like(misses), misses)
+    if any_start:  # a new track's cloud comes from its unused process noise; a lost track's is drawn afresh
+        y_start = torch.where(start[:, None], y, torch.zeros_like(y))
+        cloud = _draw_cloud(y_start, cfg, gen) if any_lost else _cloud(y_start, eps, cfg)
+        xs_new = torch.where(start[:, None, None], cloud, xs_new)
+        lw.masked_fill_(start[:, None], -math.log(m))
+        w.masked_fill_(start[:, None], 1.0 / m)
+    if out_particles is not None and xs_new is not out_particles:
+        xs_new = out_particles.copy_(xs_new)
+    center = xs_new[:, :2].mean(dim=-1)
+    if any_start:
+        mean = torch.where(start[:, None], center, mean)
+        ess = torch.where(start, torch.full_like(ess, float(m)), ess)
+    return ParticleFilterState(
+        particles=xs_new.transpose(1, 2),
+        log_weights=lw,
+        tracked=tracked if start is None else tracked | start,
+        center=center,
+        mean=mean,
+        ess=ess,
+        resampled=need,
+        observed=use if start is None else use | start,
+        log_likelihood=state.log_likelihood + step_ll,
+        rejected=rejected if lost is None else rejected & ~lost,
+        misses=misses,
+        generator=gen,
+    )
+
+
+def _step_general(
+    state: ParticleFilterState,
+    y: Tensor,
+    v: Tensor,
+    cfg: ParticleFilterConfig,
+    q: Tensor,
+    r: Tensor,
+    qv: Tensor,
+    draws: tuple[Tensor, Tensor | None] | None = None,
+) -> ParticleFilterState:
+    """:func:`_step` with autograd and any resampling (out of place, so gradients flow)."""
+    xs_prev = state.particles.transpose(1, 2)
+    b, d, m = xs_prev.shape
+    gen = state.generator
+    tracked = state.tracked
+    lw_prev = state.log_weights
+    all_tracked = bool(tracked.all())
+
+    # predict (reparameterised, so gradients reach q)
+    eps, u = draws if draws is not None else _frame_draws(cfg, b, gen, xs_prev.dtype, xs_prev.device)
+    if d == 2:
+        xs_pred = xs_prev + eps * torch.sqrt(q)
+    else:
+        pos = xs_prev[:, :2] + xs_prev[:, 2:] + eps[:, :2] * torch.sqrt(q)
+        vel = xs_prev[:, 2:] + eps[:, 2:] * torch.sqrt(qv)
+        xs_pred = torch.cat([pos, vel], dim=1)
+    if not all_tracked:  # untracked sequences stay put at the prior
+        xs_pred = torch.where(tracked[:, None, None], xs_pred, xs_prev)
+    pos_pred = xs_pred[:, :2]  # (B,2,M)
+
+    use, rejected = _gate(cfg, pos_pred, lw_prev, y, v, v & tracked, r)
     misses = torch.where(rejected, state.misses + 1, torch.where(use, torch.zeros_like(state.misses), state.misses))
 
     # update with the Gaussian likelihood, in log space; one exp pass gives the normalised
@@ -456,7 +741,7 @@ def _step(
     # resample where the cloud has degenerated
     need = tracked & (ess < cfg.resample_threshold * m)
     if bool(need.any()):
-        xs_new, lw_new = _resample(xs_pred, lw, w, cfg, gen, None if bool(need.all()) else need)
+        xs_new, lw_new = _resample(xs_pred, lw, w, cfg, gen, None if bool(need.all()) else need, u)
     else:
         xs_new, lw_new = xs_pred, lw
 
@@ -467,8 +752,9 @@ def _step(
     any_start = (not all_tracked or any_lost) and bool(start.any())
     if any_lost:
         misses = torch.where(lost, torch.zeros_like(misses), misses)
-    if any_start:
-        cloud = _draw_cloud(torch.where(start[:, None], y, torch.zeros_like(y)), cfg, gen)
+    if any_start:  # a new track's cloud comes from its unused process noise; a lost track's is drawn afresh
+        y_start = torch.where(start[:, None], y, torch.zeros_like(y))
+        cloud = _draw_cloud(y_start, cfg, gen) if any_lost else _cloud(y_start, eps, cfg)
         xs_new = torch.where(start[:, None, None], cloud, xs_new)
         lw_new = torch.where(start[:, None], torch.full_like(lw_new, -math.log(m)), lw_new)
     center = xs_new[:, :2].mean(dim=-1)
@@ -499,6 +785,7 @@ def run_filter(
     process_noise_var: float | Tensor | None = None,
     measurement_noise_var: float | Tensor | None = None,
     velocity_noise_var: float | Tensor | None = None,
+    prefetch: bool | None = None,
 ) -> TrackResult:
     """Filter whole sequences: :func:`initial_state` on frame 0, then :func:`filter_step` per frame.
 
@@ -509,9 +796,13 @@ def run_filter(
         cfg: the filter settings.
         generator: random generator (``None``: torch's global one).
         process_noise_var, measurement_noise_var, velocity_noise_var: see :func:`filter_step`.
+        prefetch: draw the frames' random numbers ahead in a background thread (the same
+            numbers in the same order, so the result is identical); ``None``: on CPU with
+            more than one core. Used only without autograd, with hard resampling and no gate.
 
     Returns:
-        A :class:`TrackResult`.
+        A :class:`TrackResult`, equal to what :func:`initial_state` and :func:`filter_step`
+        give frame by frame with the same generator.
     """
     y = check_shape("observations", observations, ["B", "T", 2], expected="(B,T,2)")
     check_floating("observations", y)
@@ -526,21 +817,55 @@ def run_filter(
     v = v & torch.isfinite(y).all(dim=-1)
     state = initial_state(cfg, b, y[:, 0], v[:, 0], generator=generator)
     q, r, qv = _variances(cfg, y, process_noise_var, measurement_noise_var, velocity_noise_var)
+    grad = torch.is_grad_enabled() and any(x.requires_grad for x in (y, q, r, qv))
     states = [state]
-    for k in range(1, t):
-        state = _step(state, y[:, k], v[:, k], cfg, q, r, qv)
-        states.append(state)
+    if grad or cfg.resampling in ("soft", "ot"):
+        for k in range(1, t):
+            state = _step(state, y[:, k], v[:, k], cfg, q, r, qv)
+            states.append(state)
+        # the clouds are stored component-major (B,T,D,M) and exposed as the (B,T,M,D) view
+        particles = torch.stack([s.particles.transpose(1, 2) for s in states], dim=1).transpose(2, 3)
+        weights = torch.exp(torch.stack([s.log_weights for s in states], dim=1))
+    else:
+        # the fast path writes each frame's cloud and weights straight into frame-major storage
+        # (T,B,D,M) / (T,B,M), exposed as the (B,T,M,D) / (B,T,M) views
+        m, d = cfg.num_particles, cfg.state_dim
+        parts = torch.empty((t, b, d, m), dtype=y.dtype, device=y.device)
+        wbuf = torch.empty((t, b, m), dtype=y.dtype, device=y.device)
+        parts[0].copy_(state.particles.transpose(1, 2))
+        wbuf[0].copy_(torch.exp(state.log_weights))
+        base = _Hints.of(q, r, qv)
+        frame_all_valid = v.all(dim=0).tolist()  # one sync for the whole sequence
+        all_tracked = False  # once every sequence is tracked it stays so
+        if prefetch is None:
+            prefetch = y.device.type == "cpu" and t > 2 and (os.cpu_count() or 1) > 1
+        # without a gate no step draws anything but its frame's numbers, so they can be drawn ahead
+        pre = (
+            _Prefetch(t - 1, lambda: _frame_draws(cfg, b, generator, y.dtype, y.device))
+            if (prefetch and cfg.gate is None and t > 1)
+            else None
+        )
+        try:
+            for k in range(1, t):
+                all_tracked = all_tracked or bool(state.tracked.all())
+                hints = replace(base, all_tracked=all_tracked, all_valid=frame_all_valid[k])
+                draws = pre.get() if pre is not None else None
+                state = _step(state, y[:, k], v[:, k], cfg, q, r, qv, parts[k], wbuf[k], hints, draws)
+                states.append(state)
+        finally:
+            if pre is not None:
+                pre.close()
+        particles = parts.permute(1, 0, 3, 2)
+        weights = wbuf.transpose(0, 1)
 
     def stack(attr: str) -> Tensor:
         return torch.stack([getattr(s, attr) for s in states], dim=1)
 
-    # the clouds are stored component-major (B,T,D,M) and exposed as the (B,T,M,D) view
-    particles = torch.stack([s.particles.transpose(1, 2) for s in states], dim=1).transpose(2, 3)
     return TrackResult(
         center=stack("center"),
         mean=stack("mean"),
         particles=particles,
-        weights=torch.exp(stack("log_weights")),
+        weights=weights,
         ess=stack("ess"),
         observed=stack("observed"),
         rejected=stack("rejected"),

@@ -104,37 +104,46 @@ def _systematic_fast(w: Tensor, u: Tensor) -> Tensor:
 
     Particle ``i`` is copied once per lattice position ``(u + k)/M`` in
     ``[C_{i-1}, C_i)``; the number of positions below ``C_i`` is
-    ``ceil(M C_i / total - u)``, so the indices come from a histogram of these
-    counts (a scatter and a cumulative sum, ``O(M)`` per row, no comparisons).
-    It equals :func:`resample_systematic` except where a position and a
-    cumulative sum agree to the last bit (the two round differently there).
-    Zero-weight particles are never selected and the indices stay below ``M``.
+    ``ceil(M C_i / total - u) = M - floor(M (total - C_i) / total + u)``, so the
+    indices come from a histogram of these counts (a scatter and a cumulative sum,
+    ``O(M)`` per row, no comparisons). It equals :func:`resample_systematic` except
+    where a position and a cumulative sum agree to the last bit (the two round
+    differently there).
+
+    Round-off guards, without a branch: ``total - C_i`` is exactly 0 for the last
+    positive particle and the zero weights after it, so they count all ``M``
+    positions and the trailing zero weights get no copies; ``(total - 0) / total`` is
+    exactly 1, so a leading zero weight counts no position (the clamp stops
+    ``floor(M + u)`` rounding up to ``M + 1``). Zero-weight particles are never
+    selected and the indices stay below ``M``; the ratio ``C_i / total`` cannot
+    overflow, whatever the scale of ``w``.
     """
     n_rows, m = w.shape
     cumsum = torch.cumsum(w, dim=-1)
     total = cumsum[:, -1:]
-    below = torch.ceil(cumsum * (m / total) - u).clamp_(0, m)
-    # round-off guard: every particle at the total (the last positive one and the zero weights
-    # after it) has all M positions below it, so the trailing zero weights get no copies
-    below = torch.where(cumsum >= total, m, below).to(torch.int64)
+    above = torch.sub(total, cumsum).div_(total).mul_(m).add_(u).floor_().clamp_(0, m)
+    below = torch.rsub(above, m).to(torch.int64)  # positions below C_i, in [0, M]
     hist = torch.zeros((n_rows, m + 1), dtype=torch.int64, device=w.device)
     hist.scatter_add_(1, below, torch.ones((1, 1), dtype=torch.int64, device=w.device).expand_as(below))
     return torch.cumsum(hist[:, :m], dim=-1)
 
 
-def _draw_indices(w: Tensor, method: str, generator: torch.Generator | None) -> Tensor:
-    """Unchecked fast path for filters: ``w (B,M)`` finite, non-negative, positive total."""
+def _draw_indices(w: Tensor, method: str, generator: torch.Generator | None, u: Tensor | None = None) -> Tensor:
+    """Unchecked fast path for filters: ``w (B,M)`` finite, non-negative, positive total.
+
+    ``u``: the uniforms, ``(B,1)`` for systematic and ``(B,M)`` otherwise; drawn from
+    ``generator`` when ``None``.
+    """
     b, m = w.shape
+    if u is None:
+        u = torch.rand((b, 1 if method == "systematic" else m), generator=generator, dtype=w.dtype, device=w.device)
     if method == "systematic":
-        u = torch.rand((b, 1), generator=generator, dtype=w.dtype, device=w.device)
         return _systematic_fast(w, u)
     if method == "stratified":
-        u = torch.rand((b, m), generator=generator, dtype=w.dtype, device=w.device)
         return _search(w, (u + torch.arange(m, device=w.device, dtype=w.dtype)) / m, right=True)
     if method == "multinomial":
-        u = torch.rand((b, m), generator=generator, dtype=w.dtype, device=w.device)
         return _search(w, u, right=False)
-    return resample_residual(w, generator=generator)
+    return resample_residual(w, u=u)
 
 
 def resample_multinomial(weights: Tensor, u: Tensor | None = None, generator: torch.Generator | None = None) -> Tensor:

@@ -42,33 +42,41 @@ def _reference_filter(obs, valid, cfg, gen):
     """Per-sequence numpy loop with filterpy's systematic resampling, fed the same random draws.
 
     The draws are taken from ``gen`` in the order the batched filter takes
-    them: the initial cloud, then per frame the process noise and, when any
-    sequence resamples, one uniform per sequence.
+    them: the initial cloud, then per frame the process noise and one uniform
+    per sequence for systematic resampling (drawn every frame, used by the
+    sequences that resample). A sequence first observed at frame k > 0 sits at
+    the prior until then and takes its cloud from frame k's process noise.
     """
     obs, valid = obs.numpy(), valid.numpy() & np.isfinite(obs.numpy()).all(-1)
     b, t, _ = obs.shape
     m, q, r = cfg.num_particles, cfg.process_noise_var, cfg.measurement_noise_var
+    sd0 = np.sqrt(cfg.init_position_var)
+    prior = np.asarray(cfg.prior_position, dtype=np.float64)
     # the filter draws its noise component-major, (B,D,M)
     eps0 = torch.randn((b, 2, m), generator=gen, dtype=torch.float64).transpose(1, 2).numpy()
-    x = obs[:, 0, None, :] + np.sqrt(cfg.init_position_var) * eps0
+    started = valid[:, 0].copy()
+    x = np.where(started[:, None, None], np.nan_to_num(obs[:, 0, None, :]) + sd0 * eps0, prior)
     w = np.full((b, m), 1.0 / m)
     centers, means = [x.mean(1)], [x.mean(1)]
     for k in range(1, t):
         eps = torch.randn((b, 2, m), generator=gen, dtype=torch.float64).transpose(1, 2).numpy()
-        x = x + np.sqrt(q) * eps
+        u = torch.rand((b, 1), generator=gen, dtype=torch.float64).numpy()
         mean = np.zeros((b, 2))
-        need = np.zeros(b, dtype=bool)
         for j in range(b):
+            if not started[j]:  # at the prior until the first observation, then a cloud around it
+                if valid[j, k]:
+                    x[j] = obs[j, k] + sd0 * eps[j]
+                    started[j] = True
+                mean[j] = x[j].mean(0)
+                continue
+            x[j] = x[j] + np.sqrt(q) * eps[j]
             if valid[j, k]:
                 d = x[j] - obs[j, k]
                 lw = np.log(w[j]) - 0.5 * (d * d).sum(-1) / r
                 lw -= lw.max()
                 w[j] = np.exp(lw) / np.exp(lw).sum()
             mean[j] = (w[j][:, None] * x[j]).sum(0)
-            need[j] = 1.0 / (w[j] ** 2).sum() < cfg.resample_threshold * m
-        if need.any():
-            u = torch.rand((b, 1), generator=gen, dtype=torch.float64).numpy()
-            for j in np.flatnonzero(need):
+            if 1.0 / (w[j] ** 2).sum() < cfg.resample_threshold * m:
                 with mock.patch.object(fpr, "random", lambda *a, uj=float(u[j, 0]): uj):
                     idx = fpr.systematic_resample(w[j])
                 x[j] = x[j][idx]
@@ -84,6 +92,7 @@ def test_matches_per_sequence_filterpy_reference():
     valid = torch.ones(4, 25, dtype=torch.bool)
     valid[1, 5:9] = False
     valid[3, 20:] = False
+    valid[0, :4] = False  # a late start: its cloud comes from frame 4's process noise
     obs[2, 11] = float("nan")  # missing by value: same as valid False
     gen = torch.Generator().manual_seed(3)
     res = ParticleFilter(cfg)(obs, valid, generator=_clone(gen))
@@ -505,3 +514,46 @@ def test_soft_masks_give_gradients_to_the_observation():
     res = ParticleFilter(cfg).track_masks(torch.sigmoid(logits), generator=torch.Generator().manual_seed(0))
     (g,) = torch.autograd.grad(res.center[0, -1, 0], logits)
     assert torch.isfinite(g).all() and float(g.abs().sum()) > 0
+
+
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        ParticleFilterConfig(num_particles=40, resample_threshold=0.8),
+        ParticleFilterConfig(num_particles=40, motion_model="position_velocity", velocity_noise_var=0.3),
+        ParticleFilterConfig(num_particles=40, resampling="stratified", gate=3.0),
+        ParticleFilterConfig(num_particles=40, resampling="residual"),
+    ],
+)
+def test_in_place_path_equals_the_autograd_path(cfg):
+    # the same filter runs in place without autograd and out of place with it: same draws, same numbers
+    truth, obs = _cv_track(5, 20, noise=1.5)
+    obs[1, 8:] += 60.0  # a jump (gated and re-found with a gate)
+    valid = torch.ones(5, 20, dtype=torch.bool)
+    valid[2, :5] = False  # a late start
+    valid[3, 9:13] = False
+    fast = run_filter(obs, valid, cfg, torch.Generator().manual_seed(1))
+    slow = run_filter(obs.clone().requires_grad_(True), valid, cfg, torch.Generator().manual_seed(1))
+    assert slow.center.requires_grad and not fast.center.requires_grad
+    for name in ("center", "mean", "ess", "weights", "particles", "log_likelihood"):
+        np.testing.assert_allclose(getattr(fast, name).numpy(), getattr(slow, name).detach().numpy(), atol=1e-8)
+    for name in ("observed", "rejected", "tracked", "resampled"):
+        assert torch.equal(getattr(fast, name), getattr(slow, name))
+
+
+@pytest.mark.parametrize("model", ["position", "position_velocity"])
+def test_prefetched_draws_give_the_same_result(model):
+    # drawing the frames' numbers ahead in a thread takes the same numbers in the same order
+    truth, obs = _cv_track(6, 30, noise=1.0, dtype=torch.float32)
+    valid = torch.rand(6, 30, generator=torch.Generator().manual_seed(2)) > 0.2
+    valid[0, :7] = False
+    cfg = ParticleFilterConfig(num_particles=64, motion_model=model)
+    a = run_filter(obs, valid, cfg, torch.Generator().manual_seed(5), prefetch=True)
+    b = run_filter(obs, valid, cfg, torch.Generator().manual_seed(5), prefetch=False)
+    for name in ("center", "mean", "particles", "weights", "log_likelihood", "resampled", "tracked"):
+        assert torch.equal(getattr(a, name), getattr(b, name)), name
+    pf = ParticleFilter(cfg)
+    state = pf.initial_state(6, obs[:, 0], valid[:, 0], generator=torch.Generator().manual_seed(5))
+    for k in range(1, 30):
+        state, est = pf.step(state, obs[:, k], valid[:, k])
+        assert torch.equal(est, a.center[:, k])
