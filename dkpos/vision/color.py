@@ -35,7 +35,7 @@ _SPLIT_B = (-58, 35, 23)
 
 # Pixels per chunk of the uint8 path: the int16 planes of a chunk (3 + 2 of them) and its uint8 input stay in a
 # core's L2 cache (2 MiB here), so every pass but the first read and the last write runs from cache.
-_CHUNK_PIXELS = 1 << 17
+_CHUNK_PIXELS = 1 << 18
 
 
 def _gray_u8_block(x: Tensor, out: Tensor, a: Tensor, acc: Tensor, bias: Tensor) -> None:

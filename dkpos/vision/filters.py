@@ -14,7 +14,16 @@ import math
 import torch
 from torch import Tensor
 
-from dkpos.vision._util import check_image, check_odd_ksize, check_temperature, pad_constant, pad_replicate
+from dkpos.vision._median_net import median_programs
+from dkpos.vision._selection import run_program
+from dkpos.vision._util import (
+    check_image,
+    check_odd_ksize,
+    check_temperature,
+    chunk_slices,
+    pad_constant,
+    pad_replicate,
+)
 
 __all__ = ["median_blur", "sobel", "canny", "fuse_edges"]
 
@@ -171,6 +180,68 @@ def _median5x5(p: Tensor, h: int, w: int) -> Tensor:
     return _median_of_list(cand)
 
 
+# pixels per block of the blocked median: the padded block, the sorted columns and the window program's
+# scratch planes (about 25 one-byte planes for 5x5 on uint8) stay in a core's L2 cache
+_MEDIAN_BLOCK_PIXELS = {3: 1 << 19, 5: 1 << 19}
+
+
+def _median_blocked(x: Tensor, k: int) -> Tensor:
+    """``k x k`` median (k in 3, 5) of ``(B,C,H,W)`` without autograd, block by block.
+
+    Each block (whole frames, or bands of full-width rows) is replicate-padded
+    into a small buffer; its columns are sorted once by the column program and
+    the window program selects each window's median from the shifted sorted
+    columns (:mod:`dkpos.vision._median_net`), every pass in reused scratch.
+    """
+    b, c, h, w = x.shape
+    frames = x.reshape(b * c, h, w)
+    n = frames.shape[0]
+    out = torch.empty((n, h, w), dtype=x.dtype, device=x.device)
+    if n == 0:
+        return out.view(b, c, h, w)
+    r = k // 2
+    col_prog, win_prog = median_programs(k)
+    if x.device.type == "cpu":
+        bn, bh = chunk_slices(n, h, w + 2 * r, _MEDIAN_BLOCK_PIXELS[k])
+    else:  # one block: no cache to fit
+        bn, bh = n, h
+    bn, bh = min(bn, n), min(bh, h)
+    pad = x.new_empty((bn, bh + 2 * r, w + 2 * r))
+    col_slots = [x.new_empty((bn, bh, w + 2 * r)) for _ in range(col_prog.n_slots)]
+    win_slots = [x.new_empty((bn, bh, w)) for _ in range(win_prog.n_slots)]
+    for t0 in range(0, n, bn):
+        t1 = min(n, t0 + bn)
+        nt = t1 - t0
+        for y0 in range(0, h, bh):
+            y1 = min(h, y0 + bh)
+            m = y1 - y0
+            p = pad[:nt, : m + 2 * r]
+            # rows y0 - r .. y1 + r of the frames, rows outside the image replicated, then the side columns
+            top, bottom = y0 - r, y1 + r
+            ya, yb = max(top, 0), min(bottom, h)
+            src = frames[t0:t1]
+            p[:, ya - top : yb - top, r : r + w] = src[:, ya:yb]
+            if ya > top:
+                p[:, : ya - top, r : r + w] = src[:, :1]
+            if yb < bottom:
+                p[:, yb - top :, r : r + w] = src[:, h - 1 :]
+            p[:, :, :r] = p[:, :, r : r + 1]
+            p[:, :, r + w :] = p[:, :, r + w - 1 : r + w]
+            cols = run_program(
+                col_prog,
+                [p[:, i : i + m] for i in range(k)],
+                [sl[:nt, :m] for sl in col_slots],
+                [None] * k,
+            )
+            run_program(
+                win_prog,
+                [cols[i][..., s : s + w] for i in range(k) for s in range(k)],
+                [sl[:nt, :m] for sl in win_slots],
+                [out[t0:t1, y0:y1]],
+            )
+    return out.view(b, c, h, w)
+
+
 def median_blur(x: Tensor, ksize: int = 3) -> Tensor:
     """Median of each ``ksize x ksize`` window, borders replicated (``cv2.medianBlur``).
 
@@ -188,6 +259,8 @@ def median_blur(x: Tensor, ksize: int = 3) -> Tensor:
         raise TypeError("x: expected a numeric image, got bool")
     if k == 1:
         return x.clone()
+    if k in (3, 5) and not (x.requires_grad and torch.is_grad_enabled()):
+        return _median_blocked(x, k)
     r = k // 2
     p = pad_replicate(x, r)
     if k == 3:

@@ -18,6 +18,11 @@ from dkpos.vision._util import check_image, check_temperature
 
 __all__ = ["three_frame_difference", "motion_masks", "frame_difference_mask"]
 
+# blocks of the uint8 sequence form: up to 32 frames (the extra difference of a block costs 1/32) over a band
+# of rows, about 2**18 mask pixels (its 4 one-byte planes stay in cache)
+_BLOCK_FRAMES = 32
+_BLOCK_PIXELS = 1 << 18
+
 
 def _check_threshold(threshold: object) -> float:
     if isinstance(threshold, bool) or not isinstance(threshold, (int, float)):
@@ -46,7 +51,7 @@ def frame_difference_mask(a: Tensor, b: Tensor, threshold: float = 0.0118, tempe
             af = a.to(torch.get_default_dtype()) * scale
             bf = b.to(torch.get_default_dtype()) * scale
             return torch.sigmoid(((af - bf).abs() - t) / tau)
-        c = math.floor(255.0 * t)  # integer d > 255 t  <=>  d > floor(255 t)
+        c = _uint8_level(t)
         if c < 0:
             return torch.ones(a.shape, dtype=torch.bool, device=a.device)
         if c >= 255:
@@ -90,6 +95,48 @@ def three_frame_difference(
     return m1 & m2 if m1.dtype == torch.bool else m1 * m2
 
 
+def _uint8_level(threshold: float) -> int:
+    """The integer rule on uint8 frames: ``d > 255 T  <=>  d > floor(255 T)`` for integer ``d``."""
+    return math.floor(255.0 * threshold)
+
+
+def _motion_masks_u8(seq: Tensor, c: int) -> Tensor:
+    """Hard masks of a uint8 ``(B,T,1,H,W)`` sequence, ``0 <= c < 255``, in cache-sized blocks.
+
+    A block is frames ``t0 .. t1+1`` of one sequence over a band of rows: its
+    ``t1 - t0 + 1`` differences ``|I_(t+1) - I_t| > c`` (max - min, compare)
+    are computed once and AND-ed pairwise into the masks ``t0 .. t1-1``.
+    """
+    b, t, _, h, w = seq.shape
+    out = torch.empty((b, t - 2, 1, h, w), dtype=torch.bool, device=seq.device)
+    if seq.device.type == "cpu":
+        # many frames per block, so the one extra difference per block is cheap; bands of rows to fit
+        bn = min(t - 2, _BLOCK_FRAMES)
+        bh = max(1, min(h, _BLOCK_PIXELS // max(1, bn * w)))
+    else:  # one block per sequence: no cache to fit
+        bn, bh = t - 2, h
+    bn, bh = min(bn, t - 2), min(bh, h)
+    hi = seq.new_empty((bn + 1, 1, bh, w))
+    lo = seq.new_empty((bn + 1, 1, bh, w))
+    level = torch.full((bn + 1, 1, bh, w), c, dtype=torch.uint8, device=seq.device)
+    moved = torch.empty((bn + 1, 1, bh, w), dtype=torch.bool, device=seq.device)
+    for i in range(b):
+        for t0 in range(0, t - 2, bn):
+            t1 = min(t - 2, t0 + bn)
+            k = t1 - t0 + 1  # differences of frames t0 .. t1 + 1
+            for y0 in range(0, h, bh):
+                y1 = min(h, y0 + bh)
+                m = y1 - y0
+                nxt, cur = seq[i, t0 + 1 : t1 + 2, :, y0:y1], seq[i, t0 : t1 + 1, :, y0:y1]
+                d, e, mv = hi[:k, :, :m], lo[:k, :, :m], moved[:k, :, :m]
+                torch.maximum(nxt, cur, out=d)
+                torch.minimum(nxt, cur, out=e)
+                d -= e  # |I_(t+1) - I_t| without leaving uint8
+                torch.gt(d, level[:k, :, :m], out=mv)  # tensor-tensor compare: vectorised
+                torch.bitwise_and(mv[:-1], mv[1:], out=out[i, t0:t1, :, y0:y1])
+    return out
+
+
 def motion_masks(gray_seq: Tensor, threshold: float = 0.0118, temperature: float | None = None) -> Tensor:
     """Three-frame difference masks of a whole sequence batch, frames ``1 .. T-2``.
 
@@ -105,5 +152,9 @@ def motion_masks(gray_seq: Tensor, threshold: float = 0.0118, temperature: float
     check_shape("gray_seq", gray_seq, ["B", "T", 1, "H", "W"], expected="(B,T,1,H,W)")
     if gray_seq.shape[1] < 3:
         raise ValueError(f"gray_seq: expected at least 3 frames (B,T>=3,1,H,W), got {tuple(gray_seq.shape)}")
+    if gray_seq.dtype == torch.uint8 and temperature is None:
+        c = _uint8_level(_check_threshold(threshold))
+        if 0 <= c < 255:
+            return _motion_masks_u8(gray_seq, c)
     d = frame_difference_mask(gray_seq[:, 1:], gray_seq[:, :-1], threshold, temperature)  # (B,T-1,...)
     return d[:, :-1] & d[:, 1:] if d.dtype == torch.bool else d[:, :-1] * d[:, 1:]

@@ -72,3 +72,25 @@ def test_errors():
         three_frame_difference(a, a, a, threshold="x")
     with pytest.raises(TypeError, match="b"):
         three_frame_difference(a, a.double(), a)
+
+
+@pytest.mark.parametrize(
+    "shape, t",
+    [
+        ((2, 7, 1, 5, 6), 0.0118),  # one block per sequence
+        ((1, 200, 1, 16, 64), 0.0118),  # frames grouped in blocks, with a remainder
+        ((2, 5, 1, 40, 4000), 0.02),  # bands of rows within a frame
+        ((1, 4, 1, 3, 140000), 0.0),  # one-row bands; c = 0
+        ((1, 6, 1, 8, 8), 254.5 / 255),  # c = 254, the largest level with the integer path
+    ],
+)
+def test_sequence_blocks_match_the_float_rule(rng, shape, t):
+    seq = rng.integers(0, 256, shape, dtype=np.uint8)
+    # odd frames near their predecessor: many differences around the threshold
+    odd = seq[:, 1::2].shape
+    seq[:, 1::2] = np.clip(seq[:, ::2][:, : odd[1]].astype(int) + rng.integers(-6, 7, odd), 0, 255)
+    ours = motion_masks(torch.from_numpy(seq), t)
+    f = seq.astype(np.float64) / 255
+    ref = _ref(f[:, :-2], f[:, 1:-1], f[:, 2:], t)
+    assert ours.dtype == torch.bool and ours.shape == ref.shape
+    np.testing.assert_array_equal(ours.numpy(), ref)

@@ -1,0 +1,127 @@
+"""Private: min/max selection programs run block by block in cache-sized scratch buffers.
+
+A *program* is a straight-line list of ``min``/``max`` instructions over
+same-shaped tensors: inputs (read-only views, e.g. shifted slices of one
+padded block), intermediates and one output. :func:`compile_program` turns a
+comparator network into such a list keeping only what the requested outputs
+depend on, and assigns every intermediate a scratch *slot* by liveness: an
+instruction writes over an operand at its last use (elementwise ops may alias
+their output with an input), otherwise into a free slot. Run on blocks of
+about 2**17 pixels, all passes but the first read and the last write stay in
+a core's cache, and nothing is allocated per instruction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+__all__ = ["Program", "compile_program", "network_program", "run_program"]
+
+
+@dataclass(frozen=True)
+class Program:
+    """``n_inputs`` read-only inputs (ids ``0..n_inputs-1``), ``n_slots`` scratch slots, instructions and outputs.
+
+    Each instruction is ``(is_max, dst_slot, a, b)`` with ``a``/``b`` refs: ``("in", i)`` or ``("slot", j)``.
+    ``outputs`` are refs to the values that hold the results after the last instruction.
+    """
+
+    n_inputs: int
+    n_slots: int
+    instructions: tuple[tuple[bool, int, tuple[str, int], tuple[str, int]], ...]
+    outputs: tuple[tuple[str, int], ...]
+
+
+def compile_program(n_inputs: int, ops: list[tuple[bool, int, int, int]], outputs: list[int]) -> Program:
+    """Slot-allocate an SSA list ``ops`` of ``(is_max, dst_value, a_value, b_value)``.
+
+    Values ``0..n_inputs-1`` are the inputs; every ``dst_value`` is new. Only
+    the instructions the ``outputs`` depend on are kept.
+    """
+    need = set(outputs)
+    live_ops = []
+    for op in reversed(ops):
+        if op[1] in need:
+            need |= {op[2], op[3]}
+            live_ops.append(op)
+    live_ops.reverse()
+    last_use: dict[int, int] = {}
+    for i, (_, _, a, b) in enumerate(live_ops):
+        last_use[a] = i
+        last_use[b] = i
+    for v in outputs:
+        last_use[v] = len(live_ops)  # outputs stay live to the end
+    where: dict[int, tuple[str, int]] = {v: ("in", v) for v in range(n_inputs)}
+    free: list[int] = []
+    n_slots = 0
+    out = []
+    for i, (is_max, dst, a, b) in enumerate(live_ops):
+        ra, rb = where[a], where[b]
+        slot = None
+        for v, r in ((a, ra), (b, rb)):  # reuse an operand's slot at its last use
+            if slot is None and r[0] == "slot" and last_use[v] == i and not (v == b and a == b):
+                slot = r[1]
+        for v, r in ((a, ra), (b, rb)):  # operands dying here free their other slots
+            if r[0] == "slot" and last_use[v] == i and r[1] != slot and r[1] not in free:
+                free.append(r[1])
+        if slot is None:
+            if free:
+                slot = free.pop()
+            else:
+                slot, n_slots = n_slots, n_slots + 1
+        out.append((is_max, slot, ra, rb))
+        where[dst] = ("slot", slot)
+    return Program(n_inputs, n_slots, tuple(out), tuple(where[v] for v in outputs))
+
+
+def network_program(
+    n_inputs: int, network: list[tuple[int, int]] | tuple[tuple[int, int], ...], wires: list[int], needed: list[int]
+) -> tuple[list[tuple[bool, int, int, int]], list[int], int]:
+    """SSA ops of a compare-exchange ``network`` applied to input values ``wires`` (one per wire).
+
+    Returns ``(ops, values_of_needed_wires, next_free_value)``; wire ``i`` of the network gets the minimum
+    of a comparator ``(i, j)``, wire ``j`` the maximum.
+    """
+    ops: list[tuple[bool, int, int, int]] = []
+    cur = list(wires)
+    nxt = max(n_inputs, max(wires) + 1)
+    for i, j in network:
+        a, b = cur[i], cur[j]
+        ops.append((False, nxt, a, b))
+        ops.append((True, nxt + 1, a, b))
+        cur[i], cur[j] = nxt, nxt + 1
+        nxt += 2
+    return ops, [cur[k] for k in needed], nxt
+
+
+def run_program(prog: Program, inputs: list[Tensor], slots: list[Tensor], outputs: list[Tensor | None]) -> list[Tensor]:
+    """Execute ``prog``; ``slots`` are scratch tensors shaped like the inputs.
+
+    The last instruction writing an output goes straight into ``outputs[k]``
+    when that is given (no copy); otherwise the result is the slot tensor.
+    """
+    final = {}
+    for k, ref in enumerate(prog.outputs):
+        if ref[0] == "slot" and outputs[k] is not None:
+            # the last instruction that writes this slot produces the output value
+            for i in range(len(prog.instructions) - 1, -1, -1):
+                if prog.instructions[i][1] == ref[1]:
+                    final[i] = outputs[k]
+                    break
+    minimum, maximum = torch.minimum, torch.maximum
+    for i, (is_max, dst, ra, rb) in enumerate(prog.instructions):
+        a = inputs[ra[1]] if ra[0] == "in" else slots[ra[1]]
+        b = inputs[rb[1]] if rb[0] == "in" else slots[rb[1]]
+        (maximum if is_max else minimum)(a, b, out=final.get(i, slots[dst]))
+    res = []
+    for k, ref in enumerate(prog.outputs):
+        if outputs[k] is not None:
+            if ref[0] == "in":
+                outputs[k].copy_(inputs[ref[1]])
+            res.append(outputs[k])
+        else:
+            res.append(inputs[ref[1]] if ref[0] == "in" else slots[ref[1]])
+    return res
