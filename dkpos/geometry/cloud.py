@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from dkpos._checks import check_floating, check_shape
-from dkpos.geometry.neighbors import knn_self, organized_knn_sum
+from dkpos.geometry.neighbors import _padded_planes, _shifted, knn_self, organized_knn_sum
 from dkpos.geometry.transforms import transform_points
 
 __all__ = [
@@ -272,6 +272,64 @@ def _sum_k_smallest(d2: Tensor, k: int) -> tuple[Tensor, Tensor]:
     return total, n
 
 
+def _disk_window_sums(cloud: Tensor, k: int, window: int, band_elements: int = 1 << 13) -> tuple[Tensor, Tensor]:
+    """Sum of the ``min(k, n)`` smallest distances to the ``n`` valid points of each pixel's disk, and ``n``.
+
+    Banded (a few rows at a time, so that the band's ``window^2`` distance maps stay in cache), the
+    distances of a band to the whole square come from strided views of padded coordinate planes in
+    a few large operations; the disk's valid distances are summed with a 0/1 weight (no branch), and
+    the ``O - k`` largest disk distances (O the disk's size; missing neighbours sit at a far point, so
+    they are the largest) are tracked by a running median-of-three insertion and subtracted where
+    they are real. Needs ``O - k`` small (the default 28 - 25 = 3).
+    """
+    B, H, W, _ = cloud.shape
+    R = window // 2
+    offs = _disk_offsets(window)
+    e = len(offs) - k
+    planes, valid, far = _padded_planes(cloud, R)
+    X, Y, Z = planes.unbind(0)
+    V = torch.zeros((B, H + 2 * R, W + 2 * R), dtype=cloud.dtype, device=cloud.device)
+    V[:, R : R + H, R : R + W] = valid.to(cloud.dtype)
+    disk = torch.zeros((window, window), dtype=cloud.dtype, device=cloud.device)
+    for dy, dx in offs:
+        disk[dy + R, dx + R] = 1.0
+    disk_idx = [(dy + R) * window + (dx + R) for dy, dx in offs]
+    total = cloud.new_empty((B, H, W))
+    count = cloud.new_empty((B, H, W))
+    rows = max(1, min(H, band_elements // max(B * W, 1)))
+    dbuf = cloud.new_empty((window, window, B, rows, W))
+    tbuf = torch.empty_like(dbuf)
+    top = cloud.new_empty((max(e, 1), B, rows, W))
+    for r0 in range(0, H, rows):
+        r1 = min(H, r0 + rows)
+        h = r1 - r0
+        d, tmp = dbuf[:, :, :, :h], tbuf[:, :, :, :h]
+        for plane, first in ((X, True), (Y, False), (Z, False)):
+            c = plane[:, R + r0 : R + r1, R : R + W]
+            torch.sub(_shifted(plane, R, r0, r1, W, R), c, out=d if first else tmp)
+            if first:
+                d.square_()
+            else:
+                d.addcmul_(tmp, tmp)
+        d.sqrt_()
+        torch.mul(_shifted(V, R, r0, r1, W, R), disk[:, :, None, None, None], out=tmp)
+        count[:, r0:r1] = tmp.sum((0, 1))
+        total[:, r0:r1] = tmp.mul_(d).sum((0, 1))
+        if e > 0:
+            dv = d.view(window * window, B, h, W)
+            t = list(top[:, :, :h].unbind(0))
+            for x in t:
+                x.fill_(-math.inf)
+            for i in disk_idx:  # the e largest, sorted: insert v, drop the smallest
+                v = dv[i]
+                for level in range(e - 1, 0, -1):
+                    torch.clamp(v, min=t[level], max=t[level - 1], out=t[level])
+                torch.maximum(t[0], v, out=t[0])
+            for x in t:  # those that are real neighbours are not among the k nearest
+                total[:, r0:r1] -= torch.where(x < 0.5 * far, x, 0.0)
+    return total, count
+
+
 def statistical_outlier_removal_organized(
     cloud: Tensor,
     k: int = 25,
@@ -303,6 +361,8 @@ def statistical_outlier_removal_organized(
     Returns:
         ``keep`` ``(B,H,W)`` bool, and the scores ``(B,H,W)`` if asked.
     """
+    check_shape("cloud", cloud, ["B", "H", "W", 3], expected="(B,H,W,3)")
+    check_floating("cloud", cloud)
     _check_sor_args(k, std_mul)
     if not isinstance(window, int) or isinstance(window, bool) or window < 3 or window % 2 == 0:
         raise ValueError(f"window: expected an odd int >= 3, got {window!r}")
@@ -311,9 +371,13 @@ def statistical_outlier_removal_organized(
         raise ValueError(f"k: expected at most {n_cand} (the window-{window} disk's size), got {k}")
     with torch.no_grad():
         cl = cloud.detach()
-        d2 = organized_neighbour_distances(cl, window)
-        sum_d, n = _sum_k_smallest(d2, k)
-        del d2
+        if n_cand - k <= 4:
+            sum_d, n = _disk_window_sums(cl, k, window)
+            n = torch.minimum(n, torch.full_like(n, k))
+        else:
+            d2 = organized_neighbour_distances(cl, window)
+            sum_d, n = _sum_k_smallest(d2, k)
+            del d2
         valid = torch.isfinite(cl).all(-1)
         s = sum_d / n.clamp_min(1).to(sum_d.dtype)
         s = torch.where(n > 0, s, math.inf)

@@ -161,9 +161,11 @@ class _Blocks:
     def search_tree(self, q: Tensor, qb: Tensor, qself: Tensor | None, k: int, budget: int) -> tuple[Tensor, Tensor]:
         """Exact kNN of queries ``q`` (Qh,3) in samples ``qb`` through the two-level hierarchy.
 
-        An upper bound of the k-th distance from the points of the two nearest superblocks; then the
-        superblocks, and inside them the blocks, whose boxes are within it; then the points of those
-        blocks. Returns squared distances and global reference ids ``(Qh,k)`` (``inf`` / -1 where fewer).
+        1) An upper bound of the k-th distance from the points of the few nearest blocks of the two
+        nearest superblocks; 2) the superblocks, and inside them the blocks, whose boxes come within
+        it, and a tighter bound from the nearest of those blocks; 3) the points of the blocks still
+        within it. Returns squared distances and global reference ids ``(Qh,k)`` (``inf`` / -1
+        where fewer exist).
         """
         dev, dtype = q.device, q.dtype
         Qh = q.shape[0]
@@ -173,94 +175,103 @@ class _Blocks:
             return out_d2, out_id
         S, G = self.S, self.G
         nsbmax = int(self.nsb.max())
-        m1 = min(4, nsbmax)
+        m1 = min(2, nsbmax)
         per = max(1, budget // max(nsbmax, m1 * G, 64 * S))
         js = torch.arange(nsbmax, device=dev)
         jg = torch.arange(G, device=dev)
         for s in range(0, Qh, per):
             e = min(Qh, s + per)
             qs, bs = q[s:e], qb[s:e]
+            nq = e - s
             qsf = None if qself is None else qself[s:e]
             sb_ok = js < self.nsb[bs, None]
             sb = torch.where(sb_ok, self.sb_first[bs, None] + js, torch.zeros_like(js))
-            lbS = _box_lb2(qs[:, None], self.sb_lo[sb], self.sb_hi[sb]).masked_fill_(~sb_ok, math.inf)
-            # 1) an upper bound of the k-th distance: the points of the m0 nearest blocks of the m1
+            lbS = _box_lb2(qs[:, None], _take(self.sb_lo, sb), _take(self.sb_hi, sb)).masked_fill_(~sb_ok, math.inf)
+            # 1) an upper bound of the k-th distance: the points of the nearest blocks of the m1
             # nearest superblocks
             near = torch.topk(lbS, m1, dim=1, largest=False)
             sbn = sb.gather(1, near.indices)  # (q,m1)
-            bok = (jg < self.sb_nblk[sbn][..., None]) & torch.isfinite(near.values)[..., None]
-            blk = torch.where(bok, self.sb_blk_first[sbn][..., None] + jg, torch.zeros_like(jg)).flatten(1)
-            lbB = _box_lb2(qs[:, None], self.lo[blk], self.hi[blk]).masked_fill_(~bok.flatten(1), math.inf)
-            m0 = min(blk.shape[1], 8 * (-(-k // S)) + 8)
-            nearB = torch.topk(lbB, m0, dim=1, largest=False)
+            bok = (jg < _take(self.sb_nblk, sbn)[..., None]) & torch.isfinite(near.values)[..., None]
+            blk = torch.where(bok, _take(self.sb_blk_first, sbn)[..., None] + jg, torch.zeros_like(jg)).flatten(1)
+            lbB = _box_lb2(qs[:, None], _take(self.lo, blk), _take(self.hi, blk))
+            lbB.masked_fill_(~bok.flatten(1), math.inf)
+            nearB = torch.topk(lbB, min(blk.shape[1], -(-k // S) + 2), dim=1, largest=False)
             d2, _ = self._distances(qs, qsf, blk.gather(1, nearB.indices), torch.isfinite(nearB.values))
             if d2.shape[1] >= k:
                 ub = torch.topk(d2, k, dim=1, largest=False).values[:, -1]
             else:
-                ub = torch.full((e - s,), math.inf, dtype=dtype, device=dev)
+                ub = torch.full((nq,), math.inf, dtype=dtype, device=dev)
             # 2) superblocks, then blocks, whose boxes come within the bound
-            qi, sj = ((lbS <= ub[:, None]) & sb_ok).nonzero(as_tuple=True)
-            sbp = sb[qi, sj]
-            bok = jg < self.sb_nblk[sbp, None]
-            blk = torch.where(bok, self.sb_blk_first[sbp, None] + jg, torch.zeros_like(jg))
-            lbB = _box_lb2(qs[qi][:, None], self.lo[blk], self.hi[blk]).masked_fill_(~bok, math.inf)
-            pi, bj = ((lbB <= ub[qi, None]) & bok).nonzero(as_tuple=True)
-            pq = qi[pi]  # sorted by query
-            pblk = blk[pi, bj]
-            plb = lbB[pi, bj]
-            # 2b) a tighter bound from the m0 nearest of those blocks (a segmented sort by box distance)
+            f = ((lbS <= ub[:, None]) & sb_ok).view(-1).nonzero().squeeze(1)
+            qi = torch.div(f, nsbmax, rounding_mode="floor")  # sorted by query
+            sbp = sb.view(-1).index_select(0, f)
+            bok = jg < _take(self.sb_nblk, sbp)[:, None]
+            blk = torch.where(bok, _take(self.sb_blk_first, sbp)[:, None] + jg, torch.zeros_like(jg))
+            lbB = _box_lb2(_take(qs, qi)[:, None], _take(self.lo, blk), _take(self.hi, blk))
+            lbB.masked_fill_(~bok, math.inf)
+            f = ((lbB <= _take(ub, qi)[:, None]) & bok).view(-1).nonzero().squeeze(1)
+            pq = qi.index_select(0, torch.div(f, G, rounding_mode="floor"))  # sorted by query
+            pblk = blk.view(-1).index_select(0, f)
+            plb = lbB.view(-1).index_select(0, f)
             if pq.numel():
-                top = float(plb.max()) * 1.0001 + 1e-300
-                o = torch.argsort(pq.to(torch.float64) + plb.to(torch.float64) / top)
-                cnt_b = torch.bincount(pq, minlength=e - s)
-                rank_b = torch.arange(pq.numel(), device=dev) - (torch.cumsum(cnt_b, 0) - cnt_b)[pq]
-                first = o[rank_b < m0]  # o is sorted by query then box distance: rank in o is rank_b
-                tbl = torch.zeros((e - s, m0), dtype=torch.int64, device=dev)
-                tok = torch.zeros((e - s, m0), dtype=torch.bool, device=dev)
-                rq = pq[first]
-                rk = rank_b[rank_b < m0]
-                tbl[rq, rk] = pblk[first]
-                tok[rq, rk] = True
+                # 2b) a tighter bound from the m0 nearest of those blocks (a segmented sort by box
+                # distance; any m0 of them would give a valid bound, so a float32 key is enough)
+                m0 = 8 * (-(-k // S)) + 8
+                top = float(plb.max()) * 1.001 + 1e-30
+                o = torch.argsort(pq.to(torch.float32) + (plb / top).to(torch.float32) * 0.999)
+                cnt_b = torch.bincount(pq, minlength=nq)
+                rank_b = torch.arange(pq.numel(), device=dev) - _take(torch.cumsum(cnt_b, 0) - cnt_b, pq)
+                head = (rank_b < m0).nonzero().squeeze(1)  # rank in o equals rank_b (both sorted by query)
+                first = o.index_select(0, head)
+                tbl = torch.zeros((nq, m0), dtype=torch.int64, device=dev)
+                tok = torch.zeros((nq, m0), dtype=torch.bool, device=dev)
+                slot = _take(pq, first) * m0 + _take(rank_b, head)
+                tbl.view(-1)[slot] = _take(pblk, first)
+                tok.view(-1)[slot] = True
                 d2, _ = self._distances(qs, qsf, tbl, tok)
                 if d2.shape[1] >= k:
                     ub = torch.minimum(ub, torch.topk(d2, k, dim=1, largest=False).values[:, -1])
-                keep = plb <= ub[pq]
-                pq, pblk = pq[keep], pblk[keep]
+                keep = (plb <= _take(ub, pq)).nonzero().squeeze(1)
+                pq, pblk = pq.index_select(0, keep), pblk.index_select(0, keep)
             # 3) the points of the opened blocks within the bound, then the k nearest of each query
             jp = torch.arange(S, device=dev)
-            pos = self.start[pblk, None] + jp
-            ok = jp < self.count[pblk, None]
+            pos = _take(self.start, pblk)[:, None] + jp
+            ok = jp < _take(self.count, pblk)[:, None]
             pos = torch.where(ok, pos, torch.zeros_like(pos))
-            d2 = (self.xyz.index_select(0, pos.reshape(-1)).view(*pos.shape, 3) - qs[pq][:, None]).square().sum(-1)
-            ok &= d2 <= ub[pq, None]
+            d2 = (_take(self.xyz, pos) - _take(qs, pq)[:, None]).square_().sum(-1)
+            ok &= d2 <= _take(ub, pq)[:, None]
             if qsf is not None:
-                ok &= self.gid.index_select(0, pos.reshape(-1)).view(pos.shape) != qsf[pq, None]
-            fi, fj = ok.nonzero(as_tuple=True)
-            cq = pq[fi]  # sorted by query
-            cd = d2[fi, fj]
-            cid = self.gid[pos[fi, fj]]
-            cnt = torch.bincount(cq, minlength=e - s)
-            rank = torch.arange(cq.numel(), device=dev) - (torch.cumsum(cnt, 0) - cnt)[cq]
+                ok &= _take(self.gid, pos) != _take(qsf, pq)[:, None]
+            f = ok.view(-1).nonzero().squeeze(1)
+            cq = pq.index_select(0, torch.div(f, S, rounding_mode="floor"))  # sorted by query
+            cd = d2.view(-1).index_select(0, f)
+            cid = self.gid.index_select(0, pos.view(-1).index_select(0, f))
+            cnt = torch.bincount(cq, minlength=nq)
+            rank = torch.arange(cq.numel(), device=dev) - _take(torch.cumsum(cnt, 0) - cnt, cq)
+            # queries in order of candidate count, cut into groups of bounded padded size
             order = torch.argsort(cnt)
             c_sorted = cnt[order]
             row_of = torch.empty_like(order)
-            row_of[order] = torch.arange(order.numel(), device=dev)
-            i, n_q = 0, order.numel()
-            while i < n_q:
-                j = min(n_q, i + max(1, budget // max(int(c_sorted[min(n_q - 1, i + 255)]), k, 1)))
+            row_of[order] = torch.arange(nq, device=dev)
+            crow = _take(row_of, cq)
+            corder = torch.argsort(crow)
+            crow, rank, cd, cid = crow[corder], rank[corder], cd[corder], cid[corder]
+            i = 0
+            while i < nq:
+                j = min(nq, i + max(1, budget // max(int(c_sorted[min(nq - 1, i + 255)]), k, 1)))
                 j = i + max(1, min(j - i, budget // max(int(c_sorted[j - 1]), k, 1)))
                 width = max(int(c_sorted[j - 1]), k)
-                sel = (row_of[cq] >= i) & (row_of[cq] < j)
-                rr = row_of[cq[sel]] - i
-                table = torch.full((j - i, width), math.inf, dtype=dtype, device=dev)
-                tid = torch.full((j - i, width), -1, dtype=torch.int64, device=dev)
-                table[rr, rank[sel]] = cd[sel]
-                tid[rr, rank[sel]] = cid[sel]
-                vals, arg = torch.topk(table, k, dim=1, largest=False)
-                gid = tid.gather(1, arg)
-                qrows = order[i:j]
-                out_d2[s + qrows] = vals
-                out_id[s + qrows] = torch.where(torch.isfinite(vals), gid, torch.full_like(gid, -1))
+                lo_c, hi_c = torch.searchsorted(crow, torch.tensor([i, j], device=dev)).tolist()
+                table = torch.full(((j - i) * width,), math.inf, dtype=dtype, device=dev)
+                tid = torch.full(((j - i) * width,), -1, dtype=torch.int64, device=dev)
+                slot = (crow[lo_c:hi_c] - i) * width + rank[lo_c:hi_c]
+                table[slot] = cd[lo_c:hi_c]
+                tid[slot] = cid[lo_c:hi_c]
+                vals, arg = torch.topk(table.view(j - i, width), k, dim=1, largest=False)
+                gid = tid.view(j - i, width).gather(1, arg)
+                qrows = order[i:j] + s
+                out_d2[qrows] = vals
+                out_id[qrows] = torch.where(torch.isfinite(vals), gid, torch.full_like(gid, -1))
                 i = j
         return out_d2, out_id
 
@@ -268,18 +279,23 @@ class _Blocks:
         """Squared distances (Qc, nb*S) from queries to all points of the given blocks (inf for padding/self)."""
         S = self.S
         js = torch.arange(S, device=q.device)
-        pos = self.start[blocks][..., None] + js  # (Qc,nb,S)
-        ok = js < self.count[blocks][..., None]
+        pos = _take(self.start, blocks)[..., None] + js  # (Qc,nb,S)
+        ok = js < _take(self.count, blocks)[..., None]
         if blocks_ok is not None:
             ok = ok & blocks_ok[..., None]
         pos = torch.where(ok, pos, torch.zeros_like(pos)).flatten(1)
         ok = ok.flatten(1)
-        d2 = (self.xyz.index_select(0, pos.reshape(-1)).view(*pos.shape, 3) - q[:, None]).square().sum(-1)
-        ids = self.gid.index_select(0, pos.reshape(-1)).view(pos.shape)
+        d2 = (_take(self.xyz, pos) - q[:, None]).square_().sum(-1)
+        ids = _take(self.gid, pos)
         d2.masked_fill_(~ok, math.inf)
         if qself is not None:
             d2.masked_fill_(ids == qself[:, None], math.inf)
         return d2, ids
+
+
+def _take(t: Tensor, idx: Tensor) -> Tensor:
+    """``t[idx]`` for an index tensor of any shape, through ``index_select`` (much faster than ``aten::index``)."""
+    return t.index_select(0, idx.reshape(-1)).view(*idx.shape, *t.shape[1:])
 
 
 def _nq_bucket(nq: Tensor) -> Tensor:
@@ -891,13 +907,13 @@ def _organized_knn_sum(cloud, k, window, depth, band_elements, chunk_elements, m
     g = bounds.radius(flat[cand], b_all[cand], r_all[cand], c_all[cand], R + 1)
     good = cand[t.reshape(-1)[cand] <= g]
     todo[good] = False
-    # 2) grown image squares: the smallest M (doubling) whose bound covers the known upper bound
+    # 2) grown image squares: the smallest M (growing) whose bound covers the known upper bound
     rest = todo.nonzero().squeeze(1)
     if rest.numel():
         t_f = t.reshape(-1)[rest]
         U = torch.where(ok.reshape(-1)[rest], t_f, ub.reshape(-1)[rest])  # upper bounds on the k-th distance
         level_M = torch.full_like(rest, -1)
-        M = 2 * R + 1
+        M = R + 1
         while (2 * M + 1) ** 2 <= max_window_pixels:
             open_ = (level_M < 0) & torch.isfinite(U)
             if not bool(open_.any()):
@@ -906,7 +922,7 @@ def _organized_knn_sum(cloud, k, window, depth, band_elements, chunk_elements, m
             p = rest[sel]
             gm = bounds.radius(flat[p], b_all[p], r_all[p], c_all[p], M + 1)
             level_M[sel[U[sel] <= gm]] = M
-            M *= 2
+            M = max(M + 1, (7 * M) // 5)  # windows grow by about 2x in area
         sums = total.reshape(-1)
         kths = kth.reshape(-1)
         for M in sorted(set(level_M.tolist()) - {-1}):
