@@ -1,12 +1,17 @@
-"""Geometry benchmark: statistical outlier removal on a Kinect frame (ours, both modes, vs Open3D),
-plus accuracy figures (SOR agreement, class-aware centroids, mesh distance) and a few side timings.
+"""Geometry benchmark: statistical outlier removal on a Kinect frame (ours, both modes, vs Open3D and
+SciPy's cKDTree), plus accuracy figures (SOR agreement, class-aware centroids, mesh distance) and a
+few side timings.
 
     python benchmarks/bench_geometry.py            # full: 640x480 simulator frame, 30 simulator targets
     python benchmarks/bench_geometry.py --quick    # 320x240 frame, fewer targets
+    python benchmarks/bench_geometry.py --sor-only --repeat 5 --threads 1   # the SOR rows, best of 5
 
 Each timing row: ours, the peer on the same work in the same run, and peer/ours (>1: ours faster).
-One run each (``--repeat`` for best of n). Timings on a busy machine are noisy; compare ratios. On an
-oversubscribed machine pass ``--threads 1``: torch's OpenMP threads then stop fighting other processes.
+One run each (``--repeat`` for best of n; the unorganized exact row always runs once).
+``--sor-only`` times the outlier removal alone; ``--skip-unorganized`` drops its slow grid-kNN row.
+Timings on a busy machine are noisy; compare ratios. On an oversubscribed machine pass
+``--threads 1``: torch's OpenMP threads then stop fighting other processes (Open3D and cKDTree
+still use both cores).
 """
 
 from __future__ import annotations
@@ -60,6 +65,15 @@ def kinect_frame(quick: bool, outlier_frac: float, seed: int):
     return backproject(depth, cam), cam
 
 
+def _ckdtree_sor(P: np.ndarray, k: int, n: float) -> np.ndarray:
+    """PCL's statistical outlier removal with SciPy's KD-tree (both cores): the second peer."""
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(P).query(P, k + 1, workers=2)
+    s = d[:, 1:].mean(1)
+    return s <= s.mean() + n * s.std(ddof=1)
+
+
 def bench_sor(args, rows, notes):
     import open3d as o3d
 
@@ -74,20 +88,31 @@ def bench_sor(args, rows, notes):
     t_o3d, (_, ind) = _time(lambda: pc.remove_statistical_outlier(nb_neighbors=26, std_ratio=4.0), args.repeat)
     ref = np.zeros(len(P), bool)
     ref[np.asarray(ind)] = True
+    t_kd, ref_kd = _time(lambda: _ckdtree_sor(P, 25, 4.0), args.repeat)
+    t_ex, keep_x = _time(lambda: statistical_outlier_removal(cloud, None, 25, 4.0), args.repeat)
     t_org, keep_o = _time(lambda: statistical_outlier_removal_organized(cloud, 25, 4.0), args.repeat)
-    t_ex, keep_e = _time(lambda: statistical_outlier_removal(pts, valid, 25, 4.0), args.repeat)
-    ke = keep_e[0][valid[0]].numpy()
+    kx = keep_x.reshape(1, -1)[0][valid[0]].numpy()
     ko = keep_o.reshape(1, -1)[0][valid[0]].numpy()
     label = f"SOR m=25 n=4, {H}x{W} frame ({int(valid.sum())} valid pts)"
-    rows.append((f"{label}: exact (grid kNN)", t_ex, "Open3D", t_o3d))
-    rows.append((f"{label}: organized (window)", t_org, "Open3D", t_o3d))
+    rows.append((f"{label}: exact (certified window + tree)", t_ex, "Open3D", t_o3d))
+    rows.append((f"{label}: exact (certified window + tree)", t_ex, "SciPy cKDTree (2 workers)", t_kd))
+    rows.append((f"{label}: organized (window, approx.)", t_org, "Open3D", t_o3d))
     notes.append(
-        f"exact vs Open3D remove_statistical_outlier(26, 4.0): agreement {100 * (ke == ref).mean():.4f}% "
-        f"({int((ke != ref).sum())} points differ; kept {int(ke.sum())} vs {int(ref.sum())})"
+        f"exact (organized input) vs Open3D remove_statistical_outlier(26, 4.0): agreement "
+        f"{100 * (kx == ref).mean():.4f}% ({int((kx != ref).sum())} points differ; kept {int(kx.sum())} vs "
+        f"{int(ref.sum())}); vs the cKDTree PCL reference: {int((kx != ref_kd).sum())} differ"
     )
+    if not args.skip_unorganized:
+        t_un, keep_u = _time(lambda: statistical_outlier_removal(pts, valid, 25, 4.0), 1)
+        ku = keep_u[0][valid[0]].numpy()
+        rows.append((f"{label}: exact, unorganized input (grid kNN)", t_un, "Open3D", t_o3d))
+        notes.append(
+            f"exact (unorganized input, grid kNN) vs Open3D: agreement {100 * (ku == ref).mean():.4f}% "
+            f"({int((ku != ref).sum())} differ); same kept set as the organized input: {bool((ku == kx).all())}"
+        )
     notes.append(
-        f"organized vs exact: agreement {100 * (ko == ke).mean():.3f}% ({int((ko != ke).sum())} points differ; "
-        f"organized keeps {int(ko.sum())})"
+        f"organized (window) vs exact: agreement {100 * (ko == kx).mean():.3f}% ({int((ko != kx).sum())} points "
+        f"differ; organized keeps {int(ko.sum())})"
     )
 
 
@@ -207,6 +232,10 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=1, help="best of n runs per timing")
     ap.add_argument("--targets", type=int, default=None, help="simulator targets for the centroid figures")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    ap.add_argument(
+        "--skip-unorganized", action="store_true", help="skip the exact SOR on the flattened frame (grid kNN, slow)"
+    )
+    ap.add_argument("--sor-only", action="store_true", help="only the outlier-removal rows")
     args = ap.parse_args(argv)
     if args.targets is None:
         args.targets = 8 if args.quick else 30
@@ -214,13 +243,15 @@ def main(argv=None) -> int:
         torch.set_num_threads(args.threads)
     rows, notes = [], []
     bench_sor(args, rows, notes)
-    bench_side(args, rows, notes)
-    eval_centroids(args, notes)
-    eval_mesh(args, notes)
+    if not args.sor_only:
+        bench_side(args, rows, notes)
+        eval_centroids(args, notes)
+        eval_mesh(args, notes)
     w = max(len(r[0]) for r in rows)
-    print(f"{'work':{w}s}  {'ours s':>9s}  {'peer':24s} {'peer s':>9s}  {'peer/ours':>9s}")
+    print(f"torch threads: {torch.get_num_threads()}, best of {args.repeat}")
+    print(f"{'work':{w}s}  {'ours s':>9s}  {'peer':26s} {'peer s':>9s}  {'peer/ours':>9s}")
     for name, t_ours, peer, t_peer in rows:
-        print(f"{name:{w}s}  {t_ours:9.4f}  {peer:24s} {t_peer:9.4f}  {t_peer / t_ours:9.2f}")
+        print(f"{name:{w}s}  {t_ours:9.4f}  {peer:26s} {t_peer:9.4f}  {t_peer / t_ours:9.2f}")
     print()
     for n in notes:
         print(n)
