@@ -128,35 +128,34 @@ class _Blocks:
         self.gid = r_flat[order]
         n = torch.bincount(r_b, minlength=B)
         first = torch.cumsum(n, 0) - n
-        rank = torch.arange(order.numel(), device=dev) - first[r_b[order]]
         nblk = torch.div(n + S - 1, S, rounding_mode="floor")
         self.blk_first = torch.cumsum(nblk, 0) - nblk
         self.nblk = nblk
-        blk = self.blk_first[r_b[order]] + torch.div(rank, S, rounding_mode="floor")
         M = int(nblk.sum())
-        self.start = torch.zeros(M, dtype=torch.int64, device=dev).scatter_reduce(
-            0, blk, torch.arange(order.numel(), device=dev), "amin", include_self=False
-        )
-        self.count = torch.bincount(blk, minlength=M)
-        self.lo, self.hi = _segment_minmax(self.xyz, blk, M, 0.0)
+        blk_b = torch.repeat_interleave(torch.arange(B, device=dev), nblk, output_size=M)
+        local = torch.arange(M, device=dev) - self.blk_first[blk_b]
+        self.start = first[blk_b] + local * S  # each sample's points are contiguous, blocks full but its last
+        self.count = torch.minimum(n[blk_b] - local * S, torch.full_like(local, S))
+        # boxes: the last point of a short block is repeated, which changes no min or max
+        js = torch.arange(S, device=dev)
+        pos = self.start[:, None] + torch.minimum(js, (self.count - 1).clamp_min(0)[:, None])
+        p = _take(self.xyz, pos)
+        self.lo, self.hi = p.amin(1), p.amax(1)
         # second level: G consecutive blocks of a sample make a superblock (G*S consecutive points)
         G = self.G = 32
-        blk_b = torch.repeat_interleave(torch.arange(B, device=dev), nblk)
         nsb = torch.div(nblk + G - 1, G, rounding_mode="floor")
         self.nsb = nsb
         self.sb_first = torch.cumsum(nsb, 0) - nsb
-        local = torch.arange(M, device=dev) - self.blk_first[blk_b]
-        sb_of_blk = self.sb_first[blk_b] + torch.div(local, G, rounding_mode="floor")
         n_sb = int(nsb.sum())
-        self.sb_blk_first = torch.zeros(n_sb, dtype=torch.int64, device=dev).scatter_reduce(
-            0, sb_of_blk, torch.arange(M, device=dev), "amin", include_self=False
-        )
-        self.sb_nblk = torch.bincount(sb_of_blk, minlength=n_sb)
+        sb_b = torch.repeat_interleave(torch.arange(B, device=dev), nsb, output_size=n_sb)
+        local = torch.arange(n_sb, device=dev) - self.sb_first[sb_b]
+        self.sb_blk_first = self.blk_first[sb_b] + local * G
+        self.sb_nblk = torch.minimum(nblk[sb_b] - local * G, torch.full_like(local, G))
         self.sb_start = self.start[self.sb_blk_first] if n_sb else self.start[:0]
-        self.sb_count = torch.zeros(n_sb, dtype=torch.int64, device=dev).index_add_(0, sb_of_blk, self.count)
-        lo2, _ = _segment_minmax(self.lo, sb_of_blk, n_sb, 0.0)
-        _, hi2 = _segment_minmax(self.hi, sb_of_blk, n_sb, 0.0)
-        self.sb_lo, self.sb_hi = lo2, hi2
+        self.sb_count = torch.minimum(n[sb_b] - local * G * S, torch.full_like(local, G * S))
+        jg = torch.arange(G, device=dev)
+        bpos = self.sb_blk_first[:, None] + torch.minimum(jg, (self.sb_nblk - 1).clamp_min(0)[:, None])
+        self.sb_lo, self.sb_hi = _take(self.lo, bpos).amin(1), _take(self.hi, bpos).amax(1)
 
     def search_tree(self, q: Tensor, qb: Tensor, qself: Tensor | None, k: int, budget: int) -> tuple[Tensor, Tensor]:
         """Exact kNN of queries ``q`` (Qh,3) in samples ``qb`` through the two-level hierarchy.
