@@ -318,8 +318,9 @@ def support_height(
     radius_m: float = 0.3,
     below_m: float = 0.2,
     bin_m: float = 0.002,
-    min_points: int = 200,
+    min_points: int = 50,
     exclude_px: int = 3,
+    stride: int = 2,
 ) -> Tensor:
     """Height along ``up`` of the plane an object stands on (a table top), from the organized cloud.
 
@@ -338,6 +339,7 @@ def support_height(
         mask: ``(B,1,H,W)`` bool object region.
         up: ``(3,)`` or ``(B,3)`` the support's normal in the cloud's frame.
         min_points: fewer points in the peak: no support found.
+        stride: every ``stride``-th row and column is used (a plane has points to spare).
 
     Returns:
         ``(B,)`` support height (m) along the unit ``up``; NaN where none was found.
@@ -350,21 +352,32 @@ def support_height(
         raise TypeError(f"mask: expected bool, got {mask.dtype}")
     if bin_m <= 0 or below_m <= 0 or radius_m <= 0:
         raise ValueError(f"bin_m, below_m, radius_m: expected > 0, got {bin_m}, {below_m}, {radius_m}")
+    if stride < 1:
+        raise ValueError(f"stride: expected >= 1, got {stride}")
     u = _vec("up", up, B, cloud, (0.0, 0.0, 1.0))
     u = u / u.norm(dim=-1, keepdim=True).clamp_min(1e-30)
+    obj_pts = cloud[mask[:, 0]]  # the object at full resolution: its lowest point matters
+    counts_obj = mask.flatten(1).sum(1)
+    cloud = cloud[:, ::stride, ::stride]
+    grown = _grow(mask[:, 0, ::stride, ::stride], -(-exclude_px // stride))
     pts = cloud.reshape(B, -1, 3)
     finite = torch.isfinite(pts).all(-1)
     p = torch.where(finite[..., None], pts, torch.zeros_like(pts))
     h = (p * u[:, None]).sum(-1)
-    obj = mask[:, 0].reshape(B, -1) & finite
-    grown = mask.to(torch.float32)
-    if exclude_px > 0:
-        grown = torch.nn.functional.max_pool2d(grown, 2 * exclude_px + 1, 1, exclude_px)
-    around = finite & ~(grown[:, 0].reshape(B, -1) > 0)
-    n_obj = obj.sum(1).clamp_min(1).to(p.dtype)
-    centre = (torch.where(obj[..., None], p, torch.zeros_like(p))).sum(1) / n_obj[:, None]
+    around = finite & ~grown.reshape(B, -1)
+    # the object's centre and its lowest height (1% quantile) from its own points, packed per sample
+    owner = torch.repeat_interleave(torch.arange(B, device=cloud.device), counts_obj)
+    ok_pts = torch.isfinite(obj_pts).all(-1)
+    h_obj = (torch.nan_to_num(obj_pts) * u[owner]).sum(-1)
+    n_obj = torch.zeros(B, dtype=cloud.dtype, device=cloud.device).index_add_(0, owner, ok_pts.to(cloud.dtype))
+    centre = (
+        torch.zeros(B, 3, dtype=cloud.dtype, device=cloud.device).index_add_(
+            0, owner, torch.where(ok_pts[:, None], obj_pts, torch.zeros_like(obj_pts))
+        )
+        / n_obj.clamp_min(1)[:, None]
+    )
+    low = _packed_low_quantile(h_obj, ok_pts, owner, B, 0.01)
     horiz = (p - centre[:, None]) - ((p - centre[:, None]) * u[:, None]).sum(-1, keepdim=True) * u[:, None]
-    low = masked_quantile(h, obj, 0.01)
     lo = low - below_m
     n_bins = int(math.ceil((below_m + 0.005) / bin_m))
     k = torch.floor((h - lo[:, None]) / bin_m)
@@ -373,9 +386,37 @@ def support_height(
     counts = torch.zeros(B, n_bins, dtype=torch.int64, device=cloud.device).scatter_add_(1, k, sel.to(torch.int64))
     peak = counts.argmax(1)
     found = counts.gather(1, peak[:, None])[:, 0] >= min_points
-    near = sel & ((k - peak[:, None]).abs() <= 2)
-    height = masked_quantile(h, near, 0.5)
+    near = (sel & ((k - peak[:, None]).abs() <= 2)).to(h.dtype)
+    height = (h * near).sum(1) / near.sum(1).clamp_min(1)
     return torch.where(found, height, torch.full_like(height, math.nan))
+
+
+def _grow(mask: Tensor, r: int) -> Tensor:
+    """Binary dilation of ``(B,H,W)`` bool masks by a ``(2r+1)^2`` square (separable shifted ORs)."""
+    out = mask.clone()
+    for axis in (1, 2):
+        src = out.clone()
+        n = src.shape[axis]
+        for k in range(1, min(r, n - 1) + 1):
+            out.narrow(axis, k, n - k).logical_or_(src.narrow(axis, 0, n - k))
+            out.narrow(axis, 0, n - k).logical_or_(src.narrow(axis, k, n - k))
+    return out
+
+
+def _packed_low_quantile(h: Tensor, ok: Tensor, owner: Tensor, B: int, q: float) -> Tensor:
+    """Per-sample ``q`` quantile (nearest rank) of packed values ``h`` ``(P,)`` owned by ``owner``; NaN if none."""
+    big = torch.finfo(h.dtype).max
+    key = torch.where(ok, h, torch.full_like(h, big))
+    # sort by (owner, value): one sort of the object's pixels, not of whole frames
+    order = torch.argsort(key, stable=True)
+    order = order[torch.argsort(owner[order], stable=True)]
+    n = torch.zeros(B, dtype=torch.int64, device=h.device).index_add_(0, owner, ok.to(torch.int64))
+    total = torch.bincount(owner, minlength=B)
+    start = torch.cumsum(total, 0) - total
+    rank = torch.round(q * (n - 1).clamp_min(0).to(h.dtype)).to(torch.int64)
+    idx = (start + rank).clamp(max=max(h.numel() - 1, 0))
+    v = key[order][idx] if h.numel() else torch.zeros(B, dtype=h.dtype, device=h.device)
+    return torch.where(n > 0, v, torch.full_like(v, math.nan))
 
 
 def _fits(points, valid, up, viewpoint, support):

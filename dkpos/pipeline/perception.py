@@ -483,6 +483,19 @@ def segment_target(rgb: Tensor, segment: SegmentConfig, cfg: TargetConfig) -> tu
     return mask & found[:, None, None, None], found, gray
 
 
+def _target_depth(depth: Tensor, mask: Tensor, margin: int) -> Tensor:
+    """``(B,1,H,W)`` depth for the target chain: the per-pixel median of the K frames ``(B,K,H,W)`` inside
+    the box around every target mask (its cloud), the first frame elsewhere (the table around it)."""
+    if depth.shape[1] == 1:
+        return depth
+    z = depth[:, :1].clone()
+    box = _bounding_box(mask, margin)
+    if box is not None:
+        y0, y1, x0, x1 = box
+        z[..., y0:y1, x0:x1] = torch.nanmedian(depth[..., y0:y1, x0:x1], dim=1, keepdim=True).values
+    return z
+
+
 def perceive_target(
     rgb: Tensor,
     depth: Tensor,
@@ -496,7 +509,7 @@ def perceive_target(
 
     Args:
         rgb: ``(B,3,H,W)`` one frame per sequence (before the arm covers the target).
-        depth: ``(B,K,H,W)`` metric depth of K frames (m, NaN invalid), median-combined.
+        depth: ``(B,K,H,W)`` metric depth of K frames (m, NaN invalid), median-combined over the target.
         camera: depth intrinsics.
         classifier: a :class:`dkpos.recognition.Classifier`.
         vision: segmentation settings (``vision.segment``) and the TC polarity.
@@ -523,7 +536,7 @@ def perceive_target(
     recognised = out.recognised & feat_ok & found
     tc_px, tc_ok = target_centroid(gray, mask, polarity=vision.centroid_polarity)
 
-    z = torch.nanmedian(depth, dim=1, keepdim=True).values if depth.shape[1] > 1 else depth
+    z = _target_depth(depth, mask, margin=cfg.mask_erode_px + 1)
     cloud = cam_mod.backproject(z, camera)
     inner = erode(mask, 2 * cfg.mask_erode_px + 1) if cfg.mask_erode_px > 0 else mask
     points, valid = target_cloud(cloud, inner)

@@ -232,3 +232,14 @@ def test_fitting_options_are_checked():
         support_height(cloud, mask.float(), up)
     with pytest.raises(ValueError, match="cloud"):
         support_height(cloud[0], mask, up)
+
+
+@pytest.mark.parametrize("r", [0, 1, 3])
+def test_support_exclusion_dilation_matches_scipy(r):
+    from scipy import ndimage
+
+    from dkpos.geometry.fitting import _grow
+
+    m = torch.rand(3, 40, 50, generator=torch.Generator().manual_seed(r)) > 0.97
+    ref = np.stack([ndimage.binary_dilation(x, np.ones((2 * r + 1,) * 2)) if r else x for x in m.numpy()])
+    np.testing.assert_array_equal(_grow(m, r).numpy(), ref)
