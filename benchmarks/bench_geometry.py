@@ -7,7 +7,7 @@ few side timings.
     python benchmarks/bench_geometry.py --sor-only --repeat 5 --threads 1   # the SOR rows, best of 5
 
 Each timing row: ours, the peer on the same work in the same run, and peer/ours (>1: ours faster).
-One run each (``--repeat`` for best of n; the unorganized exact row always runs once).
+One run each (``--repeat`` for best of n, the SOR rows taking turns; the unorganized exact row runs once).
 ``--sor-only`` times the outlier removal alone; ``--skip-unorganized`` drops its slow grid-kNN row.
 Timings on a busy machine are noisy; compare ratios. On an oversubscribed machine pass
 ``--threads 1``: torch's OpenMP threads then stop fighting other processes (Open3D and cKDTree
@@ -31,6 +31,18 @@ def _time(fn, repeat: int) -> tuple[float, object]:
         out = fn()
         best = min(best, time.perf_counter() - t)
     return best, out
+
+
+def _time_interleaved(fns: dict, repeat: int) -> dict:
+    """Best time and last output of each function, the functions taking turns in every round (so that
+    a change in the machine's load hits ours and the peers alike)."""
+    best = {name: (math.inf, None) for name in fns}
+    for _ in range(repeat):
+        for name, fn in fns.items():
+            t = time.perf_counter()
+            out = fn()
+            best[name] = (min(best[name][0], time.perf_counter() - t), out)
+    return best
 
 
 def kinect_frame(quick: bool, outlier_frac: float, seed: int):
@@ -85,12 +97,18 @@ def bench_sor(args, rows, notes):
     valid = torch.isfinite(pts).all(-1)
     P = pts[0][valid[0]].double().numpy()
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
-    t_o3d, (_, ind) = _time(lambda: pc.remove_statistical_outlier(nb_neighbors=26, std_ratio=4.0), args.repeat)
+    res = _time_interleaved(
+        {
+            "o3d": lambda: pc.remove_statistical_outlier(nb_neighbors=26, std_ratio=4.0),
+            "exact": lambda: statistical_outlier_removal(cloud, None, 25, 4.0),
+            "kd": lambda: _ckdtree_sor(P, 25, 4.0),
+            "org": lambda: statistical_outlier_removal_organized(cloud, 25, 4.0),
+        },
+        args.repeat,
+    )
+    (t_o3d, (_, ind)), (t_ex, keep_x), (t_kd, ref_kd), (t_org, keep_o) = (res[n] for n in ("o3d", "exact", "kd", "org"))
     ref = np.zeros(len(P), bool)
     ref[np.asarray(ind)] = True
-    t_kd, ref_kd = _time(lambda: _ckdtree_sor(P, 25, 4.0), args.repeat)
-    t_ex, keep_x = _time(lambda: statistical_outlier_removal(cloud, None, 25, 4.0), args.repeat)
-    t_org, keep_o = _time(lambda: statistical_outlier_removal_organized(cloud, 25, 4.0), args.repeat)
     kx = keep_x.reshape(1, -1)[0][valid[0]].numpy()
     ko = keep_o.reshape(1, -1)[0][valid[0]].numpy()
     label = f"SOR m=25 n=4, {H}x{W} frame ({int(valid.sum())} valid pts)"
