@@ -20,14 +20,22 @@ resampling schemes, which have no peer.
 If the peer loop would take long, ``--peer-sequences N`` times it on the
 first N sequences and extrapolates linearly to B (the output says so).
 
-``--sim N`` adds an accuracy table on simulated Kinect sequences (``dkpos.sim``:
-the paper's default scene and N-1 sampled ones, 73 frames of 640x480): the
-motion masks of ``dkpos.vision.MotionDetector``, the largest blob's centroid
-as the observation, and the EEC error (pixels, against the renderer's true
-``eec_px``) of the raw observations and of the filter's particle centre, over
-the frames where both exist. Rendering takes about a minute per sequence on 2 cores.
+``--threads`` sets torch's intra-op threads for ours; by default ours is timed with
+torch's default and with one thread (then the filter draws its random numbers in a
+background thread on the spare core, ``run_filter(prefetch=...)``: the same numbers, in
+the same order, as drawing them frame by frame).
 
-Run: ``python benchmarks/bench_tracking.py [--quick] [--sequences B] [--peer-sequences N] [--repeat R] [--sim N]``.
+``--accuracy N`` adds the EEC accuracy table on N simulated Kinect sequences
+(``dkpos.tracking.evaluate``: ``sample_scenes(N, seed=0)`` rendered at 320x240, motion
+masks of ``dkpos.vision.MotionDetector``, errors in 640x480 pixels against the renderer's
+true ``eec_px``): the raw observation the issue names (the largest motion blob's
+centroid), the distal blob (the one farthest from the arm base's pixel), and the filters
+on each. ``--calibrate`` also prints the end-effector blob's scatter on the calibration
+scenes (seed 101) from which the constant-velocity filter's measurement noise was set.
+Rendering takes about 5 s per sequence on 2 cores.
+
+Run: ``python benchmarks/bench_tracking.py [--quick] [--sequences B] [--peer-sequences N] [--repeat R]
+[--threads N] [--accuracy N [--calibrate]]``.
 """
 
 from __future__ import annotations
@@ -104,101 +112,34 @@ def peer_filter(obs: np.ndarray, valid: np.ndarray, cfg: ParticleFilterConfig, s
     return center, mean, parts, weights
 
 
-def sim_observations(n: int, seed: int = 0) -> tuple[dict[str, tuple[torch.Tensor, torch.Tensor]], torch.Tensor]:
-    """Render the default scene and ``n - 1`` sampled ones; per observation kind ``(uv (N,T-2,2), valid)`` and truth.
+def accuracy(n: int, calibrate: bool = False) -> None:
+    """Print the EEC accuracy table of :mod:`dkpos.tracking.evaluate` on ``n`` simulated sequences."""
+    from dkpos.tracking.evaluate import accuracy_table, simulate_tracks
 
-    Kinds: the paper's (the largest motion blob's centroid) and, when ``dkpos.pipeline`` is
-    available, the pipeline's (the gripper-coloured blob the motion touches, its fitted sphere
-    centre projected). Frames 1..T-2 (those with a three-frame difference).
-    """
-    from dkpos.geometry.camera import raw_to_depth
-    from dkpos.sim import Renderer, SceneBatch, default_scene, sample_scenes
-    from dkpos.tracking import observations_from_masks
-    from dkpos.vision import MotionDetector
-
-    try:
-        from dkpos.pipeline.perception import EndEffectorConfig, observe_end_effector
-    except ImportError:  # pragma: no cover - the pipeline is optional here
-        observe_end_effector = None
-    renderer = Renderer()
-    scenes = [default_scene()]
-    for s in range(seed, seed + 10) if n > 1 else ():  # a seed whose scenes all have a clear trajectory
-        try:
-            scenes += sample_scenes(n - 1, s)
-            break
-        except RuntimeError:
-            continue
-    kinds: dict[str, tuple[list, list]] = {"motion blob (paper)": ([], [])}
-    if observe_end_effector is not None:
-        kinds["gripper blob (pipeline)"] = ([], [])
-    truth = []
-    for scene in scenes:  # one at a time: a 73-frame 640x480 sequence is ~0.2 GB with its ground truth
-        seq = renderer.render_sequence(SceneBatch.from_scenes([scene]), generator=torch.Generator().manual_seed(seed))
-        masks = MotionDetector()(seq.rgb)  # (1,T-2,1,H,W): frames 1..T-2
-        uv, valid = observations_from_masks(masks)
-        kinds["motion blob (paper)"][0].append(uv.double())
-        kinds["motion blob (paper)"][1].append(valid)
-        if observe_end_effector is not None:
-            _, t2, _, h, w = masks.shape
-            depth = raw_to_depth(seq.raw_depth[:, 1:-1].reshape(t2, 1, h, w), seq.camera)
-            frames = seq.rgb[:, 1:-1].reshape(t2, 3, h, w)
-            o = observe_end_effector(masks.reshape(t2, 1, h, w), frames, depth, seq.camera, EndEffectorConfig())
-            kinds["gripper blob (pipeline)"][0].append(o.uv.double().reshape(1, t2, 2))
-            kinds["gripper blob (pipeline)"][1].append(o.valid.reshape(1, t2))
-        truth.append(seq.ground_truth["eec_px"][:, 1:-1].double())
-    return {k: (torch.cat(a), torch.cat(b)) for k, (a, b) in kinds.items()}, torch.cat(truth)
-
-
-def sim_accuracy(n: int, seed: int = 0, jitter_px: float = 3.0, observations=None) -> list[tuple]:
-    """EEC error (mean, 95th percentile, px) of raw observations and of filters on simulated sequences.
-
-    Besides the rendered observations, the pipeline's is also scored with added Gaussian
-    noise of ``jitter_px`` per axis (a stand-in for a real sensor's per-frame jitter, which
-    the simulator's clean geometry lacks), filtered with the matching measurement variance.
-    """
-    kinds, truth = observations if observations is not None else sim_observations(n, seed)
-    kinds = dict(kinds)
-    base = "gripper blob (pipeline)"
-    if base in kinds and jitter_px > 0:
-        uv, ok = kinds[base]
-        g = torch.Generator().manual_seed(seed + 1)
-        kinds[f"{base} + {jitter_px:g} px noise"] = (
-            uv + jitter_px * torch.randn(uv.shape, generator=g, dtype=uv.dtype),
-            ok,
+    if calibrate:
+        cal = simulate_tracks(n, seed=101)
+        d = (cal.candidates - cal.truth[:, :, None]).norm(dim=-1)
+        d = torch.where(cal.candidate_valid, d, torch.full_like(d, float("inf")))
+        dmin, kmin = d.min(dim=-1)
+        near = dmin < 40.0  # the end-effector's own blob, when the frame has one
+        res = torch.gather(cal.candidates, 2, kmin[..., None, None].expand(-1, -1, 1, 2))[:, :, 0] - cal.truth
+        both = near[:, 1:] & near[:, :-1]
+        jitter = (res[:, 1:] - res[:, :-1])[both].std(dim=0) / 2**0.5
+        largest = ((kmin == 0) & near & cal.valid).sum() / cal.valid.sum()
+        print(
+            f"calibration scenes (seed 101, {n}): the end-effector blob is among the blobs in "
+            f"{near.float().mean():.0%} of frames, the largest in {largest:.0%} of frames with motion; its "
+            f"centroid's offset from the centre {res[near].mean(0).tolist()} px, frame-to-frame scatter "
+            f"{jitter.tolist()} px (u, v)"
         )
-    rows = []
-    for kind, (obs, ok) in kinds.items():
-        r = jitter_px**2 if "noise" in kind else 1.0
-        filters = {
-            "paper (q=10, r=1)": ParticleFilterConfig(),
-            "paper + gate 4 sd": ParticleFilterConfig(gate=4.0),
-            "pos-vel (q=1, qv=0.1) + gate 4 sd": ParticleFilterConfig(
-                motion_model="position_velocity", process_noise_var=1.0, velocity_noise_var=0.1, gate=4.0
-            ),
-        }
-        if r != 1.0:
-            filters = {
-                f"q=10, r={r:g}": ParticleFilterConfig(measurement_noise_var=r),
-                f"pos-vel (q=1, qv=0.1, r={r:g}) + gate 4 sd": ParticleFilterConfig(
-                    motion_model="position_velocity",
-                    process_noise_var=1.0,
-                    velocity_noise_var=0.1,
-                    measurement_noise_var=r,
-                    init_position_var=r,
-                    gate=4.0,
-                ),
-            }
-        raw_err = (obs - truth).norm(dim=-1)
-        print(f"{kind}: {obs.shape[0]} sequences x {obs.shape[1]} frames, observed in {ok.float().mean().item():.0%}")
-        for name, cfg in filters.items():
-            res = ParticleFilter(cfg)(obs, ok, generator=torch.Generator().manual_seed(seed))
-            both = ok & res.tracked
-            err = (res.center - truth).norm(dim=-1)[both]
-            raw = raw_err[both]
-            rows.append(
-                (kind, name, raw.mean().item(), raw.quantile(0.95).item(), err.mean().item(), err.quantile(0.95).item())
-            )
-    return rows
+    t0 = time.perf_counter()
+    tracks = simulate_tracks(n, seed=0)
+    print(f"EEC accuracy on {n} simulated sequences (scene seed 0, {time.perf_counter() - t0:.0f} s to render):")
+    rows = accuracy_table(tracks)
+    w = max(len(r.tracker) for r in rows)
+    print(f"  {'estimate':<{w}}  {'frames':>6}  {'mean px':>7}  {'p95 px':>7}")
+    for r in rows:
+        print(f"  {r.tracker:<{w}}  {r.frames:6d}  {r.tracker_mean:7.1f}  {r.tracker_p95:7.1f}")
 
 
 def best_of(fn, repeat: int):
@@ -219,7 +160,8 @@ def main(argv=None) -> int:
     p.add_argument("--peer-sequences", type=int, default=None, help="time the peer on N sequences and extrapolate")
     p.add_argument("--repeat", type=int, default=None, help="best of R runs for ours (default 3, quick 2)")
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
-    p.add_argument("--sim", type=int, default=0, help="also report EEC accuracy on N simulated sequences")
+    p.add_argument("--accuracy", type=int, default=0, help="also report EEC accuracy on N simulated sequences")
+    p.add_argument("--calibrate", action="store_true", help="with --accuracy: the blob scatter on calibration scenes")
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -245,13 +187,25 @@ def main(argv=None) -> int:
     cfg = ParticleFilterConfig(num_particles=m)
     pf = ParticleFilter(cfg)
     obs32 = obs.float()
+    # ours with torch's threads, and (unless --threads) with one thread and the random numbers
+    # drawn ahead on the spare core (run_filter's prefetch, on by default when a core is spare)
+    default_threads = torch.get_num_threads()
+    settings = [default_threads] if args.threads or default_threads == 1 else [default_threads, 1]
+    timed = {}
     with torch.no_grad():
-        pf(obs32[:2], valid[:2])  # warm-up
-        ours_s, res = best_of(lambda: pf(obs32, valid, generator=torch.Generator().manual_seed(0)), repeat)
+        for nt in settings:
+            torch.set_num_threads(nt)
+            pf(obs32[:2], valid[:2])  # warm-up
+            timed[nt] = best_of(lambda: pf(obs32, valid, generator=torch.Generator().manual_seed(0)), repeat)
+        torch.set_num_threads(default_threads)
     t0 = time.perf_counter()
     p_center, p_mean, _, _ = peer_filter(obs[:nb_peer].numpy(), valid[:nb_peer].numpy(), cfg)
     peer_s = (time.perf_counter() - t0) * b / nb_peer
-    rows.append((f"particle filter {b}x{m}x{t}", "numpy loop + filterpy", ours_s, peer_s))
+    cores = os.cpu_count() or 1
+    for nt, (sec, _) in timed.items():
+        how = f"{nt} thread{'s' if nt > 1 else ''}" + (" + RNG thread" if cores > nt else "")
+        rows.append((f"particle filter {b}x{m}x{t}, {how}", "numpy loop + filterpy", sec, peer_s))
+    ours_s, res = min(timed.values(), key=lambda x: x[0])
     err_ours = (res.center.double() - truth).norm(dim=-1).mean().item()
     err_peer = np.linalg.norm(p_center - truth[:nb_peer].numpy(), axis=-1).mean()
     err_raw = (obs - truth).norm(dim=-1)[valid].mean().item()
@@ -294,14 +248,8 @@ def main(argv=None) -> int:
     nb_ot = min(b, 100)  # O(B M^2) per Sinkhorn iteration: slow on CPU at the full batch
     o_s, _ = best_of(lambda: ot_resample(x[:nb_ot], lw[:nb_ot], epsilon=0.5, iterations=50), 1)
     print(f"  ot_resample ({nb_ot},{m},2), 50 Sinkhorn iterations: {o_s * 1e3:.1f} ms")
-    if args.sim:
-        rows = sim_accuracy(args.sim)
-        ok_ = max(len(r[0]) for r in rows)
-        nk = max(len(r[1]) for r in rows)
-        head = f"{'observation':<{ok_}}  {'filter':<{nk}}"
-        print(f"{head}  {'raw mean':>8}  {'raw p95':>8}  {'ours mean':>9}  {'ours p95':>8}")
-        for kind, name, rm, rp, om, op in rows:
-            print(f"{kind:<{ok_}}  {name:<{nk}}  {rm:8.2f}  {rp:8.2f}  {om:9.2f}  {op:8.2f}")
+    if args.accuracy:
+        accuracy(args.accuracy, args.calibrate)
     return 0
 
 

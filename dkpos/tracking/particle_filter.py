@@ -228,6 +228,22 @@ def _check_obs(obs: object, valid: object | None, batch: int | None = None) -> t
     return y, v & torch.isfinite(y).all(dim=-1)
 
 
+def _output_buffer(shape: tuple[int, ...], like: Tensor) -> Tensor:
+    """An uninitialised tensor for a whole sequence's clouds or weights (tens of MB at B = 1000).
+
+    On CPU it comes from NumPy, which asks the kernel for transparent huge pages for large
+    arrays (``madvise(MADV_HUGEPAGE)``; torch's allocator does so only with
+    ``THP_MEM_ALLOC_ENABLE=1``): the first writes then fault in 2 MB pages rather than 4 kB
+    ones, which takes a measurable share of the run otherwise.
+    """
+    if like.device.type == "cpu" and like.dtype in (torch.float32, torch.float64):
+        import numpy as np
+
+        npdt = np.float32 if like.dtype == torch.float32 else np.float64
+        return torch.from_numpy(np.empty(shape, dtype=npdt))
+    return torch.empty(shape, dtype=like.dtype, device=like.device)
+
+
 def _cloud(center: Tensor, eps: Tensor, cfg: ParticleFilterConfig) -> Tensor:
     """``(B,D,M)`` particles around ``center (B,2)`` from standard normals ``eps (B,D,M)`` (component-major)."""
     pos = center[:, :, None] + math.sqrt(cfg.init_position_var) * eps[:, :2]
@@ -568,10 +584,10 @@ def _step_fast(
     # predict: x + sqrt(q) eps, in the noise buffer itself unless a starting sequence needs its noise
     xs_pred = eps if all_tracked else torch.empty_like(eps)
     if d == 2:
-        torch.mul(eps, h.sqrt_q, out=xs_pred).add_(xs_prev)
+        torch.add(xs_prev, eps, alpha=h.sqrt_q, out=xs_pred)
     else:
-        torch.mul(eps[:, :2], h.sqrt_q, out=xs_pred[:, :2]).add_(xs_prev[:, :2]).add_(xs_prev[:, 2:])
-        torch.mul(eps[:, 2:], h.sqrt_qv, out=xs_pred[:, 2:]).add_(xs_prev[:, 2:])
+        torch.add(xs_prev[:, :2], eps[:, :2], alpha=h.sqrt_q, out=xs_pred[:, :2]).add_(xs_prev[:, 2:])
+        torch.add(xs_prev[:, 2:], eps[:, 2:], alpha=h.sqrt_qv, out=xs_pred[:, 2:])
     if not all_tracked:  # untracked sequences stay put at the prior
         xs_pred = torch.where(tracked[:, None, None], xs_pred, xs_prev)
     pos_pred = xs_pred[:, :2]  # (B,2,M)
@@ -797,8 +813,9 @@ def run_filter(
         generator: random generator (``None``: torch's global one).
         process_noise_var, measurement_noise_var, velocity_noise_var: see :func:`filter_step`.
         prefetch: draw the frames' random numbers ahead in a background thread (the same
-            numbers in the same order, so the result is identical); ``None``: on CPU with
-            more than one core. Used only without autograd, with hard resampling and no gate.
+            numbers in the same order, so the result is identical); ``None``: on CPU when it
+            has more cores than torch's intra-op threads (``torch.get_num_threads()``). Used
+            only without autograd, with hard resampling and no gate.
 
     Returns:
         A :class:`TrackResult`, equal to what :func:`initial_state` and :func:`filter_step`
@@ -830,15 +847,15 @@ def run_filter(
         # the fast path writes each frame's cloud and weights straight into frame-major storage
         # (T,B,D,M) / (T,B,M), exposed as the (B,T,M,D) / (B,T,M) views
         m, d = cfg.num_particles, cfg.state_dim
-        parts = torch.empty((t, b, d, m), dtype=y.dtype, device=y.device)
-        wbuf = torch.empty((t, b, m), dtype=y.dtype, device=y.device)
+        parts = _output_buffer((t, b, d, m), y)
+        wbuf = _output_buffer((t, b, m), y)
         parts[0].copy_(state.particles.transpose(1, 2))
         wbuf[0].copy_(torch.exp(state.log_weights))
         base = _Hints.of(q, r, qv)
         frame_all_valid = v.all(dim=0).tolist()  # one sync for the whole sequence
         all_tracked = False  # once every sequence is tracked it stays so
-        if prefetch is None:
-            prefetch = y.device.type == "cpu" and t > 2 and (os.cpu_count() or 1) > 1
+        if prefetch is None:  # only where a core is left over by torch's own threads
+            prefetch = y.device.type == "cpu" and t > 2 and (os.cpu_count() or 1) > torch.get_num_threads()
         # without a gate no step draws anything but its frame's numbers, so they can be drawn ahead
         pre = (
             _Prefetch(t - 1, lambda: _frame_draws(cfg, b, generator, y.dtype, y.device))

@@ -121,11 +121,13 @@ def _systematic_fast(w: Tensor, u: Tensor) -> Tensor:
     n_rows, m = w.shape
     cumsum = torch.cumsum(w, dim=-1)
     total = cumsum[:, -1:]
-    above = torch.sub(total, cumsum).div_(total).mul_(m).add_(u).floor_().clamp_(0, m)
+    ratio = torch.sub(total, cumsum).div_(total)  # in [0, 1]: exactly 1 at C = 0, exactly 0 at C = total
+    above = torch.addcmul(u, ratio, torch.tensor(float(m), dtype=w.dtype, device=w.device)).floor_().clamp_(0, m)
     below = torch.rsub(above, m).to(torch.int64)  # positions below C_i, in [0, M]
-    hist = torch.zeros((n_rows, m + 1), dtype=torch.int64, device=w.device)
-    hist.scatter_add_(1, below, torch.ones((1, 1), dtype=torch.int64, device=w.device).expand_as(below))
-    return torch.cumsum(hist[:, :m], dim=-1)
+    # the histogram counts at most M per bin: int32 is exact and faster to scatter
+    hist = torch.zeros((n_rows, m + 1), dtype=torch.int32, device=w.device)
+    hist.scatter_add_(1, below, torch.ones((1, 1), dtype=torch.int32, device=w.device).expand_as(below))
+    return torch.cumsum(hist[:, :m], dim=-1, dtype=torch.int64)
 
 
 def _draw_indices(w: Tensor, method: str, generator: torch.Generator | None, u: Tensor | None = None) -> Tensor:
