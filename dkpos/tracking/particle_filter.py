@@ -37,9 +37,19 @@ observations' influence in the new weights, so it reaches the weighted
 ``mean`` (the geometric ``center`` ignores weights); ``"ot"`` resampling moves
 the particles themselves, so it reaches both estimates.
 
-Speed: the particles are stored component-major (``(B,D,M)``, exposed as
-``(B,M,D)`` views) and the default systematic resampling is a histogram of
-closed-form counts rather than a binary search; see ``benchmarks/bench_tracking.py``.
+Randomness: per frame the filter draws the process noise ``(B,D,M)`` and then the hard
+resampler's uniforms, always in that order whatever the data (a sequence that starts takes
+its cloud from its unused process noise; only a re-initialisation after the gate lost the
+track draws more), so the same generator gives the same result frame by frame
+(:func:`filter_step`) and over whole sequences (:func:`run_filter`).
+
+Speed: the particles are stored component-major (``(B,D,M)``, exposed as ``(B,M,D)``
+views); without autograd and with hard resampling a step runs in place (one fused predict,
+the weights normalised once for the mean, the ESS and the resampling, every row resampled
+and the few that should not be copied back by index), the default systematic resampling is
+a histogram of closed-form counts rather than a binary search, :func:`run_filter` writes
+each frame's cloud and weights straight into its output and, on a spare core, draws the
+next frames' random numbers in a background thread; see ``benchmarks/bench_tracking.py``.
 """
 
 from __future__ import annotations
@@ -175,8 +185,9 @@ class TrackResult:
         center: ``(B,T,2)`` geometric centre of the particles per frame (the paper's EEC), pixels.
         mean: ``(B,T,2)`` weighted mean of the particles per frame (before resampling), pixels.
         particles: ``(B,T,M,D)`` the particle clouds after each frame (for plots); a
-            transposed view of component-major ``(B,T,D,M)`` storage.
-        weights: ``(B,T,M)`` their normalised weights.
+            view of component-major storage (``(T,B,D,M)`` from the in-place path,
+            ``(B,T,D,M)`` with autograd or soft/OT resampling): ``.contiguous()`` for a copy.
+        weights: ``(B,T,M)`` their normalised weights (likewise a view).
         ess: ``(B,T)`` effective sample size before resampling.
         observed: ``(B,T)`` bool, whether the frame's observation was used (valid, finite, not gated out).
         rejected: ``(B,T)`` bool, whether the frame's observation was gated out (``cfg.gate``).
