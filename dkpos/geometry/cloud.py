@@ -272,7 +272,7 @@ def _sum_k_smallest(d2: Tensor, k: int) -> tuple[Tensor, Tensor]:
     return total, n
 
 
-def _disk_window_sums(cloud: Tensor, k: int, window: int, band_elements: int = 1 << 13) -> tuple[Tensor, Tensor]:
+def _disk_window_sums(cloud: Tensor, k: int, window: int, band_elements: int | None = None) -> tuple[Tensor, Tensor]:
     """Sum of the ``min(k, n)`` smallest distances to the ``n`` valid points of each pixel's disk, and ``n``.
 
     Banded (a few rows at a time, so that the band's ``window^2`` distance maps stay in cache), the
@@ -296,6 +296,8 @@ def _disk_window_sums(cloud: Tensor, k: int, window: int, band_elements: int = 1
     disk_idx = [(dy + R) * window + (dx + R) for dy, dx in offs]
     total = cloud.new_empty((B, H, W))
     count = cloud.new_empty((B, H, W))
+    if band_elements is None:  # in cache, and small ops below torch's parallel grain (only big ops threaded)
+        band_elements = 1 << 14
     rows = max(1, min(H, band_elements // max(B * W, 1)))
     dbuf = cloud.new_empty((window, window, B, rows, W))
     tbuf = torch.empty_like(dbuf)

@@ -821,7 +821,7 @@ def organized_knn_sum(
     window: int | None = None,
     *,
     depth: int = 16,
-    band_elements: int = 1 << 15,
+    band_elements: int | None = None,
     chunk_elements: int = 1 << 21,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Exact sum of the distances from each point of an organized cloud to its k nearest other points.
@@ -850,7 +850,9 @@ def organized_knn_sum(
         window: odd side of the first image square (default: the smallest with at least ``3k``
             other pixels, 9 for ``k = 25``).
         depth: largest-values tracked by the streaming guess of the k-th window distance.
-        band_elements: pixels per band of rows (memory and cache locality).
+        band_elements: pixels per band of rows (default ``2^14``: a band's distance maps stay in
+            cache, and the per-pixel streaming operations stay below torch's parallel grain, so
+            that only the large per-band operations use threads).
         chunk_elements: bound on the distances held at once in the fallback searches.
 
     Returns:
@@ -882,6 +884,8 @@ def _organized_knn_sum(cloud, k, window, depth, band_elements, chunk_elements, m
     dev = cloud.device
     R = window // 2
     planes, valid, far = _padded_planes(cloud, R)
+    if band_elements is None:
+        band_elements = 1 << 14
     rows = max(1, band_elements // max(B * W, 1))
     t, total, ok, ub = _window_pass(planes, far, H, W, R, k, window, depth, rows)
     del planes
