@@ -14,6 +14,7 @@ from dkpos.geometry import (
     camera_pose_on_arm,
     cloud_centroid,
     make_transform,
+    neighbour_mean_distance,
     rot_z,
     statistical_outlier_removal,
     statistical_outlier_removal_organized,
@@ -102,9 +103,39 @@ def test_organized_sor_equals_window_knn_reference_and_agrees_with_exact(frame):
     np.testing.assert_allclose(s[0].numpy(), ref, rtol=1e-12)
     thr = np.nanmean(ref) + 4 * np.nanstd(ref, ddof=1)
     assert (keep[0].numpy() == (ref <= thr)).all()
-    exact = statistical_outlier_removal(frame.reshape(1, -1, 3))[0].reshape(H, W)
+    exact = statistical_outlier_removal(frame)[0]  # organized input: the same exact result, faster
     agreement = (exact == keep[0]).float().mean().item()
     assert agreement >= 0.98, agreement
+
+
+def _window_scores_reference(F: np.ndarray, k: int, window: int) -> np.ndarray:
+    """NumPy: mean of the k smallest distances to the valid points of each pixel's disk (NaN: invalid)."""
+    H, W, _ = F.shape
+    R = window // 2
+    offs = [(dy, dx) for dy in range(-R, R + 1) for dx in range(-R, R + 1) if 0 < dy * dy + dx * dx <= R * R]
+    pad = np.full((H + 2 * R, W + 2 * R, 3), np.nan)
+    pad[R : R + H, R : R + W] = F
+    D = np.stack([np.linalg.norm(F - pad[R + dy : R + dy + H, R + dx : R + dx + W], axis=-1) for dy, dx in offs], -1)
+    D = np.sort(np.where(np.isnan(D), np.inf, D), axis=-1)[..., :k]
+    n = np.isfinite(D).sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ref = np.where(n > 0, np.where(np.isfinite(D), D, 0).sum(-1) / n, np.inf)
+    return np.where(np.isfinite(F).all(-1), ref, np.nan)
+
+
+@pytest.mark.parametrize(
+    ("k", "window", "dtype"),
+    [(24, 7, torch.float64), (28, 7, torch.float64), (10, 5, torch.float64), (25, 7, torch.float32)],
+)
+def test_organized_sor_scores_batched_with_holes(frame, k, window, dtype):
+    g = torch.Generator().manual_seed(k)
+    batch = torch.cat([frame, frame.flip(1)], 0).to(dtype)
+    batch[torch.rand(batch.shape[:3], generator=g) < 0.15] = float("nan")
+    _, s = statistical_outlier_removal_organized(batch, k, window=window, return_scores=True)
+    for b in range(2):
+        ref = _window_scores_reference(batch[b].double().numpy(), k, window)
+        tol = 1e-12 if dtype == torch.float64 else 2e-6
+        np.testing.assert_allclose(s[b].double().numpy(), ref, rtol=tol)
 
 
 def test_organized_sor_handles_nan_and_isolated_pixels():
@@ -130,6 +161,23 @@ def test_sor_property_never_raises_and_keeps_only_valid(n, k, mul, seed):
     assert keep.shape == (2, n) and not (keep & torch.isnan(p).any(-1)).any()
 
 
+def test_exact_sor_on_the_organized_frame_with_a_mask_equals_the_flat_cloud(frame):
+    g = torch.Generator().manual_seed(4)
+    batch = torch.cat([frame, frame.flip(2) * 1.2], 0)
+    valid = torch.rand(batch.shape[:3], generator=g) > 0.2
+    keep, s = statistical_outlier_removal(batch, valid, return_scores=True)
+    assert keep.shape == s.shape == batch.shape[:3]
+    for b in range(2):
+        P = batch[b][valid[b]].numpy()
+        d, _ = cKDTree(P).query(P, 26)
+        np.testing.assert_allclose(s[b][valid[b]].numpy(), d[:, 1:].mean(1), rtol=1e-10)
+        assert (keep[b][valid[b]].numpy() == _pcl_reference(P, 25, 4.0)).all()
+        assert not keep[b][~valid[b]].any() and torch.isnan(s[b][~valid[b]]).all()
+    nad = neighbour_mean_distance(batch, valid, k=5)
+    P = batch[1][valid[1]].numpy()
+    np.testing.assert_allclose(nad[1][valid[1]].numpy(), cKDTree(P).query(P, 6)[0][:, 1:].mean(1), rtol=1e-10)
+
+
 def test_sor_rejects_bad_arguments():
     p = torch.rand(1, 10, 3)
     with pytest.raises(ValueError, match="k"):
@@ -140,6 +188,15 @@ def test_sor_rejects_bad_arguments():
         statistical_outlier_removal(p, semantics="matlab")
     with pytest.raises(TypeError, match="valid"):
         statistical_outlier_removal(p, torch.ones(1, 10))
+    c = torch.rand(1, 4, 5, 3)
+    with pytest.raises(ValueError, match="valid"):
+        statistical_outlier_removal(c, torch.ones(1, 4, 4, dtype=torch.bool))
+    with pytest.raises(TypeError, match="valid"):
+        statistical_outlier_removal(c, torch.ones(1, 4, 5))
+    with pytest.raises(ValueError, match="points"):
+        statistical_outlier_removal(torch.rand(1, 4, 5, 2))
+    with pytest.raises(TypeError, match="points"):
+        statistical_outlier_removal(torch.zeros(1, 4, 5, 3, dtype=torch.int64))
 
 
 def _cube_groups(P, L):
