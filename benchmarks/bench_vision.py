@@ -10,14 +10,23 @@ three-frame difference -> opening + closing) and the target path (gray ->
 median -> opening -> Canny fusion -> Otsu -> largest component -> 7 shape
 features).
 
-kornia needs floating images: its gray row includes the uint8 -> float
-conversion (the frames arrive as uint8); the other kornia rows get their
-float inputs ready-made (untimed). Columns: times in ms (best of ``--repeat`` for ours and OpenCV, one run for
-kornia, which is slow), ``k/ours`` = how many times faster than kornia,
-``ours/cv`` = how many times slower than OpenCV.
+The frames arrive as uint8 (the Kinect's format). kornia's gray row is the
+faster of its two ways from uint8 frames to grey: its own uint8 path (int32
+fixed point, exact as OpenCV) and float (``/ 255``, then the weighted sum; the
+conversion is timed, it is part of the work). The other kornia rows get their
+float inputs ready-made (untimed); its medians use replicated borders, as
+ours and OpenCV's. Before timing, the rows with comparable outputs (gray,
+medians, three-frame difference) are checked equal to OpenCV's.
+
+Columns: times in ms (best of ``--repeat`` for ours and OpenCV, best of
+``--kornia-repeat`` for kornia, which is slow), ``k/ours`` = how many times
+faster than kornia, ``ours/cv`` = how many times slower than OpenCV. On a
+busy machine use ``--threads 1 --cpu-time``: process CPU time instead of wall
+time, so time spent descheduled is not counted (every column alike).
 
     python benchmarks/bench_vision.py            # 73 x 640x480
     python benchmarks/bench_vision.py --quick    # 8 x 240x320, for a smoke run
+    python benchmarks/bench_vision.py --threads 1 --cpu-time
 """
 
 from __future__ import annotations
@@ -50,12 +59,13 @@ def make_frames(t: int, h: int, w: int, seed: int = 0) -> np.ndarray:
     return frames.clip(0, 255).astype(np.uint8)
 
 
-def best_of(fn, repeat: int) -> float:
+def best_of(fn, repeat: int, clock=time.perf_counter) -> float:
+    """Best time of ``repeat`` calls of ``fn``, in ms, by ``clock`` (wall or process CPU time)."""
     best = float("inf")
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, clock() - t0)
     return best * 1000.0
 
 
@@ -64,6 +74,9 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="8 frames of 240x320")
     ap.add_argument("--frames", type=int, default=None)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--kornia-repeat", type=int, default=1)
+    ap.add_argument("--cpu-time", action="store_true", help="time by process CPU time (all threads) instead of wall")
+    ap.add_argument("--only", default=None, help="comma-separated row names (prefixes) to run, e.g. 'gray,median'")
     ap.add_argument("--no-kornia", action="store_true", help="skip the (slow) kornia column")
     ap.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (OpenCV gets the same)")
     ap.add_argument(
@@ -86,6 +99,7 @@ def main() -> None:
     if args.frames:
         t = args.frames
     rep = args.repeat
+    clock = time.process_time if args.cpu_time else time.perf_counter
     use_kornia = not args.no_kornia
     if use_kornia:
         import kornia
@@ -167,12 +181,29 @@ def main() -> None:
         m = (fu > fu.mean((-2, -1), keepdim=True)).float()
         return kornia.contrib.connected_components(m, num_iterations=100)
 
+    # exactness of the compared outputs before timing
+    same = {
+        "gray": np.array_equal(gray_u8[:, 0].numpy(), np.stack(cv_gray)),
+        "median 3x3": np.array_equal(med_u8[:, 0].numpy(), np.stack(cv_med)),
+        "median 5x5": np.array_equal(V.median_blur(gray_u8, 5)[:, 0].numpy(),
+                                     np.stack([cv2.medianBlur(g, 5) for g in cv_gray])),
+        "three-frame diff": np.array_equal(mask_b[:, 0].numpy(), np.stack(cv_motion(cv_med)).astype(bool)),
+    }  # fmt: skip
+    if use_kornia:
+        same["gray"] &= torch.equal(kornia.color.rgb_to_grayscale(rgb_u8), gray_u8)
+
+    def kornia_gray():
+        return kornia.color.rgb_to_grayscale(rgb_u8.float() / 255.0)
+
+    def kornia_gray_u8():
+        return kornia.color.rgb_to_grayscale(rgb_u8)
+
     rows = [
-        ("gray", lambda: V.to_gray(rgb_u8), lambda: kornia.color.rgb_to_grayscale(rgb_u8.float() / 255.0),
+        ("gray", lambda: V.to_gray(rgb_u8), (kornia_gray, kornia_gray_u8),
          lambda: [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in cv_rgb]),
-        ("median 3x3", lambda: V.median_blur(gray_u8, 3), lambda: kornia.filters.median_blur(gray_f, 3),
+        ("median 3x3", lambda: V.median_blur(gray_u8, 3), lambda: kornia.filters.median_blur(gray_f, 3, "replicate"),
          lambda: [cv2.medianBlur(g, 3) for g in cv_gray]),
-        ("median 5x5", lambda: V.median_blur(gray_u8, 5), lambda: kornia.filters.median_blur(gray_f, 5),
+        ("median 5x5", lambda: V.median_blur(gray_u8, 5), lambda: kornia.filters.median_blur(gray_f, 5, "replicate"),
          lambda: [cv2.medianBlur(g, 5) for g in cv_gray]),
         ("three-frame diff", lambda: V.motion_masks(med_u8[None]), lambda: torch_float_motion(gray_f),
          lambda: cv_motion(cv_med)),
@@ -198,17 +229,24 @@ def main() -> None:
     ]  # fmt: skip
 
     print(f"dkpos.vision benchmark: {t} frames of {h}x{w}, torch threads {torch.get_num_threads()}, "
-          f"OpenCV threads {cv2.getNumThreads()}, ours/OpenCV best of {rep}, kornia 1 run, "
-          f"mallopt {'on' if args.mallopt else 'off'}")  # fmt: skip
-    print(f"{'operation':<18} {'ours ms':>9} {'kornia ms':>10} {'opencv ms':>10} {'k/ours':>8} {'ours/cv':>8}")
+          f"OpenCV threads {cv2.getNumThreads()}, ours/OpenCV best of {rep}, kornia best of {args.kornia_repeat}, "
+          f"{'process CPU' if args.cpu_time else 'wall'} time, mallopt {'on' if args.mallopt else 'off'}")  # fmt: skip
+    print(f"{'operation':<18} {'ours ms':>9} {'kornia ms':>10} {'opencv ms':>10} {'k/ours':>8} {'ours/cv':>8} "
+          f"{'= cv2':>6}")  # fmt: skip
+    if args.only:
+        keep = [k.strip().lower() for k in args.only.split(",") if k.strip()]
+        rows = [r for r in rows if any(r[0].lower().startswith(k) for k in keep)]
     front_ms = None
     for name, ours, peer, cvf in rows:
-        o = best_of(ours, rep)
-        k = best_of(peer, 1) if (use_kornia and peer is not None) else None
-        c = best_of(cvf, rep)
+        o = best_of(ours, rep, clock)
+        k = None
+        if use_kornia and peer is not None:
+            k = min(best_of(p, args.kornia_repeat, clock) for p in (peer if isinstance(peer, tuple) else (peer,)))
+        c = best_of(cvf, rep, clock)
         ks = f"{k:10.1f}" if k is not None else f"{'-':>10}"
         kr = f"{k / o:7.1f}x" if k is not None else f"{'-':>8}"
-        print(f"{name:<18} {o:9.1f} {ks} {c:10.1f} {kr} {o / c:7.1f}x", flush=True)
+        eq = ("yes" if same[name] else "NO") if name in same else "-"
+        print(f"{name:<18} {o:9.1f} {ks} {c:10.1f} {kr} {o / c:7.1f}x {eq:>6}", flush=True)
         if name.startswith("FRONT"):
             front_ms = o
     if front_ms is not None:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-__all__ = ["Program", "compile_program", "network_program", "run_program"]
+__all__ = ["Program", "compile_program", "run_program"]
 
 
 @dataclass(frozen=True)
@@ -60,41 +60,16 @@ def compile_program(n_inputs: int, ops: list[tuple[bool, int, int, int]], output
     out = []
     for i, (is_max, dst, a, b) in enumerate(live_ops):
         ra, rb = where[a], where[b]
-        slot = None
-        for v, r in ((a, ra), (b, rb)):  # reuse an operand's slot at its last use
-            if slot is None and r[0] == "slot" and last_use[v] == i and not (v == b and a == b):
-                slot = r[1]
-        for v, r in ((a, ra), (b, rb)):  # operands dying here free their other slots
-            if r[0] == "slot" and last_use[v] == i and r[1] != slot and r[1] not in free:
-                free.append(r[1])
+        dying = [r[1] for v, r in ((a, ra), (b, rb)) if r[0] == "slot" and last_use[v] == i]
+        # write over an operand at its last use (an elementwise op may alias its output with an input);
+        # the other dying operand's slot is freed
+        slot = dying[0] if dying else (free.pop() if free else None)
+        free += [q for q in dying[1:] if q != slot]
         if slot is None:
-            if free:
-                slot = free.pop()
-            else:
-                slot, n_slots = n_slots, n_slots + 1
+            slot, n_slots = n_slots, n_slots + 1
         out.append((is_max, slot, ra, rb))
         where[dst] = ("slot", slot)
     return Program(n_inputs, n_slots, tuple(out), tuple(where[v] for v in outputs))
-
-
-def network_program(
-    n_inputs: int, network: list[tuple[int, int]] | tuple[tuple[int, int], ...], wires: list[int], needed: list[int]
-) -> tuple[list[tuple[bool, int, int, int]], list[int], int]:
-    """SSA ops of a compare-exchange ``network`` applied to input values ``wires`` (one per wire).
-
-    Returns ``(ops, values_of_needed_wires, next_free_value)``; wire ``i`` of the network gets the minimum
-    of a comparator ``(i, j)``, wire ``j`` the maximum.
-    """
-    ops: list[tuple[bool, int, int, int]] = []
-    cur = list(wires)
-    nxt = max(n_inputs, max(wires) + 1)
-    for i, j in network:
-        a, b = cur[i], cur[j]
-        ops.append((False, nxt, a, b))
-        ops.append((True, nxt + 1, a, b))
-        cur[i], cur[j] = nxt, nxt + 1
-        nxt += 2
-    return ops, [cur[k] for k in needed], nxt
 
 
 def run_program(prog: Program, inputs: list[Tensor], slots: list[Tensor], outputs: list[Tensor | None]) -> list[Tensor]:

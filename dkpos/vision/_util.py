@@ -154,9 +154,11 @@ def chunk_slices(n: int, h: int, w: int, pixels: int) -> tuple[int, int]:
     """Block shape ``(frames, rows)`` of about ``pixels`` pixels for cache-sized passes over ``(n, ., h, w)``.
 
     Whole frames are grouped while they fit (``rows == h``); a larger frame is
-    cut into bands of ``rows`` full-width rows (at least one).
+    cut into equal bands of ``rows`` full-width rows (at least one), as few as
+    keep a band within ``pixels``.
     """
     per_frame = max(h * w, 1)
     if per_frame <= pixels:
         return max(1, min(n, pixels // per_frame)), h
-    return 1, max(1, min(h, pixels // max(w, 1)))
+    bands = -(-h // max(1, pixels // max(w, 1)))
+    return 1, -(-h // bands)

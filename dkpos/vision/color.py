@@ -39,7 +39,8 @@ _CHUNK_PIXELS = 1 << 18
 
 
 def _gray_u8_block(x: Tensor, out: Tensor, a: Tensor, acc: Tensor, bias: Tensor) -> None:
-    """Grey of one block: ``x`` ``(n,3,h,w)`` uint8 into ``out`` ``(n,1,h,w)`` uint8, scratch int16 ``a``, ``acc``."""
+    """Grey of one block: ``x`` ``(n,3,h,w)`` uint8 into ``out`` ``(n,1,h,w)`` uint8, scratch int16 ``a``, ``acc``;
+    ``bias`` (broadcastable to ``acc``) holds 2**14."""
     a.copy_(x)
     r, g, b = a[:, 0:1], a[:, 1:2], a[:, 2:3]
     torch.add(bias, r, alpha=_SPLIT_B[0], out=acc)  # L + 2**14
@@ -61,13 +62,13 @@ def _gray_u8(rgb: Tensor) -> Tensor:
     bn, bh = min(frames, n), min(rows, h)
     a = torch.empty((bn, 3, bh, w), dtype=torch.int16, device=rgb.device)
     acc = torch.empty((bn, 1, bh, w), dtype=torch.int16, device=rgb.device)
-    bias = torch.full((bn, 1, bh, w), 1 << 14, dtype=torch.int16, device=rgb.device)
+    bias = torch.full((1, 1, 1, w), 1 << 14, dtype=torch.int16, device=rgb.device)  # broadcast: one row read
     for t0 in range(0, n, frames):
         t1 = min(n, t0 + frames)
         for y0 in range(0, h, rows):
             y1 = min(h, y0 + rows)
             k, m = t1 - t0, y1 - y0
-            _gray_u8_block(rgb[t0:t1, :, y0:y1], out[t0:t1, :, y0:y1], a[:k, :, :m], acc[:k, :, :m], bias[:k, :, :m])
+            _gray_u8_block(rgb[t0:t1, :, y0:y1], out[t0:t1, :, y0:y1], a[:k, :, :m], acc[:k, :, :m], bias)
     return out
 
 

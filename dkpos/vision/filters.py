@@ -1,10 +1,14 @@
 """Median filter (paper, "Image preprocessing", second step).
 
-``cv2.medianBlur`` semantics: a ``k x k`` window, replicated borders. The 3x3
-case uses the sorted-columns scheme (sort each vertical triple once, shared
-by three windows; the median is ``med3(max of lows, med of mids, min of
-highs)``): 18 min/max ops on the whole batch, exact for every dtype. Other odd
-sizes use forgetful selection over shifted views (no ``unfold`` copy).
+``cv2.medianBlur`` semantics: a ``k x k`` window, replicated borders, exact
+for every dtype. The 3x3 and 5x5 cases (without autograd) sort each vertical
+run of ``k`` pixels once, shared by the ``k`` windows that contain it, then
+select each window's median from the shifted sorted columns with a pruned
+min/max network (3x3: 6 + 12 operations, the ``med3(max of lows, med of mids,
+min of highs)`` scheme; 5x5: 18 + 98, against 202 for kornia's network), run
+block by block in cache-sized scratch buffers (:mod:`dkpos.vision._median_net`,
+:mod:`dkpos.vision._selection`). With autograd, and for other odd sizes, the
+same ideas run on whole shifted views (forgetful selection for other sizes).
 """
 
 from __future__ import annotations

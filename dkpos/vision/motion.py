@@ -19,9 +19,9 @@ from dkpos.vision._util import check_image, check_temperature
 __all__ = ["three_frame_difference", "motion_masks", "frame_difference_mask"]
 
 # blocks of the uint8 sequence form: up to 32 frames (the extra difference of a block costs 1/32) over a band
-# of rows, about 2**18 mask pixels (its 4 one-byte planes stay in cache)
+# of rows, about 2**19 mask pixels (its 3 one-byte planes and the input stay in cache)
 _BLOCK_FRAMES = 32
-_BLOCK_PIXELS = 1 << 18
+_BLOCK_PIXELS = 1 << 19
 
 
 def _check_threshold(threshold: object) -> float:
@@ -112,13 +112,14 @@ def _motion_masks_u8(seq: Tensor, c: int) -> Tensor:
     if seq.device.type == "cpu":
         # many frames per block, so the one extra difference per block is cheap; bands of rows to fit
         bn = min(t - 2, _BLOCK_FRAMES)
-        bh = max(1, min(h, _BLOCK_PIXELS // max(1, bn * w)))
+        bands = -(-h // max(1, _BLOCK_PIXELS // max(1, bn * w)))
+        bh = -(-h // bands)  # equal bands
     else:  # one block per sequence: no cache to fit
         bn, bh = t - 2, h
     bn, bh = min(bn, t - 2), min(bh, h)
     hi = seq.new_empty((bn + 1, 1, bh, w))
     lo = seq.new_empty((bn + 1, 1, bh, w))
-    level = torch.full((bn + 1, 1, bh, w), c, dtype=torch.uint8, device=seq.device)
+    level = torch.full((1, 1, 1, w), c, dtype=torch.uint8, device=seq.device)  # broadcast: one row read
     moved = torch.empty((bn + 1, 1, bh, w), dtype=torch.bool, device=seq.device)
     for i in range(b):
         for t0 in range(0, t - 2, bn):
@@ -132,7 +133,7 @@ def _motion_masks_u8(seq: Tensor, c: int) -> Tensor:
                 torch.maximum(nxt, cur, out=d)
                 torch.minimum(nxt, cur, out=e)
                 d -= e  # |I_(t+1) - I_t| without leaving uint8
-                torch.gt(d, level[:k, :, :m], out=mv)  # tensor-tensor compare: vectorised
+                torch.gt(d, level, out=mv)  # tensor-tensor compare: vectorised
                 torch.bitwise_and(mv[:-1], mv[1:], out=out[i, t0:t1, :, y0:y1])
     return out
 
