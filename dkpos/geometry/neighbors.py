@@ -16,8 +16,16 @@ on each cell (well conditioned, since all lie within about 2h of the centre);
 the k selected are recomputed as coordinate differences, so returned
 distances are exact to rounding (and exactly 0 for duplicates). Queries far from
 everything else (whose grid block would hold most of the cloud) go to a
-second index: Morton-sorted blocks of 32 points with bounding boxes, opened
-only where a box is nearer than an upper bound of the k-th distance.
+second index: Morton-sorted blocks of 32 points and superblocks of 32 blocks
+with bounding boxes, opened only where a box is nearer than an upper bound of
+the k-th distance.
+
+Organized clouds (one point per pixel, a Kinect frame) have a faster exact
+route, :func:`organized_knn_sum`: the k nearest are searched among the points
+of an image window with dense tensor operations, and each pixel's answer is
+certified by a lower bound, from the data alone, on the distance to every
+point outside the window; the few pixels it does not certify go to larger
+windows and to the block index.
 """
 
 from __future__ import annotations
@@ -29,7 +37,7 @@ from torch import Tensor
 
 from dkpos._checks import check_floating, check_shape
 
-__all__ = ["knn", "knn_self"]
+__all__ = ["knn", "knn_self", "organized_knn_sum"]
 
 _OFFSETS = torch.tensor([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], dtype=torch.int64)
 
@@ -906,10 +914,8 @@ def _organized_knn_sum(cloud, k, window, depth, band_elements, chunk_elements, m
     c_all = rc - r_all * W
     flat = cloud.reshape(-1, 3)
     # 1) certify the window results
-    cand = (ok.reshape(-1) & flat_valid).nonzero().squeeze(1)
-    g = bounds.radius(flat[cand], b_all[cand], r_all[cand], c_all[cand], R + 1)
-    good = cand[t.reshape(-1)[cand] <= g]
-    todo[good] = False
+    g = bounds.radius(flat.nan_to_num(0.0), b_all, r_all, c_all, R + 1)
+    todo &= ~(ok.reshape(-1) & (t.reshape(-1) <= g))
     # 2) grown image squares: the smallest M (growing) whose bound covers the known upper bound
     rest = todo.nonzero().squeeze(1)
     if rest.numel():
