@@ -15,7 +15,8 @@ e2e:                               # dkpos.pipeline.end_to_end.EndToEndConfig
   learn_class_offsets: true        # class-aware centre behind the visible surface: k_c * width
   motion_temperature: 1.0          # grey levels
   target_temperature: 4.0          # grey levels
-  selection_temperature: 0.1       # soft largest component ~ area^(1/t)
+  selection_temperature: 0.2       # soft largest component ~ area^(1/t), annealed during training
+  selection_temperature_start: 0.6 # from this (geometric), so a wrong threshold still sees the target
   class_temperature: 0.01
   resampling: ot                   # differentiable resampling: ot (Corenflos et al.) or soft (Karkus et al.)
   num_particles: 32

@@ -253,6 +253,13 @@ class E2ELightningModule(pl.LightningModule):
             f"{prefix}/camera_error_deg", torch.rad2deg(dr.mean()), on_step=on_step, on_epoch=not on_step, batch_size=bs
         )
 
+    def on_train_batch_start(self, batch, batch_idx: int) -> None:
+        total = max(1, int(self.trainer.estimated_stepping_batches) - 1)
+        self.model.set_progress(self.global_step / total)
+
+    def on_train_end(self) -> None:
+        self.model.set_progress(1.0)
+
     def training_step(self, batch: dict, batch_idx: int):
         _, terms = self(batch)
         self._log_terms("train", terms, batch, on_step=True)

@@ -88,7 +88,12 @@ class EndToEndConfig:
     min_temperature: float = 0.25  # temperatures are kept above this (grey levels)
     morph_temperature: float | None = None  # None: min/max morphology (sub-gradients); else log-mean-exp width
     candidate_margin: float = 2.0  # component candidates: fused <= threshold + margin * temperature
-    selection_temperature: float = 0.1  # component choice ~ area^(1/t); t -> 0 is the largest component
+    # component choice ~ area^(1/t); t -> 0 is the largest component. Training anneals t geometrically from
+    # selection_temperature_start to selection_temperature: a soft choice early lets a wrong threshold see that
+    # shrinking the background components moves the TC onto the target (with a hard choice the gradient
+    # only sees the winning component, and its sign varies from scene to scene).
+    selection_temperature: float = 0.2
+    selection_temperature_start: float | None = 0.6
     class_temperature: float = 0.01  # soft class probabilities softmax(-d^2 / t), d the distance to each code
     class_offset_init: tuple[float, float, float] = (1.36, 1.0, 1.33)  # k_c: cylinder pi/4*sqrt(3), box, sphere 4/3
     sphere_iterations: int = 6  # Gauss-Newton steps of the weighted gripper fit (then as many on the inliers)
@@ -115,8 +120,10 @@ class EndToEndConfig:
         for name in ("motion_temperature", "target_temperature", "min_temperature", "length_scale_m", "huber_delta"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: expected > 0, got {getattr(self, name)}")
-        if not 0 < self.selection_temperature:
-            raise ValueError(f"selection_temperature: expected > 0, got {self.selection_temperature}")
+        for name in ("selection_temperature", "selection_temperature_start"):
+            v = getattr(self, name)
+            if v is not None and not v > 0:
+                raise ValueError(f"{name}: expected > 0, got {v}")
         if self.morph_temperature is not None and not self.morph_temperature > 0:
             raise ValueError(f"morph_temperature: expected > 0 or None, got {self.morph_temperature}")
         if self.resampling not in ("ot", "soft"):
@@ -422,8 +429,20 @@ class EndToEndPositioning(nn.Module):
             pcfg.tracking, resampling=cfg.resampling, num_particles=cfg.num_particles, learnable_noise=cfg.learn_noise
         )
         self.tracker = ParticleFilter(tcfg)
+        #: the component-choice temperature in use (annealed by training, see ``set_progress``)
+        self.selection_temperature = float(cfg.selection_temperature)
         if not cfg.learn_noise:
             self.tracker.requires_grad_(False)
+
+    def set_progress(self, fraction: float) -> None:
+        """Anneal the component-choice temperature for training progress ``fraction`` in [0, 1]."""
+        c = self.cfg
+        f = min(max(float(fraction), 0.0), 1.0)
+        if c.selection_temperature_start is None:
+            self.selection_temperature = float(c.selection_temperature)
+        else:
+            a, b = math.log(c.selection_temperature_start), math.log(c.selection_temperature)
+            self.selection_temperature = math.exp(a + (b - a) * f)
 
     # ------------------------------------------------------------------ learned values
     @property
@@ -711,7 +730,7 @@ class EndToEndPositioning(nn.Module):
             margin = self.cfg.candidate_margin * tau
             cand = fused <= thr + margin if seg.invert else fused > thr - margin
             labels = connected_components(cand)
-        sel = soft_component_weights(labels, soft, self.cfg.selection_temperature)
+        sel = soft_component_weights(labels, soft, self.selection_temperature)
         K = min(tcfg.depth_frames, T)
         z = torch.nanmedian(depth[:, :K, 0], dim=1).values if K > 1 else depth[:, 0, 0]  # (B,H,W)
         okz = torch.isfinite(z)
@@ -737,7 +756,13 @@ class EndToEndPositioning(nn.Module):
         width = lam_min.sqrt() * surf[:, 2] / (0.5 * (cam.fx + cam.fy))
         # the classifier on the hard region's shape features (its weights are learned; features are data)
         with torch.no_grad():
-            region = (sel > 0.5) & (soft > 0.5)
+            # the hard region: the candidate component with the largest soft area (the selection's mode)
+            flat = labels.reshape(B, -1)
+            area = torch.zeros(B, int(flat.max()) + 1, dtype=soft.dtype, device=soft.device)
+            area = area.scatter_add(1, flat, soft.reshape(B, -1))
+            area[:, 0] = 0
+            best = area.argmax(1)
+            region = (labels == best[:, None, None, None]) & (labels > 0) & (soft > 0.5)
             feats, feat_ok = shape_features(region)
             found = (region.flatten(1).sum(1) >= tcfg.min_area_px) & feat_ok
         f = torch.where(found[:, None], feats.to(torch.float64), torch.zeros_like(feats, dtype=torch.float64))
