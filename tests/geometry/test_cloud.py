@@ -164,7 +164,8 @@ def test_sor_property_never_raises_and_keeps_only_valid(n, k, mul, seed):
 def test_exact_sor_on_the_organized_frame_with_a_mask_equals_the_flat_cloud(frame):
     g = torch.Generator().manual_seed(4)
     batch = torch.cat([frame, frame.flip(2) * 1.2], 0)
-    valid = torch.rand(batch.shape[:3], generator=g) > 0.2
+    valid = torch.rand(batch.shape[:3], generator=g) > 0.03
+    valid[0, 10:20, 30:50] = False  # a hole, as where the Kinect sees no depth
     keep, s = statistical_outlier_removal(batch, valid, return_scores=True)
     assert keep.shape == s.shape == batch.shape[:3]
     for b in range(2):
