@@ -921,8 +921,12 @@ def _organized_knn_sum(cloud, k, window, depth, band_elements, chunk_elements, m
     if rest.numel():
         t_f = t.reshape(-1)[rest]
         U = torch.where(ok.reshape(-1)[rest], t_f, ub.reshape(-1)[rest])  # upper bounds on the k-th distance
+        lost = (~torch.isfinite(U)).nonzero().squeeze(1)
+        if lost.numel():  # a missing point among the first k: the window's exact k-th instead
+            p = rest[lost]
+            U[lost] = _window_brute_force(flat, b_all[p], r_all[p], c_all[p], R, H, W, k, chunk_elements)[2]
         level_M = torch.full_like(rest, -1)
-        M = R + 1
+        M = R
         while (2 * M + 1) ** 2 <= max_window_pixels:
             open_ = (level_M < 0) & torch.isfinite(U)
             if not bool(open_.any()):
