@@ -129,8 +129,8 @@ def accuracy(n: int, calibrate: bool = False) -> None:
         print(
             f"calibration scenes (seed 101, {n}): the end-effector blob is among the blobs in "
             f"{near.float().mean():.0%} of frames, the largest in {largest:.0%} of frames with motion; its "
-            f"centroid's offset from the centre {res[near].mean(0).tolist()} px, frame-to-frame scatter "
-            f"{jitter.tolist()} px (u, v)"
+            f"centroid's offset from the centre {[round(x, 1) for x in res[near].mean(0).tolist()]} px, "
+            f"frame-to-frame scatter {[round(x, 1) for x in jitter.tolist()]} px (u, v)"
         )
     t0 = time.perf_counter()
     tracks = simulate_tracks(n, seed=0)
