@@ -302,20 +302,23 @@ class _Prefetch:
         self._thread = threading.Thread(target=self._run, args=(frames, draw), daemon=True)
         self._thread.start()
 
+    def _put(self, item) -> bool:
+        """Queue ``item`` unless the consumer has closed the stream; ``False`` once it has."""
+        while not self._stop.is_set():
+            try:
+                self._queue.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
     def _run(self, frames: int, draw) -> None:
         try:
             for _ in range(frames):
-                item = draw()
-                while True:
-                    if self._stop.is_set():
-                        return
-                    try:
-                        self._queue.put(item, timeout=0.05)
-                        break
-                    except queue.Full:
-                        continue
+                if not self._put(draw()):
+                    return
         except BaseException as exc:  # handed to the consumer
-            self._queue.put(exc)
+            self._put(exc)
 
     def get(self) -> tuple[Tensor, Tensor | None]:
         item = self._queue.get()

@@ -557,3 +557,24 @@ def test_prefetched_draws_give_the_same_result(model):
     for k in range(1, 30):
         state, est = pf.step(state, obs[:, k], valid[:, k])
         assert torch.equal(est, a.center[:, k])
+
+
+def test_prefetch_hands_a_drawing_error_to_the_caller():
+    import threading
+
+    import dkpos.tracking.particle_filter as pfm
+
+    real, calls = pfm._frame_draws, []
+
+    def failing(*args):
+        calls.append(1)
+        if len(calls) == 3:
+            raise RuntimeError("draw failed")
+        return real(*args)
+
+    truth, obs = _cv_track(2, 10)
+    before = threading.active_count()
+    with mock.patch.object(pfm, "_frame_draws", failing):
+        with pytest.raises(RuntimeError, match="draw failed"):
+            run_filter(obs, None, ParticleFilterConfig(num_particles=8), prefetch=True)
+    assert threading.active_count() == before  # the drawing thread was joined
