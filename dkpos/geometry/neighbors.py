@@ -814,7 +814,7 @@ def _window_brute_force(
         cand = flat.index_select(0, pix.reshape(-1)).view(e - s, L * L, 3)
         q = flat.index_select(0, ((b[s:e] * H + row[s:e]) * W + col[s:e]))
         d2 = (cand - q[:, None]).square().sum(-1)
-        d2 = d2.masked_fill((~inside | me).reshape(e - s, L * L), math.inf).nan_to_num_(nan=math.inf)
+        d2 = d2.masked_fill((~inside | me).reshape(e - s, L * L), math.inf).nan_to_num_(nan=math.inf, posinf=math.inf)
         v = torch.topk(d2, kk, dim=1, largest=False).values.sqrt_()
         fin = torch.isfinite(v)
         s_out[s:e] = torch.where(fin, v, torch.zeros_like(v)).sum(1)
