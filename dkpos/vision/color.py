@@ -33,8 +33,10 @@ GRAY_WEIGHTS_Q15: tuple[int, int, int] = (9798, 19235, 3735)
 _SPLIT_A = (77, 150, 29)
 _SPLIT_B = (-58, 35, 23)
 
-# Pixels per chunk of the uint8 path: the int16 planes of a chunk (3 + 2 of them) and its uint8 input stay in a
-# core's L2 cache (2 MiB here), so every pass but the first read and the last write runs from cache.
+# Pixels per chunk of the uint8 path and per intra-op thread (each op of a block is split between the threads):
+# a thread's share of the int16 planes (3 + 1) and of the uint8 input stays in cache, so every pass but the
+# first read and the last write runs from cache; fewer, larger blocks with more threads also mean fewer
+# thread barriers, which cost most on a busy machine.
 _CHUNK_PIXELS = 1 << 18
 
 
@@ -58,7 +60,7 @@ def _gray_u8(rgb: Tensor) -> Tensor:
     if rgb.device.type != "cpu":  # one block: no cache to fit
         frames, rows = max(n, 1), h
     else:
-        frames, rows = chunk_slices(n, h, w, _CHUNK_PIXELS)
+        frames, rows = chunk_slices(n, h, w, _CHUNK_PIXELS * max(1, torch.get_num_threads()))
     bn, bh = min(frames, n), min(rows, h)
     a = torch.empty((bn, 3, bh, w), dtype=torch.int16, device=rgb.device)
     acc = torch.empty((bn, 1, bh, w), dtype=torch.int16, device=rgb.device)

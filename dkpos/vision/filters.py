@@ -184,8 +184,9 @@ def _median5x5(p: Tensor, h: int, w: int) -> Tensor:
     return _median_of_list(cand)
 
 
-# pixels per block of the blocked median: the padded block, the sorted columns and the window program's
-# scratch planes (about 25 one-byte planes for 5x5 on uint8) stay in a core's L2 cache
+# pixels per block of the blocked median and per intra-op thread: a thread's share of the padded block, the
+# sorted columns and the window program's scratch planes (about 25 one-byte planes for 5x5 on uint8) stays in
+# cache (L2/L3), and the blocks are few enough that per-op overhead and thread barriers stay small
 _MEDIAN_BLOCK_PIXELS = {3: 1 << 19, 5: 1 << 19}
 
 
@@ -206,7 +207,7 @@ def _median_blocked(x: Tensor, k: int) -> Tensor:
     r = k // 2
     col_prog, win_prog = median_programs(k)
     if x.device.type == "cpu":
-        bn, bh = chunk_slices(n, h, w + 2 * r, _MEDIAN_BLOCK_PIXELS[k])
+        bn, bh = chunk_slices(n, h, w + 2 * r, _MEDIAN_BLOCK_PIXELS[k] * max(1, torch.get_num_threads()))
     else:  # one block: no cache to fit
         bn, bh = n, h
     bn, bh = min(bn, n), min(bh, h)

@@ -112,7 +112,8 @@ def _motion_masks_u8(seq: Tensor, c: int) -> Tensor:
     if seq.device.type == "cpu":
         # many frames per block, so the one extra difference per block is cheap; bands of rows to fit
         bn = min(t - 2, _BLOCK_FRAMES)
-        bands = -(-h // max(1, _BLOCK_PIXELS // max(1, bn * w)))
+        px = _BLOCK_PIXELS * max(1, torch.get_num_threads())  # per intra-op thread
+        bands = -(-h // max(1, px // max(1, bn * w)))
         bh = -(-h // bands)  # equal bands
     else:  # one block per sequence: no cache to fit
         bn, bh = t - 2, h
