@@ -177,12 +177,14 @@ def statistical_outlier_removal(
         ``keep`` ``(B,N)`` / ``(B,H,W)`` bool (False for invalid points), and
         the scores if asked.
 
-    Speed (``benchmarks/bench_geometry.py``, a 640x480 Kinect frame): the
-    organized input runs an image-window search whose every result is
-    certified exact, with a grid / bounding-box search for the rest, about as
-    fast as Open3D's KD-tree; the unorganized input uses the grid search alone
-    and is several times slower. For a fast approximation see
-    :func:`statistical_outlier_removal_organized`.
+    Speed (``benchmarks/bench_geometry.py``, a 640x480 Kinect frame, 2-core
+    CPU, one torch thread): the organized input runs an image-window search
+    whose every result is certified exact, with grown windows and a
+    bounding-box tree for the rest: 1.5 s against Open3D's KD-tree 1.8 s
+    (1.1-1.2x) and SciPy's cKDTree 2.9 s, the same kept set. The unorganized
+    input uses the grid search alone: 13 s (0.13x Open3D); use it for target
+    clouds (thousands of points) and give whole frames organized. For a fast
+    approximation see :func:`statistical_outlier_removal_organized`.
     """
     scores = neighbour_mean_distance(points, valid, k)
     _check_sor_args(k, std_mul)
@@ -352,7 +354,12 @@ def statistical_outlier_removal_organized(
     surfaces and isolated pixels; the tests and ``bench_geometry.py`` report
     the agreement. A point with no valid neighbour in its window is an
     outlier (score inf, left out of the statistics); with fewer than k
-    valid, the mean is over those found.
+    valid, the mean is over those found. On a 640x480 Kinect frame with
+    planted flying pixels it keeps the same points as the exact mode for
+    99.8% of them, in 0.15 s on one thread (10-12x Open3D's exact KD-tree
+    removal, ``bench_geometry.py``): banded in cache, branch-free, with the
+    3 farthest candidates kept by a median-of-three insertion (when the disk
+    holds at most k + 4 candidates; otherwise a top-k).
 
     Args:
         cloud: ``(B,H,W,3)`` points (m, any frame), NaN invalid.
