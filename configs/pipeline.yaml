@@ -25,7 +25,10 @@ target:
   sor_std_mul: 4.0           # paper: n = 4 standard deviations
   simplify_cell_m: 0.01      # paper, "TPC data compression": cube side L (value not stated)
   simplify_keep_ratio: 0.5   # paper: rate xi (value not stated)
-  centroid: class_aware      # fit the recognised primitive (the camera sees only the front surface)
+  centroid: class_aware      # fit a primitive (the camera sees only the front surface)
+  primitive: residual        # the primitive whose fit explains the cloud best ("label": the classifier's)
+  label_margin: 1.5          # the classifier's class wins unless another fits 1.5x better
+  support_plane: true        # the table plane found around the target is its bottom
 tracking:
   num_particles: 100         # paper: M = 100
   process_noise_var: 10.0    # paper: process noise covariance 10 (px^2)

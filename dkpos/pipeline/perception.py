@@ -76,9 +76,13 @@ class EndEffectorConfig:
     radius_m: float = (
         0.03  # gripper radius (the simulator's sphere): the visible surface lies about 2r/3 in front of its centre
     )
-    min_visible_fraction: float = 0.6  # blob area / expected area below this: occluded, not observed
+    # blob area / expected area below this: occluded, not observed. The known-radius fit is unbiased on a
+    # partial cap (an occluder only removes points); the forearm often hides half of the gripper from behind.
+    min_visible_fraction: float = 0.4
     min_blob_px: int = 8
-    fit_inlier_m: float = 0.008  # sphere-fit inliers: within this of the surface (depth noise ~1.5 mm at 1 m)
+    # Both fit tolerances are at 1 m and grow with the square of the depth, as the Kinect's depth noise and
+    # quantisation step do (~1.5 mm and ~3 mm at 1 m, four times that at 2 m).
+    fit_inlier_m: float = 0.008  # sphere-fit inliers: within this of the surface
     fit_max_rms_m: float = 0.004  # a blob whose inliers fit worse than this is not the gripper
     fit_min_inliers: float = 0.8
 
@@ -309,17 +313,26 @@ def fit_sphere_known_radius(
 
 
 def fit_sphere_robust(
-    points: Tensor, valid: Tensor, radius: float, init: Tensor, inlier_m: float, max_rms_m: float, min_inliers: float
+    points: Tensor,
+    valid: Tensor,
+    radius: float,
+    init: Tensor,
+    inlier_m: float | Tensor,
+    max_rms_m: float | Tensor,
+    min_inliers: float,
 ) -> tuple[Tensor, Tensor]:
     """:func:`fit_sphere_known_radius`, refitted on the points within ``inlier_m`` of the first sphere.
 
     ``ok`` also needs the inliers' RMS distance to the sphere below ``max_rms_m`` and at least a
     ``min_inliers`` share of the points inliers: a blob that is not a sphere of that radius (another
-    object of the marker's colour, pixels of an occluder) is not an observation.
+    object of the marker's colour, pixels of an occluder) is not an observation. ``inlier_m`` and
+    ``max_rms_m`` are metres, scalars or ``(N,)`` per blob.
     """
+    inlier_m = torch.as_tensor(inlier_m, dtype=points.dtype, device=points.device).reshape(-1)
+    max_rms_m = torch.as_tensor(max_rms_m, dtype=points.dtype, device=points.device).reshape(-1)
     centre, ok = fit_sphere_known_radius(points, valid, radius, init)
     resid = ((points - centre[:, None]).norm(dim=-1) - radius).abs()
-    inl = valid & (resid < inlier_m)
+    inl = valid & (resid < inlier_m[:, None])
     centre, ok2 = fit_sphere_known_radius(points, inl, radius, centre)
     resid = (points - centre[:, None]).norm(dim=-1) - radius
     n_in = inl.sum(1).clamp_min(1)
@@ -431,8 +444,15 @@ def _observe_blob(
         expected = math.pi * (camera.fx * cfg.radius_m / z) * (camera.fy * cfg.radius_m / z)
         valid = valid & (area >= cfg.min_visible_fraction * expected)
         pts, pvalid = _blob_points(finite, depth, camera, offset)
+        noise = z.square().clamp_min(1.0)  # depth noise ~ z^2, the tolerances are set at 1 m
         centre, ok = fit_sphere_robust(
-            pts, pvalid, cfg.radius_m, torch.nan_to_num(point), cfg.fit_inlier_m, cfg.fit_max_rms_m, cfg.fit_min_inliers
+            pts,
+            pvalid,
+            cfg.radius_m,
+            torch.nan_to_num(point),
+            cfg.fit_inlier_m * noise,
+            cfg.fit_max_rms_m * noise,
+            cfg.fit_min_inliers,
         )
         valid = valid & ok & torch.isfinite(centre).all(-1)
         point = centre
