@@ -19,6 +19,13 @@ optim:                                       # MATLAB traingdx
   epochs: 10000                              # paper: at most 10,000 iterations
   min_grad: 1.0e-5                           # MATLAB default (not in the paper)
   max_fail: 6                                # MATLAB default; only with a validation set (the paper has none)
+  method: traingdx                           # the paper's; trainlm = Levenberg-Marquardt (MATLAB newff's default)
+  lm_mu: 1.0e-3                              # MATLAB trainlm defaults (mu, its decrease / increase ratios, cap)
+  lm_mu_dec: 0.1
+  lm_mu_inc: 10.0
+  lm_mu_max: 1.0e+10
+  lm_epochs: 1000                            # MATLAB trainlm default
+  lm_min_grad: 1.0e-7                        # MATLAB trainlm default
 
 data:
   seed: 0                                    # ours: seed of the simulated 1000-sample set (600/200/200)
@@ -31,6 +38,11 @@ data:
   use_cache: true                            # ours: reuse features while the simulator and vision code are unchanged
   robustness_seed: 1                         # ours: fresh scenes for the robustness check (null: skip)
   robustness_segmented: true                 # ours: also on masks segmented from the fresh RGB (vision TargetSegmenter)
+  source: protocol                           # ours: protocol (paper's 1000 samples) | pipeline (the pipeline's masks; --ship)
+  pipeline_seeds: [1000, 1001]               # ours: sample_scenes seeds of the pipeline-view training scenes
+  pipeline_scenes: 1000                      # ours: scenes per seed
+  pipeline_eval_seed: 0                      # ours: held-out check on the scenes of `dkpos evaluate` seed 0 (null: skip)
+  pipeline_eval_scenes: 256                  # ours: how many of them
 
 seed: 0                                      # ours: seed of the initial weights (the shipped model's)
 dtype: float64                               # MATLAB computes in double

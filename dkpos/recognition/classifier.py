@@ -282,7 +282,7 @@ def _warn_if_stale(clf: Classifier) -> None:
     try:
         from dkpos.recognition.datamodule import source_digest
 
-        have = source_digest()
+        have = source_digest(clf.metadata.get("features_source", "mask"))
     except Exception:  # sources unavailable (e.g. a zipped install): nothing to compare
         return
     if have != want:

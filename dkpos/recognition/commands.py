@@ -5,7 +5,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-__all__ = ["add_arguments", "main", "default_config_path"]
+__all__ = ["add_arguments", "main", "default_config_path", "SHIP_OVERRIDES"]
+
+#: What ``--ship`` trains (before any ``--set``): the model the pipeline loads sees the pipeline's own masks
+#: (targets segmented from rendered scenes), trained by Levenberg-Marquardt (MATLAB newff's default), which
+#: fits them where traingdx's 10,000 epochs do not.
+SHIP_OVERRIDES = ("data.source=pipeline", "optim.method=trainlm")
 
 
 def default_config_path() -> Path | None:
@@ -32,7 +37,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.add_argument("--no-figures", action="store_true", help="do not write Figures 10 and 11")
     parser.add_argument(
-        "--ship", action="store_true", help="also write the model as the package default (dkpos/recognition/data)"
+        "--ship",
+        action="store_true",
+        help="train the shipped model (on the pipeline's own target masks, trainlm; --set still overrides) "
+        "and write it as the package default (dkpos/recognition/data)",
     )
 
 
@@ -41,7 +49,7 @@ def main(args: argparse.Namespace) -> int:
     from dkpos.recognition.config import ClassifierTrainConfig
     from dkpos.recognition.training import run_training
 
-    overrides = list(args.overrides)
+    overrides = (list(SHIP_OVERRIDES) if args.ship else []) + list(args.overrides)
     if args.out is not None:
         overrides.append(f"out_dir={args.out}")
     if args.seed is not None:

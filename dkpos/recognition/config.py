@@ -44,6 +44,15 @@ class OptimConfig:
     epochs: int = 10000  # paper: "The maximum number of iterations is set to 10,000"
     min_grad: float = 1.0e-5  # MATLAB traingdx default (not in the paper)
     max_fail: int = 6  # MATLAB default; only used with a validation set (the paper has none)
+    # ours: "traingdx" (the paper's parameters above) or "trainlm" (MATLAB newff's default training function,
+    # Levenberg-Marquardt; its own mu rules below, goal as above, at most lm_epochs epochs)
+    method: Literal["traingdx", "trainlm"] = "traingdx"
+    lm_mu: float = 1.0e-3  # MATLAB trainlm default
+    lm_mu_dec: float = 0.1  # MATLAB trainlm default
+    lm_mu_inc: float = 10.0  # MATLAB trainlm default
+    lm_mu_max: float = 1.0e10  # MATLAB trainlm default
+    lm_epochs: int = 1000  # MATLAB trainlm default
+    lm_min_grad: float = 1.0e-7  # MATLAB trainlm default
 
 
 @dataclass
@@ -60,6 +69,16 @@ class DataConfig:
     use_cache: bool = True  # ours: reuse the extracted features of an unchanged simulator + vision stage
     robustness_seed: int | None = 1  # ours: fresh scenes (new sizes, colours, poses, noise) for the robustness check
     robustness_segmented: bool = True  # ours: also classify masks segmented from the fresh RGB images (TargetSegmenter)
+    # ours: "protocol": the paper's 1000-sample protocol (dkpos.sim.ShapeSampleDataset, true silhouettes);
+    # "pipeline": targets as the positioning pipeline segments them from the first frame of random scenes
+    # (dkpos.recognition.datamodule.pipeline_view_features), what the shipped model is trained on
+    source: Literal["protocol", "pipeline"] = "protocol"
+    pipeline_seeds: list[int] = field(default_factory=lambda: [1000, 1001])  # ours: sample_scenes seeds (training)
+    pipeline_scenes: int = 1000  # ours: scenes per seed
+    # ours: held-out check of a pipeline-trained model: scenes drawn as `dkpos evaluate` draws them (one
+    # sample_scenes draw per seed scene_seed(seed, i)); seed 0 = the 256-scene evaluation's scenes; None: skip
+    pipeline_eval_seed: int | None = 0
+    pipeline_eval_scenes: int = 256
 
 
 @dataclass

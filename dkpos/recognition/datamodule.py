@@ -24,7 +24,15 @@ from torch.utils.data import DataLoader, Dataset
 
 from dkpos._checks import check_finite, check_floating, check_shape, check_tensor
 
-__all__ = ["stratified_split", "ShapeFeatures", "simulated_shape_features", "ShapeFeatureDataModule", "FullBatch"]
+__all__ = [
+    "stratified_split",
+    "ShapeFeatures",
+    "simulated_shape_features",
+    "pipeline_view_features",
+    "concat_features",
+    "ShapeFeatureDataModule",
+    "FullBatch",
+]
 
 
 def stratified_split(
@@ -113,7 +121,12 @@ class ShapeFeatures:
 
 #: The modules whose code determines the features: the sample set's renderer and the shape features
 #: (``"mask"`` source); the target segmenter too for the ``"segmented"`` source.
-FEATURE_ROOTS = {"mask": ("dkpos.sim.datasets", "dkpos.vision.shape"), "segmented": ("dkpos.vision.modules",)}
+FEATURE_ROOTS = {
+    "mask": ("dkpos.sim.datasets", "dkpos.vision.shape"),
+    "segmented": ("dkpos.vision.modules",),
+    # the pipeline's own view: the full renderer (arm included) and the pipeline's target segmentation
+    "pipeline": ("dkpos.recognition.views", "dkpos.pipeline.perception", "dkpos.vision.modules"),
+}
 #: Stages the walk does not enter: imported along the way (the scene module knows the arm) but no part of
 #: rendering a lone target or measuring its silhouette.
 _NOT_FEATURE_CODE = (
@@ -150,12 +163,17 @@ def feature_source_files(source: str = "mask") -> list[Path]:
     """The source files (transitive ``dkpos`` imports of :data:`FEATURE_ROOTS`) the features depend on."""
     import importlib.util
 
-    roots = list(FEATURE_ROOTS["mask"]) + (list(FEATURE_ROOTS["segmented"]) if source == "segmented" else [])
+    if source not in FEATURE_ROOTS:
+        raise ValueError(f"source: expected one of {tuple(FEATURE_ROOTS)}, got {source!r}")
+    if source == "pipeline":  # the paper-protocol renderer (dkpos.sim.datasets) plays no part
+        roots = ["dkpos.vision.shape", *FEATURE_ROOTS["pipeline"]]
+    else:
+        roots = list(FEATURE_ROOTS["mask"]) + (list(FEATURE_ROOTS[source]) if source != "mask" else [])
     seen: dict[str, Path] = {}
     todo = list(roots)
     while todo:
         name = todo.pop()
-        if name in seen or name.startswith(_NOT_FEATURE_CODE):
+        if name in seen or (name.startswith(_NOT_FEATURE_CODE) and name not in roots):
             continue
         try:
             spec = importlib.util.find_spec(name)
@@ -264,6 +282,103 @@ def simulated_shape_features(
         torch.save(out.to_dict(), tmp)
         os.replace(tmp, path)
     return out
+
+
+def pipeline_view_features(
+    n: int = 1000,
+    seed: int = 1000,
+    cache_dir: str | Path | None = None,
+    use_cache: bool = True,
+    progress: bool = False,
+    style: str = "batch",
+    window: int = 160,
+    pipeline_config=None,
+) -> ShapeFeatures:
+    """The 7 shape features of targets segmented the way the positioning pipeline segments them.
+
+    Renders the first frame of ``n`` random scenes (``dkpos.sim.TargetViewDataset``: the full
+    Kinect camera cropped around the target, the arm at its start pose, sensor noise), segments
+    the target with ``dkpos.pipeline.perception.segment_target`` under the pipeline's settings
+    (``pipeline_config.vision.segment`` and ``.target``; default ``PipelineConfig()``) and
+    measures the region with ``dkpos.vision.shape_features``: the features
+    ``perceive_target`` hands the classifier. A scene where nothing is segmented is invalid.
+
+    Args:
+        n: number of scenes.
+        seed: the scenes' seed.
+        cache_dir, use_cache, progress: as :func:`simulated_shape_features`.
+        style: ``"batch"``: the scenes of ``sample_scenes(n, seed)``; ``"evaluate"``: scene ``i``
+            is ``sample_scenes(1, seed=scene_seed(seed, i))[0]``, as ``dkpos evaluate`` draws them.
+        window: crop side (pixels).
+        pipeline_config: a ``dkpos.pipeline.PipelineConfig`` (its segmentation settings).
+
+    Returns:
+        :class:`ShapeFeatures` (float64 features; ``kind_id`` is the scene index).
+    """
+    from dkpos.pipeline.perception import segment_target
+    from dkpos.pipeline.positioning import PipelineConfig
+    from dkpos.recognition.views import TargetViewDataset
+    from dkpos.vision import shape_features
+
+    if style not in ("batch", "evaluate"):
+        raise ValueError(f"style: expected 'batch' or 'evaluate', got {style!r}")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"n: expected an int >= 1, got {n!r}")
+    cfg = pipeline_config if pipeline_config is not None else PipelineConfig()
+    ident = ("pipeline", int(n), int(seed), style, int(window), repr(cfg.vision.segment), repr(cfg.target))
+    key = hashlib.sha256(repr((ident, source_digest("pipeline"))).encode()).hexdigest()[:20]
+    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    path = cache / f"pipeline_features_{key}.pt"
+    if use_cache and path.is_file():
+        try:
+            return ShapeFeatures(**torch.load(path, weights_only=True))
+        except Exception:  # a stale / partial cache file: rebuild it
+            pass
+    scenes = None
+    if style == "evaluate":
+        from dkpos.pipeline.evaluate import scene_seed
+        from dkpos.sim import sample_scenes
+
+        scenes = [sample_scenes(1, seed=scene_seed(seed, i))[0] for i in range(n)]
+    ds = TargetViewDataset(n, seed, window=window, scenes=scenes, progress=progress)
+    feats, valids = [], []
+    for s in range(0, len(ds), 50):
+        mask, found, _ = segment_target(ds.images[s : s + 50], cfg.vision.segment, cfg.target)
+        f, v = shape_features(mask)
+        feats.append(f.to(torch.float64))
+        valids.append(v.to(torch.bool) & found)
+    out = ShapeFeatures(
+        torch.cat(feats),
+        ds.labels.clone(),
+        torch.cat(valids),
+        torch.arange(len(ds), dtype=torch.int64),
+        None,
+    )
+    if use_cache:
+        cache.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        torch.save(out.to_dict(), tmp)
+        os.replace(tmp, path)
+    return out
+
+
+def concat_features(parts: list[ShapeFeatures]) -> ShapeFeatures:
+    """Stack feature tables (``kind_id`` offset so that ids stay distinct; ``view_id`` kept where all have one)."""
+    if not parts:
+        raise ValueError("parts: expected at least one feature table")
+    kind, off = [], 0
+    for p in parts:
+        k = p.kind_id if p.kind_id is not None else torch.arange(p.labels.numel())
+        kind.append(k + off)
+        off += int(k.max()) + 1 if k.numel() else 0
+    views = None if any(p.view_id is None for p in parts) else torch.cat([p.view_id for p in parts])
+    return ShapeFeatures(
+        torch.cat([p.features for p in parts]),
+        torch.cat([p.labels for p in parts]),
+        torch.cat([p.valid for p in parts]),
+        torch.cat(kind),
+        views,
+    )
 
 
 class FullBatch(Dataset):

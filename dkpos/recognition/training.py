@@ -36,6 +36,8 @@ from dkpos.recognition.config import ClassifierTrainConfig
 from dkpos.recognition.datamodule import (
     ShapeFeatureDataModule,
     ShapeFeatures,
+    concat_features,
+    pipeline_view_features,
     simulated_shape_features,
     source_digest,
 )
@@ -226,7 +228,9 @@ def train_classifier(
         )
         clf = module.classifier
         clf.fit_scaler(dm.train.features)
-        if cfg.engine == "plain":
+        if o.method not in ("traingdx", "trainlm"):
+            raise ValueError(f"optim.method: expected 'traingdx' or 'trainlm', got {o.method!r}")
+        if o.method == "trainlm" or cfg.engine == "plain":
             dtype = clf.net.layers[0].weight.dtype
 
             def prep(part: ShapeFeatures | None):
@@ -238,7 +242,7 @@ def train_classifier(
             if progress:
                 from tqdm.auto import tqdm
 
-                bar = tqdm(total=o.epochs + 1, desc="traingdx", unit="epoch", dynamic_ncols=True)
+                bar = tqdm(total=o.epochs + 1, desc=o.method, unit="epoch", dynamic_ncols=True)
 
             def cb(epoch: int, hist: GDXHistory) -> None:
                 if bar is not None:
@@ -247,9 +251,25 @@ def train_classifier(
                         bar.set_postfix(mse=f"{hist.perf[-1]:.3g}", lr=f"{hist.lr[-1]:.3g}", refresh=False)
 
             xs, t = prep(dm.train)
-            res = train_gdx(
-                clf.net, xs, t, **optim, rules=StopRules(**rules), val=prep(dm.val), test=prep(dm.test), callback=cb
-            )
+            if o.method == "trainlm":  # Levenberg-Marquardt: the plain loop whatever the engine
+                from dkpos.recognition.trainlm import LMRules, train_lm
+
+                lm = LMRules(
+                    mu=o.lm_mu,
+                    mu_dec=o.lm_mu_dec,
+                    mu_inc=o.lm_mu_inc,
+                    mu_max=o.lm_mu_max,
+                    goal=o.goal,
+                    epochs=o.lm_epochs,
+                    min_grad=o.lm_min_grad,
+                )
+                if bar is not None:
+                    bar.reset(total=o.lm_epochs + 1)
+                res = train_lm(clf.net, xs, t, rules=lm, test=prep(dm.test), callback=cb)
+            else:
+                res = train_gdx(
+                    clf.net, xs, t, **optim, rules=StopRules(**rules), val=prep(dm.val), test=prep(dm.test), callback=cb
+                )
             if bar is not None:
                 bar.close()
             module.history = res.history
@@ -326,7 +346,23 @@ def run_training(
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     t0 = time.perf_counter()
-    if data is None:
+    source = cfg.data.source
+    if source not in ("protocol", "pipeline"):
+        raise ValueError(f"data.source: expected 'protocol' or 'pipeline', got {source!r}")
+    if data is None and source == "pipeline":
+        data = concat_features(
+            [
+                pipeline_view_features(
+                    cfg.data.pipeline_scenes,
+                    s,
+                    cfg.data.cache_dir,
+                    use_cache=cfg.data.use_cache,
+                    progress=cfg.progress,
+                )
+                for s in cfg.data.pipeline_seeds
+            ]
+        )
+    elif data is None:
         data = simulated_shape_features(
             cfg.data.seed, cfg.data.cache_dir, use_cache=cfg.data.use_cache, progress=cfg.progress, **_protocol(cfg)
         )
@@ -359,7 +395,8 @@ def run_training(
         "test_mse": float(h.tperf[best]) if h.tperf else math.nan,
         "test_accuracy": ev_test.accuracy,
         "config": _numerics_config(cfg),
-        "features_digest": source_digest(),
+        "features_source": "pipeline" if source == "pipeline" else "mask",
+        "features_digest": source_digest("pipeline" if source == "pipeline" else "mask"),
         "regenerate": "python train/train_classifier.py --ship",
     }
     ckpt = clf.save(out / "classifier.pt", metadata=metadata)
@@ -387,7 +424,23 @@ def run_training(
     robustness = robustness_seg = None
     t_rob = 0.0
     t0 = time.perf_counter()
-    if robustness_data is None and cfg.data.robustness_seed is not None:
+    robustness_title = f"Robustness: fresh scenes (seed {cfg.data.robustness_seed}):"
+    robustness_seed = cfg.data.robustness_seed
+    if robustness_data is None and source == "pipeline" and cfg.data.pipeline_eval_seed is not None:
+        robustness_seed = cfg.data.pipeline_eval_seed
+        robustness_data = pipeline_view_features(
+            cfg.data.pipeline_eval_scenes,
+            robustness_seed,
+            cfg.data.cache_dir,
+            use_cache=cfg.data.use_cache,
+            progress=cfg.progress,
+            style="evaluate",
+        )
+        robustness_title = (
+            f"Held-out pipeline views: the {cfg.data.pipeline_eval_scenes} scenes of `dkpos evaluate` "
+            f"seed {robustness_seed}, masks from the pipeline's segmentation:"
+        )
+    elif robustness_data is None and source == "protocol" and cfg.data.robustness_seed is not None:
         robustness_data = simulated_shape_features(
             cfg.data.robustness_seed,
             cfg.data.cache_dir,
@@ -426,7 +479,8 @@ def run_training(
         "num_dropped_invalid": dm.num_dropped,
         "test": ev_test.to_dict(),
         "train": ev_train.to_dict(),
-        "robustness": None if robustness is None else {**robustness.to_dict(), "seed": cfg.data.robustness_seed},
+        "data_source": source,
+        "robustness": None if robustness is None else {**robustness.to_dict(), "seed": robustness_seed},
         "robustness_segmented": None
         if robustness_seg is None
         else {**robustness_seg.to_dict(), "seed": cfg.data.robustness_seed},
@@ -451,7 +505,7 @@ def run_training(
             f"test MSE {p['test_mse']:.3g}, cylinder 59/60, box 20/20, sphere 20/20 (99%)"
         )
         if robustness is not None:
-            echo(format_evaluation(robustness, names, f"Robustness: fresh scenes (seed {cfg.data.robustness_seed}):"))
+            echo(format_evaluation(robustness, names, robustness_title))
         if robustness_seg is not None:
             title = f"Robustness: fresh scenes (seed {cfg.data.robustness_seed}), masks segmented from RGB:"
             echo(format_evaluation(robustness_seg, names, title))

@@ -35,24 +35,47 @@ __all__ = ["ShapeSampleConfig", "ShapeSampleDataset", "SequenceDataset", "shape_
 class ShapeSampleConfig:
     """The sample protocol (paper, "Object recognition" and "Target recognition experiment").
 
+    The paper photographs 30 cylinders, 10 "square" objects (boxes) and 10 spheres with a Kinect
+    above and in front of a table, each "from 20 different viewing angles" (Figure 3(d)-(f)),
+    at the Kinect's 640x480 (its example target centroid is pixel (507, 306)). Ranges and why:
+
     Attributes:
         kinds_per_class: cylinders, boxes, spheres (paper: 30, 10, 10).
         views: viewing angles per object (paper: 20).
-        window: side of the square image window (pixels) around the target.
-        focal_scale: the window's focal lengths are the camera's times this (0.5: a crop of the
-            Kinect's 320x240 mode, which keeps every kind inside a 96-pixel window at about 1 m).
-        distance_m: camera-to-target distance range (m); the Kinect sees the target at about 1 m.
-        elevation_deg: camera elevation range above the table (degrees).
+        window: side of the square image window (pixels) around the target (192 holds the
+            largest kind, a 22 cm cylinder, at the nearest distance with the full focal length).
+        focal_scale: the window's focal lengths are the camera's times this (1.0: the Kinect's
+            full 640x480 resolution, as the paper's images; 0.5 would be its 320x240 mode).
+        distance_m: camera-to-target distance range (m), drawn per object: from just past the
+            Kinect's 0.8 m near limit to the 1.3 m the positioning scenes see the target at.
+        elevation_deg: camera elevation range above the table (degrees), drawn per object: a
+            Kinect above and in front of a table looks down at the objects at 25-55 degrees
+            (the positioning scenes' camera: about 35-50); lower, the side of a box and of a
+            cylinder look alike (a rectangle), which no silhouette feature separates.
         table_color: the table's albedo seen behind the target.
+        views_mode: ``"turntable"``: one Kinect pose per object (distance and elevation drawn
+            per object) and the object turned 360/``views`` degrees between views, the camera
+            re-aimed with a small jitter; ``"orbit"``: session 1's protocol (the camera around
+            the object at 5 elevations spread over ``elevation_deg``, a random distance per view).
+        elevation_jitter_deg, distance_jitter_m: turntable jitter per view (uniform +-): the
+            object, put back on the table for each view, sits within about 1 cm of the spot the
+            Kinect aims at, which at 1 m moves the view by about 1 degree and 1 cm.
     """
 
     kinds_per_class: tuple[int, int, int] = (30, 10, 10)
     views: int = 20
-    window: int = 96
-    focal_scale: float = 0.5
-    distance_m: tuple[float, float] = (0.85, 1.15)
-    elevation_deg: tuple[float, float] = (10.0, 55.0)
+    window: int = 192
+    focal_scale: float = 1.0
+    distance_m: tuple[float, float] = (0.9, 1.3)
+    elevation_deg: tuple[float, float] = (25.0, 55.0)
     table_color: tuple[float, float, float] = (0.80, 0.68, 0.52)
+    views_mode: str = "turntable"
+    elevation_jitter_deg: float = 1.0
+    distance_jitter_m: float = 0.01
+
+    def __post_init__(self) -> None:
+        if self.views_mode not in ("turntable", "orbit"):
+            raise ValueError(f"views_mode: expected 'turntable' or 'orbit', got {self.views_mode!r}")
 
 
 def shape_kinds(seed: int = 0, config: ShapeSampleConfig = ShapeSampleConfig()) -> list[dict]:
@@ -99,8 +122,8 @@ class ShapeSampleDataset(Dataset):
     Item ``i`` is a dict: ``image`` uint8 ``(3,W,W)``, ``mask`` bool ``(1,W,W)`` (the target's true
     silhouette), ``label`` int (index into :data:`~dkpos.types.TARGET_CLASSES`), ``kind_id`` int
     (0..49, class-major: 0-29 cylinders, 30-39 boxes, 40-49 spheres) and ``view_id`` int (0..19).
-    Items are ordered kind-major, view-minor. Everything is rendered on construction (about 28 MB
-    at the default window of 96) and cached for the next construction with the same arguments
+    Items are ordered kind-major, view-minor. Everything is rendered on construction (about 150 MB
+    at the default window of 192) and cached for the next construction with the same arguments
     (treat the tensors as read-only); the stacked tensors are available as ``images``,
     ``masks``, ``labels``, ``kind_ids``, ``view_ids``.
 
@@ -131,7 +154,7 @@ class ShapeSampleDataset(Dataset):
         self.seed = int(seed)
         key = (self.seed, config, sensor, camera, dtype)
         if key not in _SHAPE_CACHE:
-            _SHAPE_CACHE.clear()  # keep one rendered set at a time (about 28 MB)
+            _SHAPE_CACHE.clear()  # keep one rendered set at a time (about 150 MB)
             _SHAPE_CACHE[key] = self._render(config, sensor, camera, dtype)
         (self.images, self.masks, self.labels, self.kind_ids, self.view_ids, self.kinds) = _SHAPE_CACHE[key]
 
@@ -142,17 +165,28 @@ class ShapeSampleDataset(Dataset):
         g = torch.Generator().manual_seed(self.seed + 7)
         view = torch.arange(V, dtype=torch.float64).repeat(len(kinds))
         kind_offset = torch.rand(len(kinds), generator=g, dtype=torch.float64).repeat_interleave(V)
-        azimuth = 2 * math.pi * (view / V + kind_offset)
         lo, hi = (math.radians(v) for v in config.elevation_deg)
-        steps = max(1, min(5, V) - 1)
-        elevation = lo + (hi - lo) * ((view % 5) / steps).clamp(max=1.0)
-        distance = config.distance_m[0] + (config.distance_m[1] - config.distance_m[0]) * torch.rand(
-            n, generator=g, dtype=torch.float64
-        )
+        if config.views_mode == "orbit":
+            azimuth = 2 * math.pi * (view / V + kind_offset)
+            steps = max(1, min(5, V) - 1)
+            elevation = lo + (hi - lo) * ((view % 5) / steps).clamp(max=1.0)
+            distance = config.distance_m[0] + (config.distance_m[1] - config.distance_m[0]) * torch.rand(
+                n, generator=g, dtype=torch.float64
+            )
+            yaw = 2 * math.pi * torch.rand(n, generator=g, dtype=torch.float64)
+        else:  # turntable: one Kinect pose per object, the object turned by 360/V degrees per view
+            k_elev = lo + (hi - lo) * torch.rand(len(kinds), generator=g, dtype=torch.float64)
+            k_dist = config.distance_m[0] + (config.distance_m[1] - config.distance_m[0]) * torch.rand(
+                len(kinds), generator=g, dtype=torch.float64
+            )
+            jitter = 2 * torch.rand(2, n, generator=g, dtype=torch.float64) - 1
+            elevation = k_elev.repeat_interleave(V) + math.radians(config.elevation_jitter_deg) * jitter[0]
+            distance = k_dist.repeat_interleave(V) + config.distance_jitter_m * jitter[1]
+            azimuth = torch.zeros(n, dtype=torch.float64)
+            yaw = 2 * math.pi * (view / V + kind_offset)
         labels = torch.tensor([k["label"] for k in kinds], dtype=torch.int64).repeat_interleave(V)
         sizes = torch.tensor([k["size"] for k in kinds], dtype=torch.float64).repeat_interleave(V, 0)
         colors = torch.tensor([k["color"] for k in kinds], dtype=torch.float64).repeat_interleave(V, 0)
-        yaw = 2 * math.pi * torch.rand(n, generator=g, dtype=torch.float64)
         T_obj_cam = _look_at_origin(azimuth - yaw, elevation, distance)  # object yaw = camera azimuth shift
         images, masks = [], []
         noise_gen = torch.Generator().manual_seed(self.seed + 11)

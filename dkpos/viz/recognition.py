@@ -1,4 +1,5 @@
-"""The paper's recognition figures: training convergence (Figure 10) and test predictions (Figure 11).
+"""The paper's recognition figures: training convergence (Figure 10), test predictions (Figure 11), and
+the confusion matrix.
 
 Both build a ``matplotlib.figure.Figure`` directly (no pyplot, no global
 backend change) and optionally save it; matplotlib is imported only here.
@@ -12,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["plot_training_mse", "plot_test_predictions"]
+__all__ = ["plot_training_mse", "plot_test_predictions", "plot_confusion"]
 
 
 def _np(x) -> np.ndarray:
@@ -112,6 +113,45 @@ def plot_test_predictions(
     ax.set_ylabel("Classification")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="upper left")
+    fig.tight_layout()
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path)
+    return fig
+
+
+def plot_confusion(
+    confusion: Sequence[Sequence[int]],
+    class_names: Sequence[str] = ("cylinder", "box", "sphere"),
+    title: str = "Confusion matrix",
+    path: str | Path | None = None,
+):
+    """The confusion matrix ``(K,K)`` (rows: actual class, columns: predicted) as an annotated image.
+
+    Returns:
+        the ``matplotlib.figure.Figure``.
+    """
+    from matplotlib.figure import Figure
+
+    c = _np(confusion)
+    k = len(class_names)
+    if c.shape != (k, k):
+        raise ValueError(f"confusion: expected a ({k},{k}) matrix (one row and column per class), got {c.shape}")
+    fig = Figure(figsize=(4.2, 3.8), dpi=120)
+    ax = fig.add_subplot(1, 1, 1)
+    ax.imshow(c, cmap="Blues", vmin=0)
+    for i in range(k):
+        for j in range(k):
+            ax.text(
+                j, i, f"{int(c[i, j])}", ha="center", va="center", color="black" if c[i, j] < c.max() / 2 else "white"
+            )
+    ax.set_xticks(range(k))
+    ax.set_xticklabels(class_names)
+    ax.set_yticks(range(k))
+    ax.set_yticklabels(class_names)
+    ax.set_xlabel("Predicted")
+    ax.set_ylabel("Actual")
+    ax.set_title(title)
     fig.tight_layout()
     if path is not None:
         Path(path).parent.mkdir(parents=True, exist_ok=True)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from dkpos.viz.recognition import plot_test_predictions, plot_training_mse
+from dkpos.viz.recognition import plot_confusion, plot_test_predictions, plot_training_mse
 
 
 def test_figure10_lines_are_the_given_curves(tmp_path):
@@ -38,3 +38,15 @@ def test_bad_input():
         plot_test_predictions([0.1, 0.2], [0.1])
     with pytest.raises(ValueError, match="class_names"):
         plot_test_predictions([0.1], [0.1], class_values=(0.1, 0.2), class_names=("a",))
+
+
+def test_confusion_plot_shows_the_counts(tmp_path):
+    cm = np.array([[59, 1, 0], [0, 20, 0], [0, 2, 18]])
+    fig = plot_confusion(cm, path=tmp_path / "cm.png")
+    ax = fig.axes[0]
+    np.testing.assert_array_equal(ax.get_images()[0].get_array(), cm)
+    assert sorted(t.get_text() for t in ax.texts) == sorted(str(v) for v in cm.ravel())
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["cylinder", "box", "sphere"]
+    assert (tmp_path / "cm.png").stat().st_size > 1000
+    with pytest.raises(ValueError, match="confusion"):
+        plot_confusion(np.zeros((2, 2)))
