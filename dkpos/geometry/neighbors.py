@@ -100,11 +100,6 @@ class _Grid:
         return self.starts[pos], torch.where(found, self.counts[pos], torch.zeros_like(pos))
 
 
-def _box_lb2(q: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
-    """Squared distance from points ``q`` (...,3) to the boxes ``[lo, hi]`` (...,3), broadcast."""
-    return ((lo - q).clamp_min(0) + (q - hi).clamp_min(0)).square().sum(-1)
-
-
 def _spread_bits(x: Tensor) -> Tensor:
     """Spread the low 16 bits of ``x`` (int64) to every third bit (Morton encoding)."""
     x = x & 0xFFFF
@@ -164,6 +159,10 @@ class _Blocks:
         jg = torch.arange(G, device=dev)
         bpos = self.sb_blk_first[:, None] + torch.minimum(jg, (self.sb_nblk - 1).clamp_min(0)[:, None])
         self.sb_lo, self.sb_hi = _take(self.lo, bpos).amin(1), _take(self.hi, bpos).amax(1)
+        # coordinate planes (3,n): distances by per-coordinate fused ops, not sums over a last dim of 3
+        self.xyz_p = self.xyz.t().contiguous()
+        self.lo_p, self.hi_p = self.lo.t().contiguous(), self.hi.t().contiguous()
+        self.sb_lo_p, self.sb_hi_p = self.sb_lo.t().contiguous(), self.sb_hi.t().contiguous()
 
     def search_tree(self, q: Tensor, qb: Tensor, qself: Tensor | None, k: int, budget: int) -> tuple[Tensor, Tensor]:
         """Exact kNN of queries ``q`` (Qh,3) in samples ``qb`` through the two-level hierarchy.
@@ -193,14 +192,16 @@ class _Blocks:
             qsf = None if qself is None else qself[s:e]
             sb_ok = js < self.nsb[bs, None]
             sb = torch.where(sb_ok, self.sb_first[bs, None] + js, torch.zeros_like(js))
-            lbS = _box_lb2(qs[:, None], _take(self.sb_lo, sb), _take(self.sb_hi, sb)).masked_fill_(~sb_ok, math.inf)
+            qp = qs.t()
+            lbS = _box_lb2_p(qp[..., None], _take_p(self.sb_lo_p, sb), _take_p(self.sb_hi_p, sb))
+            lbS.masked_fill_(~sb_ok, math.inf)
             # 1) an upper bound of the k-th distance: the points of the nearest blocks of the m1
             # nearest superblocks
             near = torch.topk(lbS, m1, dim=1, largest=False)
             sbn = sb.gather(1, near.indices)  # (q,m1)
             bok = (jg < _take(self.sb_nblk, sbn)[..., None]) & torch.isfinite(near.values)[..., None]
             blk = torch.where(bok, _take(self.sb_blk_first, sbn)[..., None] + jg, torch.zeros_like(jg)).flatten(1)
-            lbB = _box_lb2(qs[:, None], _take(self.lo, blk), _take(self.hi, blk))
+            lbB = _box_lb2_p(qp[..., None], _take_p(self.lo_p, blk), _take_p(self.hi_p, blk))
             lbB.masked_fill_(~bok.flatten(1), math.inf)
             nearB = torch.topk(lbB, min(blk.shape[1], -(-k // S) + 2), dim=1, largest=False)
             d2, _ = self._distances(qs, qsf, blk.gather(1, nearB.indices), torch.isfinite(nearB.values))
@@ -214,7 +215,7 @@ class _Blocks:
             sbp = sb.view(-1).index_select(0, f)
             bok = jg < _take(self.sb_nblk, sbp)[:, None]
             blk = torch.where(bok, _take(self.sb_blk_first, sbp)[:, None] + jg, torch.zeros_like(jg))
-            lbB = _box_lb2(_take(qs, qi)[:, None], _take(self.lo, blk), _take(self.hi, blk))
+            lbB = _box_lb2_p(_take_p(qp, qi)[..., None], _take_p(self.lo_p, blk), _take_p(self.hi_p, blk))
             lbB.masked_fill_(~bok, math.inf)
             f = ((lbB <= _take(ub, qi)[:, None]) & bok).view(-1).nonzero().squeeze(1)
             pq = qi.index_select(0, torch.div(f, G, rounding_mode="floor"))  # sorted by query
@@ -245,7 +246,7 @@ class _Blocks:
             pos = _take(self.start, pblk)[:, None] + jp
             ok = jp < _take(self.count, pblk)[:, None]
             pos = torch.where(ok, pos, torch.zeros_like(pos))
-            d2 = (_take(self.xyz, pos) - _take(qs, pq)[:, None]).square_().sum(-1)
+            d2 = _dist2_p(_take_p(self.xyz_p, pos), _take_p(qp, pq)[..., None])
             ok &= d2 <= _take(ub, pq)[:, None]
             if qsf is not None:
                 ok &= _take(self.gid, pos) != _take(qsf, pq)[:, None]
@@ -292,12 +293,36 @@ class _Blocks:
             ok = ok & blocks_ok[..., None]
         pos = torch.where(ok, pos, torch.zeros_like(pos)).flatten(1)
         ok = ok.flatten(1)
-        d2 = (_take(self.xyz, pos) - q[:, None]).square_().sum(-1)
+        d2 = _dist2_p(_take_p(self.xyz_p, pos), q.t()[..., None])
         ids = _take(self.gid, pos)
         d2.masked_fill_(~ok, math.inf)
         if qself is not None:
             d2.masked_fill_(ids == qself[:, None], math.inf)
         return d2, ids
+
+
+def _take_p(t: Tensor, idx: Tensor) -> Tensor:
+    """``t[:, idx]`` for coordinate planes ``t`` (3,n) and an index tensor of any shape."""
+    return t.index_select(1, idx.reshape(-1)).view(t.shape[0], *idx.shape)
+
+
+def _dist2_p(a: Tensor, q: Tensor) -> Tensor:
+    """Squared distances between points given as coordinate planes ``(3,...)`` (broadcast)."""
+    d = a[0] - q[0]
+    out = d * d
+    for c in (1, 2):
+        torch.sub(a[c], q[c], out=d)
+        out.addcmul_(d, d)
+    return out
+
+
+def _box_lb2_p(q: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
+    """Squared distance from points ``q`` to the boxes ``[lo, hi]``, all as coordinate planes ``(3,...)``."""
+    out = None
+    for c in range(3):
+        d = torch.maximum(lo[c] - q[c], q[c] - hi[c]).clamp_min_(0)
+        out = d * d if out is None else out.addcmul_(d, d)
+    return out
 
 
 def _take(t: Tensor, idx: Tensor) -> Tensor:
