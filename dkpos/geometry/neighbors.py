@@ -813,19 +813,19 @@ def _window_pass(planes: Tensor, far: float, H: int, W: int, pad: int, k: int, w
 
 
 def _window_brute_force(
-    flat: Tensor, b: Tensor, row: Tensor, col: Tensor, M: int, H: int, W: int, k: int, budget: int
+    flat_p: Tensor, b: Tensor, row: Tensor, col: Tensor, M: int, H: int, W: int, k: int, budget: int
 ) -> tuple[Tensor, Tensor, Tensor]:
     """k nearest among the points of the ``(2M+1)^2`` window around each query pixel (itself excluded).
 
-    ``flat`` is the ``(B*H*W,3)`` cloud (NaN invalid). Returns the sum of the distances, their count
-    (finite ones) and the k-th distance (``inf`` if fewer), each ``(Q,)``.
+    ``flat_p`` is the cloud as coordinate planes ``(3,B*H*W)`` (NaN invalid). Returns the sum of the
+    distances, their count (finite ones) and the k-th distance (``inf`` if fewer), each ``(Q,)``.
     """
     L = 2 * M + 1
     Q = b.numel()
-    dev = flat.device
-    s_out = flat.new_empty(Q)
+    dev = flat_p.device
+    s_out = flat_p.new_empty(Q)
     n_out = torch.empty(Q, dtype=torch.int64, device=dev)
-    t_out = flat.new_empty(Q)
+    t_out = flat_p.new_empty(Q)
     off = torch.arange(-M, M + 1, device=dev)
     per = max(1, budget // (L * L))
     kk = min(k, L * L)
@@ -836,9 +836,8 @@ def _window_brute_force(
         inside = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
         me = (rr == row[s:e, None, None]) & (cc == col[s:e, None, None])
         pix = (b[s:e, None, None] * H + rr.clamp(0, H - 1)) * W + cc.clamp(0, W - 1)
-        cand = flat.index_select(0, pix.reshape(-1)).view(e - s, L * L, 3)
-        q = flat.index_select(0, ((b[s:e] * H + row[s:e]) * W + col[s:e]))
-        d2 = (cand - q[:, None]).square().sum(-1)
+        q = flat_p.index_select(1, ((b[s:e] * H + row[s:e]) * W + col[s:e]))
+        d2 = _dist2_p(_take_p(flat_p, pix.view(e - s, L * L)), q[..., None])
         d2 = d2.masked_fill((~inside | me).reshape(e - s, L * L), math.inf).nan_to_num_(nan=math.inf, posinf=math.inf)
         v = torch.topk(d2, kk, dim=1, largest=False).values.sqrt_()
         fin = torch.isfinite(v)
@@ -938,6 +937,7 @@ def _organized_knn_sum(cloud, k, window, depth, band_elements, chunk_elements, m
     r_all = torch.div(rc, W, rounding_mode="floor")
     c_all = rc - r_all * W
     flat = cloud.reshape(-1, 3)
+    flat_p = flat.t().contiguous()
     # 1) certify the window results
     g = bounds.radius(flat.nan_to_num(0.0), b_all, r_all, c_all, R + 1)
     todo &= ~(ok.reshape(-1) & (t.reshape(-1) <= g))
@@ -949,7 +949,7 @@ def _organized_knn_sum(cloud, k, window, depth, band_elements, chunk_elements, m
         lost = (~torch.isfinite(U)).nonzero().squeeze(1)
         if lost.numel():  # a missing point among the first k: the window's exact k-th instead
             p = rest[lost]
-            U[lost] = _window_brute_force(flat, b_all[p], r_all[p], c_all[p], R, H, W, k, chunk_elements)[2]
+            U[lost] = _window_brute_force(flat_p, b_all[p], r_all[p], c_all[p], R, H, W, k, chunk_elements)[2]
         level_M = torch.full_like(rest, -1)
         M = R
         while (2 * M + 1) ** 2 <= max_window_pixels:
@@ -965,7 +965,7 @@ def _organized_knn_sum(cloud, k, window, depth, band_elements, chunk_elements, m
         kths = kth.reshape(-1)
         for M in sorted(set(level_M.tolist()) - {-1}):
             p = rest[level_M == M]
-            s_m, n_m, t_m = _window_brute_force(flat, b_all[p], r_all[p], c_all[p], M, H, W, k, chunk_elements)
+            s_m, n_m, t_m = _window_brute_force(flat_p, b_all[p], r_all[p], c_all[p], M, H, W, k, chunk_elements)
             sums[p] = s_m
             kths[p] = t_m
             todo[p] = False
