@@ -26,9 +26,10 @@ e2e:                               # dkpos.pipeline.end_to_end.EndToEndConfig
   w_tc: 1.0
   w_class: 0.1
   w_kinematic: 0.0                 # |FK(q) - EEC_vision|, no ground truth needed
-  lr_threshold: 2.0                # grey levels per step (Adam)
+  camera_from_tc: false            # the camera learns from the EEC terms; the TC term trains the target chain
+  lr_threshold: 3.0                # grey levels per step (Adam)
   lr_temperature: 0.05
-  lr_camera: 0.002                 # rad and m per step
+  lr_camera: 0.004                 # rad and m per step
   lr_noise: 0.05
   lr_classifier: 0.001
   lr_class_offsets: 0.02

@@ -383,6 +383,7 @@ def train_end_to_end(
 ) -> E2ELightningModule:
     """Fit ``model`` with Lightning (CSV logs and checkpoints under ``out_dir``); returns the LightningModule."""
     pl.seed_everything(cfg.seed, workers=True, verbose=False)
+    validate = validate and datamodule.cfg.val_scenes > 0
     module = E2ELightningModule(model, datamodule.camera, cfg.final_lr_fraction)
     logger = False
     callbacks = []

@@ -106,11 +106,15 @@ class EndToEndConfig:
     w_tc: float = 1.0  # TC vs the true target centroid
     w_class: float = 0.1  # cross-entropy of the soft class output
     w_kinematic: float = 0.0  # |FK(q) - EEC_observed|: no ground truth needed (self-calibration)
+    # whether the TC term may move the camera: off, the camera learns from the EEC terms only (many frames of
+    # an accurate gripper fit), while the TC term trains the target chain; a TC still wrong because of a
+    # wrong threshold would otherwise drag the camera with it
+    camera_from_tc: bool = False
     huber_delta: float = 3.0  # Huber transition of the per-point error (in length_scale_m units)
     # ---- optimisation (per-group learning rates of Adam; units per step)
-    lr_threshold: float = 2.0  # grey levels
+    lr_threshold: float = 3.0  # grey levels
     lr_temperature: float = 0.05  # log grey levels
-    lr_camera: float = 2e-3  # rad and m
+    lr_camera: float = 4e-3  # rad and m
     lr_dh: float = 1e-3  # rad and m
     lr_noise: float = 0.05  # log px^2
     lr_classifier: float = 1e-3
@@ -630,7 +634,7 @@ class EndToEndPositioning(nn.Module):
             eec_base=pad(eec_base_mid),
             eec_valid=pad(known, False),
             tc_cam=tgt[0],
-            tc_base=transform_points(T_bc, tgt[0]),
+            tc_base=transform_points(T_bc if self.cfg.camera_from_tc else T_bc.detach(), tgt[0]),
             tc_valid=tgt[1],
             tc_surface_cam=tgt[2],
             class_logits=tgt[3],
