@@ -79,13 +79,16 @@ def run_program(prog: Program, inputs: list[Tensor], slots: list[Tensor], output
     when that is given (no copy); otherwise the result is the slot tensor.
     """
     final = {}
+    redirected = set()
     for k, ref in enumerate(prog.outputs):
         if ref[0] == "slot" and outputs[k] is not None:
-            # the last instruction that writes this slot produces the output value
-            for i in range(len(prog.instructions) - 1, -1, -1):
-                if prog.instructions[i][1] == ref[1]:
-                    final[i] = outputs[k]
-                    break
+            # the last instruction that writes this slot produces the output value: write it to the output
+            # directly, unless a later instruction reads it back from the slot
+            ins = prog.instructions
+            i = max(j for j, op in enumerate(ins) if op[1] == ref[1])
+            if all(("slot", ref[1]) not in (op[2], op[3]) for op in ins[i + 1 :]):
+                final[i] = outputs[k]
+                redirected.add(k)
     minimum, maximum = torch.minimum, torch.maximum
     for i, (is_max, dst, ra, rb) in enumerate(prog.instructions):
         a = inputs[ra[1]] if ra[0] == "in" else slots[ra[1]]
@@ -94,8 +97,8 @@ def run_program(prog: Program, inputs: list[Tensor], slots: list[Tensor], output
     res = []
     for k, ref in enumerate(prog.outputs):
         if outputs[k] is not None:
-            if ref[0] == "in":
-                outputs[k].copy_(inputs[ref[1]])
+            if k not in redirected:
+                outputs[k].copy_(inputs[ref[1]] if ref[0] == "in" else slots[ref[1]])
             res.append(outputs[k])
         else:
             res.append(inputs[ref[1]] if ref[0] == "in" else slots[ref[1]])

@@ -172,3 +172,21 @@ def test_no_grad_float_path_equals_the_autograd_path(rng):
     for k in (3, 5):
         xg = x.clone().requires_grad_(True)
         torch.testing.assert_close(median_blur(xg, k).detach(), median_blur(x, k), rtol=0, atol=0)
+
+
+def test_selection_programs_reuse_slots_and_honour_outputs(rng):
+    # a small program checked against numpy: slot reuse at last use, an output read again after it is final
+    from dkpos.vision._selection import compile_program, run_program
+
+    # v3 = min(v0, v1); v4 = max(v0, v1); v5 = max(v3, v2); v6 = min(v4, v5); outputs v5 (read by v6) and v6
+    ops = [(False, 3, 0, 1), (True, 4, 0, 1), (True, 5, 3, 2), (False, 6, 4, 5), (True, 7, 0, 2)]
+    prog = compile_program(3, ops, [5, 6])
+    assert len(prog.instructions) == 4 and prog.n_slots <= 3  # v7 is dead
+    x = [torch.from_numpy(rng.integers(0, 256, (4, 5), dtype=np.uint8)) for _ in range(3)]
+    slots = [torch.empty(4, 5, dtype=torch.uint8) for _ in range(prog.n_slots)]
+    outs = [torch.empty(4, 5, dtype=torch.uint8), torch.empty(4, 5, dtype=torch.uint8)]
+    run_program(prog, x, slots, outs)
+    a, b, c = (t.numpy() for t in x)
+    v5 = np.maximum(np.minimum(a, b), c)
+    np.testing.assert_array_equal(outs[0].numpy(), v5)
+    np.testing.assert_array_equal(outs[1].numpy(), np.minimum(np.maximum(a, b), v5))
