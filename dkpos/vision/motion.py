@@ -103,9 +103,11 @@ def _uint8_level(threshold: float) -> int:
 def _motion_masks_u8(seq: Tensor, c: int) -> Tensor:
     """Hard masks of a uint8 ``(B,T,1,H,W)`` sequence, ``0 <= c < 255``, in cache-sized blocks.
 
-    A block is frames ``t0 .. t1+1`` of one sequence over a band of rows: its
-    ``t1 - t0 + 1`` differences ``|I_(t+1) - I_t| > c`` (max - min, compare)
-    are computed once and AND-ed pairwise into the masks ``t0 .. t1-1``.
+    A block is frames ``t0 .. t1+1`` of every sequence over a band of rows:
+    its ``t1 - t0 + 1`` differences ``|I_(t+1) - I_t| > c`` (max - min,
+    compare) are computed once and AND-ed pairwise into the masks
+    ``t0 .. t1-1``. The loop runs over blocks (for the cache), never over
+    sequences or frames one by one.
     """
     b, t, _, h, w = seq.shape
     out = torch.empty((b, t - 2, 1, h, w), dtype=torch.bool, device=seq.device)
@@ -113,29 +115,27 @@ def _motion_masks_u8(seq: Tensor, c: int) -> Tensor:
         # many frames per block, so the one extra difference per block is cheap; bands of rows to fit
         bn = min(t - 2, _BLOCK_FRAMES)
         px = _BLOCK_PIXELS * max(1, torch.get_num_threads())  # per intra-op thread
-        bands = -(-h // max(1, px // max(1, bn * w)))
+        bands = -(-h // max(1, px // max(1, b * bn * w)))
         bh = -(-h // bands)  # equal bands
-    else:  # one block per sequence: no cache to fit
+    else:  # one block: no cache to fit
         bn, bh = t - 2, h
-    bn, bh = min(bn, t - 2), min(bh, h)
-    hi = seq.new_empty((bn + 1, 1, bh, w))
-    lo = seq.new_empty((bn + 1, 1, bh, w))
-    level = torch.full((1, 1, 1, w), c, dtype=torch.uint8, device=seq.device)  # broadcast: one row read
-    moved = torch.empty((bn + 1, 1, bh, w), dtype=torch.bool, device=seq.device)
-    for i in range(b):
-        for t0 in range(0, t - 2, bn):
-            t1 = min(t - 2, t0 + bn)
-            k = t1 - t0 + 1  # differences of frames t0 .. t1 + 1
-            for y0 in range(0, h, bh):
-                y1 = min(h, y0 + bh)
-                m = y1 - y0
-                nxt, cur = seq[i, t0 + 1 : t1 + 2, :, y0:y1], seq[i, t0 : t1 + 1, :, y0:y1]
-                d, e, mv = hi[:k, :, :m], lo[:k, :, :m], moved[:k, :, :m]
-                torch.maximum(nxt, cur, out=d)
-                torch.minimum(nxt, cur, out=e)
-                d -= e  # |I_(t+1) - I_t| without leaving uint8
-                torch.gt(d, level, out=mv)  # tensor-tensor compare: vectorised
-                torch.bitwise_and(mv[:-1], mv[1:], out=out[i, t0:t1, :, y0:y1])
+    hi = seq.new_empty((b, bn + 1, 1, bh, w))
+    lo = seq.new_empty((b, bn + 1, 1, bh, w))
+    level = torch.full((1, 1, 1, 1, w), c, dtype=torch.uint8, device=seq.device)  # broadcast: one row read
+    moved = torch.empty((b, bn + 1, 1, bh, w), dtype=torch.bool, device=seq.device)
+    for t0 in range(0, t - 2, bn):
+        t1 = min(t - 2, t0 + bn)
+        k = t1 - t0 + 1  # differences of frames t0 .. t1 + 1
+        for y0 in range(0, h, bh):
+            y1 = min(h, y0 + bh)
+            m = y1 - y0
+            nxt, cur = seq[:, t0 + 1 : t1 + 2, :, y0:y1], seq[:, t0 : t1 + 1, :, y0:y1]
+            d, e, mv = hi[:, :k, :, :m], lo[:, :k, :, :m], moved[:, :k, :, :m]
+            torch.maximum(nxt, cur, out=d)
+            torch.minimum(nxt, cur, out=e)
+            d -= e  # |I_(t+1) - I_t| without leaving uint8
+            torch.gt(d, level, out=mv)  # tensor-tensor compare: vectorised
+            torch.bitwise_and(mv[:, :-1], mv[:, 1:], out=out[:, t0:t1, :, y0:y1])
     return out
 
 
