@@ -100,3 +100,8 @@ def test_rejects_wrong_dtype():
         to_gray(torch.zeros(1, 3, 2, 2, dtype=torch.int32))
     with pytest.raises(TypeError, match="rgb"):
         to_gray(np.zeros((1, 3, 2, 2)))
+
+
+def test_uint8_empty_batch():
+    g = to_gray(torch.zeros(0, 3, 4, 5, dtype=torch.uint8))
+    assert g.shape == (0, 1, 4, 5) and g.dtype == torch.uint8

@@ -190,3 +190,9 @@ def test_selection_programs_reuse_slots_and_honour_outputs(rng):
     v5 = np.maximum(np.minimum(a, b), c)
     np.testing.assert_array_equal(outs[0].numpy(), v5)
     np.testing.assert_array_equal(outs[1].numpy(), np.minimum(np.maximum(a, b), v5))
+
+
+def test_empty_batches():
+    for k in (3, 5):
+        assert median_blur(torch.zeros(0, 1, 4, 5, dtype=torch.uint8), k).shape == (0, 1, 4, 5)
+        assert median_blur(torch.zeros(2, 0, 4, 5, dtype=torch.uint8), k).shape == (2, 0, 4, 5)

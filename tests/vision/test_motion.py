@@ -94,3 +94,11 @@ def test_sequence_blocks_match_the_float_rule(rng, shape, t):
     ref = _ref(f[:, :-2], f[:, 1:-1], f[:, 2:], t)
     assert ours.dtype == torch.bool and ours.shape == ref.shape
     np.testing.assert_array_equal(ours.numpy(), ref)
+
+
+def test_uint8_empty_batch_and_strided_frames(rng):
+    assert motion_masks(torch.zeros(0, 4, 1, 4, 5, dtype=torch.uint8)).shape == (0, 2, 1, 4, 5)
+    seq = rng.integers(0, 256, (1, 6, 1, 7, 12), dtype=np.uint8)
+    view = torch.from_numpy(seq)[..., ::2]  # non-contiguous frames
+    f = seq[..., ::2].astype(np.float64) / 255
+    np.testing.assert_array_equal(motion_masks(view).numpy(), _ref(f[:, :-2], f[:, 1:-1], f[:, 2:], 0.0118))
