@@ -32,7 +32,7 @@ from dkpos.geometry.fitting import (
     select_primitive,
     support_height,
 )
-from dkpos.geometry.neighbors import knn, knn_self
+from dkpos.geometry.neighbors import knn, knn_self, organized_knn_sum
 from dkpos.geometry.surface import (
     cloud_sdf_grid,
     estimate_normals,
@@ -73,6 +73,7 @@ __all__ = [
     "register_depth",
     "knn",
     "knn_self",
+    "organized_knn_sum",
     "neighbour_mean_distance",
     "sor_threshold",
     "statistical_outlier_removal",
