@@ -19,7 +19,7 @@ from dkpos.vision._util import check_image, check_temperature
 __all__ = ["three_frame_difference", "motion_masks", "frame_difference_mask"]
 
 # blocks of the uint8 sequence form: up to 32 frames (the extra difference of a block costs 1/32) over a band
-# of rows, about 2**19 mask pixels (its 3 one-byte planes and the input stay in cache)
+# of rows, about 2**19 mask pixels per intra-op thread (its 2 one-byte planes and the input stay in cache)
 _BLOCK_FRAMES = 32
 _BLOCK_PIXELS = 1 << 19
 
@@ -104,9 +104,9 @@ def _motion_masks_u8(seq: Tensor, c: int) -> Tensor:
     """Hard masks of a uint8 ``(B,T,1,H,W)`` sequence, ``0 <= c < 255``, in cache-sized blocks.
 
     A block is frames ``t0 .. t1+1`` of every sequence over a band of rows:
-    its ``t1 - t0 + 1`` differences ``|I_(t+1) - I_t| > c`` (max - min,
-    compare) are computed once and AND-ed pairwise into the masks
-    ``t0 .. t1-1``. The loop runs over blocks (for the cache), never over
+    its ``t1 - t0 + 1`` differences ``D = |I_(t+1) - I_t|`` (max - min) are
+    computed once; mask ``t`` is ``min(D_(t-1), D_t) > c``. Five uint8 passes
+    in cache per mask. The loop runs over blocks (for the cache), never over
     sequences or frames one by one.
     """
     b, t, _, h, w = seq.shape
@@ -122,7 +122,6 @@ def _motion_masks_u8(seq: Tensor, c: int) -> Tensor:
     hi = seq.new_empty((b, bn + 1, 1, bh, w))
     lo = seq.new_empty((b, bn + 1, 1, bh, w))
     level = torch.full((1, 1, 1, 1, w), c, dtype=torch.uint8, device=seq.device)  # broadcast: one row read
-    moved = torch.empty((b, bn + 1, 1, bh, w), dtype=torch.bool, device=seq.device)
     for t0 in range(0, t - 2, bn):
         t1 = min(t - 2, t0 + bn)
         k = t1 - t0 + 1  # differences of frames t0 .. t1 + 1
@@ -130,12 +129,13 @@ def _motion_masks_u8(seq: Tensor, c: int) -> Tensor:
             y1 = min(h, y0 + bh)
             m = y1 - y0
             nxt, cur = seq[:, t0 + 1 : t1 + 2, :, y0:y1], seq[:, t0 : t1 + 1, :, y0:y1]
-            d, e, mv = hi[:, :k, :, :m], lo[:, :k, :, :m], moved[:, :k, :, :m]
+            d, e = hi[:, :k, :, :m], lo[:, :k, :, :m]
             torch.maximum(nxt, cur, out=d)
             torch.minimum(nxt, cur, out=e)
-            d -= e  # |I_(t+1) - I_t| without leaving uint8
-            torch.gt(d, level, out=mv)  # tensor-tensor compare: vectorised
-            torch.bitwise_and(mv[:, :-1], mv[:, 1:], out=out[:, t0:t1, :, y0:y1])
+            d -= e  # D = |I_(t+1) - I_t| without leaving uint8
+            # D_(t-1) > c and D_t > c  <=>  min(D_(t-1), D_t) > c (tensor-tensor compare: vectorised)
+            torch.minimum(d[:, :-1], d[:, 1:], out=e[:, :-1])
+            torch.gt(e[:, :-1], level, out=out[:, t0:t1, :, y0:y1])
     return out
 
 
