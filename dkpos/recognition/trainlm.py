@@ -18,7 +18,8 @@ or bias) and ``perf = mean(e^2)``::
 
 Defaults are MATLAB's (``mu`` 0.001, ``mu_dec`` 0.1, ``mu_inc`` 10,
 ``mu_max`` 1e10, ``min_grad`` 1e-7). The Jacobian is computed per sample
-with ``torch.func.jacrev`` over the whole batch, no loop over samples; its size
+in closed form for a BPNet (back-propagation of each output, batched over the samples), else with
+``torch.func.jacrev``; its size
 is ``numel(e) x numel(X)`` (2700 x 235 for the paper's net and 900 samples).
 """
 
@@ -68,13 +69,47 @@ def _flat_params(model: nn.Module) -> tuple[list[str], list[torch.Size], list[in
     return names, shapes, sizes, flat
 
 
+def _bpnet_jacobian(net, x: Tensor) -> tuple[Tensor, Tensor]:
+    """Closed-form back-propagation of every output of a :class:`BPNet`, all samples at once."""
+    from dkpos.recognition.bpnet import TRANSFER_FUNCTIONS
+
+    a = [x]
+    for layer, name in zip(net.layers, net.transfer):
+        a.append(TRANSFER_FUNCTIONS[name][0](layer(a[-1])))
+    out = a[-1]
+    N, S = out.shape
+    # delta[n, k, :] = d out[n, k] / d (net input of the current layer); start at the output layer
+    delta = torch.eye(S, dtype=x.dtype, device=x.device).expand(N, S, S)
+    blocks = []
+    for m in range(len(net.layers) - 1, -1, -1):
+        name = net.transfer[m]
+        y = a[m + 1][:, None, :]
+        if name == "logsig":
+            delta = delta * (y * (1 - y))
+        elif name == "tansig":
+            delta = delta * (1 - y * y)
+        elif name != "purelin":
+            raise ValueError(f"transfer: no closed-form derivative for {name!r}")
+        gW = delta[..., :, None] * a[m][:, None, None, :]  # (N,S,S_m,R_m)
+        blocks.append(torch.cat([gW.reshape(N, S, -1), delta], dim=-1))
+        delta = delta @ net.layers[m].weight
+    return out, torch.cat(blocks[::-1], dim=-1).reshape(N * S, -1)
+
+
 def jacobian(model: nn.Module, x: Tensor, flat: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """Outputs ``(N,S)`` of ``model`` at ``x (N,R)`` and their Jacobian ``(N*S, P)`` w.r.t. the flattened parameters.
 
     Rows are sample-major (sample n's S outputs, then sample n+1's), columns follow
     ``model.parameters()`` order, each parameter flattened row-major. ``flat`` (``(P,)``)
-    evaluates at other parameter values than the module's.
+    evaluates at other parameter values than the module's. A :class:`~dkpos.recognition.BPNet`
+    at its own parameters is differentiated in closed form (back-propagation per output, batched
+    over the samples: O(N S P)); anything else by ``torch.func.jacrev``.
     """
+    from dkpos.recognition.bpnet import BPNet
+
+    if flat is None and isinstance(model, BPNet):
+        with torch.no_grad():
+            return _bpnet_jacobian(model, x)
     from torch.func import functional_call, jacrev
 
     names, shapes, sizes, cur = _flat_params(model)
@@ -139,7 +174,7 @@ def train_lm(
     eye = torch.eye(flat.numel(), dtype=flat.dtype, device=flat.device)
     epoch = 0
     with torch.no_grad():
-        out, J = jacobian(model, x, flat)
+        out, J = jacobian(model, x)
     e = out.reshape(-1) - t_flat
     perf = float(e.square().mean())
     reason = "epochs"
@@ -188,7 +223,7 @@ def train_lm(
             break
         epoch += 1
         with torch.no_grad():
-            out, J = jacobian(model, x, flat)
+            out, J = jacobian(model, x)
         e = out.reshape(-1) - t_flat
     tracker.restore(model)
     return GDXResult(history=hist, stop_reason=reason, epochs=epoch, best_epoch=tracker.best_epoch)

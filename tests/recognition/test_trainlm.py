@@ -21,6 +21,11 @@ def test_jacobian_matches_hand_written_backprop():
     assert J.shape == (12 * 3, sum(p.numel() for p in net.parameters()))
     np.testing.assert_allclose(out.numpy(), net(x).detach().numpy(), rtol=0, atol=1e-14)
     np.testing.assert_allclose(J.numpy(), ref.jacobian(ws, bs, net.transfer, x.numpy()), rtol=1e-12, atol=1e-14)
+    # the generic path (torch.func.jacrev at given parameter values) agrees with the closed form
+    flat = torch.cat([p.detach().flatten() for p in net.parameters()])
+    out2, J2 = jacobian(net, x, flat)
+    torch.testing.assert_close(J2, J, rtol=1e-12, atol=1e-14)
+    torch.testing.assert_close(out2, out, rtol=0, atol=1e-14)
 
 
 def test_trainlm_matches_numpy_reference_step_for_step():
