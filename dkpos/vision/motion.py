@@ -19,9 +19,10 @@ from dkpos.vision._util import check_image, check_temperature
 __all__ = ["three_frame_difference", "motion_masks", "frame_difference_mask"]
 
 # blocks of the uint8 sequence form: up to 32 frames (the extra difference of a block costs 1/32) over a band
-# of rows, about 2**19 mask pixels per intra-op thread (its 2 one-byte planes and the input stay in cache)
+# of rows, about 2**20 mask pixels per intra-op thread (its 2 one-byte planes and the input stay in L3; few blocks,
+# so few thread barriers)
 _BLOCK_FRAMES = 32
-_BLOCK_PIXELS = 1 << 19
+_BLOCK_PIXELS = 1 << 20
 
 
 def _check_threshold(threshold: object) -> float:
