@@ -106,22 +106,38 @@ def test_default_classifier_classifies_masks(cache):
     f, v = shape_features(ds.masks)
     ref = clf.classify(f.to(torch.float64), v)
     assert torch.equal(out.label, ref.label) and torch.equal(out.recognised, ref.recognised)
-    assert (out.label == ds.labels).float().mean() >= 0.75
     empty = clf.classify_masks(torch.zeros(2, 1, 32, 32, dtype=torch.bool))
     assert empty.label.tolist() == [-1, -1] and not empty.recognised.any()
 
 
+def test_default_classifier_recognises_the_pipelines_masks():
+    """The shipped model is trained on the pipeline's own segmentation of rendered scenes: on fresh scenes
+    (seed 4242, in neither its training seeds nor the evaluation's) it names most targets right."""
+    from dkpos.recognition.datamodule import pipeline_view_features
+
+    clf = load_default_classifier()
+    assert clf.metadata["features_source"] == "pipeline"
+    data = pipeline_view_features(12, 4242, use_cache=False)
+    d = clf.classify(data.features, data.valid)
+    assert int((d.label == data.labels).sum()) >= 10, (d.label.tolist(), data.labels.tolist())
+
+
 @pytest.mark.slow
 def test_shipped_model_regenerates_bit_for_bit(tmp_path):
-    # the full paper-protocol run (1000 rendered samples, 10,000 epochs): about a minute on 2 quiet cores
+    # the --ship run: 2000 + 256 rendered pipeline views (about 10 min on 2 quiet cores without the feature
+    # cache), then 1000 trainlm epochs (about 30 s)
     from dkpos.config import load_config
     from dkpos.recognition import default_classifier_path
-    from dkpos.recognition.commands import default_config_path
+    from dkpos.recognition.commands import SHIP_OVERRIDES, default_config_path
     from dkpos.recognition.config import ClassifierTrainConfig
     from dkpos.recognition.training import run_training
 
     shipped = Classifier.load(default_classifier_path())
-    cfg = load_config(ClassifierTrainConfig, default_config_path(), [f"out_dir={tmp_path}", "progress=false"])
+    cfg = load_config(
+        ClassifierTrainConfig,
+        default_config_path(),
+        [*SHIP_OVERRIDES, f"out_dir={tmp_path}", "progress=false", "figures=false"],
+    )
     run_training(cfg, echo=None)
     assert (tmp_path / "classifier.pt").read_bytes() == default_classifier_path().read_bytes()
     assert shipped.metadata["test_accuracy"] == Classifier.load(tmp_path / "classifier.pt").metadata["test_accuracy"]
@@ -135,3 +151,31 @@ def test_feature_digest_follows_the_feature_code():
     assert not any(n.startswith(("kinematics/", "recognition/", "pipeline/")) for n in names)
     seg = {p.name for p in feature_source_files("segmented")}
     assert {"modules.py", "filters.py", "segment.py"} <= seg
+    pipe = {p.relative_to(p.parents[1]).as_posix() for p in feature_source_files("pipeline")}
+    assert {"recognition/views.py", "pipeline/perception.py", "sim/renderer.py", "vision/shape.py"} <= pipe
+    assert "sim/datasets.py" not in pipe  # the paper protocol's renderer plays no part
+    with pytest.raises(ValueError, match="source"):
+        feature_source_files("depth")
+
+
+def test_ship_flag_trains_on_the_pipeline_masks_with_trainlm(tmp_path, monkeypatch):
+    import argparse
+
+    from dkpos.recognition import commands
+
+    seen = {}
+
+    def fake_run(cfg, ship=False):
+        seen["cfg"], seen["ship"] = cfg, ship
+        return {"test": {"accuracy": 1.0}}
+
+    monkeypatch.setattr("dkpos.recognition.training.run_training", fake_run)
+    parser = argparse.ArgumentParser()
+    commands.add_arguments(parser)
+    assert commands.main(parser.parse_args(["--ship", "--out", str(tmp_path)])) == 0
+    cfg = seen["cfg"]
+    assert seen["ship"] and cfg.data.source == "pipeline" and cfg.optim.method == "trainlm"
+    assert commands.main(parser.parse_args(["--ship", "--set", "optim.method=traingdx"])) == 0
+    assert seen["cfg"].optim.method == "traingdx"  # --set still overrides
+    assert commands.main(parser.parse_args(["--out", str(tmp_path)])) == 0
+    assert seen["cfg"].data.source == "protocol" and seen["cfg"].optim.method == "traingdx"

@@ -169,3 +169,25 @@ def test_training_is_bit_for_bit_reproducible(tmp_path):
     r3 = run_training(short_cfg(tmp_path / "3", "plain", 40, seed=5), data=table(), echo=None)
     assert (tmp_path / "3" / "classifier.pt").read_bytes() != b1
     assert r3["epochs"] == 40
+
+
+def test_run_training_with_trainlm_and_pipeline_source(tmp_path):
+    cfg = short_cfg(tmp_path, "lightning", 5)
+    cfg.optim.method = "trainlm"
+    cfg.optim.lm_epochs = 15
+    cfg.data.source = "pipeline"
+    report = run_training(cfg, data=table(), robustness_data=table(seed=7), echo=None)
+    assert report["data_source"] == "pipeline" and report["epochs"] <= 15
+    assert report["train"]["accuracy"] >= 0.95  # the blobs are separable; 15 LM epochs fit them
+    clf = Classifier.load(tmp_path / "classifier.pt")
+    assert clf.metadata["features_source"] == "pipeline" and clf.metadata["config"]["optim"]["method"] == "trainlm"
+    # Levenberg-Marquardt lowers the MSE at every accepted epoch: the best net is the last
+    saved = json.loads((tmp_path / "report.json").read_text())
+    assert saved["best_epoch"] == saved["epochs"]
+    cfg.optim.method = "sgd"
+    with pytest.raises(ValueError, match="optim.method"):
+        run_training(cfg, data=table(), robustness_data=table(seed=7), echo=None)
+    cfg.optim.method = "trainlm"
+    cfg.data.source = "depth"
+    with pytest.raises(ValueError, match="data.source"):
+        run_training(cfg, data=table(), echo=None)
