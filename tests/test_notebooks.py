@@ -24,7 +24,8 @@ def kernel_path(tmp_path_factory, monkeypatch_module):
     root = tmp_path_factory.mktemp("jupyter")
     spec = root / "kernels" / KERNEL
     spec.mkdir(parents=True)
-    argv = [sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}"]
+    # --matplotlib=inline: a Figure left as a cell's value is drawn as PNG, as in Jupyter with the inline backend
+    argv = [sys.executable, "-m", "ipykernel_launcher", "--matplotlib=inline", "-f", "{connection_file}"]
     (spec / "kernel.json").write_text(json.dumps({"argv": argv, "display_name": KERNEL, "language": "python"}))
     monkeypatch_module.setenv("JUPYTER_PATH", str(root))
     monkeypatch_module.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")
