@@ -11,6 +11,8 @@ test checks they agree step for step). Rows:
   (``engine: lightning``), against the same NumPy loop;
 - SGD+momentum epochs: ``torch.optim.SGD`` on the same net (not traingdx: no
   step rejection), to show what the exact algorithm costs over a stock optimizer;
+- trainlm epochs: Levenberg-Marquardt (what ``--ship`` trains with) on the same net and
+  data against the NumPy transcription of ``tests/recognition/lm_reference.py``;
 - classify: scaler + net + decision for a batch of feature vectors.
 
 Run: ``python benchmarks/bench_recognition.py [--quick] [--epochs N] [--repeat R]``.
@@ -33,7 +35,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from dkpos.recognition import Classifier, StopRules, train_gdx  # noqa: E402
 from dkpos.recognition.datamodule import ShapeFeatureDataModule, ShapeFeatures  # noqa: E402
 from dkpos.recognition.lightning import ClassifierModule  # noqa: E402
+from dkpos.recognition.trainlm import LMRules, train_lm  # noqa: E402
 from tests.recognition import gdx_reference as ref  # noqa: E402
+from tests.recognition import lm_reference as lm_ref  # noqa: E402
 
 
 def problem(n: int = 1000, seed: int = 0):
@@ -107,6 +111,16 @@ def main(argv: list[str] | None = None) -> int:
             loss.backward()
             opt.step()
 
+    lm_epochs = 10 if args.quick else 50
+    lm_rules = LMRules(goal=0.0, epochs=lm_epochs, min_grad=0.0)
+
+    def lm_ours():
+        clf.net.load_state_dict(init)
+        train_lm(clf.net, xs, t, rules=lm_rules)
+
+    def lm_peer():
+        lm_ref.trainlm(ws, bs, clf.net.transfer, xs_np, t_np, epochs=lm_epochs)
+
     xq = torch.cat([x] * 10)  # 10,000 feature vectors
     clf.trained.fill_(True)
     W = [w for w in ws]
@@ -129,6 +143,7 @@ def main(argv: list[str] | None = None) -> int:
         (f"traingdx {epochs} epochs, 810x7, 7-20-3-3", best_of(ours, repeat), best_of(peer, repeat)),
         (f"traingdx {epochs} epochs via Lightning", best_of(lightning_run, repeat), best_of(peer, repeat)),
         (f"SGD+momentum {epochs} epochs (not traingdx)", best_of(sgd, repeat), best_of(peer, repeat)),
+        (f"trainlm {lm_epochs} epochs, 810x7, 7-20-3-3", best_of(lm_ours, repeat), best_of(lm_peer, repeat)),
         ("classify 10,000 feature vectors", best_of(classify_ours, repeat * 3), best_of(classify_peer, repeat * 3)),
     ]
     print(f"{'work':48s} {'dkpos (ms)':>11s} {'NumPy (ms)':>11s} {'ratio':>7s}")
