@@ -137,6 +137,14 @@ _NOT_FEATURE_CODE = (
     "dkpos.viz",
     "dkpos.recognition",
 )
+#: For the pipeline source: perception's point-cloud geometry, imported by ``dkpos.pipeline.perception`` but no
+#: part of segmenting the target or measuring its silhouette.
+_NOT_PIPELINE_FEATURE_CODE = (
+    "dkpos.geometry.cloud",
+    "dkpos.geometry.fitting",
+    "dkpos.geometry.neighbors",
+    "dkpos.geometry.surface",
+)
 
 
 def _imported_dkpos_modules(source_file: Path, package: str) -> set[str]:
@@ -174,6 +182,8 @@ def feature_source_files(source: str = "mask") -> list[Path]:
     while todo:
         name = todo.pop()
         if name in seen or (name.startswith(_NOT_FEATURE_CODE) and name not in roots):
+            continue
+        if source == "pipeline" and name.startswith(_NOT_PIPELINE_FEATURE_CODE):
             continue
         try:
             spec = importlib.util.find_spec(name)
