@@ -24,7 +24,7 @@ Per frame ``t`` the session, for all B sequences at once:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import IntEnum
 from typing import Literal
 
@@ -73,7 +73,7 @@ _TARGET_SEGMENT = SegmentConfig(threshold="fixed", fixed_threshold=68.0, invert=
 class PipelineConfig:
     """The whole chain (``configs/pipeline.yaml``)."""
 
-    vision: VisionConfig = field(default_factory=lambda: VisionConfig(segment=_TARGET_SEGMENT))
+    vision: VisionConfig = field(default_factory=lambda: VisionConfig(segment=replace(_TARGET_SEGMENT)))
     end_effector: EndEffectorConfig = field(default_factory=EndEffectorConfig)
     target: TargetConfig = field(default_factory=TargetConfig)
     # paper: M = 100, process noise covariance 10, measurement noise covariance 1 (pixels^2); ours: a
@@ -91,6 +91,9 @@ class PipelineConfig:
     # EEC estimate, which lags a fast-moving arm). The particle centre is the reported EEC either way.
     goal_from: Literal["measurement", "particle_centre"] = "measurement"
     seed: int = 0
+    # True: forward() runs the soft, learnable chain (dkpos.pipeline.end_to_end) instead of the hard one, for
+    # end-to-end training; the closed loop and inference stay on the hard path.
+    differentiable: bool = False
 
 
 @dataclass
@@ -144,6 +147,22 @@ class PositioningPipeline(nn.Module):
         self.arm = arm if arm is not None else paper_arm()
         self.tracker = ParticleFilter(self.cfg.tracking)
 
+    def end_to_end(self, cfg=None):
+        """The soft, learnable chain of this pipeline (:class:`~dkpos.pipeline.end_to_end.EndToEndPositioning`).
+
+        Built on first use from the current settings (``cfg``: an
+        :class:`~dkpos.pipeline.end_to_end.EndToEndConfig`, default its defaults) and kept; passing a
+        ``cfg`` rebuilds it. Its parameters are its own: :meth:`EndToEndPositioning.apply_to` writes the
+        learned values back into this pipeline.
+        """
+        from dkpos.pipeline.end_to_end import EndToEndPositioning
+
+        soft = self.__dict__.get("_soft")
+        if soft is None or cfg is not None:
+            soft = EndToEndPositioning(self, cfg)
+            self.__dict__["_soft"] = soft  # not a registered submodule: its state is not the pipeline's
+        return soft
+
     @property
     def permissible(self) -> Tensor:
         return torch.tensor(self.cfg.permissible_mm, dtype=torch.float64) / 1000.0
@@ -180,7 +199,15 @@ class PositioningPipeline(nn.Module):
             seq: ``B`` sequences of ``T`` frames.
             T_base_cam: ``(B,4,4)``; default the sequence's ground truth, else ``cfg.T_base_cam``.
             q: ``(B,T,n)`` recorded joint angles, if any (enables the vision-corrected estimate).
+
+        Returns:
+            :class:`PipelineOutput`; with ``cfg.differentiable`` the soft chain's
+            :class:`~dkpos.pipeline.end_to_end.E2EOutput` (see :meth:`end_to_end`).
         """
+        if self.cfg.differentiable:
+            return self.end_to_end()(
+                seq, T_base_cam=T_base_cam, q=q, generator=generator, keep_intermediates=keep_intermediates
+            )
         if T_base_cam is None and "T_base_cam" in seq.ground_truth:
             T_base_cam = seq.ground_truth["T_base_cam"]
         session = self.start(seq.batch_size, seq.camera, T_base_cam, generator, keep_intermediates)

@@ -465,3 +465,30 @@ def test_format_report_lists_the_three_pipelines():
     for name in ("well-calibrated", "mis-calibrated", "after training"):
         assert name in text
     assert "30.0" in text and "1.07" in text
+
+
+def test_the_config_flag_selects_the_soft_path(small_data):
+    """``PipelineConfig.differentiable`` makes ``pipeline(seq)`` the soft chain; the hard path is unchanged."""
+    from torch.utils.data import default_collate
+
+    from dkpos.pipeline.end_to_end import E2EOutput
+    from dkpos.pipeline.positioning import PipelineOutput
+
+    seq, believed = batch_to_sequence(default_collate([small_data[0], small_data[1]]), small_data.camera)
+    soft_pipe = PositioningPipeline(PipelineConfig(differentiable=True))
+    out = soft_pipe(seq, T_base_cam=believed)
+    assert isinstance(out, E2EOutput)
+    soft = soft_pipe.end_to_end()
+    assert soft is soft_pipe.end_to_end()  # built once and kept
+    assert not any(n.startswith("_soft") for n, _ in soft_pipe.named_parameters())  # not the pipeline's state
+    terms = soft.loss(out, seq.ground_truth)
+    terms["total"].backward()
+    assert soft.camera_xi.grad is not None and torch.isfinite(soft.camera_xi.grad).all()
+    hard = PositioningPipeline(PipelineConfig())(seq, T_base_cam=believed)
+    assert isinstance(hard, PipelineOutput)
+
+
+def test_pipeline_configs_do_not_share_the_segmentation_settings():
+    a, b = PipelineConfig(), PipelineConfig()
+    a.vision.segment.fixed_threshold = 99.0
+    assert b.vision.segment.fixed_threshold == 68.0
