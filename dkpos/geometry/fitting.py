@@ -358,6 +358,7 @@ def support_height(
     u = u / u.norm(dim=-1, keepdim=True).clamp_min(1e-30)
     obj_pts = cloud[mask[:, 0]]  # the object at full resolution: its lowest point matters
     counts_obj = mask.flatten(1).sum(1)
+    cloud_full = cloud
     cloud = cloud[:, ::stride, ::stride]
     grown = _grow(mask[:, 0, ::stride, ::stride], -(-exclude_px // stride))
     pts = cloud.reshape(B, -1, 3)
@@ -369,13 +370,10 @@ def support_height(
     owner = torch.repeat_interleave(torch.arange(B, device=cloud.device), counts_obj)
     ok_pts = torch.isfinite(obj_pts).all(-1)
     h_obj = (torch.nan_to_num(obj_pts) * u[owner]).sum(-1)
-    n_obj = torch.zeros(B, dtype=cloud.dtype, device=cloud.device).index_add_(0, owner, ok_pts.to(cloud.dtype))
-    centre = (
-        torch.zeros(B, 3, dtype=cloud.dtype, device=cloud.device).index_add_(
-            0, owner, torch.where(ok_pts[:, None], obj_pts, torch.zeros_like(obj_pts))
-        )
-        / n_obj.clamp_min(1)[:, None]
-    )
+    obj = mask[:, 0] & torch.isfinite(cloud_full).all(-1)
+    n_obj = obj.flatten(1).sum(1).clamp_min(1).to(torch.float64)
+    centre = _ordered_sum(torch.where(obj[..., None], cloud_full, 0.0).flatten(1, 2).to(torch.float64), 1)
+    centre = (centre / n_obj[:, None]).to(cloud.dtype)
     low = _packed_low_quantile(h_obj, ok_pts, owner, B, 0.01)
     horiz = (p - centre[:, None]) - ((p - centre[:, None]) * u[:, None]).sum(-1, keepdim=True) * u[:, None]
     lo = low - below_m
@@ -386,9 +384,16 @@ def support_height(
     counts = torch.zeros(B, n_bins, dtype=torch.int64, device=cloud.device).scatter_add_(1, k, sel.to(torch.int64))
     peak = counts.argmax(1)
     found = counts.gather(1, peak[:, None])[:, 0] >= min_points
-    near = (sel & ((k - peak[:, None]).abs() <= 2)).to(h.dtype)
-    height = (h * near).sum(1) / near.sum(1).clamp_min(1)
+    near = sel & ((k - peak[:, None]).abs() <= 2)
+    height = _ordered_sum(torch.where(near, h, 0.0).to(torch.float64), 1) / near.sum(1).clamp_min(1)
+    height = height.to(h.dtype)
     return torch.where(found, height, torch.full_like(height, math.nan))
+
+
+def _ordered_sum(x: Tensor, dim: int) -> Tensor:
+    """Sum along ``dim`` in a fixed order (a scan): the result does not depend on the thread count, so runs
+    with 1 and with N threads per process (e.g. 1 vs 2 DDP processes) give the same bits."""
+    return torch.cumsum(x, dim).select(dim, -1) if x.shape[dim] else x.sum(dim)
 
 
 def _grow(mask: Tensor, r: int) -> Tensor:
