@@ -101,3 +101,22 @@ def test_errors():
         fuse_edges(x, torch.zeros(1, 1, 4, 5, dtype=torch.bool))
     with pytest.raises(ValueError, match="x"):
         canny(torch.zeros(4, 4), 1, 2)
+
+
+@pytest.mark.parametrize("pixels", [1, 7, 50, 1 << 18])
+@pytest.mark.parametrize("shape", [(2, 1, 9, 13), (1, 2, 1, 5), (3, 1, 17, 1)])
+def test_blocked_sobel_equals_cv2_sobel(pixels, shape):
+    """The cache-blocked uint8 Sobel behind Canny (frames or bands of rows with a halo) equals cv2.Sobel."""
+    from dkpos.vision.filters import _sobel_l1_u8
+
+    g = torch.Generator().manual_seed(pixels + shape[2])
+    x = torch.randint(0, 256, shape, generator=g, dtype=torch.uint8)
+    dx, dy, mag = _sobel_l1_u8(x, pixels=pixels)
+    for b in range(shape[0]):
+        for c in range(shape[1]):
+            img = x[b, c].numpy()
+            rx = cv2.Sobel(img, cv2.CV_16S, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
+            ry = cv2.Sobel(img, cv2.CV_16S, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
+            np.testing.assert_array_equal(dx[b, c].numpy(), rx)
+            np.testing.assert_array_equal(dy[b, c].numpy(), ry)
+            np.testing.assert_array_equal(mag[b, c].numpy(), np.abs(rx) + np.abs(ry))
