@@ -49,7 +49,7 @@ miscalibration:                    # issue 10: camera off by 3 cm and 3 degrees,
   threshold_factor: 1.5
   seed: 3
 training:
-  max_epochs: 12
+  max_epochs: 30                   # the validation scenes still improve past 12 epochs (TC 16.7 -> 11.0 mm)
   final_lr_fraction: 0.1
   gradient_clip: 10.0
   seed: 0

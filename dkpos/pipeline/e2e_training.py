@@ -77,7 +77,7 @@ class MiscalibrationConfig:
 class TrainingConfig:
     """Optimisation (Lightning)."""
 
-    max_epochs: int = 12
+    max_epochs: int = 30
     final_lr_fraction: float = 0.1  # cosine decay of every group's learning rate to this share
     gradient_clip: float = 10.0
     seed: int = 0
