@@ -500,11 +500,14 @@ def fit_primitive(
         or failed fits; the centre is NaN there).
     """
     valid = _check(points, valid)
-    B = points.shape[0]
+    _check_label(label, points.shape[0])
+    return _pick(_fits(points, valid, up, viewpoint, support), label)
+
+
+def _check_label(label: Tensor, B: int) -> None:
     check_shape("label", label, [B], expected=f"({B},)")
     if label.is_floating_point():
         raise TypeError(f"label: expected integer class indices, got {label.dtype}")
-    return _pick(_fits(points, valid, up, viewpoint, support), label)
 
 
 def _pick(fits: tuple[dict, dict, dict], label: Tensor) -> tuple[Tensor, Tensor]:
@@ -549,10 +552,7 @@ def primitive_centroid(
     if select not in ("label", "residual"):
         raise ValueError(f"select: expected 'label' or 'residual', got {select!r}")
     valid = _check(points, valid)
-    B = points.shape[0]
-    check_shape("label", label, [B], expected=f"({B},)")
-    if label.is_floating_point():
-        raise TypeError(f"label: expected integer class indices, got {label.dtype}")
+    _check_label(label, points.shape[0])
     surf, ok = cloud_centroid(points, valid)
     fits = _fits(points, valid, up, viewpoint, support)
     shape = select_primitive(fits, surf, label, label_margin, max_offset_m) if select == "residual" else label

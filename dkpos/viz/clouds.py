@@ -50,6 +50,10 @@ def plot_cloud(
     ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=size, c=color, depthshade=False, linewidths=0)
     if len(pts):
         _equal_axes(ax, pts)
+    return _label_axes(ax, title)
+
+
+def _label_axes(ax, title: str | None):
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
@@ -71,12 +75,7 @@ def plot_mesh(
     ax.add_collection3d(Poly3DCollection(tris, facecolor=color, edgecolor=edgecolor, linewidths=0.1, alpha=alpha))
     if len(v):
         _equal_axes(ax, v)
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_zlabel("z (m)")
-    if title:
-        ax.set_title(title)
-    return ax
+    return _label_axes(ax, title)
 
 
 def figure_tpc(
