@@ -7,13 +7,21 @@ moving *region*, not the end-effector centre) and, more than jittery, it is ofte
 blob: the edges of the moving links give blobs as large as the gripper's, so in many frames
 the largest blob lies on the upper arm, 100-250 px (640x480 pixels) from the gripper. A
 single-target filter fed that centroid follows whichever blob it is given: it can smooth
-the jitter but not undo a wrong blob. So two trackers are scored here:
+the jitter but not undo a wrong blob. So the table scores, beside the raw observations:
 
-- the filter on the issue's observation (the paper's filter and a constant-velocity one);
-- the same constant-velocity filter that also sees every blob of the frame and takes, as
-  its observation, the blob centroid nearest to its own prediction when one lies within a
-  gate (nearest-neighbour data association, the standard way a tracker picks its
-  measurement among several); otherwise the largest blob, as the issue's observation.
+- the paper's filter and a constant-velocity one with a gate, each on the largest blob's
+  centroid (the issue's observation) and on the centroid of the blob farthest from the arm
+  base (:func:`distal_blob`; the end-effector ends the kinematic chain);
+- the distal-tip tracker of :mod:`dkpos.tracking.association`: the measurement is each
+  blob's distal extreme (:func:`~dkpos.tracking.association.blob_tips`, the blob's pixels
+  within a gripper's radius of its point farthest from the base) with the radial bias
+  calibrated on the calibration scenes removed, and a constant-velocity filter that takes
+  the distal tip when it agrees with its prediction, another blob's tip when that one does,
+  and otherwise predicts (:func:`~dkpos.tracking.association.track_distal`).
+
+Calibration: every setting not from the paper was measured or chosen on
+``sample_scenes(16, seed=101)`` (:func:`calibrate`), ground truth being used only there;
+the table is computed on the evaluation scenes (seed 0).
 
 Errors are in pixels of the 640x480 Kinect image (observations and truth rendered at a
 lower resolution are mapped to it, so the filter's noise settings keep their meaning),
@@ -29,6 +37,14 @@ import torch
 from torch import Tensor
 
 from dkpos._checks import check_shape
+from dkpos.tracking.association import (
+    DistalTrackerConfig,
+    TipModel,
+    blob_tips,
+    calibrate_tip_model,
+    radial_correction,
+    track_distal,
+)
 from dkpos.tracking.particle_filter import ParticleFilterConfig, run_filter
 
 __all__ = [
@@ -40,7 +56,14 @@ __all__ = [
     "tracking_errors",
     "tracker_configs",
     "accuracy_table",
+    "calibrate",
+    "distal_tip_candidates",
+    "CALIBRATION_SEED",
+    "DISTAL_TIP_ROW",
 ]
+
+#: Scene seed of the calibration scenes (``sample_scenes(16, CALIBRATION_SEED)``); evaluation uses seed 0.
+CALIBRATION_SEED = 101
 
 
 @dataclass
@@ -53,6 +76,9 @@ class SimulatedTracks:
         truth: ``(N,T,2)`` the true end-effector centre ``eec_px``.
         base_px: ``(N,2)`` the arm base's image position (from the camera calibration ``T_base_cam``).
         scale: the rendering was at ``1/scale`` of the camera's size.
+        tips: optional ``(N,T,K,2)`` the blobs' distal tips (:func:`~dkpos.tracking.association.blob_tips`),
+            farthest-reaching first, not bias-corrected.
+        tip_valid: optional ``(N,T,K)`` bool, whether that tip exists.
     """
 
     candidates: Tensor
@@ -60,6 +86,8 @@ class SimulatedTracks:
     truth: Tensor
     base_px: Tensor
     scale: int = 1
+    tips: Tensor | None = None
+    tip_valid: Tensor | None = None
 
     @property
     def observations(self) -> Tensor:
@@ -147,7 +175,9 @@ def blob_candidates(masks: Tensor, max_blobs: int = 8, connectivity: int = 8) ->
     return uv.reshape(b, t, max_blobs, 2), a.to(torch.int64).reshape(b, t, max_blobs), ok.reshape(b, t, max_blobs)
 
 
-def simulate_tracks(n: int, seed: int = 0, scale: int = 2, max_blobs: int = 8, chunk: int = 2) -> SimulatedTracks:
+def simulate_tracks(
+    n: int, seed: int = 0, scale: int = 2, max_blobs: int = 8, chunk: int = 2, tip_radius: float | None = None
+) -> SimulatedTracks:
     """Render ``n`` sampled scenes (``dkpos.sim.sample_scenes(n, seed)``) and their motion blobs.
 
     Args:
@@ -157,9 +187,11 @@ def simulate_tracks(n: int, seed: int = 0, scale: int = 2, max_blobs: int = 8, c
             than full size); positions are mapped back to 640x480 pixels.
         max_blobs: blobs kept per frame.
         chunk: sequences rendered together.
+        tip_radius: the blobs' tip radius (pixels of 640x480) of :func:`~dkpos.tracking.association.blob_tips`
+            (default ``DistalTrackerConfig().tip_radius``).
 
     Returns:
-        :class:`SimulatedTracks` for frames ``1..T-2``.
+        :class:`SimulatedTracks` for frames ``1..T-2``, with the distal tips.
     """
     from dkpos.geometry.camera import KinectV1, project
     from dkpos.geometry.transforms import invert, transform_points
@@ -170,25 +202,42 @@ def simulate_tracks(n: int, seed: int = 0, scale: int = 2, max_blobs: int = 8, c
     scenes = sample_scenes(n, seed, camera=cam)
     renderer = Renderer(camera=cam)
     detector = MotionDetector()
-    uvs, oks, truths = [], [], []
-    for i in range(0, n, chunk):
-        seq = renderer.render_sequence(
-            SceneBatch.from_scenes(scenes[i : i + chunk]), generator=torch.Generator().manual_seed(seed + i)
-        )
-        uv, _, ok = blob_candidates(detector(seq.rgb), max_blobs)
-        uvs.append(uv)
-        oks.append(ok)
-        truths.append(seq.ground_truth["eec_px"][:, 1:-1].to(uv.dtype))
+    radius = DistalTrackerConfig().tip_radius if tip_radius is None else float(tip_radius)
+    dt = torch.get_default_dtype()
+    T_base_cam = torch.stack([torch.as_tensor(s.T_base_cam, dtype=torch.float64) for s in scenes])
+    origin = torch.zeros((n, 3), dtype=torch.float64)
+    base = project(transform_points(invert(T_base_cam), origin), KinectV1()).to(dt)  # 640x480 pixels
+    base_small = (base + 0.5) / scale - 0.5  # in the downscaled camera's pixels
 
     def full(p: Tensor) -> Tensor:  # pixel centres of the downscaled camera -> 640x480 pixels
         return (p + 0.5) * scale - 0.5
 
-    ok = torch.cat(oks)
+    uvs, oks, truths, tips, tip_oks = [], [], [], [], []
+    for i in range(0, n, chunk):
+        seq = renderer.render_sequence(
+            SceneBatch.from_scenes(scenes[i : i + chunk]), generator=torch.Generator().manual_seed(seed + i)
+        )
+        masks = detector(seq.rgb)
+        uv, _, ok = blob_candidates(masks, max_blobs)
+        tip, _, _, tip_ok = blob_tips(masks, base_small[i : i + chunk], radius / scale, max_blobs)
+        uvs.append(uv)
+        oks.append(ok)
+        tips.append(tip)
+        tip_oks.append(tip_ok)
+        truths.append(seq.ground_truth["eec_px"][:, 1:-1].to(uv.dtype))
+
+    ok, tip_ok = torch.cat(oks), torch.cat(tip_oks)
     uv = torch.where(ok[..., None], full(torch.cat(uvs)), torch.zeros(()))
-    T_base_cam = torch.stack([torch.as_tensor(s.T_base_cam, dtype=torch.float64) for s in scenes])
-    origin = torch.zeros((n, 3), dtype=torch.float64)
-    base = project(transform_points(invert(T_base_cam), origin), KinectV1()).to(uv.dtype)  # 640x480 pixels
-    return SimulatedTracks(candidates=uv, candidate_valid=ok, truth=full(torch.cat(truths)), base_px=base, scale=scale)
+    tip = torch.where(tip_ok[..., None], full(torch.cat(tips)), torch.zeros(()))
+    return SimulatedTracks(
+        candidates=uv,
+        candidate_valid=ok,
+        truth=full(torch.cat(truths)),
+        base_px=base,
+        scale=scale,
+        tips=tip,
+        tip_valid=tip_ok,
+    )
 
 
 @dataclass
@@ -231,6 +280,9 @@ def tracking_errors(
     )
 
 
+#: The :func:`accuracy_table` row of the raw distal tip, the distal-tip tracker's own observation.
+DISTAL_TIP_ROW = "no filter: distal tip (bias-corrected)"
+
 #: Which observation a tracker of :func:`accuracy_table` is fed.
 OBSERVATIONS = ("largest", "distal")
 
@@ -265,10 +317,39 @@ def tracker_configs(measurement_sd: float = 6.0) -> dict[str, tuple[ParticleFilt
     }
 
 
+def distal_tip_candidates(tracks: SimulatedTracks, cfg: DistalTrackerConfig | None = None) -> tuple[Tensor, Tensor]:
+    """The bias-corrected blob tips of ``tracks``: ``(candidates (N,T,K,2), valid (N,T,K))``, 640x480 pixels.
+
+    Candidate 0 is the distal tip (the observation of the distal-tip tracker, without
+    association); ``cfg``'s ``along_offset`` / ``across_offset`` are removed in the radial
+    frame (:func:`~dkpos.tracking.association.radial_correction`). Missing tips are 0.
+    """
+    cfg = DistalTrackerConfig() if cfg is None else cfg
+    if tracks.tips is None or tracks.tip_valid is None:
+        raise ValueError("tracks: no blob tips (tracks.tips is None); build them with simulate_tracks")
+    c = radial_correction(tracks.tips, tracks.base_px, cfg.along_offset, cfg.across_offset)
+    return torch.where(tracks.tip_valid[..., None], c, torch.zeros_like(c)), tracks.tip_valid
+
+
+def calibrate(tracks: SimulatedTracks, inlier_px: float = 30.0) -> TipModel:
+    """The distal tip's radial bias and scatter on calibration scenes (their ground truth is used).
+
+    Use it only on the calibration scenes (``simulate_tracks(16, seed=CALIBRATION_SEED)``):
+    the defaults of :class:`~dkpos.tracking.association.DistalTrackerConfig` are its result
+    there (``along_offset``, ``across_offset``; ``measurement_noise_var`` ~ the scatter squared).
+    """
+    if tracks.tips is None or tracks.tip_valid is None:
+        raise ValueError("tracks: no blob tips (tracks.tips is None); build them with simulate_tracks")
+    return calibrate_tip_model(
+        tracks.tips[:, :, 0], tracks.tip_valid[:, :, 0], tracks.truth, tracks.base_px, inlier_px=inlier_px
+    )
+
+
 def accuracy_table(
     tracks: SimulatedTracks,
     configs: dict[str, tuple[ParticleFilterConfig, str]] | None = None,
     seed: int = 0,
+    distal_tracker: DistalTrackerConfig | None = None,
 ) -> list[AccuracyRow]:
     """Raw-observation and tracker EEC errors (pixels, mean and 95th percentile) per tracker.
 
@@ -276,12 +357,15 @@ def accuracy_table(
         tracks: from :func:`simulate_tracks`.
         configs: name -> ``(config, observation)`` (see :func:`tracker_configs`, the default).
         seed: the filters' random seed.
+        distal_tracker: the settings of the distal-tip tracker (default
+            :class:`~dkpos.tracking.association.DistalTrackerConfig`, calibrated on seed 101).
 
     Returns:
         One :class:`AccuracyRow` per tracker, after two rows for the raw observations
         themselves (their "tracker" columns are the observation's own error): the largest
-        blob's centroid and the distal blob's. All rows are over the frames where the largest
-        blob exists, so their ``raw_*`` columns are the same.
+        blob's centroid and the distal blob's; then, when ``tracks`` has blob tips, the raw
+        distal tip (bias-corrected) and the distal-tip tracker. All rows are over the frames
+        where the largest blob exists, so their ``raw_*`` columns are the same.
     """
     configs = tracker_configs() if configs is None else configs
     distal, distal_ok = distal_blob(tracks.candidates, tracks.candidate_valid, tracks.base_px)
@@ -294,5 +378,12 @@ def accuracy_table(
             raise ValueError(f"configs: unknown observation {kind!r} (expected one of {OBSERVATIONS})")
         obs, ok = (tracks.observations, tracks.valid) if kind == "largest" else (distal, distal_ok)
         res = run_filter(obs, ok, cfg, generator=torch.Generator().manual_seed(seed))
+        rows.append(AccuracyRow(name, *tracking_errors(res.center, res.tracked, tracks)))
+    if tracks.tips is not None:
+        dcfg = DistalTrackerConfig() if distal_tracker is None else distal_tracker
+        cand, cand_ok = distal_tip_candidates(tracks, dcfg)
+        rows.append(AccuracyRow(DISTAL_TIP_ROW, *tracking_errors(cand[:, :, 0], cand_ok[:, :, 0], tracks)))
+        res = track_distal(cand, cand_ok, tracks.base_px, dcfg, generator=torch.Generator().manual_seed(seed))
+        name = f"distal-tip tracker (const. velocity, r={dcfg.measurement_noise_var:g}, gate {dcfg.gate:g})"
         rows.append(AccuracyRow(name, *tracking_errors(res.center, res.tracked, tracks)))
     return rows

@@ -1,0 +1,386 @@
+"""The end-effector's measurement from the motion blobs, and a tracker that associates it.
+
+The end-effector ends the kinematic chain: of the arm's moving parts it is the one farthest
+from the base. Three-frame differencing (``dkpos.vision.MotionDetector``) gives blobs on the
+moving links as well as on the gripper, and a blob usually holds the gripper *and* the moving
+wrist/forearm behind it, so a blob's centroid sits base-ward of the end-effector centre (EEC).
+This module measures the EEC at the blob's distal extreme instead, and tracks it:
+
+- :func:`blob_tips`: per motion blob, its *tip*: the centroid of the blob's pixels within a
+  gripper's pixel radius of the blob pixel farthest from the arm base's pixel (the base pixel
+  comes from the camera calibration ``T_base_cam``, needed anyway to map the EEC into the base
+  frame). Blobs are ordered by that farthest distance (the *reach*), so tip 0 is the distal end
+  of the whole moving region.
+- :func:`radial_correction`: the tip's remaining bias, expressed in the frame the arm defines
+  in the image: *along* the base-to-tip direction (the tip is a crescent of the gripper's
+  moving rim, not its centre) and *across* it; :func:`calibrate_tip_model` measures both
+  offsets and the scatter about them on calibration scenes with ground truth.
+- :func:`track_distal`: a constant-velocity particle filter (``dkpos.tracking.filter_step``)
+  fed, per frame, the distal tip when it lies within the gate of the filter's prediction;
+  otherwise the candidate tip nearest the prediction within the gate (the distal blob is then
+  a still-moving proximal link, typically once the gripper has stopped at the end of a
+  motion); otherwise nothing (predict only). The track is re-drawn on the distal tip after
+  ``switch_after`` frames in a row of disagreement, or at once when the distal tip lies more
+  than ``distal_margin`` pixels farther from the base than the prediction (nothing of the arm
+  lies beyond the end-effector, so such a blob is the end-effector re-appearing). It is causal:
+  the estimate of frame ``t`` uses frames ``<= t`` only.
+
+Errors of the frames this cannot fix: at the start of a motion the proximal joints move
+before the gripper does, so the first blobs are not the gripper's; and when a link's blob
+stays farther from the base than the gripper's (the arm reaching towards the camera), the
+distal rule picks the link. See :mod:`dkpos.tracking.evaluate` for the accuracy table.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import torch
+from torch import Tensor
+
+from dkpos._checks import check_finite, check_floating, check_shape
+from dkpos.tracking.particle_filter import ParticleFilterConfig, ParticleFilterState, filter_step, initial_state
+
+__all__ = [
+    "blob_tips",
+    "radial_correction",
+    "calibrate_tip_model",
+    "TipModel",
+    "DistalTrackerConfig",
+    "DistalTrack",
+    "track_distal",
+]
+
+
+def blob_tips(
+    masks: Tensor, anchor: Tensor, radius: float, max_blobs: int = 8, connectivity: int = 8
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The distal tip of each motion blob, blobs ordered by their reach from ``anchor``, farthest first.
+
+    For each 8- (or 4-) connected blob: its farthest pixel from ``anchor`` (the mean of the
+    pixels at that largest distance, if several), then the centroid of the blob's pixels
+    within ``radius`` of that point.
+
+    Args:
+        masks: ``(B,T,1,H,W)`` bool motion masks.
+        anchor: ``(B,2)`` floating, the arm base's pixel ``(u, v)`` in the masks' pixels (it
+            may lie outside the image).
+        radius: the gripper's radius in the masks' pixels (> 0).
+        max_blobs: ``K``, how many blobs to keep per frame.
+        connectivity: 8 or 4.
+
+    Returns:
+        ``(tips (B,T,K,2), reach (B,T,K), area (B,T,K) int64, valid (B,T,K) bool)``, in the
+        masks' pixels (``u`` = column, ``v`` = row) and ``anchor``'s dtype; ``reach`` is the
+        distance of the blob's farthest pixel from ``anchor``. Ties in reach: the lower label
+        (earlier in raster order) first. Missing blobs have ``tips = 0``, ``reach = -1``.
+        Memory: a few ``(B*T, H*W)`` tensors; chunk long batches.
+    """
+    from dkpos.vision import connected_components
+
+    mk = check_shape("masks", masks, ["B", "T", 1, "H", "W"], expected="(B,T,1,H,W)")
+    if mk.dtype != torch.bool:
+        raise TypeError(f"masks: expected a bool tensor, got {mk.dtype}")
+    b, t, _, h, w = mk.shape
+    a = check_shape("anchor", anchor, [b, 2], expected=f"({b},2)")
+    check_floating("anchor", a)
+    check_finite("anchor", a)
+    if isinstance(radius, bool) or not isinstance(radius, (int, float)) or not radius > 0:
+        raise ValueError(f"radius: expected a positive number of pixels, got {radius!r}")
+    if isinstance(max_blobs, bool) or not isinstance(max_blobs, int) or max_blobs < 1:
+        raise ValueError(f"max_blobs: expected an int >= 1, got {max_blobs!r}")
+    n, dt, dev = b * t, a.dtype, a.device
+    labels, num = connected_components(mk.reshape(n, 1, h, w), connectivity=connectivity, return_num=True)
+    kmax = max(int(num.max()) if n else 0, max_blobs)
+    lab = labels.reshape(n, h * w)
+    fg = lab > 0
+    yy, xx = torch.meshgrid(torch.arange(h, dtype=dt, device=dev), torch.arange(w, dtype=dt, device=dev), indexing="ij")
+    xx, yy = xx.reshape(1, -1), yy.reshape(1, -1)
+    an = a.repeat_interleave(t, dim=0)  # (n,2): frame i*t + k belongs to sequence i
+    dist = torch.hypot(xx - an[:, :1], yy - an[:, 1:])
+    dist = torch.where(fg, dist, torch.full_like(dist, -1.0))
+
+    def per_blob(x: Tensor) -> Tensor:  # sums over each label's pixels, (n, kmax+1)
+        return torch.zeros((n, kmax + 1), dtype=dt, device=dev).scatter_add_(1, lab, x)
+
+    reach = torch.full((n, kmax + 1), -1.0, dtype=dt, device=dev).scatter_reduce_(1, lab, dist, "amax")
+    at = ((dist == torch.gather(reach, 1, lab)) & fg).to(dt)  # the farthest pixel(s) of each blob
+    cnt = per_blob(at).clamp(min=1.0)
+    fu, fv = per_blob(at * xx) / cnt, per_blob(at * yy) / cnt
+    near = (((xx - torch.gather(fu, 1, lab)) ** 2 + (yy - torch.gather(fv, 1, lab)) ** 2) <= radius**2) & fg
+    nf = near.to(dt)
+    c = per_blob(nf).clamp(min=1.0)
+    tu, tv = per_blob(nf * xx) / c, per_blob(nf * yy) / c
+    area = per_blob(fg.to(dt))
+    reach, tu, tv, area = reach[:, 1:], tu[:, 1:], tv[:, 1:], area[:, 1:]  # drop the background
+    # farthest reach first; equal reach: the lower label first (a stable sort keeps label order)
+    order = torch.sort(reach, dim=1, descending=True, stable=True).indices[:, :max_blobs]
+
+    def pick(x: Tensor) -> Tensor:
+        return torch.gather(x, 1, order).reshape(b, t, max_blobs)
+
+    ar = pick(area)
+    ok = ar > 0
+    tips = torch.stack([pick(tu), pick(tv)], dim=-1)
+    tips = torch.where(ok[..., None], tips, torch.zeros_like(tips))
+    rch = torch.where(ok, pick(reach), torch.full_like(ar, -1.0))
+    return tips, rch, ar.to(torch.int64), ok
+
+
+def _radial_frame(points: Tensor, anchor: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Unit ``along`` (anchor -> point) and ``across`` (along turned +90 deg in (u, v)) vectors, and where defined."""
+    d = points - anchor
+    r2 = (d * d).sum(dim=-1, keepdim=True)
+    ok = r2 > 0
+    e = d / torch.sqrt(torch.where(ok, r2, torch.ones_like(r2)))
+    e = torch.where(ok, e, torch.zeros_like(e))
+    return e, torch.stack([-e[..., 1], e[..., 0]], dim=-1), ok[..., 0]
+
+
+def radial_correction(points: Tensor, anchor: Tensor, along: float | Tensor, across: float | Tensor) -> Tensor:
+    """Shift ``points`` by ``along`` pixels away from ``anchor`` and ``across`` pixels perpendicular to that.
+
+    ``across`` is along the base-to-point direction turned by +90 degrees in ``(u, v)``
+    (``(-e_v, e_u)``; with ``v`` growing downwards that is clockwise on screen). A point on
+    the anchor is left as it is.
+
+    Args:
+        points: ``(...,2)`` pixels.
+        anchor: ``(B,2)`` pixels, broadcast over ``points``' middle dimensions (``points``
+            ``(B,...,2)``), or anything broadcastable to ``points``.
+        along, across: offsets in pixels (scalars or tensors broadcastable to ``points[..., 0]``).
+
+    Returns:
+        The corrected points, ``points``' shape and dtype; differentiable in all inputs.
+    """
+    p = check_shape("points", points, ["...", 2], expected="(...,2)")
+    check_floating("points", p)
+    a = check_shape("anchor", anchor, ["...", 2], expected="(...,2)").to(p.dtype)
+    if a.dim() == 2 and p.dim() > 2 and a.shape[0] == p.shape[0]:
+        a = a.reshape(a.shape[0], *([1] * (p.dim() - 2)), 2)
+    e, n, _ = _radial_frame(p, a)
+    al = torch.as_tensor(along, dtype=p.dtype, device=p.device)[..., None]
+    ac = torch.as_tensor(across, dtype=p.dtype, device=p.device)[..., None]
+    return p + al * e + ac * n
+
+
+@dataclass(frozen=True)
+class TipModel:
+    """The distal tip's bias and scatter about the EEC (pixels), from :func:`calibrate_tip_model`."""
+
+    along: float  # median EEC - tip offset along the base-to-tip direction
+    across: float  # ... and across it
+    sd_along: float  # robust (1.4826 MAD) scatter about them, along
+    sd_across: float  # ... across
+    frames: int  # inlier frames used
+
+
+def calibrate_tip_model(
+    tips: Tensor, valid: Tensor, truth: Tensor, anchor: Tensor, inlier_px: float = 30.0
+) -> TipModel:
+    """Measure the tip's offset from the true EEC in the radial frame (calibration scenes only).
+
+    The offset ``truth - tip`` is split into the components along and across the
+    base-to-tip direction; over the frames where the tip is within ``inlier_px`` of the
+    truth (the gripper's own blob: the others are association errors, not bias) it takes
+    their medians and the robust scatter about them.
+
+    Args:
+        tips: ``(B,T,2)`` the measurement (e.g. tip 0 of :func:`blob_tips`), pixels.
+        valid: ``(B,T)`` bool.
+        truth: ``(B,T,2)`` the true EEC, pixels.
+        anchor: ``(B,2)`` the base pixel.
+        inlier_px: the inlier radius, pixels.
+
+    Returns:
+        A :class:`TipModel`. Raises ``ValueError`` if no frame is an inlier.
+    """
+    p = check_shape("tips", tips, ["B", "T", 2], expected="(B,T,2)")
+    check_floating("tips", p)
+    check_shape("valid", valid, list(p.shape[:2]), expected=str(tuple(p.shape[:2])))
+    g = check_shape("truth", truth, list(p.shape), expected=str(tuple(p.shape))).to(p.dtype)
+    a = check_shape("anchor", anchor, [p.shape[0], 2], expected=f"({p.shape[0]},2)").to(p.dtype)
+    if not inlier_px > 0:
+        raise ValueError(f"inlier_px: expected > 0, got {inlier_px}")
+    e, n, ok = _radial_frame(p, a[:, None])
+    d = g - p
+    use = valid & ok & (d.norm(dim=-1) < inlier_px)
+    if not bool(use.any()):
+        raise ValueError("tips: no frame has a valid tip within inlier_px of the truth")
+    al, ac = (d * e).sum(-1)[use].double(), (d * n).sum(-1)[use].double()
+    med = torch.quantile  # the median of an even count is the mean of the middle two (torch.median: the lower)
+    mal, mac = med(al, 0.5), med(ac, 0.5)
+    return TipModel(
+        along=float(mal),
+        across=float(mac),
+        sd_along=float(1.482602218505602 * med((al - mal).abs(), 0.5)),  # normal-consistent MAD
+        sd_across=float(1.482602218505602 * med((ac - mac).abs(), 0.5)),
+        frames=int(use.sum()),
+    )
+
+
+@dataclass
+class DistalTrackerConfig:
+    """Settings of :func:`track_distal` (pixels of the 640x480 image, one frame per step).
+
+    None of these is in the paper (its filter is fed the largest blob's centroid); all were
+    chosen on the calibration scenes ``dkpos.sim.sample_scenes(16, seed=101)``, disjoint
+    from the evaluation scenes (seed 0), see :func:`dkpos.tracking.evaluate.tracker_configs`.
+    """
+
+    tip_radius: float = 16.0  # gripper sphere (0.03 m) at ~1.2 m is ~13 px; 16 px measured best (8/12/16 tried)
+    along_offset: float = -2.1  # calibrate_tip_model on the calibration scenes: EEC - tip, along base->tip
+    across_offset: float = 2.5  # same, across
+    num_particles: int = 100  # paper: M = 100
+    process_noise_var: float = 1.0  # position noise of the constant-velocity model (px^2)
+    velocity_noise_var: float = 0.5  # velocity random walk (px^2/frame^2)
+    measurement_noise_var: float = 16.0  # the tip's scatter about the EEC on them: 1.4826 MAD 4.2 / 3.7 px
+    gate: float = 4.0  # innovation gate, predictive standard deviations
+    switch_after: int = 5  # re-draw the track on the distal tip after this many disagreeing frames in a row
+    distal_margin: float = 20.0  # ... or at once when the distal tip is this much farther from the base (px)
+    max_blobs: int = 8  # candidate blobs per frame
+
+    def __post_init__(self) -> None:
+        for name in ("tip_radius", "process_noise_var", "velocity_noise_var", "measurement_noise_var", "gate"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+                raise ValueError(f"{name}: expected a positive number, got {v!r}")
+        for name in ("along_offset", "across_offset", "distal_margin"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"{name}: expected a finite number of pixels, got {v!r}")
+        for name in ("num_particles", "switch_after", "max_blobs"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name}: expected an int >= 1, got {v!r}")
+
+    def filter_config(self) -> ParticleFilterConfig:
+        """The constant-velocity :class:`ParticleFilterConfig` it runs (gating is done here, not in the filter)."""
+        r = float(self.measurement_noise_var)
+        return ParticleFilterConfig(
+            num_particles=self.num_particles,
+            motion_model="position_velocity",
+            process_noise_var=float(self.process_noise_var),
+            velocity_noise_var=float(self.velocity_noise_var),
+            measurement_noise_var=r,
+            init_position_var=r,
+            gate=None,
+        )
+
+
+@dataclass
+class DistalTrack:
+    """Output of :func:`track_distal` (pixels).
+
+    Attributes:
+        center: ``(B,T,2)`` the EEC estimate (geometric centre of the particles).
+        tracked: ``(B,T)`` bool, whether the track had started by then.
+        observations: ``(B,T,2)`` the candidate the filter used (NaN where none).
+        observed: ``(B,T)`` bool, whether a candidate was used (an update or a re-draw).
+        switched: ``(B,T)`` bool, whether the track was re-drawn on the distal tip there.
+    """
+
+    center: Tensor
+    tracked: Tensor
+    observations: Tensor
+    observed: Tensor
+    switched: Tensor
+
+
+def _merge(mask: Tensor, new: ParticleFilterState, old: ParticleFilterState) -> ParticleFilterState:
+    """``new`` where ``mask (B,)``, else ``old``, field by field (particles kept component-major)."""
+    out = {}
+    for f in fields(old):
+        x, y = getattr(new, f.name), getattr(old, f.name)
+        if not isinstance(x, Tensor):
+            out[f.name] = y
+        elif f.name == "particles":
+            out[f.name] = torch.where(mask[:, None, None], x.transpose(1, 2), y.transpose(1, 2)).transpose(1, 2)
+        else:
+            out[f.name] = torch.where(mask.reshape(-1, *([1] * (x.dim() - 1))), x, y)
+    return ParticleFilterState(**out)
+
+
+def track_distal(
+    candidates: Tensor,
+    valid: Tensor,
+    anchor: Tensor,
+    cfg: DistalTrackerConfig | None = None,
+    generator: torch.Generator | None = None,
+) -> DistalTrack:
+    """Track the EEC on the blobs' distal tips (see the module docstring for the rule).
+
+    Args:
+        candidates: ``(B,T,K,2)`` tip measurements (already :func:`radial_correction`-ed),
+            candidate 0 the distal one (as :func:`blob_tips` orders them), pixels.
+        valid: ``(B,T,K)`` bool.
+        anchor: ``(B,2)`` the base pixel.
+        cfg: the settings (default :class:`DistalTrackerConfig`).
+        generator: the filter's random generator (``None``: torch's global one).
+
+    Returns:
+        A :class:`DistalTrack`. Batched: the only Python loop is over the frames.
+    """
+    cfg = DistalTrackerConfig() if cfg is None else cfg
+    if not isinstance(cfg, DistalTrackerConfig):
+        raise TypeError(f"cfg: expected a DistalTrackerConfig, got {type(cfg).__name__}")
+    c = check_shape("candidates", candidates, ["B", "T", "K", 2], expected="(B,T,K,2)")
+    check_floating("candidates", c)
+    b, t, k = c.shape[:3]
+    if t < 1:
+        raise ValueError("candidates: expected at least one frame (T >= 1), got T = 0")
+    ok = check_shape("valid", valid, [b, t, k], expected=f"({b},{t},{k})")
+    if ok.dtype != torch.bool:
+        raise TypeError(f"valid: expected a bool tensor, got {ok.dtype}")
+    ok = ok & torch.isfinite(c).all(dim=-1)
+    c = torch.where(ok[..., None], c, torch.zeros_like(c))
+    a = check_shape("anchor", anchor, [b, 2], expected=f"({b},2)").to(c.dtype)
+    fc = cfg.filter_config()
+    q, r, g2 = float(cfg.process_noise_var), float(cfg.measurement_noise_var), float(cfg.gate) ** 2
+    inf = torch.full((b, k), math.inf, dtype=c.dtype, device=c.device)
+    state = initial_state(fc, b, c[:, 0, 0], ok[:, 0, 0], generator=generator)
+    misses = torch.zeros(b, dtype=torch.int64, device=c.device)
+    centers, tracked, used_obs, used, switched = [state.center], [state.tracked], [c[:, 0, 0]], [ok[:, 0, 0]], []
+    switched.append(torch.zeros_like(ok[:, 0, 0]))
+    for s in range(1, t):
+        x, w = state.particles, torch.exp(state.log_weights)
+        pred = x[..., :2] + x[..., 2:4]  # constant velocity, before the process noise
+        mu = (w[..., None] * pred).sum(dim=1)
+        var = (w * ((pred - mu[:, None]) ** 2).sum(dim=-1)).sum(dim=1) / 2 + q + r
+        cs, oks = c[:, s], ok[:, s]
+        d2 = torch.where(oks, ((cs - mu[:, None]) ** 2).sum(dim=-1) / var[:, None] / 2, inf)
+        dmin, j = d2.min(dim=-1)
+        nearest = torch.gather(cs, 1, j[:, None, None].expand(-1, 1, 2))[:, 0]
+        tip = cs[:, 0]
+        seen, on = oks[:, 0], state.tracked
+        in0 = seen & (d2[:, 0] <= g2)  # the distal tip agrees with the track
+        inside = in0 | (dmin <= g2)
+        beyond = (tip - a).norm(dim=-1) > (mu - a).norm(dim=-1) + cfg.distal_margin
+        misses = torch.where(on & seen & ~in0, misses + 1, torch.where(in0, torch.zeros_like(misses), misses))
+        switch = on & seen & ~in0 & ((misses >= cfg.switch_after) | beyond)
+        y = torch.where((in0 | ~on)[:, None], tip, nearest)
+        v = torch.where(on, inside, seen) & ~switch  # an untracked sequence starts on the distal tip
+        state = filter_step(state, y, v, fc)
+        if bool(switch.any()):
+            fresh = initial_state(fc, b, tip, switch, generator=state.generator)
+            state = _merge(switch, fresh, state)
+            misses = torch.where(switch, torch.zeros_like(misses), misses)
+        centers.append(state.center)
+        tracked.append(state.tracked)
+        used_obs.append(torch.where(switch[:, None], tip, y))
+        used.append(v | switch)
+        switched.append(switch)
+    obs_used = torch.stack(used, dim=1)
+    obs = torch.where(
+        obs_used[..., None],
+        torch.stack(used_obs, dim=1),
+        torch.full((b, t, 2), math.nan, dtype=c.dtype, device=c.device),
+    )
+    return DistalTrack(
+        center=torch.stack(centers, dim=1),
+        tracked=torch.stack(tracked, dim=1),
+        observations=obs,
+        observed=obs_used,
+        switched=torch.stack(switched, dim=1),
+    )
