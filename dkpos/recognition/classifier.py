@@ -199,7 +199,7 @@ class Classifier(nn.Module):
         }
         path.parent.mkdir(parents=True, exist_ok=True)
         buf = io.BytesIO()  # the zip's inner folder is then "archive", not the file's stem: bytes independent of path
-        torch.save(payload, buf)
+        torch.save(_unshared(payload), buf)
         path.write_bytes(buf.getvalue())
         return path
 
@@ -247,6 +247,26 @@ class Classifier(nn.Module):
         if require_trained and not clf.is_trained:
             raise NotFittedError(f"checkpoint: {source} holds an untrained classifier")
         return clf
+
+
+def _unshared(obj: Any) -> Any:
+    """A copy of a checkpoint payload in which no two containers or strings are the same object.
+
+    Pickle writes a second reference to an object it has already written as a back-reference, so
+    the bytes of ``torch.save`` depend on which equal strings happen to be one object (a config
+    key read from YAML, interned by the dataclass, or unpickled from an older checkpoint). Fresh
+    copies of every string, list, tuple and dict make the bytes a function of the values alone.
+    Tensors are left as they are (the caller clones them).
+    """
+    if isinstance(obj, dict):
+        return {_unshared(k): _unshared(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_unshared(v) for v in obj]
+    if isinstance(obj, tuple):
+        return tuple(_unshared(v) for v in obj)
+    if type(obj) is str:
+        return obj.encode("utf-8", "surrogatepass").decode("utf-8", "surrogatepass")  # a new object (len > 1)
+    return obj
 
 
 def default_classifier_path() -> Path:

@@ -58,6 +58,23 @@ def test_save_load_round_trip(tmp_path, clf):
     assert p2.read_bytes() == path.read_bytes()
 
 
+def test_checkpoint_bytes_do_not_depend_on_object_identity(tmp_path, clf):
+    """Equal metadata gives equal bytes whether its strings are shared objects (pickle back-references) or not:
+    a model re-saved after loading must stay byte-identical to the one the training script writes."""
+    import pickle
+
+    key = "".join(["si", "zes"])  # a str object distinct from the interned "sizes"
+    shared = {"net": {"sizes": [7, 20, 3, 3]}, "names": ["sizes", "sizes"], "spec_key": "sizes"}
+    distinct = {"net": {key: [7, 20, 3, 3]}, "names": ["".join(["siz", "es"]), key], "spec_key": "".join(["s", "izes"])}
+    assert shared == distinct and pickle.dumps(shared) != pickle.dumps(distinct)  # plain pickle differs
+    a = (tmp_path / "a.pt", tmp_path / "b.pt")
+    clf.save(a[0], metadata={"config": shared})
+    clf.save(a[1], metadata={"config": distinct})
+    assert a[0].read_bytes() == a[1].read_bytes()
+    again = Classifier.load(a[0]).save(tmp_path / "c.pt")  # loaded (unpickled) metadata, saved again
+    assert again.read_bytes() == a[0].read_bytes()
+
+
 def test_float32_inference_of_float64_model_and_back(clf):
     x, y = blobs(5, seed=4)
     np.testing.assert_array_equal(clf.classify(x.float()).label.numpy(), clf.classify(x).label.numpy())
