@@ -35,9 +35,14 @@ if ! .venv/bin/python -c "import torch" >/dev/null 2>&1; then
     $pip install -q "torch==2.13.0"
 fi
 
-# Reinstall the project only when its metadata changed.
+# Reinstall the project only when its metadata or its C extension's sources changed
+# (the install builds dkpos/tracking/_native, the particle filter's fused frame, in place).
 stamp=".venv/.dkpos-installed${extras}"
-if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+changed=0
+for f in pyproject.toml setup.py dkpos/tracking/_native.c dkpos/tracking/_native_step.h; do
+    [ -f "$stamp" ] && [ ! "$f" -nt "$stamp" ] || changed=1
+done
+if [ "$changed" = 1 ]; then
     echo "setup: installing dkpos${extras}"
     $pip install -q -e ".${extras}"
     touch "$stamp"

@@ -20,10 +20,12 @@ resampling schemes, which have no peer.
 If the peer loop would take long, ``--peer-sequences N`` times it on the
 first N sequences and extrapolates linearly to B (the output says so).
 
-``--threads`` sets torch's intra-op threads for ours; by default ours is timed with
-torch's default and with one thread (then the filter draws its random numbers in a
-background thread on the spare core, ``run_filter(prefetch=...)``: the same numbers, in
-the same order, as drawing them frame by frame).
+Ours is timed three ways: the default, where every frame after the first runs in the
+fused C frame (``dkpos.tracking._native``, built by ``setup.py``; one thread) while the
+random numbers are drawn ahead in a background thread on the spare core
+(``run_filter(prefetch=...)``: the same numbers, in the same order, as drawing them frame
+by frame); and the pure-torch path (``native=False``) with torch's default threads and
+with one thread plus the drawing thread. ``--threads`` sets torch's intra-op threads.
 
 ``--accuracy N`` adds the EEC accuracy table on N simulated Kinect sequences
 (``dkpos.tracking.evaluate``: ``sample_scenes(N, seed=0)`` rendered at 320x240, motion
@@ -52,15 +54,16 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from dkpos.tracking import (  # noqa: E402
-    ParticleFilter,
     ParticleFilterConfig,
     ot_resample,
     resample_multinomial,
     resample_residual,
     resample_stratified,
     resample_systematic,
+    run_filter,
     soft_resample,
 )
+from dkpos.tracking.particle_filter import native_available  # noqa: E402
 
 
 def workload(b: int, t: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -185,27 +188,38 @@ def main(argv=None) -> int:
     rows = []
     truth, obs, valid = workload(b, t)
     cfg = ParticleFilterConfig(num_particles=m)
-    pf = ParticleFilter(cfg)
     obs32 = obs.float()
-    # ours with torch's threads, and (unless --threads) with one thread and the random numbers
-    # drawn ahead on the spare core (run_filter's prefetch, on by default when a core is spare)
+    # ours: the default (the fused C frame where it applies, its random numbers drawn ahead on
+    # the spare core), then the pure-torch path with torch's threads and (unless --threads)
+    # with one thread plus the drawing thread
     default_threads = torch.get_num_threads()
-    settings = [default_threads] if args.threads or default_threads == 1 else [default_threads, 1]
+    cores = os.cpu_count() or 1
+    settings = [("native", default_threads)] if native_available() else []
+    settings += [("torch", default_threads)]
+    if not args.threads and default_threads > 1:
+        settings.append(("torch", 1))
     timed = {}
     with torch.no_grad():
-        for nt in settings:
+        for path, nt in settings:
             torch.set_num_threads(nt)
-            pf(obs32[:2], valid[:2])  # warm-up
-            timed[nt] = best_of(lambda: pf(obs32, valid, generator=torch.Generator().manual_seed(0)), repeat)
+            native = path == "native"
+
+            def run(native=native):
+                return run_filter(obs32, valid, cfg, torch.Generator().manual_seed(0), native=native)
+
+            run_filter(obs32[:2], valid[:2], cfg, native=native)  # warm-up
+            timed[(path, nt)] = best_of(run, repeat)
         torch.set_num_threads(default_threads)
     t0 = time.perf_counter()
     p_center, p_mean, _, _ = peer_filter(obs[:nb_peer].numpy(), valid[:nb_peer].numpy(), cfg)
     peer_s = (time.perf_counter() - t0) * b / nb_peer
-    cores = os.cpu_count() or 1
-    for nt, (sec, _) in timed.items():
-        how = f"{nt} thread{'s' if nt > 1 else ''}" + (" + RNG thread" if cores > nt else "")
+    for (path, nt), (sec, _) in timed.items():
+        if path == "native":
+            how = "fused C frame" + (" + RNG thread" if cores > 1 else "")
+        else:
+            how = f"torch, {nt} thread{'s' if nt > 1 else ''}" + (" + RNG thread" if cores > nt else "")
         rows.append((f"particle filter {b}x{m}x{t}, {how}", "numpy loop + filterpy", sec, peer_s))
-    ours_s, res = min(timed.values(), key=lambda x: x[0])
+    ours_s, res = timed[settings[0]]
     err_ours = (res.center.double() - truth).norm(dim=-1).mean().item()
     err_peer = np.linalg.norm(p_center - truth[:nb_peer].numpy(), axis=-1).mean()
     err_raw = (obs - truth).norm(dim=-1)[valid].mean().item()
@@ -237,7 +251,8 @@ def main(argv=None) -> int:
         f"same work check, mean EEC error (px): ours {err_ours:.3f}, peer {err_peer:.3f}, "
         f"raw observations {err_raw:.3f}"
     )
-    print(f"particle filter speed-up {peer_s / ours_s:.1f}x (target >= 50x)")
+    what = "fused C frame" if settings[0][0] == "native" else "torch path (the C extension is not built)"
+    print(f"particle filter speed-up {peer_s / ours_s:.1f}x, {what} (target >= 50x)")
 
     # differentiable resampling, no peer
     print("differentiable resampling (ours only):")

@@ -77,6 +77,7 @@ __all__ = [
     "filter_step",
     "run_filter",
     "observations_from_masks",
+    "native_available",
 ]
 
 ResamplingName = Literal["systematic", "stratified", "multinomial", "residual", "soft", "ot"]
@@ -237,6 +238,14 @@ def _check_obs(obs: object, valid: object | None, batch: int | None = None) -> t
             raise ValueError(f"valid: expected ({y.shape[0]},) to match obs, got {tuple(v.shape)}")
     # a non-finite observation is a missing one (e.g. the centroid of an empty mask)
     return y, v & torch.isfinite(y).all(dim=-1)
+
+
+#: In float32 the hard paths set a particle's weight to 0 when it is below exp(-40) = 4e-18 of
+#: the heaviest one's: that cannot change a sum of weights about 1, while weights below about
+#: exp(-87) are subnormal, and every later operation on a subnormal costs a microcode assist
+#: (the whole-frame ``exp`` was 10x slower with them). The fused C frame applies the same cut;
+#: float64 and the autograd path keep every weight.
+_WEIGHT_CUT = -40.0
 
 
 def _output_buffer(shape: tuple[int, ...], like: Tensor) -> Tensor:
@@ -513,6 +522,8 @@ def _step(
     out_weights: Tensor | None = None,
     hints: _Hints | None = None,
     draws: tuple[Tensor, Tensor | None] | None = None,
+    native: bool | None = None,
+    lw_out: Tensor | None = None,
 ) -> ParticleFilterState:
     """:func:`filter_step` on checked input: ``y (B,2)``, ``v (B,)`` already and-ed with finiteness.
 
@@ -528,13 +539,30 @@ def _step(
     re-initialisation after the gate lost the track draws more (a fresh cloud, after the
     frame's draws). ``"soft"`` resampling draws its own uniforms after the process noise.
 
-    Two implementations, with the same random draws in the same order: the in-place
-    :func:`_step_fast` when nothing needs a gradient and the resampling is hard (the
-    usual case: tracking, benchmarks, the pipeline), and :func:`_step_general` otherwise.
-    ``out_particles (B,D,M)`` / ``out_weights (B,M)``, when given, receive the new particles
-    and their normalised weights (the fast path writes them there directly).
+    Three implementations, with the same random draws in the same order: the fused C frame
+    :func:`_step_native` where it applies (:func:`_native_applies`, and every sequence
+    tracked; ``native=False`` turns it off), the in-place :func:`_step_fast` when nothing
+    needs a gradient and the resampling is hard (the usual case: tracking, benchmarks, the
+    pipeline), and :func:`_step_general` otherwise. The first two agree up to round-off;
+    since every entry point goes through here, :func:`filter_step` frame by frame and
+    :func:`run_filter` agree bit for bit. ``out_particles (B,D,M)`` / ``out_weights (B,M)``,
+    when given, receive the new particles and their normalised weights (the fast paths
+    write them there directly); ``lw_out (B,M)``, the native frame's log-weights.
     """
     grad = torch.is_grad_enabled() and any(t.requires_grad for t in (state.particles, y, q, r, qv, state.log_weights))
+    if (native is None or native) and _native_applies(cfg, state.particles, grad):
+        h = hints if hints is not None else _Hints.of(q, r, qv)
+        all_tracked = h.all_tracked if h.all_tracked is not None else bool(state.tracked.all())
+        if all_tracked:
+            b, m, d = state.particles.shape
+            like = state.particles
+            if out_particles is None:
+                out_particles = torch.empty((b, d, m), dtype=like.dtype)
+            if out_weights is None:
+                out_weights = torch.empty((b, m), dtype=like.dtype)
+            if lw_out is None:
+                lw_out = torch.empty((b, m), dtype=like.dtype)
+            return _step_native(state, y, v, cfg, h, out_particles, out_weights, lw_out, draws)
     if not grad and cfg.resampling not in ("soft", "ot"):
         return _step_fast(state, y, v, cfg, q, r, qv, out_particles, out_weights, hints, draws)
     new = _step_general(state, y, v, cfg, q, r, qv, draws)
@@ -632,7 +660,12 @@ def _step_fast(
         use = use & ~bad[:, 0]
         joint = torch.where(bad, lw_prev, joint)
         peak = torch.where(bad, joint.amax(dim=-1, keepdim=True), peak)
-    w = torch.sub(joint, peak, out=out_weights).exp_()  # the frame's weights, written where they are kept
+    w = torch.sub(joint, peak, out=out_weights)  # the frame's weights, written where they are kept
+    if w.dtype == torch.float32:  # relative weights below exp(_WEIGHT_CUT) are 0 (see there)
+        low = w < _WEIGHT_CUT
+        w.clamp_(min=_WEIGHT_CUT).exp_().masked_fill_(low, 0.0)
+    else:
+        w.exp_()
     total = w.sum(dim=-1, keepdim=True)
     log_norm = torch.log(total).add_(peak)
     w.div_(total)  # normalised weights
@@ -703,6 +736,90 @@ def _step_fast(
         rejected=rejected if lost is None else rejected & ~lost,
         misses=misses,
         generator=gen,
+    )
+
+
+try:  # the fused CPU frame (setup.py builds it; optional: without it every frame runs in torch)
+    from dkpos.tracking import _native
+except ImportError:  # pragma: no cover - depends on the install
+    _native = None
+
+
+def native_available() -> bool:
+    """Whether the fused CPU frame (``dkpos.tracking._native``, a C extension) was built."""
+    return _native is not None
+
+
+def _native_applies(cfg: ParticleFilterConfig, y: Tensor, grad: bool) -> bool:
+    """Whether :func:`_step_native` can run this filter's frames (once every sequence is tracked)."""
+    return (
+        _native is not None
+        and not grad
+        and y.device.type == "cpu"
+        and y.dtype in (torch.float32, torch.float64)
+        and cfg.gate is None
+        and cfg.resampling in ("systematic", "stratified")
+    )
+
+
+def _step_native(
+    state: ParticleFilterState,
+    y: Tensor,
+    v: Tensor,
+    cfg: ParticleFilterConfig,
+    h: _Hints,
+    out_particles: Tensor,
+    out_weights: Tensor,
+    lw_out: Tensor,
+    draws: tuple[Tensor, Tensor | None] | None = None,
+) -> ParticleFilterState:
+    """:func:`_step_fast` for a frame where every sequence is tracked, in one fused C pass.
+
+    The same draws (:func:`_frame_draws`) and the same arithmetic up to round-off (sums in
+    double; resampling by :func:`~dkpos.tracking.resample_systematic`'s search form, which
+    differs from the torch path's histogram form only where a position and a cumulative
+    sum agree to the last bit). Only for :func:`_native_applies` filters; ``y (B,2)``,
+    ``v (B,)`` bool, ``out_particles (B,D,M)``, ``out_weights`` and ``lw_out (B,M)``
+    contiguous, of the state's dtype; ``lw_out`` must not be the state's log-weights.
+    """
+    xs_prev = state.particles.transpose(1, 2).contiguous()
+    b, d, m = xs_prev.shape
+    dt = xs_prev.dtype
+    eps, u = draws if draws is not None else _frame_draws(cfg, b, state.generator, dt, xs_prev.device)
+    lw_prev = state.log_weights.contiguous()
+    y = y.contiguous()
+    v = v.contiguous()
+    mean = torch.empty((b, 2), dtype=dt)
+    center = torch.empty((b, 2), dtype=dt)
+    ess = torch.empty((b,), dtype=dt)
+    step_ll = torch.empty((b,), dtype=dt)
+    need = torch.empty((b,), dtype=torch.bool)
+    used = torch.empty((b,), dtype=torch.bool)
+    outputs = (out_particles, out_weights, lw_out, mean, ess, need, center, step_ll, used)
+    buffers = (xs_prev, eps, u, lw_prev, y, v) + outputs
+    _native.step(
+        dt == torch.float64,
+        b,
+        d,
+        m,
+        cfg.resampling == "stratified",
+        tuple(t.data_ptr() for t in buffers),
+        h.sqrt_q,
+        h.sqrt_qv,
+        h.half_inv_r,
+        h.log_2pi_r,
+        cfg.resample_threshold * m,
+    )
+    return replace(
+        state,
+        particles=out_particles.transpose(1, 2),
+        log_weights=lw_out,
+        center=center,
+        mean=mean,
+        ess=ess,
+        resampled=need,
+        observed=used,
+        log_likelihood=state.log_likelihood + step_ll,
     )
 
 
@@ -816,6 +933,7 @@ def run_filter(
     measurement_noise_var: float | Tensor | None = None,
     velocity_noise_var: float | Tensor | None = None,
     prefetch: bool | None = None,
+    native: bool | None = None,
 ) -> TrackResult:
     """Filter whole sequences: :func:`initial_state` on frame 0, then :func:`filter_step` per frame.
 
@@ -830,6 +948,10 @@ def run_filter(
             numbers in the same order, so the result is identical); ``None``: on CPU when it
             has more cores than torch's intra-op threads (``torch.get_num_threads()``). Used
             only without autograd, with hard resampling and no gate.
+        native: run the frames where every sequence is tracked through the fused C frame
+            (:func:`native_available`; CPU, float32/float64, no autograd, no gate, systematic
+            or stratified resampling), the same numbers up to round-off; ``None``: wherever
+            it applies; ``False``: torch only; ``True``: insist (``RuntimeError`` otherwise).
 
     Returns:
         A :class:`TrackResult`, equal to what :func:`initial_state` and :func:`filter_step`
@@ -849,6 +971,11 @@ def run_filter(
     state = initial_state(cfg, b, y[:, 0], v[:, 0], generator=generator)
     q, r, qv = _variances(cfg, y, process_noise_var, measurement_noise_var, velocity_noise_var)
     grad = torch.is_grad_enabled() and any(x.requires_grad for x in (y, q, r, qv))
+    if native and not _native_applies(cfg, y, grad):
+        raise RuntimeError(
+            "native=True: the fused C frame needs the built extension (native_available()), CPU "
+            "float32/float64 input, no autograd, no gate and systematic or stratified resampling"
+        )
     states = [state]
     if grad or cfg.resampling in ("soft", "ot"):
         for k in range(1, t):
@@ -868,8 +995,11 @@ def run_filter(
         base = _Hints.of(q, r, qv)
         frame_all_valid = v.all(dim=0).tolist()  # one sync for the whole sequence
         all_tracked = False  # once every sequence is tracked it stays so
-        if prefetch is None:  # only where a core is left over by torch's own threads
-            prefetch = y.device.type == "cpu" and t > 2 and (os.cpu_count() or 1) > torch.get_num_threads()
+        use_native = _native_applies(cfg, y, grad) if native is None else bool(native)
+        lw_pair = (torch.empty((b, m), dtype=y.dtype), torch.empty((b, m), dtype=y.dtype)) if use_native else None
+        if prefetch is None:  # where a core is left over: by torch's own threads, or by the one-thread C frame
+            spare = (os.cpu_count() or 1) > (1 if use_native else torch.get_num_threads())
+            prefetch = y.device.type == "cpu" and t > 2 and spare
         # without a gate no step draws anything but its frame's numbers, so they can be drawn ahead
         pre = (
             _Prefetch(t - 1, lambda: _frame_draws(cfg, b, generator, y.dtype, y.device))
@@ -881,7 +1011,11 @@ def run_filter(
                 all_tracked = all_tracked or bool(state.tracked.all())
                 hints = replace(base, all_tracked=all_tracked, all_valid=frame_all_valid[k])
                 draws = pre.get() if pre is not None else None
-                state = _step(state, y[:, k], v[:, k], cfg, q, r, qv, parts[k], wbuf[k], hints, draws)
+                # the native frames' log-weights ping-pong between two buffers, never the previous frame's
+                lw_out = lw_pair[k % 2] if use_native else None
+                state = _step(
+                    state, y[:, k], v[:, k], cfg, q, r, qv, parts[k], wbuf[k], hints, draws, use_native, lw_out
+                )
                 states.append(state)
         finally:
             if pre is not None:
