@@ -294,21 +294,36 @@ _STALE_WARNED = False
 
 
 def _warn_if_stale(clf: Classifier) -> None:
-    """Warn (once) when the simulator / vision code differs from the one the shipped model's features came from."""
-    global _STALE_WARNED
-    want = clf.metadata.get("features_digest")
-    if _STALE_WARNED or not want:
-        return
-    try:
-        from dkpos.recognition.datamodule import source_digest
+    """Warn (once) when the feature extraction would no longer give the shipped model the features it was
+    trained on.
 
-        have = source_digest(clf.metadata.get("features_source", "mask"))
-    except Exception:  # sources unavailable (e.g. a zipped install): nothing to compare
+    Behavioural: the checkpoint's ``features_fingerprint`` (the features of fixed probe inputs,
+    :mod:`dkpos.recognition.fingerprint`) is recomputed with the current code and compared within a small
+    tolerance, so an edit that leaves the features unchanged does not warn. A checkpoint without one
+    (written before the fingerprint existed) falls back to the digest of the feature code's sources.
+    """
+    global _STALE_WARNED
+    if _STALE_WARNED:
         return
-    if have != want:
+    source = clf.metadata.get("features_source", "mask")
+    stored = clf.metadata.get("features_fingerprint")
+    try:
+        if stored is not None:
+            from dkpos.recognition.fingerprint import feature_fingerprint, fingerprint_matches
+
+            stale = not fingerprint_matches(stored, feature_fingerprint(source))
+        elif clf.metadata.get("features_digest"):
+            from dkpos.recognition.datamodule import source_digest
+
+            stale = source_digest(source) != clf.metadata["features_digest"]
+        else:
+            return
+    except Exception:  # the feature code cannot run here (e.g. a partial install): nothing to compare
+        return
+    if stale:
         _STALE_WARNED = True
         warnings.warn(
-            "the shipped classifier was trained on shape features from another version of dkpos.sim / "
-            "dkpos.vision; regenerate it with `python train/train_classifier.py --ship`",
+            "the shipped classifier was trained on shape features that the current dkpos.vision / "
+            "dkpos.pipeline code no longer computes; regenerate it with `python train/train_classifier.py --ship`",
             stacklevel=3,
         )

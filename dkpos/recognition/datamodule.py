@@ -200,7 +200,8 @@ def feature_source_files(source: str = "mask") -> list[Path]:
 
 def source_digest(source: str = "mask") -> str:
     """A digest of the code the features depend on (:func:`feature_source_files`): a change invalidates the
-    feature cache and marks a model trained on the old features as stale."""
+    feature cache. (Whether a trained model is stale is decided by behaviour instead, see
+    :mod:`dkpos.recognition.fingerprint`; the digest is only its fallback for checkpoints without a fingerprint.)"""
     h = hashlib.sha256()
     for p in feature_source_files(source):
         h.update(p.name.encode())

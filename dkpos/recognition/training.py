@@ -41,6 +41,7 @@ from dkpos.recognition.datamodule import (
     simulated_shape_features,
     source_digest,
 )
+from dkpos.recognition.fingerprint import feature_fingerprint
 from dkpos.recognition.traingdx import GDXHistory, StopRules, train_gdx
 
 __all__ = [
@@ -397,6 +398,7 @@ def run_training(
         "config": _numerics_config(cfg),
         "features_source": "pipeline" if source == "pipeline" else "mask",
         "features_digest": source_digest("pipeline" if source == "pipeline" else "mask"),
+        "features_fingerprint": feature_fingerprint("pipeline" if source == "pipeline" else "mask").tolist(),
         "regenerate": "python train/train_classifier.py --ship",
     }
     ckpt = clf.save(out / "classifier.pt", metadata=metadata)
