@@ -4,6 +4,7 @@
     python train/train_classifier.py                       # configs/classifier.yaml, the paper's settings
     python train/train_classifier.py --set optim.epochs=2000 --out runs/short
     python train/train_classifier.py --ship                # regenerate the shipped default model
+    python train/train_classifier.py --seeds 0-4           # the same run from 5 initial-weight seeds
 
 Prints the confusion matrix and the per-class recognition rates on the
 held-out 100 samples, writes Figures 10 (MSE per epoch) and 11 (predicted vs

@@ -37,6 +37,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.add_argument("--no-figures", action="store_true", help="do not write Figures 10 and 11")
     parser.add_argument(
+        "--seeds",
+        default=None,
+        metavar="LIST",
+        help="seed study instead of one run: train from each initial-weight seed (e.g. 0-4 or 0,3,7) on the same "
+        "data and split, print per-seed epochs, MSE, time and recognition rates with their mean (seed_study.json)",
+    )
+    parser.add_argument(
         "--ship",
         action="store_true",
         help="train the shipped model (on the pipeline's own target masks, trainlm; --set still overrides) "
@@ -66,5 +73,18 @@ def main(args: argparse.Namespace) -> int:
     except ConfigError as e:
         print(f"dkpos train-classifier: {e}")
         return 2
+    if getattr(args, "seeds", None) is not None:
+        from dkpos.recognition.training import parse_seeds, seed_study
+
+        if args.ship:
+            print("dkpos train-classifier: --seeds and --ship do not go together (a study ships nothing)")
+            return 2
+        try:
+            seeds = parse_seeds(args.seeds)
+        except ValueError as e:
+            print(f"dkpos train-classifier: {e}")
+            return 2
+        study = seed_study(cfg, seeds)
+        return 0 if study["summary"]["test_mean"] == study["summary"]["test_mean"] else 1
     report = run_training(cfg, ship=args.ship)
     return 0 if report["test"]["accuracy"] == report["test"]["accuracy"] else 1

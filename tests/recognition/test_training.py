@@ -191,3 +191,62 @@ def test_run_training_with_trainlm_and_pipeline_source(tmp_path):
     cfg.data.source = "depth"
     with pytest.raises(ValueError, match="data.source"):
         run_training(cfg, data=table(), echo=None)
+
+
+def test_parse_seeds():
+    from dkpos.recognition.training import parse_seeds
+
+    assert parse_seeds("0-4") == [0, 1, 2, 3, 4]
+    assert parse_seeds("3, 0-2,2,7") == [3, 0, 1, 2, 7]
+    assert parse_seeds("11") == [11]
+    for bad in ("", "a", "4-2", "-1", "1-x", ","):
+        with pytest.raises(ValueError, match="seeds"):
+            parse_seeds(bad)
+
+
+def test_seed_study_rows_are_the_single_runs(tmp_path, capsys):
+    from dkpos.recognition.training import evaluate, seed_study
+
+    cfg = short_cfg(tmp_path, "lightning", 30)
+    data, fresh = table(), table(seed=7)
+    study = seed_study(cfg, [0, 3], data=data, fresh=fresh)
+    out = capsys.readouterr().out
+    assert "Seed study" in out and "mean" in out and out.count("%") >= 6
+    rows = study["rows"]
+    assert [r["seed"] for r in rows] == [0, 3] and all(r["epochs"] == 30 for r in rows)
+    assert json.loads((tmp_path / "seed_study.json").read_text())["summary"] == study["summary"]
+    for r in rows:  # each row is what a single run from that seed gives
+        cfg_one = short_cfg(tmp_path / f"one{r['seed']}", "plain", 30, seed=r["seed"])
+        dm = ShapeFeatureDataModule(data, 0.1, 0.0, 0)
+        run = train_classifier(dm, cfg_one, progress=False)
+        assert r["final_train_mse"] == float(run.history.perf[-1])
+        assert r["test_accuracy"] == evaluate(run.classifier, dm.test).accuracy
+        assert r["fresh_accuracy"] == evaluate(run.classifier, fresh).accuracy
+        assert sum(c for c, _ in r["test_correct"].values()) == round(r["test_accuracy"] * 10)
+    acc = [r["test_accuracy"] for r in rows]
+    s = study["summary"]
+    assert s["test_mean"] == pytest.approx(sum(acc) / 2) and s["test_min"] == min(acc) and s["test_max"] == max(acc)
+    assert s["seeds_reaching_99"] == sum(a >= 0.99 for a in acc)
+    assert rows[0]["final_train_mse"] != rows[1]["final_train_mse"]  # the seed matters, the rest is fixed
+    with pytest.raises(ValueError, match="seeds"):
+        seed_study(cfg, [], data=data)
+
+
+def test_seeds_flag_runs_the_study(tmp_path, monkeypatch):
+    import argparse
+
+    from dkpos.recognition import commands
+
+    seen = {}
+
+    def fake_study(cfg, seeds):
+        seen["cfg"], seen["seeds"] = cfg, seeds
+        return {"summary": {"test_mean": 0.5}}
+
+    monkeypatch.setattr("dkpos.recognition.training.seed_study", fake_study)
+    parser = argparse.ArgumentParser()
+    commands.add_arguments(parser)
+    assert commands.main(parser.parse_args(["--seeds", "0-2", "--out", str(tmp_path)])) == 0
+    assert seen["seeds"] == [0, 1, 2] and seen["cfg"].optim.method == "traingdx"
+    assert commands.main(parser.parse_args(["--seeds", "x"])) == 2
+    assert commands.main(parser.parse_args(["--seeds", "0-2", "--ship"])) == 2
