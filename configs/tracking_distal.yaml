@@ -9,6 +9,6 @@ process_noise_var: 1.0        # constant-velocity model, position noise (px^2)
 velocity_noise_var: 0.5       # velocity random walk (px^2/frame^2)
 measurement_noise_var: 16.0   # the tip's scatter about the EEC (1.4826 MAD 4.2 / 3.7 px)
 gate: 4.0                     # innovation gate, predictive standard deviations
-switch_after: 5               # re-draw the track on the distal tip after this many disagreeing frames in a row
-distal_margin: 20.0           # ... or at once when the distal tip is this much farther from the base (px)
+switch_after: 9               # coast at most this many frames while the distal tip is elsewhere, then re-draw on it
+distal_margin: 15.0           # ... or at once when the distal tip is this much farther from the base (px)
 max_blobs: 8                  # candidate blobs per frame

@@ -16,19 +16,26 @@ This module measures the EEC at the blob's distal extreme instead, and tracks it
   moving rim, not its centre) and *across* it; :func:`calibrate_tip_model` measures both
   offsets and the scatter about them on calibration scenes with ground truth.
 - :func:`track_distal`: a constant-velocity particle filter (``dkpos.tracking.filter_step``)
-  fed, per frame, the distal tip when it lies within the gate of the filter's prediction;
-  otherwise the candidate tip nearest the prediction within the gate (the distal blob is then
-  a still-moving proximal link, typically once the gripper has stopped at the end of a
-  motion); otherwise nothing (predict only). The track is re-drawn on the distal tip after
-  ``switch_after`` frames in a row of disagreement, or at once when the distal tip lies more
-  than ``distal_margin`` pixels farther from the base than the prediction (nothing of the arm
-  lies beyond the end-effector, so such a blob is the end-effector re-appearing). It is causal:
-  the estimate of frame ``t`` uses frames ``<= t`` only.
+  fed the distal tip, with an association rule built on the same fact. Per frame: the
+  distal tip within the gate of the filter's prediction updates the filter. Otherwise the
+  distal tip is elsewhere, and either (a) another blob lies within the gate: the track sits on
+  a proximal part of the moving arm, so it is re-drawn on the distal tip at once; or (b) the
+  distal tip lies more than ``distal_margin`` pixels farther from the base than the
+  prediction (nothing of the arm lies beyond the end-effector: it is the end-effector
+  re-appearing): re-drawn at once too; or (c) no blob is near the prediction: the gripper has
+  left the masks (it moves too slowly for the differencing, typically at the end of a motion,
+  while proximal links still move and make the distal blob), so the filter coasts on its
+  constant-velocity prediction, for at most ``switch_after`` frames before it is re-drawn on
+  the distal tip. It is causal: the estimate of frame ``t`` uses frames ``<= t`` only.
 
-Errors of the frames this cannot fix: at the start of a motion the proximal joints move
-before the gripper does, so the first blobs are not the gripper's; and when a link's blob
-stays farther from the base than the gripper's (the arm reaching towards the camera), the
-distal rule picks the link. See :mod:`dkpos.tracking.evaluate` for the accuracy table.
+Errors of the frames this cannot fix, which set the 95th percentile of the error: at the start
+of a motion the first blobs are often the links' high-contrast edges while the slow, uniformly
+coloured gripper gives none yet (no blob is near the EEC at all, so no association can help);
+and when a link's blob reaches farther from the base than the gripper's (the arm reaching
+towards the camera), the distal rule picks the link. Between them the measurement's error is
+a slowly varying bias (lag-1 autocorrelation ~0.8 on the calibration scenes), which no causal
+filter averages out: the tracker's gain is in the frames it coasts through. See
+:mod:`dkpos.tracking.evaluate` for the accuracy table.
 """
 
 from __future__ import annotations
@@ -237,8 +244,10 @@ class DistalTrackerConfig:
     velocity_noise_var: float = 0.5  # velocity random walk (px^2/frame^2)
     measurement_noise_var: float = 16.0  # the tip's scatter about the EEC on them: 1.4826 MAD 4.2 / 3.7 px
     gate: float = 4.0  # innovation gate, predictive standard deviations
-    switch_after: int = 5  # re-draw the track on the distal tip after this many disagreeing frames in a row
-    distal_margin: float = 20.0  # ... or at once when the distal tip is this much farther from the base (px)
+    switch_after: int = (
+        9  # re-draw the track on the distal tip after coasting this many frames (1, 5, 6, 7, 9, 12 tried)
+    )
+    distal_margin: float = 15.0  # ... or at once when the distal tip is this much farther from the base (10-40 tried)
     max_blobs: int = 8  # candidate blobs per frame
 
     def __post_init__(self) -> None:
@@ -279,6 +288,8 @@ class DistalTrack:
         observations: ``(B,T,2)`` the candidate the filter used (NaN where none).
         observed: ``(B,T)`` bool, whether a candidate was used (an update or a re-draw).
         switched: ``(B,T)`` bool, whether the track was re-drawn on the distal tip there.
+        particles: ``(B,T,M,4)`` the particle clouds ``(u, v, du, dv)`` after each frame (for
+            :func:`dkpos.viz.plot_tracking`, which takes this result as it takes a ``TrackResult``).
     """
 
     center: Tensor
@@ -286,6 +297,7 @@ class DistalTrack:
     observations: Tensor
     observed: Tensor
     switched: Tensor
+    particles: Tensor
 
 
 def _merge(mask: Tensor, new: ParticleFilterState, old: ParticleFilterState) -> ParticleFilterState:
@@ -309,7 +321,7 @@ def track_distal(
     cfg: DistalTrackerConfig | None = None,
     generator: torch.Generator | None = None,
 ) -> DistalTrack:
-    """Track the EEC on the blobs' distal tips (see the module docstring for the rule).
+    """Track the EEC on the blobs' distal tips: update, re-draw or coast (see the module docstring).
 
     Args:
         candidates: ``(B,T,K,2)`` tip measurements (already :func:`radial_correction`-ed),
@@ -342,6 +354,7 @@ def track_distal(
     state = initial_state(fc, b, c[:, 0, 0], ok[:, 0, 0], generator=generator)
     misses = torch.zeros(b, dtype=torch.int64, device=c.device)
     centers, tracked, used_obs, used, switched = [state.center], [state.tracked], [c[:, 0, 0]], [ok[:, 0, 0]], []
+    clouds = [state.particles]
     switched.append(torch.zeros_like(ok[:, 0, 0]))
     for s in range(1, t):
         x, w = state.particles, torch.exp(state.log_weights)
@@ -350,27 +363,25 @@ def track_distal(
         var = (w * ((pred - mu[:, None]) ** 2).sum(dim=-1)).sum(dim=1) / 2 + q + r
         cs, oks = c[:, s], ok[:, s]
         d2 = torch.where(oks, ((cs - mu[:, None]) ** 2).sum(dim=-1) / var[:, None] / 2, inf)
-        dmin, j = d2.min(dim=-1)
-        nearest = torch.gather(cs, 1, j[:, None, None].expand(-1, 1, 2))[:, 0]
-        tip = cs[:, 0]
-        seen, on = oks[:, 0], state.tracked
-        in0 = seen & (d2[:, 0] <= g2)  # the distal tip agrees with the track
-        inside = in0 | (dmin <= g2)
+        tip, seen, on = cs[:, 0], oks[:, 0], state.tracked
+        agree = seen & (d2[:, 0] <= g2)  # the distal tip is where the track predicts
+        held = (d2[:, 1:] <= g2).any(dim=-1)  # a blob other than the distal one is there
         beyond = (tip - a).norm(dim=-1) > (mu - a).norm(dim=-1) + cfg.distal_margin
-        misses = torch.where(on & seen & ~in0, misses + 1, torch.where(in0, torch.zeros_like(misses), misses))
-        switch = on & seen & ~in0 & ((misses >= cfg.switch_after) | beyond)
-        y = torch.where((in0 | ~on)[:, None], tip, nearest)
-        v = torch.where(on, inside, seen) & ~switch  # an untracked sequence starts on the distal tip
-        state = filter_step(state, y, v, fc)
+        elsewhere = on & seen & ~agree
+        misses = torch.where(elsewhere, misses + 1, torch.where(agree, torch.zeros_like(misses), misses))
+        switch = elsewhere & (held | beyond | (misses >= cfg.switch_after))
+        v = (agree | (~on & seen)) & ~switch  # an untracked sequence starts on the distal tip
+        state = filter_step(state, tip, v, fc)
         if bool(switch.any()):
             fresh = initial_state(fc, b, tip, switch, generator=state.generator)
             state = _merge(switch, fresh, state)
             misses = torch.where(switch, torch.zeros_like(misses), misses)
         centers.append(state.center)
         tracked.append(state.tracked)
-        used_obs.append(torch.where(switch[:, None], tip, y))
+        used_obs.append(tip)
         used.append(v | switch)
         switched.append(switch)
+        clouds.append(state.particles)
     obs_used = torch.stack(used, dim=1)
     obs = torch.where(
         obs_used[..., None],
@@ -383,4 +394,5 @@ def track_distal(
         observations=obs,
         observed=obs_used,
         switched=torch.stack(switched, dim=1),
+        particles=torch.stack(clouds, dim=1),
     )

@@ -16,8 +16,9 @@ the jitter but not undo a wrong blob. So the table scores, beside the raw observ
   blob's distal extreme (:func:`~dkpos.tracking.association.blob_tips`, the blob's pixels
   within a gripper's radius of its point farthest from the base) with the radial bias
   calibrated on the calibration scenes removed, and a constant-velocity filter that takes
-  the distal tip when it agrees with its prediction, another blob's tip when that one does,
-  and otherwise predicts (:func:`~dkpos.tracking.association.track_distal`).
+  the distal tip when it agrees with its prediction, re-draws the track on it when another
+  blob sits at the prediction (the track is on a proximal link) or it reaches farther out,
+  and otherwise coasts (:func:`~dkpos.tracking.association.track_distal`).
 
 Calibration: every setting not from the paper was measured or chosen on
 ``sample_scenes(16, seed=101)`` (:func:`calibrate`), ground truth being used only there;

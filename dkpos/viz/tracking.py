@@ -19,6 +19,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
 
     from dkpos.tracking import TrackResult
+    from dkpos.tracking.association import DistalTrack
 
 __all__ = ["plot_tracking"]
 
@@ -28,7 +29,7 @@ def _np(x: Tensor):
 
 
 def plot_tracking(
-    result: TrackResult,
+    result: TrackResult | DistalTrack,
     truth: Tensor | None = None,
     index: int = 0,
     frames: slice | None = None,
@@ -36,10 +37,12 @@ def plot_tracking(
     show_observations: bool = False,
     figsize: tuple[float, float] = (11.0, 4.8),
 ) -> Figure:
-    """Figure-9-style plot of one sequence of a :class:`~dkpos.tracking.TrackResult`.
+    """Figure-9-style plot of one sequence of a :class:`~dkpos.tracking.TrackResult` or a
+    :class:`~dkpos.tracking.association.DistalTrack`.
 
     Args:
-        result: the filter output (``center (B,T,2)``, ``particles (B,T,M,D)``).
+        result: the filter output (``center (B,T,2)``, ``particles (B,T,M,D)``, ``tracked (B,T)``,
+            ``observations (B,T,2)``, NaN where none).
         truth: optional true EEC, ``(B,T,2)`` or ``(T,2)`` pixels (red).
         index: which sequence of the batch to draw.
         frames: optional slice of frames for panel (b) (default: all).

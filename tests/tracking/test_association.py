@@ -193,22 +193,33 @@ def test_track_distal_holds_through_a_lost_gripper_and_beats_its_observation():
     frames = ok[:, :, 0] & res.tracked
     assert err[frames].mean() < 0.8 * raw[frames].mean()
     assert torch.quantile(err[frames], 0.95) < torch.quantile(raw[frames], 0.95)
-    # while only the link is seen the tracker predicts on: it neither follows nor switches to it
+    # while only the link is seen the tracker coasts on its prediction: it neither follows nor switches to it
     assert err[:, 30:34].max() < 15.0 < raw[:, 30:34].min()
     assert not res.observed[:, 30:34].any() and not res.switched.any()
+    assert res.observed[:, 3:30].all() and res.observed[:, 34:].all()
     again = track_distal(cand, ok, base, DistalTrackerConfig(), generator=torch.Generator().manual_seed(0))
     assert torch.equal(again.center, res.center)
 
 
-def test_track_distal_switches_to_a_blob_beyond_the_track():
-    # the track starts on a blob near the base; when the gripper's blob appears farther out it re-draws at once
+@pytest.mark.parametrize("rule", ["beyond", "held", "coasted"])
+def test_track_distal_redraws_the_track_on_the_distal_tip(rule):
+    # the track starts on the link's blob (the only one in frames 3-9); from frame 10 the gripper's blob is the
+    # distal one. "beyond": it reaches farther than the track by more than distal_margin; "held": the link's blob,
+    # still seen, sits at the track's prediction; "coasted": neither (no margin, the link unseen), so the filter
+    # coasts switch_after frames, then re-draws
     cand, ok, truth, base = _synthetic_arm(b=2)
     cand[:, 3:10, 0] = cand[:, 3:10, 1]
     ok[:, 3:10, 1] = False
-    res = track_distal(cand, ok, base, DistalTrackerConfig(), generator=torch.Generator().manual_seed(1))
-    assert res.switched[:, 10].all() and not res.switched[:, :10].any()
-    assert ((res.center[:, 10] - truth[:, 10]).norm(dim=-1) < 15).all()
-    np.testing.assert_array_equal(res.observations[:, 10].numpy(), cand[:, 10, 0].numpy())
+    cfg = DistalTrackerConfig() if rule == "beyond" else DistalTrackerConfig(distal_margin=1e6)
+    if rule == "coasted":  # (a short coast: over a long one the cloud spreads until the gate takes the tip in)
+        ok[:, 10:, 1] = False
+        cfg = DistalTrackerConfig(distal_margin=1e6, switch_after=3)
+    res = track_distal(cand, ok, base, cfg, generator=torch.Generator().manual_seed(1))
+    at = 10 + (cfg.switch_after - 1 if rule == "coasted" else 0)
+    assert res.switched[:, at].all() and not res.switched[:, :at].any() and not res.switched[:, at + 1 : 30].any()
+    assert not res.observed[:, 10:at].any()  # coasting: predict only
+    assert ((res.center[:, at] - truth[:, at]).norm(dim=-1) < 15).all()
+    np.testing.assert_array_equal(res.observations[:, at].numpy(), cand[:, at, 0].numpy())
 
 
 def test_track_distal_degenerate_inputs():
@@ -232,3 +243,19 @@ def test_track_distal_degenerate_inputs():
         track_distal(cand, ok, base, cfg=object())
     out64 = track_distal(cand.double(), ok, base.double(), generator=torch.Generator().manual_seed(0))
     assert out64.center.dtype == torch.float64
+
+
+def test_plot_tracking_takes_a_distal_track():
+    from dkpos.viz.tracking import plot_tracking
+
+    cand, ok, truth, base = _synthetic_arm(b=1, t=15)
+    res = track_distal(
+        cand, ok, base, DistalTrackerConfig(num_particles=10), generator=torch.Generator().manual_seed(0)
+    )
+    assert res.particles.shape == (1, 15, 10, 4)
+    fig = plot_tracking(res, truth, show_observations=True)
+    ax_a, ax_b = fig.axes
+    assert "frame 3" in ax_a.get_title()  # the first tracked frame
+    np.testing.assert_allclose(ax_a.collections[0].get_offsets(), res.particles[0, 3, :, :2].numpy())
+    lines = {ln.get_label(): ln.get_xydata() for ln in ax_b.lines}
+    np.testing.assert_allclose(lines["particle centre"], res.center[0, 3:].numpy())
