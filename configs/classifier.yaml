@@ -6,6 +6,7 @@ net:
   transfer: [logsig, purelin, purelin]       # paper: logarithmic sigmoid, "purelin", linear output
   init: nguyen-widrow                        # MATLAB newff's initnw; "torch" for PyTorch's default
   coding: paper                              # paper: output values 0.1 (cylinder), 0.2 (square), 1 (sphere); or onehot
+                                             #   (traingdx, seeds 0-4: paper 94.0% held out, onehot 99.0%; see --seeds)
   class_values: [0.1, 0.2, 1.0]              # paper: "The normalized values of the output are 0.1, 0.2 and 1"
   min_score: 0.5                             # ours: score needed to count a sample as recognised
 

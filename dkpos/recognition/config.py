@@ -23,7 +23,12 @@ class NetConfig:
     transfer: list[str] = field(default_factory=lambda: ["logsig", "purelin", "purelin"])
     # MATLAB newff's default initnw (Nguyen-Widrow); "torch" for PyTorch's default
     init: Literal["nguyen-widrow", "torch"] = "nguyen-widrow"
-    # paper: "The normalized values of the output are 0.1, 0.2 and 1"; "onehot" as the alternative
+    # paper: "The normalized values of the output are 0.1, 0.2 and 1"; "onehot" as the alternative (the paper's
+    # "elements of the output vector are {cylinder, square, and spherical}" read as one output per class).
+    # Measured (train-classifier --seeds 0-4, traingdx, the paper protocol): "paper" 94.0% held out (90-98%;
+    # seed 0 is the best of 10 seeds, whose mean is 93.5%): its cylinder/box codes are 0.1 apart against 0.8 to
+    # the sphere, a direction of the MSE that gradient descent barely moves along in 10,000 epochs (the tall,
+    # narrow boxes stay cylinders, in training too); "onehot" 99.0% (98-100%)
     coding: Literal["paper", "onehot"] = "paper"
     # paper: cylinder 0.1, square (box) 0.2, sphere 1.0
     class_values: list[float] = field(default_factory=lambda: [0.1, 0.2, 1.0])
