@@ -231,9 +231,12 @@ def calibrate_tip_model(
 class DistalTrackerConfig:
     """Settings of :func:`track_distal` (pixels of the 640x480 image, one frame per step).
 
-    None of these is in the paper (its filter is fed the largest blob's centroid); all were
-    chosen on the calibration scenes ``dkpos.sim.sample_scenes(16, seed=101)``, disjoint
-    from the evaluation scenes (seed 0), see :func:`dkpos.tracking.evaluate.tracker_configs`.
+    None of these is in the paper (its filter is fed the largest blob's centroid). The tip's
+    offsets and scatter are measured on the calibration scenes
+    ``dkpos.sim.sample_scenes(16, seed=101)`` (:func:`dkpos.tracking.evaluate.calibrate`); the
+    filter's noises, the gate and the switching rules were chosen on those and on
+    ``sample_scenes(48, seed=101)`` (small grids, mean and 95th-percentile error; the results
+    were flat near these values). Both are disjoint from the evaluation scenes (seed 0).
     """
 
     tip_radius: float = 16.0  # gripper sphere (0.03 m) at ~1.2 m is ~13 px; 16 px measured best (8/12/16 tried)

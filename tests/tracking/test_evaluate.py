@@ -8,11 +8,15 @@ import torch
 from skimage.measure import label, regionprops
 
 from dkpos.tracking import ParticleFilterConfig, run_filter
+from dkpos.tracking.association import DistalTrackerConfig, calibrate_tip_model, radial_correction
 from dkpos.tracking.evaluate import (
+    DISTAL_TIP_ROW,
     SimulatedTracks,
     accuracy_table,
     blob_candidates,
+    calibrate,
     distal_blob,
+    distal_tip_candidates,
     simulate_tracks,
     tracker_configs,
     tracking_errors,
@@ -118,3 +122,38 @@ def test_simulated_tracker_beats_the_largest_blob_observation():
     assert mean < 0.7 * raw_mean and p95 < raw_p95
     _, _, _, distal_mean, _ = tracking_errors(obs, ok, tracks)
     assert distal_mean < raw_mean
+
+
+def test_simulated_distal_tip_tracker_beats_its_observation_and_the_largest_blob():
+    # three rendered scenes (seed 7: not used to choose any setting, those come from seed 101), 320x240
+    tracks = simulate_tracks(3, seed=7, scale=2)
+    assert tracks.tips.shape == tracks.candidates.shape and tracks.tip_valid.shape == tracks.candidate_valid.shape
+    assert torch.equal(tracks.tip_valid[:, :, 0], tracks.valid)  # a frame has a tip iff it has a blob
+    rows = {r.tracker: r for r in accuracy_table(tracks)}
+    largest, tip = rows["no filter: largest blob centroid"], rows[DISTAL_TIP_ROW]
+    trk = next(r for name, r in rows.items() if name.startswith("distal-tip tracker"))
+    assert trk.frames == tip.frames == largest.frames > 100
+    # the tracker's own observation (the distal tip) is already far better than the largest blob ...
+    assert tip.tracker_mean < 0.5 * largest.tracker_mean and tip.tracker_p95 < 0.5 * largest.tracker_p95
+    # ... and the tracker is better than that observation, in mean and 95th percentile
+    assert trk.tracker_mean < tip.tracker_mean and trk.tracker_p95 < tip.tracker_p95
+
+
+def test_distal_tip_candidates_and_calibrate():
+    tracks = _synthetic_tracks()
+    with pytest.raises(ValueError, match="tracks"):
+        distal_tip_candidates(tracks)
+    with pytest.raises(ValueError, match="tracks"):
+        calibrate(tracks)
+    assert DISTAL_TIP_ROW not in {r.tracker for r in accuracy_table(tracks)}  # no tips: no tip rows
+    # use the blobs as their own tips: the rows appear, the correction is radial_correction's
+    tracks.tips, tracks.tip_valid = tracks.candidates.flip(2), tracks.candidate_valid.flip(2)
+    cfg = DistalTrackerConfig(along_offset=-3.0, across_offset=1.0)
+    cand, ok = distal_tip_candidates(tracks, cfg)
+    ref = radial_correction(tracks.tips, tracks.base_px, -3.0, 1.0)
+    np.testing.assert_allclose(cand[ok].numpy(), ref[ok].numpy(), atol=1e-5)
+    assert (cand[~ok] == 0).all()
+    m = calibrate(tracks)
+    assert m == calibrate_tip_model(tracks.tips[:, :, 0], tracks.tip_valid[:, :, 0], tracks.truth, tracks.base_px)
+    names = [r.tracker for r in accuracy_table(tracks, distal_tracker=cfg)]
+    assert names[-2] == DISTAL_TIP_ROW and names[-1].startswith("distal-tip tracker")
