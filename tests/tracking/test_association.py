@@ -259,3 +259,47 @@ def test_plot_tracking_takes_a_distal_track():
     np.testing.assert_allclose(ax_a.collections[0].get_offsets(), res.particles[0, 3, :, :2].numpy())
     lines = {ln.get_label(): ln.get_xydata() for ln in ax_b.lines}
     np.testing.assert_allclose(lines["particle centre"], res.center[0, 3:].numpy())
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    h=st.integers(1, 12),
+    w=st.integers(1, 12),
+    k=st.integers(1, 6),
+    density=st.floats(0.0, 1.0),
+    radius=st.floats(0.5, 8.0),
+)
+def test_blob_tips_properties(seed, h, w, k, density, radius):
+    from scipy import ndimage
+
+    gen = torch.Generator().manual_seed(seed)
+    masks = torch.rand((1, 2, 1, h, w), generator=gen) < density
+    anchor = torch.randn((1, 2), generator=gen, dtype=torch.float64) * 20
+    tips, reach, area, ok = blob_tips(masks, anchor, radius, max_blobs=k)
+    for j in range(2):
+        _, n = ndimage.label(masks[0, j, 0].numpy(), structure=np.ones((3, 3)))
+        assert int(ok[0, j].sum()) == min(n, k) and ok[0, j].tolist() == sorted(ok[0, j].tolist(), reverse=True)
+    r = reach[ok]
+    assert (reach[..., 1:] <= reach[..., :-1]).all()  # farthest reach first
+    # a centroid of pixels no farther than the reach lies no farther than the reach (convexity)
+    assert ((tips - anchor[:, None, None]).norm(dim=-1)[ok] <= r + 1e-9).all()
+    assert (area[ok] >= 1).all() and int(area.sum()) <= int(masks.sum())
+    assert torch.isfinite(tips).all()
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), t=st.integers(1, 12), k=st.integers(1, 4), p=st.floats(0.0, 1.0))
+def test_track_distal_properties(seed, t, k, p):
+    gen = torch.Generator().manual_seed(seed)
+    cand = 640 * torch.rand((3, t, k, 2), generator=gen)
+    ok = torch.rand((3, t, k), generator=gen) < p
+    ok = torch.sort(ok.int(), dim=-1, descending=True).values.bool()  # valid candidates first, as blob_tips gives
+    cand[0, 0, 0] = float("inf")  # a non-finite candidate counts as missing
+    res = track_distal(cand, ok, torch.zeros(3, 2), DistalTrackerConfig(num_particles=8), generator=gen)
+    assert torch.isfinite(res.center).all()
+    seen = ok[:, :, 0] & torch.isfinite(cand[:, :, 0]).all(-1)
+    assert not (res.observed & ~seen).any() and not (res.switched & ~res.observed).any()
+    assert (res.tracked == (seen.cumsum(dim=1) > 0)).all()  # tracked from the first seen tip on
+    assert torch.isnan(res.observations[~res.observed]).all()
+    assert torch.equal(res.observations[res.observed], cand[:, :, 0][res.observed])
