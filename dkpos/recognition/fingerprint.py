@@ -117,6 +117,16 @@ def probe_images() -> Tensor:
 
 @functools.lru_cache(maxsize=4)
 def _fingerprint(source: str) -> tuple[tuple[float, ...], ...]:
+    # one thread: the probes are small, and a thread pool on a busy machine costs 10-30x the work itself
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _measure(source)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _measure(source: str) -> tuple[tuple[float, ...], ...]:
     from dkpos.vision import shape_features
 
     if source == "mask":
@@ -150,7 +160,7 @@ def feature_fingerprint(source: str = "mask") -> Tensor:
             ``PipelineConfig()``, then the shape features: what the shipped model sees).
 
     Rows whose mask is empty or not found are all zeros after the flag. Computed once per process
-    and source (a few milliseconds).
+    and source, on one thread (30-120 ms).
     """
     return torch.tensor(_fingerprint(source), dtype=torch.float64)
 
