@@ -285,14 +285,16 @@ def tracking_errors(
 DISTAL_TIP_ROW = "no filter: distal tip (bias-corrected)"
 
 #: Which observation a tracker of :func:`accuracy_table` is fed.
-OBSERVATIONS = ("largest", "distal")
+OBSERVATIONS = ("largest", "distal", "tip")
 
 
 def tracker_configs(measurement_sd: float = 6.0) -> dict[str, tuple[ParticleFilterConfig, str]]:
     """The trackers of :func:`accuracy_table`: name -> (config, observation).
 
     Observations: ``"largest"`` the issue's (the largest blob's centroid), ``"distal"`` the
-    blob farthest from the arm base (:func:`distal_blob`). The constant-velocity filter's
+    blob farthest from the arm base (:func:`distal_blob`), ``"tip"`` the bias-corrected distal
+    tip (:func:`distal_tip_candidates`, candidate 0; without association: these rows show
+    what :func:`~dkpos.tracking.association.track_distal`'s rule adds). The constant-velocity filter's
     measurement noise ``measurement_sd`` (pixels per axis) is the frame-to-frame scatter of
     the end-effector blob's centroid about the true centre measured on the calibration
     scenes (``sample_scenes(16, seed=101)``: 6.4 px in u, 3.8 px in v), disjoint from the
@@ -315,6 +317,8 @@ def tracker_configs(measurement_sd: float = 6.0) -> dict[str, tuple[ParticleFilt
         f"const. velocity + gate (r={r:g}), largest blob": (cv, "largest"),
         "paper (q=10, r=1), distal blob": (paper, "distal"),
         f"const. velocity + gate (r={r:g}), distal blob": (cv, "distal"),
+        "paper (q=10, r=1), distal tip": (paper, "tip"),
+        f"const. velocity + gate (r={r:g}), distal tip": (cv, "tip"),
     }
 
 
@@ -365,8 +369,9 @@ def accuracy_table(
         One :class:`AccuracyRow` per tracker, after two rows for the raw observations
         themselves (their "tracker" columns are the observation's own error): the largest
         blob's centroid and the distal blob's; then, when ``tracks`` has blob tips, the raw
-        distal tip (bias-corrected) and the distal-tip tracker. All rows are over the frames
-        where the largest blob exists, so their ``raw_*`` columns are the same.
+        distal tip (bias-corrected) and the distal-tip tracker (the configs' ``"tip"`` rows
+        are skipped without tips). All rows are over the frames where the largest blob
+        exists, so their ``raw_*`` columns are the same.
     """
     configs = tracker_configs() if configs is None else configs
     distal, distal_ok = distal_blob(tracks.candidates, tracks.candidate_valid, tracks.base_px)
@@ -377,7 +382,13 @@ def accuracy_table(
     for name, (cfg, kind) in configs.items():
         if kind not in OBSERVATIONS:
             raise ValueError(f"configs: unknown observation {kind!r} (expected one of {OBSERVATIONS})")
-        obs, ok = (tracks.observations, tracks.valid) if kind == "largest" else (distal, distal_ok)
+        if kind == "tip" and tracks.tips is None:
+            continue  # no blob tips in these tracks: no tip rows
+        if kind == "tip":
+            cand, cand_ok = distal_tip_candidates(tracks, distal_tracker)
+            obs, ok = cand[:, :, 0], cand_ok[:, :, 0]
+        else:
+            obs, ok = (tracks.observations, tracks.valid) if kind == "largest" else (distal, distal_ok)
         res = run_filter(obs, ok, cfg, generator=torch.Generator().manual_seed(seed))
         rows.append(AccuracyRow(name, *tracking_errors(res.center, res.tracked, tracks)))
     if tracks.tips is not None:

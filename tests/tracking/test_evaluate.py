@@ -145,7 +145,7 @@ def test_distal_tip_candidates_and_calibrate():
         distal_tip_candidates(tracks)
     with pytest.raises(ValueError, match="tracks"):
         calibrate(tracks)
-    assert DISTAL_TIP_ROW not in {r.tracker for r in accuracy_table(tracks)}  # no tips: no tip rows
+    assert not any("tip" in r.tracker for r in accuracy_table(tracks))  # no tips: no tip rows
     # use the blobs as their own tips: the rows appear, the correction is radial_correction's
     tracks.tips, tracks.tip_valid = tracks.candidates.flip(2), tracks.candidate_valid.flip(2)
     cfg = DistalTrackerConfig(along_offset=-3.0, across_offset=1.0)
@@ -155,5 +155,9 @@ def test_distal_tip_candidates_and_calibrate():
     assert (cand[~ok] == 0).all()
     m = calibrate(tracks)
     assert m == calibrate_tip_model(tracks.tips[:, :, 0], tracks.tip_valid[:, :, 0], tracks.truth, tracks.base_px)
-    names = [r.tracker for r in accuracy_table(tracks, distal_tracker=cfg)]
+    rows = accuracy_table(tracks, distal_tracker=cfg)
+    names = [r.tracker for r in rows]
     assert names[-2] == DISTAL_TIP_ROW and names[-1].startswith("distal-tip tracker")
+    paper_tip = rows[names.index("paper (q=10, r=1), distal tip")]  # the paper's filter on the same tips
+    res = run_filter(cand[:, :, 0], ok[:, :, 0], ParticleFilterConfig(), generator=torch.Generator().manual_seed(0))
+    assert paper_tip.tracker_mean == pytest.approx(tracking_errors(res.center, res.tracked, tracks)[3])
