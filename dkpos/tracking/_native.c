@@ -19,6 +19,10 @@
  * resample_stratified's search ((u_k + k) / M scaled by the total, counted against the
  * cumulative sum, never past the last positive weight).
  */
+#if defined(__GNUC__) && !defined(__clang__)
+/* the template's vector helpers are static inline: the ABI note about returning vectors is moot */
+#pragma GCC diagnostic ignored "-Wpsabi"
+#endif
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
@@ -63,25 +67,33 @@ static inline float dk_expf(float x) {
  * change a sum of weights that is about 1, while anything below about exp(-87) would be
  * subnormal, and every later product with a subnormal costs a microcode assist (about 100x).
  * The torch path applies the same cut (particle_filter._WEIGHT_CUT). Double keeps them all. */
+#define CAT_(a, b) a##b
+#define CAT(a, b) CAT_(a, b)
+#define FN(x) CAT(NAME, CAT(_, x)) /* the template's helpers, one set per type */
+
 #define T float
+#define IT int32_t
 #define NAME step_f32
 #define EXP dk_expf
 #define LOG logf
 #define WEIGHT_CUT (-40.0f)
 #include "_native_step.h"
 #undef T
+#undef IT
 #undef NAME
 #undef EXP
 #undef LOG
 #undef WEIGHT_CUT
 
 #define T double
+#define IT int64_t
 #define NAME step_f64
 #define EXP exp
 #define LOG log
 #define WEIGHT_CUT (-INFINITY)
 #include "_native_step.h"
 #undef T
+#undef IT
 #undef NAME
 #undef EXP
 #undef LOG
@@ -106,10 +118,12 @@ static PyObject *native_step(PyObject *self, PyObject *args) {
     void *pred = malloc((size_t)(D * M) * esize);
     void *csum = malloc((size_t)M * esize);
     Py_ssize_t *hist = malloc((size_t)(4 * M + 4) * sizeof(Py_ssize_t));
-    if (!pred || !csum || !hist) {
+    int32_t *bin = malloc((size_t)M * sizeof(int32_t));
+    if (!pred || !csum || !hist || !bin) {
         free(pred);
         free(csum);
         free(hist);
+        free(bin);
         return PyErr_NoMemory();
     }
     Py_ssize_t n_need;
@@ -118,16 +132,17 @@ static PyObject *native_step(PyObject *self, PyObject *args) {
         n_need = step_f64(B, D, M, stratified, ADDR(0, double), ADDR(1, double), ADDR(2, double), ADDR(3, double),
                           ADDR(4, double), ADDR(5, uint8_t), ADDR(6, double), ADDR(7, double), ADDR(8, double),
                           ADDR(9, double), ADDR(10, double), ADDR(11, uint8_t), ADDR(12, double), ADDR(13, double),
-                          ADDR(14, uint8_t), (double *)pred, (double *)csum, hist, sqrt_q, sqrt_qv, half_inv_r, log_2pi_r, threshold);
+                          ADDR(14, uint8_t), (double *)pred, (double *)csum, hist, bin, sqrt_q, sqrt_qv, half_inv_r, log_2pi_r, threshold);
     else
         n_need = step_f32(B, D, M, stratified, ADDR(0, float), ADDR(1, float), ADDR(2, float), ADDR(3, float),
                           ADDR(4, float), ADDR(5, uint8_t), ADDR(6, float), ADDR(7, float), ADDR(8, float),
                           ADDR(9, float), ADDR(10, float), ADDR(11, uint8_t), ADDR(12, float), ADDR(13, float),
-                          ADDR(14, uint8_t), (float *)pred, (float *)csum, hist, sqrt_q, sqrt_qv, half_inv_r, log_2pi_r, threshold);
+                          ADDR(14, uint8_t), (float *)pred, (float *)csum, hist, bin, sqrt_q, sqrt_qv, half_inv_r, log_2pi_r, threshold);
     Py_END_ALLOW_THREADS
     free(pred);
     free(csum);
     free(hist);
+    free(bin);
     return PyLong_FromSsize_t(n_need);
 }
 

@@ -1,16 +1,44 @@
 /*
  * The body of one fused particle-filter frame, included by _native.c once per scalar type
- * with T (float or double), NAME, EXP (exp of T), LOG and WEIGHT_CUT defined: a template, in C.
+ * with T (float or double), IT (the integer of T's size), NAME, EXP (exp of T), LOG and
+ * WEIGHT_CUT defined: a template, in C.
  *
- * The loops are written for gcc's auto-vectoriser without any fast-math flag: reductions
- * keep LANES independent partial results (summed in a fixed order at the end), so every
- * build, vectorised or not, gives the same bits (no reassociation, no FMA contraction:
+ * Reductions run on LANES-wide vectors (GCC/clang vector extensions: SIMD in every clone,
+ * two SSE halves in the baseline one) and add their lanes in a fixed order at the end, so
+ * every build gives the same bits; no fast-math flag (no reassociation, no FMA contraction:
  * setup.py passes -ffp-contract=off).
  */
+typedef T FN(vec) __attribute__((vector_size(LANES * sizeof(T))));
+typedef IT FN(ivec) __attribute__((vector_size(LANES * sizeof(T))));
+
+static inline FN(vec) FN(load)(const T *p) {
+    FN(vec) v;
+    __builtin_memcpy(&v, p, sizeof v);
+    return v;
+}
+
+static inline FN(vec) FN(splat)(T x) {
+    FN(vec) v;
+    for (int l = 0; l < LANES; ++l) v[l] = x;
+    return v;
+}
+
+/* lane-wise max (x > m ? x : m, as a bit blend: C has no vector ?:) */
+static inline FN(vec) FN(vmax)(FN(vec) m, FN(vec) x) {
+    const FN(ivec) gt = x > m;
+    return (FN(vec))((gt & (FN(ivec))x) | (~gt & (FN(ivec))m));
+}
+
+static inline T FN(hsum)(FN(vec) v) {
+    T s = 0;
+    for (int l = 0; l < LANES; ++l) s += v[l];
+    return s;
+}
+
 KERNEL_ATTR static Py_ssize_t NAME(Py_ssize_t B, Py_ssize_t D, Py_ssize_t M, int stratified, const T *xprev, const T *eps,
                        const T *u, const T *lw_prev, const T *y, const uint8_t *use_in, T *out_x, T *out_w,
                        T *lw_out, T *mean, T *ess, uint8_t *need_out, T *center, T *step_ll, uint8_t *used_out,
-                       T *pred, T *csum, Py_ssize_t *hist, double sqrt_q, double sqrt_qv,
+                       T *pred, T *csum, Py_ssize_t *hist, int32_t *bin, double sqrt_q, double sqrt_qv,
                        double half_inv_r, double log_2pi_r, double threshold) {
     const T sq_q = (T)sqrt_q, sq_qv = (T)sqrt_qv, nh = (T)(-half_inv_r), fm = (T)M;
     const T inv_m = (T)(1.0 / (double)M), log_inv_m = (T)(-log((double)M));
@@ -20,7 +48,6 @@ KERNEL_ATTR static Py_ssize_t NAME(Py_ssize_t B, Py_ssize_t D, Py_ssize_t M, int
         const T *xp = xprev + j * D * M, *e = eps + j * D * M, *lp = lw_prev + j * M;
         T *xo = out_x + j * D * M, *wo = out_w + j * M, *lo = lw_out + j * M;
         T *p0 = pred, *p1 = pred + M;
-        T acc[4][LANES];
 
         /* predict: position (+ velocity), velocity random walk */
         for (Py_ssize_t i = 0; i < 2 * M; ++i) pred[i] = xp[i] + sq_q * e[i];
@@ -43,11 +70,10 @@ KERNEL_ATTR static Py_ssize_t NAME(Py_ssize_t B, Py_ssize_t D, Py_ssize_t M, int
         T peak, log_norm;
         for (int pass = 0;; ++pass) {
             /* the peak ignores NaN; a NaN anywhere makes the total NaN, tested below */
-            for (int l = 0; l < LANES; ++l) acc[0][l] = -INFINITY;
-            for (Py_ssize_t i = 0; i < mb; i += LANES)
-                for (int l = 0; l < LANES; ++l) acc[0][l] = lo[i + l] > acc[0][l] ? lo[i + l] : acc[0][l];
+            FN(vec) vm = FN(splat)(-INFINITY);
+            for (Py_ssize_t i = 0; i < mb; i += LANES) vm = FN(vmax)(vm, FN(load)(lo + i));
             peak = -INFINITY;
-            for (int l = 0; l < LANES; ++l) peak = acc[0][l] > peak ? acc[0][l] : peak;
+            for (int l = 0; l < LANES; ++l) peak = vm[l] > peak ? vm[l] : peak;
             for (Py_ssize_t i = mb; i < M; ++i) peak = lo[i] > peak ? lo[i] : peak;
 
             /* w = exp(joint - peak), cut below WEIGHT_CUT; three passes (clamp, exp, cut), since
@@ -58,11 +84,9 @@ KERNEL_ATTR static Py_ssize_t NAME(Py_ssize_t B, Py_ssize_t D, Py_ssize_t M, int
             }
             for (Py_ssize_t i = 0; i < M; ++i) wo[i] = EXP(wo[i]);
             for (Py_ssize_t i = 0; i < M; ++i) wo[i] = lo[i] - peak < WEIGHT_CUT ? (T)0 : wo[i];
-            for (int l = 0; l < LANES; ++l) acc[0][l] = 0;
-            for (Py_ssize_t i = 0; i < mb; i += LANES)
-                for (int l = 0; l < LANES; ++l) acc[0][l] += wo[i + l];
-            T tot = 0;
-            for (int l = 0; l < LANES; ++l) tot += acc[0][l];
+            FN(vec) vs = FN(splat)(0);
+            for (Py_ssize_t i = 0; i < mb; i += LANES) vs += FN(load)(wo + i);
+            T tot = FN(hsum)(vs);
             for (Py_ssize_t i = mb; i < M; ++i) tot += wo[i];
             if (pass == 0 && use && !(isfinite(peak) && tot == tot)) {
                 /* no particle explains the observation (all -inf) or NaN: the torch path's "bad
@@ -81,21 +105,14 @@ KERNEL_ATTR static Py_ssize_t NAME(Py_ssize_t B, Py_ssize_t D, Py_ssize_t M, int
         }
 
         /* weighted mean and ESS = 1 / sum w^2 */
-        for (int k = 0; k < 3; ++k)
-            for (int l = 0; l < LANES; ++l) acc[k][l] = 0;
-        for (Py_ssize_t i = 0; i < mb; i += LANES)
-            for (int l = 0; l < LANES; ++l) {
-                const T w = wo[i + l];
-                acc[0][l] += p0[i + l] * w;
-                acc[1][l] += p1[i + l] * w;
-                acc[2][l] += w * w;
-            }
-        T m0 = 0, m1 = 0, s2 = 0;
-        for (int l = 0; l < LANES; ++l) {
-            m0 += acc[0][l];
-            m1 += acc[1][l];
-            s2 += acc[2][l];
+        FN(vec) v0 = FN(splat)(0), v1 = FN(splat)(0), v2 = FN(splat)(0);
+        for (Py_ssize_t i = 0; i < mb; i += LANES) {
+            const FN(vec) w = FN(load)(wo + i);
+            v0 += FN(load)(p0 + i) * w;
+            v1 += FN(load)(p1 + i) * w;
+            v2 += w * w;
         }
+        T m0 = FN(hsum)(v0), m1 = FN(hsum)(v1), s2 = FN(hsum)(v2);
         for (Py_ssize_t i = mb; i < M; ++i) {
             m0 += p0[i] * wo[i];
             m1 += p1[i] * wo[i];
@@ -115,12 +132,14 @@ KERNEL_ATTR static Py_ssize_t NAME(Py_ssize_t B, Py_ssize_t D, Py_ssize_t M, int
         if (need) {
             ++n_need;
             T run = 0;
-            Py_ssize_t last = 0;
-            for (Py_ssize_t i = 0; i < M; ++i) {
-                run += wo[i];
-                csum[i] = run;
-                last = wo[i] > 0 ? i : last;
+            Py_ssize_t i4 = 0;
+            for (; i4 + 4 <= M; i4 += 4) { /* unrolled: the loop's own overhead was most of its time */
+                csum[i4] = run += wo[i4];
+                csum[i4 + 1] = run += wo[i4 + 1];
+                csum[i4 + 2] = run += wo[i4 + 2];
+                csum[i4 + 3] = run += wo[i4 + 3];
             }
+            for (; i4 < M; ++i4) csum[i4] = run += wo[i4];
             const T ctot = csum[M - 1];
             if (!stratified) {
                 /* resampling._systematic_fast's histogram form, branch-free: particle i is copied
@@ -129,21 +148,43 @@ KERNEL_ATTR static Py_ssize_t NAME(Py_ssize_t B, Py_ssize_t D, Py_ssize_t M, int
                    weights) would otherwise chain every increment on the previous store. */
                 const T uj = u[j], inv_ctot = (T)1 / ctot;
                 for (Py_ssize_t i = 0; i < 4 * (M + 1); ++i) hist[i] = 0;
+                /* the bins first, in a loop that vectorises (u + M (total - C_i) / total >= 0, so
+                   truncation is floor) */
                 for (Py_ssize_t i = 0; i < M; ++i) {
-                    /* u + M (total - C_i) / total >= 0, so truncation is floor */
-                    Py_ssize_t above = (Py_ssize_t)(uj + fm * ((ctot - csum[i]) * inv_ctot));
-                    above = above > M ? M : above;
-                    hist[(i & 3) * (M + 1) + (M - above)] += 1;
+                    const int32_t above = (int32_t)(uj + fm * ((ctot - csum[i]) * inv_ctot));
+                    bin[i] = (int32_t)M - (above > (int32_t)M ? (int32_t)M : above);
                 }
+                Py_ssize_t *h0 = hist, *h1 = hist + (M + 1), *h2 = hist + 2 * (M + 1), *h3 = hist + 3 * (M + 1);
+                Py_ssize_t i = 0;
+                for (; i + 4 <= M; i += 4) {
+                    ++h0[bin[i]];
+                    ++h1[bin[i + 1]];
+                    ++h2[bin[i + 2]];
+                    ++h3[bin[i + 3]];
+                }
+                for (; i < M; ++i) ++h0[bin[i]];
+                for (Py_ssize_t k = 0; k < M; ++k) h0[k] += h1[k] + h2[k] + h3[k];
                 /* the indices are the histogram's running sum; copy the particles as it runs */
                 Py_ssize_t idx = 0;
-                for (Py_ssize_t k = 0; k < M; ++k) {
-                    idx += hist[k] + hist[M + 1 + k] + hist[2 * (M + 1) + k] + hist[3 * (M + 1) + k];
-                    for (Py_ssize_t c = 0; c < D; ++c) xo[c * M + k] = pred[c * M + idx];
-                }
+                if (D == 2)
+                    for (Py_ssize_t k = 0; k < M; ++k) {
+                        idx += h0[k];
+                        xo[k] = p0[idx];
+                        xo[M + k] = p1[idx];
+                    }
+                else
+                    for (Py_ssize_t k = 0; k < M; ++k) {
+                        idx += h0[k];
+                        xo[k] = p0[idx];
+                        xo[M + k] = p1[idx];
+                        xo[2 * M + k] = pred[2 * M + idx];
+                        xo[3 * M + k] = pred[3 * M + idx];
+                    }
             } else {
-                /* resample_stratified's search: the first C_i above each position (u_k + k) / M */
-                Py_ssize_t i = 0;
+                /* resample_stratified's search: the first C_i above each position (u_k + k) / M,
+                   never past the last positive weight */
+                Py_ssize_t i = 0, last = 0;
+                for (Py_ssize_t q = 0; q < M; ++q) last = wo[q] > 0 ? q : last;
                 for (Py_ssize_t k = 0; k < M; ++k) {
                     const T pos = ((u[j * M + k] + (T)k) / fm) * ctot;
                     while (i < last && csum[i] <= pos) ++i;
@@ -160,18 +201,12 @@ KERNEL_ATTR static Py_ssize_t NAME(Py_ssize_t B, Py_ssize_t D, Py_ssize_t M, int
         }
 
         /* the particles' centre (the paper's EEC estimate) */
-        for (int k = 0; k < 2; ++k)
-            for (int l = 0; l < LANES; ++l) acc[k][l] = 0;
-        for (Py_ssize_t i = 0; i < mb; i += LANES)
-            for (int l = 0; l < LANES; ++l) {
-                acc[0][l] += xs[i + l];
-                acc[1][l] += xs[M + i + l];
-            }
-        T c0 = 0, c1 = 0;
-        for (int l = 0; l < LANES; ++l) {
-            c0 += acc[0][l];
-            c1 += acc[1][l];
+        FN(vec) vc0 = FN(splat)(0), vc1 = FN(splat)(0);
+        for (Py_ssize_t i = 0; i < mb; i += LANES) {
+            vc0 += FN(load)(xs + i);
+            vc1 += FN(load)(xs + M + i);
         }
+        T c0 = FN(hsum)(vc0), c1 = FN(hsum)(vc1);
         for (Py_ssize_t i = mb; i < M; ++i) {
             c0 += xs[i];
             c1 += xs[M + i];
