@@ -82,7 +82,7 @@ def blob_tips(
         masks' pixels (``u`` = column, ``v`` = row) and ``anchor``'s dtype; ``reach`` is the
         distance of the blob's farthest pixel from ``anchor``. Ties in reach: the lower label
         (earlier in raster order) first. Missing blobs have ``tips = 0``, ``reach = -1``.
-        Memory: a few ``(B*T, H*W)`` tensors; chunk long batches.
+        On ``masks``' device. Memory: the ``(B*T, H*W)`` labels, then per foreground pixel.
     """
     from dkpos.vision import connected_components
 
@@ -97,29 +97,31 @@ def blob_tips(
         raise ValueError(f"radius: expected a positive number of pixels, got {radius!r}")
     if isinstance(max_blobs, bool) or not isinstance(max_blobs, int) or max_blobs < 1:
         raise ValueError(f"max_blobs: expected an int >= 1, got {max_blobs!r}")
-    n, dt, dev = b * t, a.dtype, a.device
+    n, dt, dev = b * t, a.dtype, mk.device
+    a = a.to(dev)
     labels, num = connected_components(mk.reshape(n, 1, h, w), connectivity=connectivity, return_num=True)
     kmax = max(int(num.max()) if n else 0, max_blobs)
     lab = labels.reshape(n, h * w)
-    fg = lab > 0
-    yy, xx = torch.meshgrid(torch.arange(h, dtype=dt, device=dev), torch.arange(w, dtype=dt, device=dev), indexing="ij")
-    xx, yy = xx.reshape(1, -1), yy.reshape(1, -1)
+    # work on the foreground pixels only (motion masks are sparse): blob id = frame * (kmax + 1) + label
+    fi, pix = torch.nonzero(lab, as_tuple=True)
+    gid = fi * (kmax + 1) + lab[fi, pix]
+    pu, pv = (pix % w).to(dt), torch.div(pix, w, rounding_mode="floor").to(dt)
     an = a.repeat_interleave(t, dim=0)  # (n,2): frame i*t + k belongs to sequence i
-    dist = torch.hypot(xx - an[:, :1], yy - an[:, 1:])
-    dist = torch.where(fg, dist, torch.full_like(dist, -1.0))
+    dist = torch.hypot(pu - an[fi, 0], pv - an[fi, 1])
+    size = n * (kmax + 1)
 
-    def per_blob(x: Tensor) -> Tensor:  # sums over each label's pixels, (n, kmax+1)
-        return torch.zeros((n, kmax + 1), dtype=dt, device=dev).scatter_add_(1, lab, x)
+    def per_blob(x: Tensor) -> Tensor:  # sums over each blob's pixels, (n*(kmax+1),)
+        return torch.zeros(size, dtype=dt, device=dev).scatter_add_(0, gid, x)
 
-    reach = torch.full((n, kmax + 1), -1.0, dtype=dt, device=dev).scatter_reduce_(1, lab, dist, "amax")
-    at = ((dist == torch.gather(reach, 1, lab)) & fg).to(dt)  # the farthest pixel(s) of each blob
+    reach = torch.full((size,), -1.0, dtype=dt, device=dev).scatter_reduce_(0, gid, dist, "amax")
+    at = (dist == reach[gid]).to(dt)  # the farthest pixel(s) of each blob
     cnt = per_blob(at).clamp(min=1.0)
-    fu, fv = per_blob(at * xx) / cnt, per_blob(at * yy) / cnt
-    near = (((xx - torch.gather(fu, 1, lab)) ** 2 + (yy - torch.gather(fv, 1, lab)) ** 2) <= radius**2) & fg
-    nf = near.to(dt)
+    fu, fv = per_blob(at * pu) / cnt, per_blob(at * pv) / cnt
+    nf = (((pu - fu[gid]) ** 2 + (pv - fv[gid]) ** 2) <= radius**2).to(dt)
     c = per_blob(nf).clamp(min=1.0)
-    tu, tv = per_blob(nf * xx) / c, per_blob(nf * yy) / c
-    area = per_blob(fg.to(dt))
+    tu, tv = per_blob(nf * pu) / c, per_blob(nf * pv) / c
+    area = per_blob(torch.ones_like(pu))
+    reach, tu, tv, area = (x.reshape(n, kmax + 1) for x in (reach, tu, tv, area))
     reach, tu, tv, area = reach[:, 1:], tu[:, 1:], tv[:, 1:], area[:, 1:]  # drop the background
     # farthest reach first; equal reach: the lower label first (a stable sort keeps label order)
     order = torch.sort(reach, dim=1, descending=True, stable=True).indices[:, :max_blobs]
