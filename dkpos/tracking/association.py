@@ -57,6 +57,7 @@ __all__ = [
     "DistalTrackerConfig",
     "DistalTrack",
     "track_distal",
+    "track_distal_masks",
 ]
 
 
@@ -401,3 +402,37 @@ def track_distal(
         switched=torch.stack(switched, dim=1),
         particles=torch.stack(clouds, dim=1),
     )
+
+
+def track_distal_masks(
+    masks: Tensor,
+    anchor: Tensor,
+    cfg: DistalTrackerConfig | None = None,
+    scale: int = 1,
+    generator: torch.Generator | None = None,
+) -> DistalTrack:
+    """:func:`blob_tips` -> :func:`radial_correction` -> :func:`track_distal` on motion masks.
+
+    Args:
+        masks: ``(B,T,1,H,W)`` bool motion masks (``dkpos.vision.MotionDetector``), rendered or
+            captured at ``1/scale`` of the 640x480 image the settings are in.
+        anchor: ``(B,2)`` floating, the arm base's pixel in the 640x480 image.
+        cfg: the settings (default :class:`DistalTrackerConfig`).
+        scale: the masks' downscale factor (pixel centres map as ``(p + 0.5) * scale - 0.5``).
+        generator: the filter's random generator.
+
+    Returns:
+        A :class:`DistalTrack` in 640x480 pixels (``anchor``'s dtype).
+    """
+    cfg = DistalTrackerConfig() if cfg is None else cfg
+    if not isinstance(cfg, DistalTrackerConfig):
+        raise TypeError(f"cfg: expected a DistalTrackerConfig, got {type(cfg).__name__}")
+    if isinstance(scale, bool) or not isinstance(scale, int) or scale < 1:
+        raise ValueError(f"scale: expected an int >= 1, got {scale!r}")
+    a = check_shape("anchor", anchor, ["B", 2], expected="(B,2)")
+    check_floating("anchor", a)
+    tips, _, _, ok = blob_tips(masks, (a + 0.5) / scale - 0.5, cfg.tip_radius / scale, cfg.max_blobs)
+    tips = (tips + 0.5) * scale - 0.5
+    cand = radial_correction(tips, a.to(tips.device), cfg.along_offset, cfg.across_offset)
+    cand = torch.where(ok[..., None], cand, torch.zeros_like(cand))
+    return track_distal(cand, ok, a.to(tips.device), cfg, generator=generator)

@@ -19,6 +19,7 @@ from dkpos.tracking.association import (
     calibrate_tip_model,
     radial_correction,
     track_distal,
+    track_distal_masks,
 )
 
 
@@ -303,3 +304,25 @@ def test_track_distal_properties(seed, t, k, p):
     assert (res.tracked == (seen.cumsum(dim=1) > 0)).all()  # tracked from the first seen tip on
     assert torch.isnan(res.observations[~res.observed]).all()
     assert torch.equal(res.observations[res.observed], cand[:, :, 0][res.observed])
+
+
+def test_track_distal_masks_is_the_composition():
+    # a disc moving right, away from a base on the left, in 2x downscaled masks
+    b, t, h, w = 2, 8, 40, 60
+    yy, xx = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
+    cu = 15 + 2 * torch.arange(t, dtype=torch.float64)
+    masks = ((xx - cu[:, None, None]) ** 2 + (yy - 20) ** 2 <= 25)[None, :, None].expand(b, t, 1, h, w).clone()
+    masks[1, 2] = False
+    anchor = torch.tensor([[-20.0, 40.0], [-30.0, 38.0]], dtype=torch.float64)  # 640x480 pixels
+    cfg = DistalTrackerConfig(num_particles=16)
+    res = track_distal_masks(masks, anchor, cfg, scale=2, generator=torch.Generator().manual_seed(0))
+    tips, _, _, ok = blob_tips(masks, (anchor + 0.5) / 2 - 0.5, cfg.tip_radius / 2, cfg.max_blobs)
+    cand = radial_correction((tips + 0.5) * 2 - 0.5, anchor, cfg.along_offset, cfg.across_offset)
+    cand = torch.where(ok[..., None], cand, torch.zeros_like(cand))
+    ref = track_distal(cand, ok, anchor, cfg, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(res.center, ref.center) and torch.equal(res.observed, ref.observed)
+    assert not res.observed[1, 2] and res.center.dtype == torch.float64
+    with pytest.raises(ValueError, match="scale"):
+        track_distal_masks(masks, anchor, cfg, scale=0)
+    with pytest.raises(TypeError, match="cfg"):
+        track_distal_masks(masks, anchor, cfg=1)
