@@ -20,9 +20,11 @@ the jitter but not undo a wrong blob. So the table scores, beside the raw observ
   blob sits at the prediction (the track is on a proximal link) or it reaches farther out,
   and otherwise coasts (:func:`~dkpos.tracking.association.track_distal`).
 
-Calibration: every setting not from the paper was measured or chosen on
-``sample_scenes(16, seed=101)`` (:func:`calibrate`), ground truth being used only there;
-the table is computed on the evaluation scenes (seed 0).
+Calibration: every setting not from the paper was measured or chosen on calibration scenes,
+ground truth being used only there: the distal tip's radial offsets and scatter on
+``sample_scenes(16, seed=101)`` (:func:`calibrate`), the distal-tip tracker's noises, gate and
+switching rules on those and on ``sample_scenes(48, seed=101)``. The table is computed on
+the evaluation scenes (seed 0).
 
 Errors are in pixels of the 640x480 Kinect image (observations and truth rendered at a
 lower resolution are mapped to it, so the filter's noise settings keep their meaning),
