@@ -146,12 +146,14 @@ KERNEL_ATTR static Py_ssize_t NAME(Py_ssize_t B, Py_ssize_t D, Py_ssize_t M, int
                    once per lattice position (u + k) / M below C_i and not below C_{i-1}. Four
                    interleaved histograms, since runs of particles in one bin (the many near-zero
                    weights) would otherwise chain every increment on the previous store. */
-                const T uj = u[j], inv_ctot = (T)1 / ctot;
+                const T uj = u[j];
                 for (Py_ssize_t i = 0; i < 4 * (M + 1); ++i) hist[i] = 0;
                 /* the bins first, in a loop that vectorises (u + M (total - C_i) / total >= 0, so
-                   truncation is floor) */
+                   truncation is floor). A division, not a product with 1 / total: (total - 0) /
+                   total is exactly 1, so a leading zero weight counts no position, and a product
+                   could round to 1 - ulp and copy it */
                 for (Py_ssize_t i = 0; i < M; ++i) {
-                    const int32_t above = (int32_t)(uj + fm * ((ctot - csum[i]) * inv_ctot));
+                    const int32_t above = (int32_t)(uj + fm * ((ctot - csum[i]) / ctot));
                     bin[i] = (int32_t)M - (above > (int32_t)M ? (int32_t)M : above);
                 }
                 Py_ssize_t *h0 = hist, *h1 = hist + (M + 1), *h2 = hist + 2 * (M + 1), *h3 = hist + 3 * (M + 1);

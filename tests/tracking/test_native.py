@@ -6,6 +6,8 @@ is missing, so that a build that silently fell back to torch is noticed.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import filterpy.monte_carlo as fmc
 import numpy as np
 import pytest
@@ -189,3 +191,40 @@ def test_native_never_nan(b, t, m, model, resampling, data):
     for name in ("center", "mean", "particles", "weights", "ess", "log_likelihood"):
         assert torch.isfinite(getattr(res, name)).all(), name
     np.testing.assert_allclose(res.weights.sum(-1).numpy(), 1.0, rtol=1e-4)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("u0", [0.0, 1e-7, 0.5, 1.0 - 2**-24])
+def test_zero_weight_particles_are_never_copied(dtype, u0):
+    # leading and trailing zero weights (log-weight -inf), extreme uniforms: the copies come
+    # from the positive-weight particles only, as often as resample_systematic says
+    cfg = ParticleFilterConfig(num_particles=50, resample_threshold=1.0)
+    b, m = 16, cfg.num_particles
+    g = torch.Generator().manual_seed(0)
+    lw = torch.randn(b, m, generator=g, dtype=dtype)
+    lw[:, :7] = -torch.inf
+    lw[:, -5:] = -torch.inf
+    lw[3, 8:] = -torch.inf  # one positive particle only
+    lw = torch.log_softmax(lw, dim=-1)
+    ids = torch.arange(m, dtype=dtype).expand(b, m)
+    state = initial_state(cfg, b, torch.zeros(b, 2, dtype=dtype), generator=g)
+    state = replace(state, particles=torch.stack([ids, ids], dim=-1), log_weights=lw)
+    eps = torch.zeros(b, 2, m, dtype=dtype)  # predict = identity: a copy's value is its index
+    u = torch.full((b, 1), u0, dtype=dtype)
+    h = _Hints.of(torch.tensor(10.0), torch.tensor(1.0), torch.tensor(1.0))
+    out, w = torch.empty(b, 2, m, dtype=dtype), torch.empty(b, m, dtype=dtype)
+    new = _step_native(
+        state,
+        torch.zeros(b, 2, dtype=dtype),
+        torch.zeros(b, dtype=torch.bool),
+        cfg,
+        h,
+        out,
+        w,
+        torch.empty_like(w),
+        (eps, u),
+    )
+    idx = new.particles[..., 0].round().long()
+    assert bool(torch.isfinite(lw.gather(1, idx)).all())
+    expected = resample_systematic(torch.exp(lw), u=u)
+    assert torch.equal(idx, expected)
