@@ -13,11 +13,12 @@
  * frame gives the torch path's result up to round-off. Inputs are not checked here.
  *
  * Layout: particles component-major, (B, D, M); weights (B, M); y, mean, center (B, 2).
- * Sums accumulate in double (the cumulative sum like torch's CPU cumsum). Systematic
+ * Sums run in T on LANES-wide vectors, their lanes added in a fixed order (so the sums, and
+ * with them the rare resampling ties, differ from torch's by round-off only). Systematic
  * resampling is resampling._systematic_fast's branch-free histogram form (a comparison loop
- * mispredicts a branch per particle, which was most of this kernel's time); stratified is
- * resample_stratified's search ((u_k + k) / M scaled by the total, counted against the
- * cumulative sum, never past the last positive weight).
+ * mispredicts a branch per particle, which was most of this kernel's time in its first
+ * version); stratified is resample_stratified's search ((u_k + k) / M scaled by the total,
+ * counted against the cumulative sum, never past the last positive weight).
  */
 #if defined(__GNUC__) && !defined(__clang__)
 /* the template's vector helpers are static inline: the ABI note about returning vectors is moot */
@@ -63,13 +64,14 @@ static inline float dk_expf(float x) {
     return p * scale;
 }
 
+#define CAT_(a, b) a##b
+#define CAT(a, b) CAT_(a, b)
+#define FN(x) CAT(NAME, CAT(_, x)) /* the template's helpers, one set per type */
+
 /* Relative weights below exp(WEIGHT_CUT) are set to 0. In float, exp(-40) = 4e-18 cannot
  * change a sum of weights that is about 1, while anything below about exp(-87) would be
  * subnormal, and every later product with a subnormal costs a microcode assist (about 100x).
  * The torch path applies the same cut (particle_filter._WEIGHT_CUT). Double keeps them all. */
-#define CAT_(a, b) a##b
-#define CAT(a, b) CAT_(a, b)
-#define FN(x) CAT(NAME, CAT(_, x)) /* the template's helpers, one set per type */
 
 #define T float
 #define IT int32_t
