@@ -775,10 +775,10 @@ def _step_native(
 ) -> ParticleFilterState:
     """:func:`_step_fast` for a frame where every sequence is tracked, in one fused C pass.
 
-    The same draws (:func:`_frame_draws`) and the same arithmetic up to round-off (sums in
-    double; resampling by :func:`~dkpos.tracking.resample_systematic`'s search form, which
-    differs from the torch path's histogram form only where a position and a cumulative
-    sum agree to the last bit). Only for :func:`_native_applies` filters; ``y (B,2)``,
+    The same draws (:func:`_frame_draws`) and the same arithmetic up to round-off (sums on
+    8-wide vectors in a fixed lane order; systematic resampling in the torch path's
+    histogram form, stratified by :func:`~dkpos.tracking.resample_stratified`'s search; the
+    float32 weight cut of ``_WEIGHT_CUT``). Only for :func:`_native_applies` filters; ``y (B,2)``,
     ``v (B,)`` bool, ``out_particles (B,D,M)``, ``out_weights`` and ``lw_out (B,M)``
     contiguous, of the state's dtype; ``lw_out`` must not be the state's log-weights.
     """
