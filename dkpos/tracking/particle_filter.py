@@ -796,7 +796,13 @@ def _step_native(
     need = torch.empty((b,), dtype=torch.bool)
     used = torch.empty((b,), dtype=torch.bool)
     outputs = (out_particles, out_weights, lw_out, mean, ess, need, center, step_ll, used)
-    buffers = (xs_prev, eps, u, lw_prev, y, v) + outputs
+    buffers = (xs_prev, eps.contiguous(), u.contiguous(), lw_prev, y, v) + outputs
+    # the kernel reads and writes raw memory: a wrong layout or dtype must not reach it
+    for t, want in zip(buffers, (dt,) * 5 + (torch.bool,) + (dt,) * 5 + (torch.bool, dt, dt, torch.bool)):
+        if t.dtype != want or not t.is_contiguous() or t.device.type != "cpu":
+            raise RuntimeError(f"_step_native: a {t.dtype} {tuple(t.shape)} buffer is not a contiguous CPU {want}")
+    if lw_out.numel() and lw_out.data_ptr() == lw_prev.data_ptr():
+        raise RuntimeError("_step_native: lw_out must not be the state's log-weights")
     _native.step(
         dt == torch.float64,
         b,
