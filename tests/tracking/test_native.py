@@ -228,3 +228,20 @@ def test_zero_weight_particles_are_never_copied(dtype, u0):
     assert bool(torch.isfinite(lw.gather(1, idx)).all())
     expected = resample_systematic(torch.exp(lw), u=u)
     assert torch.equal(idx, expected)
+
+
+def test_native_frame_refuses_wrong_buffers():
+    cfg = ParticleFilterConfig(num_particles=8)
+    g = torch.Generator().manual_seed(0)
+    state = initial_state(cfg, 3, torch.zeros(3, 2), generator=g)
+    h = _Hints.of(torch.tensor(10.0), torch.tensor(1.0), torch.tensor(1.0))
+    y, v = torch.zeros(3, 2), torch.ones(3, dtype=torch.bool)
+    good = (torch.empty(3, 2, 8), torch.empty(3, 8), torch.empty(3, 8))
+    bad_layout = (torch.empty(3, 8, 2).transpose(1, 2), good[1], good[2])
+    bad_dtype = (good[0], torch.empty(3, 8, dtype=torch.float64), good[2])
+    for outs in (bad_layout, bad_dtype):
+        with pytest.raises(RuntimeError, match="not a contiguous CPU"):
+            _step_native(state, y, v, cfg, h, *outs)
+    with pytest.raises(RuntimeError, match="must not be the state's log-weights"):
+        _step_native(state, y, v, cfg, h, good[0], good[1], state.log_weights)
+    _step_native(state, y, v, cfg, h, *good)  # and the right ones work
