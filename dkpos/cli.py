@@ -4,12 +4,19 @@ Each subcommand lives beside the stage it drives, in a module exposing
 ``add_arguments(parser)`` and ``main(args) -> int``; this file only maps names
 to modules and imports the one that runs, so ``dkpos --help`` stays instant and
 never loads torch, open3d or matplotlib.
+
+A user error that escapes a command (:func:`is_user_error`: a bad setting, recording or checkpoint) is
+printed as one line, ``dkpos <cmd>: <message>``, on stderr and the exit status is 2; any other exception
+is a defect and keeps its traceback.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
+import os
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -57,6 +64,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.print_help()
         return 0
     name, rest = argv[0], argv[1:]
+    from dkpos.outputs import stop_on_signals
+
+    # SIGTERM and SIGHUP stop a command the way Ctrl-C does: its temporary outputs are removed, and it
+    # ends with one line and status 130 instead of a traceback.
+    with stop_on_signals():
+        try:
+            return _run(name, rest)
+        except KeyboardInterrupt as e:
+            print(f"dkpos {name}: interrupted{f' ({e})' if str(e) else ''}", file=sys.stderr)
+            return 130
+
+
+def _run(name: str, rest: list[str]) -> int:
     module = _load(name)
     if module is None:
         print(f"dkpos {name}: not available in this build ({COMMANDS[name][0]} is missing)", file=sys.stderr)
@@ -64,8 +84,51 @@ def main(argv: Sequence[str] | None = None) -> int:
     sub = argparse.ArgumentParser(prog=f"dkpos {name}", description=COMMANDS[name][1])
     module.add_arguments(sub)
     args = sub.parse_args(rest)
-    return int(module.main(args) or 0)
+    try:
+        return int(module.main(args) or 0)
+    except Exception as e:
+        if not is_user_error(e):
+            raise
+        print(f"dkpos {name}: {one_line(e)}", file=sys.stderr)
+        return 2
+
+
+def is_user_error(e: BaseException) -> bool:
+    """Whether ``e`` is bad input the user can fix (a setting, a file), reported without a traceback.
+
+    These are the subclasses of :class:`dkpos.errors.UserError` (``ConfigError``, ``CheckpointError``,
+    ``RecordingError``, ``OutputError``); anything else is a defect of dkpos and keeps its traceback.
+    """
+    from dkpos.errors import UserError
+
+    return isinstance(e, UserError)
+
+
+def one_line(e: BaseException) -> str:
+    """The error's message on one line (a user error is reported as ``dkpos <cmd>: <message>``)."""
+    return " ".join(str(e).split()) or type(e).__name__
+
+
+def entry() -> None:
+    """The ``dkpos`` console script: :func:`main`, ending at once after a stop request.
+
+    An interrupted command has removed its temporary outputs by the time :func:`main` returns 130, so
+    the process ends at once; otherwise the interpreter's teardown runs without its final
+    garbage-collection pass over torch's and Lightning's objects, which alone takes 1-2 s.
+    """
+    rc = main()
+    # The work is done and its outputs are in place: a late stop request changes nothing, and the
+    # teardown is kept short by sparing it a full collection over torch's and Lightning's objects.
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), signal.SIG_IGN)
+    gc.freeze()
+    if rc == 130:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    raise SystemExit(rc)
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    entry()

@@ -1,112 +1,413 @@
-"""Typed configuration: YAML files in ``configs/`` mapped onto dataclasses.
+"""Typed configuration: YAML files in ``configs/`` mapped onto dataclasses, every key checked against its domain.
 
-Each stage declares its settings as a (nested) dataclass whose defaults are the
-paper's values. :func:`load_config` reads a YAML file onto it and applies
-command-line overrides of single keys (``"tracking.num_particles=200"``). An
-unknown key or a value of the wrong type raises :class:`ConfigError` naming the
-full dotted key, so a typo never passes silently.
+Each stage declares its settings as a (nested) dataclass whose defaults are the paper's values.
+:func:`load_config` reads a YAML file onto it and applies command-line overrides of single keys
+(``"tracking.num_particles=200"``). An unknown key, a value of the wrong type or a value outside the
+key's range raises :class:`ConfigError` naming the full dotted key, the value and what was expected,
+before any work is done, so a typo or a nonsense value never passes silently.
+
+Declaring a key's domain
+------------------------
+
+A field declares its range beside its type, with ``typing.Annotated``::
+
+    threshold: Annotated[float, Range(gt=0, lt=1)] = 0.0118       # a step on gray in [0,1]
+    median_ksize: OddKernel = 3                                   # a named domain (below)
+    permissible_mm: Annotated[tuple[float, float, float], Range(gt=0)] = (20.0, 25.0, 20.0)
+    qlim_low_deg: Annotated[list[float], Range(ge=-360, le=360), Length(5)] = ...
+    T_base_cam: Annotated[list[list[float]] | None, Range(), RIGID_TRANSFORM] = None
+
+- :class:`Range` bounds a number (``ge``/``gt``/``le``/``lt``, ``odd``); on a list or tuple it bounds
+  every item. A float must be finite: NaN never passes, and ``Range(finite=False)`` lets +-inf through.
+  A float that has no Range is still checked to be finite.
+- :class:`Length` bounds the number of items of a list or tuple.
+- :class:`Rule` is any other check of one value (:data:`RIGID_TRANSFORM`: a 4x4 rigid transform;
+  :data:`NON_EMPTY`: a string with something in it).
+- ``Literal[...]`` restricts a string to its choices, also inside a list (``tuple[Literal["open", ...], ...]``).
+- Named domains for the common cases: :data:`Count` (an int >= 1), :data:`Seed` (an int in [0, 2^32)),
+  :data:`Positive`, :data:`NonNegative`, :data:`Fraction` (a float in [0,1]), :data:`Finite`,
+  :data:`OddKernel` (an odd window side in [1, 31]).
+
+The dataclass's ``__post_init__`` calls :func:`check_fields`, so the same checks run when a config is
+built in Python (``ParticleFilterConfig(process_noise_var=float("inf"))`` raises too, and so does
+``dataclasses.replace``); rules between fields (Canny ``low <= high``) follow it as
+``check_rule(self, ok, ("canny_low", "canny_high"), "canny_low <= canny_high")``. Loaded from YAML, the
+error names the dotted key (``vision.segment.canny_low``); built in Python, the class and the field
+(``SegmentConfig.canny_low``). A config changed by attribute assignment after it was built is not
+checked again.
+
+A value of the wrong type raises :class:`ConfigTypeError` (a ``ConfigError`` and a ``TypeError``). Both are
+user errors (:class:`dkpos.errors.UserError`), which the ``dkpos`` command reports in one line with exit status 2.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
+import numbers
 import types
 import typing
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
 
-__all__ = ["ConfigError", "from_dict", "to_dict", "load_config", "parse_override", "save_config"]
+from dkpos.errors import UserError
+
+__all__ = [
+    "ConfigError",
+    "ConfigTypeError",
+    "Range",
+    "Length",
+    "Rule",
+    "RIGID_TRANSFORM",
+    "NON_EMPTY",
+    "Count",
+    "Seed",
+    "Positive",
+    "NonNegative",
+    "Fraction",
+    "Finite",
+    "OddKernel",
+    "check_fields",
+    "check_rule",
+    "from_dict",
+    "to_dict",
+    "load_config",
+    "parse_override",
+    "save_config",
+]
 
 T = TypeVar("T")
 
 
-class ConfigError(ValueError):
-    """A configuration key is unknown or its value has the wrong type."""
+class ConfigError(UserError):
+    """A configuration key is unknown, or its value has the wrong type or lies outside the key's range.
+
+    The message starts with the key (``"control.gain: expected ..., got nan"``).
+    """
+
+
+class ConfigTypeError(ConfigError, TypeError):
+    """A value of the wrong type for its key (also a ``TypeError``, as for any argument of the wrong type)."""
+
+
+class _RuleError(ConfigError):
+    """A rule between fields failed; rendered again with the dotted key of the config that holds them."""
+
+    def __init__(self, owner: str, fields: tuple[str, ...], values: tuple, expected: str):
+        self.owner, self.fields, self.values, self.expected = owner, fields, values, expected
+        super().__init__(self._render(lambda f: f"{owner}.{f}"))
+
+    def _render(self, key: Callable[[str], str]) -> str:
+        got = ", ".join(f"{key(f)}={_short(v)}" for f, v in zip(self.fields, self.values))
+        return f"{key(self.fields[0])}: expected {self.expected}, got {got}"
+
+    def under(self, prefix: str) -> ConfigError:
+        return ConfigError(self._render(lambda f: f"{prefix}.{f}" if prefix else f))
+
+
+def _short(value: Any, limit: int = 200) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _num(x: float) -> str:
+    """A bound as people write it: 1, 0.5, 4096, 1e+12."""
+    if isinstance(x, float) and x.is_integer() and abs(x) < 1e6:
+        return str(int(x))
+    short = format(x, "g")
+    return short if float(short) == x else repr(x)
+
+
+# --------------------------------------------------------------------------------------------- declarations
+
+
+@dataclasses.dataclass(frozen=True)
+class Range:
+    """The domain of a number (or of every number in a list or tuple): bounds, oddness, finiteness.
+
+    Args:
+        ge, gt, le, lt: inclusive / exclusive bounds (``None``: unbounded on that side).
+        odd: the number must be an odd int (window sides).
+        finite: a float must be finite (NaN is always refused; ``False`` admits +-inf).
+    """
+
+    ge: float | None = None
+    gt: float | None = None
+    le: float | None = None
+    lt: float | None = None
+    odd: bool = False
+    finite: bool = True
+
+    def contains(self, v: float) -> bool:
+        if isinstance(v, float) and (math.isnan(v) or (self.finite and math.isinf(v))):
+            return False
+        if self.ge is not None and not v >= self.ge:
+            return False
+        if self.gt is not None and not v > self.gt:
+            return False
+        if self.le is not None and not v <= self.le:
+            return False
+        if self.lt is not None and not v < self.lt:
+            return False
+        return not self.odd or (isinstance(v, int) and v % 2 == 1)
+
+    def describe(self, v: Any) -> str:
+        if self.odd:
+            what = "an odd int"
+        elif isinstance(v, float):
+            what = "a finite float" if self.finite else "a float"
+        else:
+            what = "an int"
+        lo = ("[", self.ge) if self.ge is not None else ("(", self.gt) if self.gt is not None else None
+        hi = ("]", self.le) if self.le is not None else (")", self.lt) if self.lt is not None else None
+        if lo and hi:
+            return f"{what} in {lo[0]}{_num(lo[1])}, {_num(hi[1])}{hi[0]}"
+        if lo:
+            return f"{what} {'>=' if lo[0] == '[' else '>'} {_num(lo[1])}"
+        if hi:
+            return f"{what} {'<=' if hi[0] == ']' else '<'} {_num(hi[1])}"
+        return what
+
+    def check(self, value: Any, key: str) -> None:
+        if value is None or isinstance(value, (bool, str)):
+            return
+        if isinstance(value, (list, tuple)):
+            for i, item in enumerate(value):
+                self.check(item, f"{key}[{i}]")
+            return
+        if isinstance(value, (int, float)) and not self.contains(value):
+            raise ConfigError(f"{key}: expected {self.describe(value)}, got {_short(value)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Length:
+    """The number of items of a list or tuple: exactly ``exact``, or within ``[min, max]``."""
+
+    exact: int | None = None
+    min: int | None = None
+    max: int | None = None
+
+    def check(self, value: Any, key: str) -> None:
+        if value is None:
+            return
+        n = len(value)
+        if self.exact is not None and n != self.exact:
+            raise ConfigError(f"{key}: expected {self.exact} items, got {n}: {_short(value)}")
+        if self.min is not None and n < self.min:
+            raise ConfigError(f"{key}: expected at least {self.min} items, got {n}: {_short(value)}")
+        if self.max is not None and n > self.max:
+            raise ConfigError(f"{key}: expected at most {self.max} items, got {n}: {_short(value)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Rule:
+    """Any other check of a value: ``test(value)`` must hold; ``expected`` says what in the error."""
+
+    test: Callable[[Any], bool]
+    expected: str
+
+    def check(self, value: Any, key: str) -> None:
+        if value is not None and not self.test(value):
+            raise ConfigError(f"{key}: expected {self.expected}, got {_short(value)}")
+
+
+def _is_rigid_transform(m: Any, tol: float = 1e-3) -> bool:
+    """A row-major 4x4 whose rotation block is orthonormal with determinant +1 and whose last row is 0 0 0 1."""
+    rows = m if isinstance(m, (list, tuple)) else ()
+    if len(rows) != 4 or not all(isinstance(r, (list, tuple)) and len(r) == 4 for r in rows):
+        return False
+    if not all(isinstance(x, (int, float)) and math.isfinite(x) for r in m for x in r):
+        return False
+    if any(abs(float(x) - e) > 1e-9 for x, e in zip(m[3], (0.0, 0.0, 0.0, 1.0))):
+        return False
+    R = [[float(x) for x in r[:3]] for r in m[:3]]
+    for i in range(3):
+        for j in range(3):
+            dot = sum(R[i][k] * R[j][k] for k in range(3))
+            if abs(dot - (1.0 if i == j else 0.0)) > tol:
+                return False
+    det = (
+        R[0][0] * (R[1][1] * R[2][2] - R[1][2] * R[2][1])
+        - R[0][1] * (R[1][0] * R[2][2] - R[1][2] * R[2][0])
+        + R[0][2] * (R[1][0] * R[2][1] - R[1][1] * R[2][0])
+    )
+    return abs(det - 1.0) <= tol
+
+
+#: ``T_a_b`` as a row-major 4x4 list: a rotation (orthonormal to 1e-3, determinant +1), a translation, 0 0 0 1.
+RIGID_TRANSFORM = Rule(
+    _is_rigid_transform, "a 4x4 rigid transform (4 rows of 4 numbers, an orthonormal rotation, last row 0 0 0 1)"
+)
+
+#: A string with something in it (a path, a name).
+NON_EMPTY = Rule(lambda s: bool(str(s).strip()), "a non-empty string")
+
+#: An int >= 1 (particles, frames, epochs, scenes, ...).
+Count = Annotated[int, Range(ge=1)]
+#: A random seed: an int in [0, 2^32) (what numpy, torch and Python's random all take).
+Seed = Annotated[int, Range(ge=0, lt=2**32)]
+#: A finite float > 0 (variances, lengths, learning rates, temperatures).
+Positive = Annotated[float, Range(gt=0)]
+#: A finite float >= 0 (weights, tolerances that may be 0).
+NonNegative = Annotated[float, Range(ge=0)]
+#: A finite float in [0, 1] (probabilities, shares, fractions).
+Fraction = Annotated[float, Range(ge=0, le=1)]
+#: Any finite float (offsets, coordinates).
+Finite = Annotated[float, Range()]
+#: An odd window side in [1, 31] pixels (1: the filter is off; wider windows erase the ~13 px gripper).
+OddKernel = Annotated[int, Range(ge=1, le=31, odd=True)]
+
+
+# --------------------------------------------------------------------------------------------- checking
 
 
 def _type_name(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if origin is Annotated:
+        return _type_name(typing.get_args(tp)[0])
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join("None" if a is type(None) else _type_name(a) for a in typing.get_args(tp))
+    if origin is not None:
+        return getattr(origin, "__name__", str(origin))
     return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
 
 
-def _coerce(value: Any, tp: Any, key: str) -> Any:
-    """Check ``value`` against the annotation ``tp``; convert where lossless."""
+def _coerce(value: Any, tp: Any, key: str, ranged: bool = False) -> Any:
+    """Check ``value`` against the annotation ``tp`` (type, then any declared domain); convert where lossless.
+
+    ``ranged``: a :class:`Range` above checks the numbers' finiteness (so plain floats skip it here).
+    """
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
     if tp is Any:
         return value
+    if origin is Annotated:
+        base, marks = args[0], args[1:]
+        value = _coerce(value, base, key, ranged or any(isinstance(m, Range) for m in marks))
+        if value is not None:
+            for m in marks:
+                if isinstance(m, (Range, Length, Rule)):
+                    m.check(value, key)
+        return value
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
             return None
-        errors = []
-        for arg in args:
-            if arg is type(None):
-                continue
+        arms = [a for a in args if a is not type(None)]
+        if len(arms) == 1:
+            if value is None:
+                raise ConfigTypeError(f"{key}: expected {_type_name(tp)}, got None")
+            return _coerce(value, arms[0], key, ranged)
+        for arg in arms:
             try:
-                return _coerce(value, arg, key)
-            except ConfigError as e:
-                errors.append(str(e))
-        raise ConfigError(f"{key}: expected {_type_name(tp)}, got {value!r}")
+                return _coerce(value, arg, key, ranged)
+            except ConfigError:
+                continue
+        raise ConfigTypeError(f"{key}: expected {_type_name(tp)}, got {_short(value)}")
     if origin is typing.Literal:
-        if value not in args:
-            raise ConfigError(f"{key}: expected one of {list(args)}, got {value!r}")
+        if isinstance(value, bool) or value not in args:
+            raise ConfigError(f"{key}: expected one of {list(args)}, got {_short(value)}")
         return value
     if dataclasses.is_dataclass(tp):
         if isinstance(value, tp):
             return value
         if not isinstance(value, Mapping):
-            raise ConfigError(f"{key}: expected a mapping for {tp.__name__}, got {value!r}")
+            raise ConfigTypeError(f"{key}: expected a mapping for {tp.__name__}, got {_short(value)}")
         return from_dict(tp, value, prefix=key)
     if origin in (list, tuple) or tp in (list, tuple):
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key}: expected a list, got {value!r}")
+            raise ConfigTypeError(f"{key}: expected a list, got {_short(value)}")
         if origin is tuple and args and args[-1] is not Ellipsis:
             if len(args) != len(value):
-                raise ConfigError(f"{key}: expected {len(args)} items, got {len(value)}")
-            items = [_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args))]
+                raise ConfigError(f"{key}: expected {len(args)} items, got {len(value)}: {_short(value)}")
+            items = [_coerce(v, a, f"{key}[{i}]", ranged) for i, (v, a) in enumerate(zip(value, args))]
         else:
             item_tp = args[0] if args else Any
-            items = [_coerce(v, item_tp, f"{key}[{i}]") for i, v in enumerate(value)]
+            items = [_coerce(v, item_tp, f"{key}[{i}]", ranged) for i, v in enumerate(value)]
         return tuple(items) if (origin is tuple or tp is tuple) else items
     if origin is dict or tp is dict:
         if not isinstance(value, Mapping):
-            raise ConfigError(f"{key}: expected a mapping, got {value!r}")
+            raise ConfigTypeError(f"{key}: expected a mapping, got {_short(value)}")
         vt = args[1] if len(args) == 2 else Any
-        return {k: _coerce(v, vt, f"{key}.{k}") for k, v in value.items()}
+        return {k: _coerce(v, vt, f"{key}.{k}", ranged) for k, v in value.items()}
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{key}: expected bool, got {value!r}")
+            raise ConfigTypeError(f"{key}: expected bool, got {_short(value)}")
         return value
     if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{key}: expected int, got {value!r}")
-        return value
+        if type(value) is int:
+            return value
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            raise ConfigTypeError(f"{key}: expected int, got {_short(value)}")
+        return int(value)
     if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{key}: expected float, got {value!r}")
-        return float(value)
+        if type(value) is not float and (isinstance(value, bool) or not isinstance(value, numbers.Real)):
+            raise ConfigTypeError(f"{key}: expected float, got {_short(value)}")
+        value = float(value)
+        if not ranged and not math.isfinite(value):
+            raise ConfigError(f"{key}: expected a finite float, got {value!r}")
+        return value
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{key}: expected str, got {value!r}")
+            raise ConfigTypeError(f"{key}: expected str, got {_short(value)}")
         return value
     if tp is Path:
         if not isinstance(value, (str, Path)):
-            raise ConfigError(f"{key}: expected a path, got {value!r}")
+            raise ConfigTypeError(f"{key}: expected a path, got {_short(value)}")
         return Path(value)
     if isinstance(tp, type):
         if not isinstance(value, tp):
-            raise ConfigError(f"{key}: expected {tp.__name__}, got {value!r}")
+            raise ConfigTypeError(f"{key}: expected {tp.__name__}, got {_short(value)}")
         return value
     return value
 
 
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls, include_extras=True)
+
+
+def check_fields(cfg: Any) -> None:
+    """Check every field of the config dataclass ``cfg`` against its declared type and domain (``__post_init__``).
+
+    Values are normalised in place as :func:`load_config` would give them (an int in a float field becomes
+    a float, a list in a tuple field a tuple).
+
+    Raises:
+        ConfigError: naming ``ClassName.field``, the value and what was expected.
+    """
+    cls = type(cfg)
+    hints = _hints(cls)
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        new = _coerce(value, hints[f.name], f"{cls.__name__}.{f.name}")
+        if new is not value:
+            object.__setattr__(cfg, f.name, new)
+
+
+def check_rule(cfg: Any, ok: bool, fields: str | Sequence[str], expected: str) -> None:
+    """Raise a :class:`ConfigError` naming ``fields`` of ``cfg`` and their values unless the rule ``ok`` holds.
+
+    Args:
+        cfg: the config dataclass (in its ``__post_init__``, after :func:`check_fields`).
+        ok: the rule's outcome.
+        fields: the fields it relates, the one to change first (``("canny_low", "canny_high")``).
+        expected: the rule, in words (``"canny_low <= canny_high"``).
+    """
+    if ok:
+        return
+    names = (fields,) if isinstance(fields, str) else tuple(fields)
+    raise _RuleError(type(cfg).__name__, names, tuple(getattr(cfg, n) for n in names), expected)
+
+
 def from_dict(cls: type[T], data: Mapping[str, Any], prefix: str = "") -> T:
-    """Build dataclass ``cls`` from a nested mapping, checking keys and types."""
+    """Build dataclass ``cls`` from a nested mapping, checking keys, types and domains."""
     if not dataclasses.is_dataclass(cls):
         raise TypeError(f"from_dict: {cls!r} is not a dataclass")
     if not isinstance(data, Mapping):
-        raise ConfigError(f"{prefix or cls.__name__}: expected a mapping, got {data!r}")
-    hints = typing.get_type_hints(cls)
+        raise ConfigError(f"{prefix or cls.__name__}: expected a mapping, got {_short(data)}")
+    hints = _hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     kwargs = {}
     for name, value in data.items():
@@ -121,10 +422,19 @@ def from_dict(cls: type[T], data: Mapping[str, Any], prefix: str = "") -> T:
         kwargs[name] = _coerce(value, hints[name], key)
     try:
         return cls(**kwargs)
+    except _RuleError as e:
+        raise e.under(prefix) from None
     except (TypeError, ValueError) as e:
         if isinstance(e, ConfigError):
             raise
-        raise ConfigError(f"{prefix or cls.__name__}: {e}") from e
+        # A check of the class's own that names one of its fields ("max_depth: expected ...") is put under the
+        # dotted key of that field; any other message under the key of the config.
+        msg = " ".join(str(e).split())
+        head = msg.split(":", 1)[0].strip()
+        error = ConfigTypeError if isinstance(e, TypeError) else ConfigError
+        if head in fields:
+            raise error(f"{prefix}.{msg}" if prefix else msg) from e
+        raise error(f"{prefix or cls.__name__}: {msg}") from e
 
 
 def _default_of(f: dataclasses.Field) -> Any:
@@ -155,8 +465,25 @@ def to_dict(obj: Any) -> Any:
     return obj
 
 
+def _yaml_problem(e: Exception) -> str:
+    """A YAML error in one line: what is wrong and where (line and column of the text parsed)."""
+    problem = getattr(e, "problem", None)
+    if not problem:
+        return " ".join(str(e).split())
+    context = getattr(e, "context", None)
+    mark = getattr(e, "problem_mark", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    return " ".join(f"{context + ': ' if context else ''}{problem}{where}".split())
+
+
 def parse_override(text: str) -> tuple[list[str], Any]:
-    """Split ``"a.b.c=value"`` into ``(["a","b","c"], value)``; the value is parsed as YAML."""
+    """Split ``"a.b.c=value"`` into ``(["a","b","c"], value)``; the value is parsed as plain YAML.
+
+    Raises:
+        ConfigError: no ``=``, an empty key, or a value that is not plain YAML (malformed, or a tag such as
+            ``!!python/object``, which the safe loader refuses without running anything); the message is one
+            line and starts with the key.
+    """
     import yaml
 
     if "=" not in text:
@@ -165,7 +492,13 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     key = key.strip()
     if not key:
         raise ConfigError(f"override {text!r}: empty key")
-    return key.split("."), yaml.safe_load(raw) if raw.strip() else ""
+    if not raw.strip():
+        return key.split("."), ""
+    try:
+        value = yaml.safe_load(raw)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{key}: the value {_short(raw)} is not plain YAML ({_yaml_problem(e)})") from None
+    return key.split("."), value
 
 
 def _set_nested(data: dict, path: list[str], value: Any) -> None:
@@ -192,11 +525,13 @@ def load_config(
         overrides: ``"key.sub=value"`` strings, applied after the file.
 
     Raises:
-        ConfigError: unknown key, wrong type, unreadable or malformed file.
+        ConfigError: unknown key, wrong type, a value outside its range, an unreadable or malformed file
+            (the file's errors name the file, then the key).
     """
     import yaml
 
     data: dict[str, Any] = {}
+    base: dict[str, Any] = {}
     if path is not None:
         p = Path(path)
         if not p.is_file():
@@ -204,13 +539,20 @@ def load_config(
         try:
             loaded = yaml.safe_load(p.read_text())
         except yaml.YAMLError as e:
-            raise ConfigError(f"config file {str(p)!r} is not valid YAML: {e}") from e
+            raise ConfigError(f"config file {str(p)!r} is not valid YAML: {_yaml_problem(e)}") from None
+        except (OSError, UnicodeDecodeError) as e:
+            raise ConfigError(f"config file {str(p)!r} cannot be read: {e}") from None
         if loaded is None:
             loaded = {}
         if not isinstance(loaded, dict):
             raise ConfigError(f"config file {str(p)!r}: expected a mapping at the top level")
         data = loaded
-    base = to_dict(from_dict(cls, data))  # validate the file before overrides
+        try:
+            base = to_dict(from_dict(cls, data))  # validate the file before overrides
+        except ConfigError as e:
+            raise ConfigError(f"config file {str(p)!r}: {e}") from None
+    else:
+        base = to_dict(from_dict(cls, data))
     for text in overrides:
         keys, value = parse_override(text)
         _set_nested(base, keys, value)

@@ -1,8 +1,27 @@
+import dataclasses
+import math
+import types as _types
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import pytest
 
-from dkpos.config import ConfigError, load_config, save_config, to_dict
+from dkpos.config import (
+    ConfigError,
+    ConfigTypeError,
+    Count,
+    Length,
+    OddKernel,
+    Range,
+    Rule,
+    check_fields,
+    check_rule,
+    from_dict,
+    load_config,
+    parse_override,
+    save_config,
+    to_dict,
+)
 
 
 @dataclass
@@ -80,3 +99,141 @@ class WithFactory:
 def test_partial_mapping_refines_the_fields_own_default():
     cfg = load_config(WithFactory, overrides=["inner.process_noise=3.0"])
     assert cfg.inner == Inner(num_particles=7, process_noise=3.0, mode="soft")
+
+
+# --------------------------------------------------------------------------- declared domains
+
+
+@dataclass
+class Ranged:
+    threshold: Annotated[float, Range(gt=0, lt=1)] = 0.5
+    ksize: OddKernel = 3
+    count: Count = 2
+    limit: Annotated[float, Range(gt=0, finite=False)] = math.inf
+    plain: float = 1.0  # no Range: still finite
+    vec: Annotated[tuple[float, float, float], Range(ge=0)] = (1.0, 2.0, 3.0)
+    names: Annotated[list[str], Length(min=1), Rule(lambda v: len(set(v)) == len(v), "distinct names")] = field(
+        default_factory=lambda: ["a"]
+    )
+    low: float = 1.0
+    high: float = 2.0
+    temperature: Annotated[float, Range(gt=0)] | None = None
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        check_rule(self, self.low <= self.high, ("low", "high"), "low <= high")
+
+
+@dataclass
+class Holder:
+    inner: Ranged = field(default_factory=Ranged)
+
+
+def test_a_value_outside_its_range_names_the_key_the_value_and_the_range():
+    cases = {
+        "inner.threshold=0": r"^inner\.threshold: expected a finite float in \(0, 1\), got 0\.0$",
+        "inner.threshold=.nan": r"^inner\.threshold: expected a finite float in \(0, 1\), got nan$",
+        "inner.ksize=4": r"^inner\.ksize: expected an odd int in \[1, 31\], got 4$",
+        "inner.ksize=0": r"^inner\.ksize: expected an odd int in \[1, 31\], got 0$",
+        "inner.count=0": r"^inner\.count: expected an int >= 1, got 0$",
+        "inner.limit=.nan": r"^inner\.limit: expected a float > 0, got nan$",
+        "inner.plain=.inf": r"^inner\.plain: expected a finite float, got inf$",
+        "inner.vec=[1, -2, 3]": r"^inner\.vec\[1\]: expected a finite float >= 0, got -2\.0$",
+        "inner.names=[]": r"^inner\.names: expected at least 1 items, got 0",
+        "inner.names=[a, a]": r"^inner\.names: expected distinct names, got \['a', 'a'\]$",
+        "inner.temperature=0": r"^inner\.temperature: expected a finite float > 0, got 0\.0$",
+        "inner.low=3": r"^inner\.low: expected low <= high, got inner\.low=3\.0, inner\.high=2\.0$",
+    }
+    for override, pattern in cases.items():
+        with pytest.raises(ConfigError, match=pattern):
+            load_config(Holder, overrides=[override])
+    cfg = load_config(Holder, overrides=["inner.limit=.inf", "inner.temperature=0.1", "inner.ksize=1"])
+    assert cfg.inner.limit == math.inf and cfg.inner.temperature == 0.1 and cfg.inner.ksize == 1
+
+
+def test_building_a_config_in_python_checks_it_too():
+    with pytest.raises(ConfigError, match=r"^Ranged\.threshold: expected a finite float in \(0, 1\), got inf$"):
+        Ranged(threshold=math.inf)
+    rule = r"^Ranged\.low: expected low <= high, got Ranged\.low=5\.0, Ranged\.high=2\.0$"
+    with pytest.raises(ConfigError, match=rule):
+        Ranged(low=5, high=2)
+    with pytest.raises(ConfigTypeError, match=r"^Ranged\.count: expected int, got 2\.5$") as e:
+        Ranged(count=2.5)
+    assert isinstance(e.value, TypeError) and isinstance(e.value, ValueError)
+    r = Ranged(threshold=1 / 4, vec=[0, 0, 1])  # normalised as a load would give it
+    assert r.vec == (0.0, 0.0, 1.0) and isinstance(r.vec[0], float)
+    with pytest.raises(ConfigError, match=r"^Ranged\.threshold"):
+        dataclasses.replace(r, threshold=-1.0)
+
+
+def test_from_dict_names_nested_keys_under_the_prefix():
+    with pytest.raises(ConfigError, match=r"^top\.inner\.high: expected a finite float, got nan$"):
+        from_dict(Holder, {"inner": {"high": float("nan")}}, prefix="top")
+    with pytest.raises(ConfigError, match=r"^inner\.low: expected low <= high"):
+        from_dict(Holder, {"inner": {"low": 9.0}})
+
+
+def test_overrides_that_are_not_plain_yaml_are_one_line_errors(tmp_path):
+    marker = tmp_path / "ran"
+    for text, key in (
+        (f'inner.count=!!python/object/apply:os.system ["touch {marker}"]', "inner.count"),
+        ("inner.vec=[1", "inner.vec"),
+        ("inner.names={a: [1", "inner.names"),
+        ("inner.count=*undefined_alias", "inner.count"),
+    ):
+        with pytest.raises(ConfigError) as e:
+            parse_override(text)
+        msg = str(e.value)
+        assert msg.startswith(f"{key}: the value ") and "not plain YAML" in msg and "\n" not in msg, msg
+    assert not marker.exists()
+    assert parse_override("a.b=[1, 2]") == (["a", "b"], [1, 2])
+
+
+def test_file_errors_are_one_line_and_name_the_file_and_the_key(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("inner:\n  vec: [1, 2\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(Holder, bad)
+    assert "bad.yaml" in str(e.value) and "\n" not in str(e.value)
+    ranged = tmp_path / "ranged.yaml"
+    ranged.write_text("inner:\n  threshold: 2\n")
+    with pytest.raises(ConfigError, match=r"ranged\.yaml'?: inner\.threshold: expected a finite float in \(0, 1\)"):
+        load_config(Holder, ranged)
+
+
+# --------------------------------------------------------------------------- the CLI's error handling
+
+
+def _fake_command(monkeypatch, exc: BaseException):
+    from dkpos import cli
+
+    def main(args):
+        raise exc
+
+    module = _types.SimpleNamespace(add_arguments=lambda parser: None, main=main)
+    monkeypatch.setitem(cli.COMMANDS, "fake", ("tests.fake", "a command that fails"))
+    monkeypatch.setattr(cli, "_load", lambda name: module if name == "fake" else None)
+    return cli
+
+
+def test_cli_reports_user_errors_in_one_line(monkeypatch, capsys):
+    from dkpos.errors import CheckpointError
+    from dkpos.io.errors import RecordingError
+
+    for exc in (
+        ConfigError("control.gain: expected a finite float in (0, 1], got nan"),
+        CheckpointError("checkpoint 'x.pt': spec: expected a field of every checkpoint, got nothing"),
+        RecordingError("rec: no readable frame\n(12 corrupt)"),
+    ):
+        cli = _fake_command(monkeypatch, exc)
+        assert cli.main(["fake"]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("dkpos fake: ") and "Traceback" not in err, err
+        assert " ".join(str(exc).split()) in err
+
+
+def test_cli_keeps_the_traceback_of_internal_errors(monkeypatch):
+    for exc in (RuntimeError("a bug"), KeyError("spec"), ValueError("an unexpected internal ValueError")):
+        cli = _fake_command(monkeypatch, exc)
+        with pytest.raises(type(exc)):
+            cli.main(["fake"])

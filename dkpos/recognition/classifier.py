@@ -16,6 +16,8 @@ features are invalid), never as an exception.
 from __future__ import annotations
 
 import io
+import math
+import pickle
 import warnings
 from collections.abc import Mapping, Sequence
 from importlib import resources
@@ -26,16 +28,39 @@ import torch
 from torch import Tensor, nn
 
 from dkpos._checks import check_finite, check_floating, check_shape, check_tensor
-from dkpos.recognition.bpnet import BPNet
+from dkpos.errors import CheckpointError, CheckpointNotFoundError
+from dkpos.recognition.bpnet import TRANSFER_FUNCTIONS, BPNet
 from dkpos.recognition.coding import PAPER_CLASS_VALUES, Decision, OutputCoding
 from dkpos.recognition.scaling import MinMaxScaler, NotFittedError
 from dkpos.types import TARGET_CLASSES
 
-__all__ = ["Classifier", "load_default_classifier", "default_classifier_path", "CHECKPOINT_FORMAT"]
+__all__ = [
+    "Classifier",
+    "load_default_classifier",
+    "default_classifier_path",
+    "CHECKPOINT_FORMAT",
+    "CheckpointError",
+    "UntrainedCheckpointError",
+    "check_payload",
+]
 
 CHECKPOINT_FORMAT = "dkpos.recognition.Classifier"
 CHECKPOINT_VERSION = 1
 DEFAULT_MODEL_NAME = "default_classifier.pt"
+
+# Bounds of a checkpoint, checked before anything is built from it (the paper's net, 7-20-3-3, is ~10 kB):
+# a file is read only up to MAX_CHECKPOINT_BYTES, and its spec may not ask for more than these.
+MAX_CHECKPOINT_BYTES = 64 << 20
+MAX_LAYERS = 16
+MAX_UNITS = 4096  # per layer, inputs included
+MAX_PARAMETERS = 1 << 22  # weights and biases of all layers (32 MiB in float64)
+MAX_CLASSES = 64
+_PAYLOAD_KEYS = ("format", "version", "spec", "state_dict")  # and the optional "metadata"
+_SPEC_KEYS = ("sizes", "transfer", "init", "coding", "class_values", "min_score", "class_names")
+
+
+class UntrainedCheckpointError(CheckpointError, NotFittedError):
+    """The checkpoint holds a classifier that was never trained (also a :class:`NotFittedError`)."""
 
 
 class Classifier(nn.Module):
@@ -209,35 +234,58 @@ class Classifier(nn.Module):
     ) -> Classifier:
         """Read a checkpoint written by :meth:`save`.
 
+        ``torch.load(weights_only=True)`` refuses any file that holds code or objects other than tensors
+        and plain data; what it returns is then checked against the checkpoint schema (its fields and their
+        types, the spec's sizes within :data:`MAX_UNITS` / :data:`MAX_PARAMETERS`, each tensor's dtype and
+        shape against the spec, finite values) before anything is built from it.
+
         Raises:
-            FileNotFoundError: ``path`` does not exist.
-            ValueError: not a dkpos classifier checkpoint, or a newer format.
-            NotFittedError: the checkpoint holds an untrained classifier
-                (unless ``require_trained=False``).
+            CheckpointNotFoundError: ``path`` does not exist or is not a file (a ``FileNotFoundError``).
+            CheckpointError: larger than :data:`MAX_CHECKPOINT_BYTES`, not a readable torch checkpoint,
+                code in the file, not a dkpos classifier checkpoint, a newer format, or a field that does
+                not match the schema; the message names the file and the field.
+            UntrainedCheckpointError: the checkpoint holds an untrained classifier (unless
+                ``require_trained=False``; a :class:`NotFittedError`).
         """
         path = Path(path)
+        where = f"checkpoint {str(path)!r}"
+        if not path.exists():
+            raise CheckpointNotFoundError(f"{where} does not exist (train one with `dkpos train-classifier`)")
         if not path.is_file():
-            raise FileNotFoundError(
-                f"checkpoint: {str(path)!r} does not exist (train one with `dkpos train-classifier`)"
+            raise CheckpointNotFoundError(f"{where} is not a file")
+        try:
+            with path.open("rb") as f:
+                data = f.read(MAX_CHECKPOINT_BYTES + 1)
+        except OSError as e:
+            raise CheckpointError(f"{where} cannot be read ({e})") from e
+        if len(data) > MAX_CHECKPOINT_BYTES:
+            raise CheckpointError(
+                f"{where} is larger than {MAX_CHECKPOINT_BYTES >> 20} MiB; a classifier checkpoint is a few kB"
             )
         try:
-            payload = torch.load(path, map_location=map_location, weights_only=True)
-        except Exception as e:  # pickle / zip errors of a file that is not a torch checkpoint
-            raise ValueError(f"checkpoint: {str(path)!r} is not a readable torch checkpoint ({e})") from e
-        if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"checkpoint: {str(path)!r} is not a {CHECKPOINT_FORMAT} checkpoint")
-        if int(payload.get("version", 0)) > CHECKPOINT_VERSION:
-            raise ValueError(
-                f"checkpoint: {str(path)!r} has format version {payload['version']}, "
-                f"this dkpos reads up to {CHECKPOINT_VERSION}"
-            )
+            payload = torch.load(io.BytesIO(data), map_location=map_location, weights_only=True)
+        except Exception as e:  # zip / pickle errors, or the weights-only unpickler refusing a global
+            reason = _unpickler_reason(e) if isinstance(e, pickle.UnpicklingError) else _first_line(e)
+            if "global" in reason.lower():  # a function or class to call: code, or objects that are not data
+                raise CheckpointError(
+                    f"{where} is refused: it holds objects other than tensors and plain data ({reason})"
+                ) from None
+            raise CheckpointError(f"{where} is not a readable torch checkpoint ({reason})") from None
         return cls.from_payload(payload, require_trained=require_trained, source=str(path))
 
     @classmethod
     def from_payload(
         cls, payload: Mapping[str, Any], require_trained: bool = True, source: str = "payload"
     ) -> Classifier:
-        """Build from the dict :meth:`save` writes (``spec``, ``state_dict``, ``metadata``)."""
+        """Build from the dict :meth:`save` writes (``format``, ``version``, ``spec``, ``state_dict``, ``metadata``).
+
+        The payload is checked against the checkpoint schema first (see :meth:`load`).
+
+        Raises:
+            CheckpointError: naming ``source`` and the field that does not match the schema.
+            UntrainedCheckpointError: an untrained classifier (unless ``require_trained=False``).
+        """
+        check_payload(payload, source)
         spec = dict(payload["spec"])
         state = payload["state_dict"]
         dtype = state["net.layers.0.weight"].dtype
@@ -245,8 +293,159 @@ class Classifier(nn.Module):
         clf.load_state_dict(state)
         clf.metadata = dict(payload.get("metadata", {}))
         if require_trained and not clf.is_trained:
-            raise NotFittedError(f"checkpoint: {source} holds an untrained classifier")
+            raise UntrainedCheckpointError(f"checkpoint {source!r} holds an untrained classifier")
         return clf
+
+
+def _first_line(e: BaseException) -> str:
+    lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+    return lines[0] if lines else type(e).__name__
+
+
+def _unpickler_reason(e: BaseException) -> str:
+    """What torch's weights-only unpickler refused, in one line (without its advice to load the file unsafely)."""
+    text = " ".join(str(e).split())
+    marker = "WeightsUnpickler error:"
+    if marker in text:
+        reason = text.split(marker, 1)[1].split("Check the documentation", 1)[0].strip()
+        return reason or _first_line(e)
+    return _first_line(e)
+
+
+class _Said(str):
+    """A description of what was found, shown as is in an error (not quoted as a value)."""
+
+    def __repr__(self) -> str:
+        return str(self)
+
+
+def _expected_state(spec: Mapping[str, Any]) -> dict[str, tuple[tuple[int, ...], str]]:
+    """The state dict a classifier of ``spec`` has: name -> (shape, "float" or "bool"), without building it."""
+    sizes, k = list(spec["sizes"]), len(spec["class_values"])
+    out: dict[str, tuple[tuple[int, ...], str]] = {
+        "trained": ((), "bool"),
+        "scaler.xoffset": ((sizes[0],), "float"),
+        "scaler.gain": ((sizes[0],), "float"),
+        "scaler.fitted": ((), "bool"),
+    }
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        out[f"net.layers.{i}.weight"] = ((b, a), "float")
+        out[f"net.layers.{i}.bias"] = ((b,), "float")
+    out["coding.codes"] = ((k, sizes[-1]), "float")
+    out["coding.class_values"] = ((k,), "float")
+    out["coding.half_gap"] = ((k,), "float")
+    return out
+
+
+def check_payload(payload: Any, source: str = "payload") -> None:
+    """Check a checkpoint payload against the schema :meth:`Classifier.save` writes; builds nothing.
+
+    Fields: ``format`` (:data:`CHECKPOINT_FORMAT`), ``version`` (an int in ``[1, CHECKPOINT_VERSION]``),
+    ``spec`` (exactly the constructor arguments of :meth:`Classifier.spec`, sizes within the module's
+    bounds), ``state_dict`` (exactly the tensors that spec implies, dense, of their dtype and shape, finite)
+    and an optional ``metadata`` mapping with string keys.
+
+    Raises:
+        CheckpointError: ``"checkpoint '<source>': <field>: expected ..., got ..."``.
+    """
+
+    def fail(fld: str, expected: str, got: Any) -> CheckpointError:
+        text = repr(got)
+        text = text if len(text) <= 120 else text[:117] + "..."
+        return CheckpointError(f"checkpoint {source!r}: {fld}: expected {expected}, got {text}")
+
+    def is_int(v: Any) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    def is_real(v: Any) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+    if not isinstance(payload, Mapping) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"checkpoint {source!r} is not a {CHECKPOINT_FORMAT} checkpoint")
+    for key in payload:
+        if key not in _PAYLOAD_KEYS and key != "metadata":
+            raise fail(str(key), f"only the fields {', '.join(_PAYLOAD_KEYS)}, metadata", _Said("an unknown field"))
+    for key in _PAYLOAD_KEYS:
+        if key not in payload:
+            raise fail(key, "a field of every checkpoint", _Said("nothing (missing)"))
+    version = payload["version"]
+    if not is_int(version) or version < 1:
+        raise fail("version", "an int >= 1", version)
+    if version > CHECKPOINT_VERSION:
+        raise fail("version", f"a format version this dkpos reads (up to {CHECKPOINT_VERSION})", version)
+    metadata = payload.get("metadata", {})
+    if not isinstance(metadata, Mapping) or not all(isinstance(k, str) for k in metadata):
+        raise fail("metadata", "a mapping with string keys", _Said(type(metadata).__name__))
+
+    spec = payload["spec"]
+    if not isinstance(spec, Mapping):
+        raise fail("spec", "a mapping of the classifier's constructor arguments", _Said(type(spec).__name__))
+    for key in spec:
+        if key not in _SPEC_KEYS:
+            raise fail(f"spec.{key}", f"one of the fields {', '.join(_SPEC_KEYS)}", _Said("an unknown field"))
+    for key in _SPEC_KEYS:
+        if key not in spec:
+            raise fail(f"spec.{key}", "a field of every classifier spec", _Said("nothing (missing)"))
+    sizes = spec["sizes"]
+    if not isinstance(sizes, (list, tuple)) or not 2 <= len(sizes) <= MAX_LAYERS + 1:
+        raise fail("spec.sizes", f"a list of 2 to {MAX_LAYERS + 1} layer sizes", sizes)
+    if not all(is_int(n) and 1 <= n <= MAX_UNITS for n in sizes):
+        raise fail("spec.sizes", f"ints in [1, {MAX_UNITS}]", sizes)
+    parameters = sum(a * b + b for a, b in zip(sizes[:-1], sizes[1:]))
+    if parameters > MAX_PARAMETERS:
+        raise fail("spec.sizes", f"at most {MAX_PARAMETERS} weights and biases", _Said(f"{sizes} ({parameters})"))
+    transfer = spec["transfer"]
+    if not isinstance(transfer, (list, tuple)) or len(transfer) != len(sizes) - 1:
+        raise fail("spec.transfer", f"{len(sizes) - 1} names (one per layer of spec.sizes)", transfer)
+    if not all(isinstance(t, str) and t in TRANSFER_FUNCTIONS for t in transfer):
+        raise fail("spec.transfer", f"names among {sorted(TRANSFER_FUNCTIONS)}", transfer)
+    if spec["init"] not in ("nguyen-widrow", "torch"):
+        raise fail("spec.init", "'nguyen-widrow' or 'torch'", spec["init"])
+    if spec["coding"] not in ("paper", "onehot"):
+        raise fail("spec.coding", "'paper' or 'onehot'", spec["coding"])
+    values = spec["class_values"]
+    if not isinstance(values, (list, tuple)) or not 2 <= len(values) <= MAX_CLASSES:
+        raise fail("spec.class_values", f"a list of 2 to {MAX_CLASSES} class values", values)
+    if not all(is_real(v) for v in values) or len({float(v) for v in values}) != len(values):
+        raise fail("spec.class_values", "distinct finite numbers", values)
+    if spec["coding"] == "onehot" and sizes[-1] != len(values):
+        raise fail("spec.sizes", f"{len(values)} outputs for the one-hot coding of {len(values)} classes", sizes)
+    if not is_real(spec["min_score"]) or not 0 <= spec["min_score"] <= 1:
+        raise fail("spec.min_score", "a number in [0, 1]", spec["min_score"])
+    names = spec["class_names"]
+    if not isinstance(names, (list, tuple)) or len(names) != len(values):
+        raise fail("spec.class_names", f"{len(values)} names (one per class value)", names)
+    if not all(isinstance(n, str) and 0 < len(n) <= 100 for n in names):
+        raise fail("spec.class_names", "non-empty strings", names)
+
+    state = payload["state_dict"]
+    if not isinstance(state, Mapping):
+        raise fail("state_dict", "a mapping of tensor names to tensors", _Said(type(state).__name__))
+    expected = _expected_state(spec)
+    for key in state:
+        if key not in expected:
+            raise fail(f"state_dict.{key}", f"only the tensors of spec.sizes {list(sizes)}", _Said("an unknown tensor"))
+    net_dtype = None
+    for key, (shape, kind) in expected.items():
+        if key not in state:
+            raise fail(f"state_dict.{key}", f"a tensor of shape {shape} (spec.sizes {list(sizes)})", _Said("nothing"))
+        t = state[key]
+        if not isinstance(t, Tensor) or t.layout != torch.strided or t.is_quantized:
+            raise fail(f"state_dict.{key}", "a dense tensor", _Said(type(t).__name__))
+        if tuple(t.shape) != shape:
+            raise fail(f"state_dict.{key}", f"shape {shape} (spec.sizes {list(sizes)})", tuple(t.shape))
+        if kind == "bool":
+            if t.dtype != torch.bool:
+                raise fail(f"state_dict.{key}", "a torch.bool tensor", t.dtype)
+            continue
+        if t.dtype not in (torch.float32, torch.float64):
+            raise fail(f"state_dict.{key}", "a torch.float32 or torch.float64 tensor", t.dtype)
+        if key.startswith("net."):
+            net_dtype = net_dtype or t.dtype
+            if t.dtype != net_dtype:
+                raise fail(f"state_dict.{key}", f"{net_dtype}, as the net's other parameters", t.dtype)
+        if not bool(torch.isfinite(t).all()):
+            raise fail(f"state_dict.{key}", "finite values", _Said("NaN or inf"))
 
 
 def _unshared(obj: Any) -> Any:
