@@ -12,6 +12,38 @@
   of the motion blobs, with a calibrated radial bias, and the tracker that
   associates it (:func:`track_distal`).
 - :mod:`~dkpos.tracking.evaluate`: EEC accuracy on simulated sequences.
+
+Input rule (every public function of the package):
+
+- **Weights and log-weights.** Weights are finite and non-negative; log-weights may be ``-inf``
+  (a zero weight) but never NaN or ``+inf``. A set of ``M`` weights (one sequence, one row) must
+  hold a particle of positive weight: a row of all zeros (all ``-inf``) has nothing to draw from
+  or normalise, and is refused. :func:`effective_sample_size` alone reports such a row, as 0,
+  since it is a diagnostic. Finite weights whose total would overflow or underflow are rescaled,
+  not refused.
+- **Particles** are finite (and, in a filter state, within ``finfo.max / 4M`` so that sums over
+  them cannot overflow); ``particles`` and their ``log_weights`` share one dtype and device.
+- **Filter states.** :func:`filter_step` checks every field of the given
+  :class:`ParticleFilterState` against ``B``, ``M``, ``D`` (from ``state.particles`` and the
+  config): shape, dtype (the particles' for the floating fields) and device, then the values:
+  finite particles, log-weights by the rule above (a sequence whose log-weights are all
+  ``-inf`` is an invalid state; the error names ``state.log_weights`` and the sequence index),
+  a finite log-likelihood. The fused C frame, which reads and writes raw memory, additionally
+  checks the dtype, layout, exact size and non-overlap of every buffer it is handed.
+- **Noise variances** must be positive, finite and normal in the state's dtype (``1e40`` is
+  refused in float32, where it is ``inf``); the config's initial variances and prior position
+  must be finite there too.
+- **Observations are per-sequence data, never a reason to raise.** An observation that is
+  flagged invalid, not finite, beyond any image (``sqrt(finfo.max) / 4`` pixels), or so far
+  from the cloud that it explains no particle (every likelihood underflows) is a missing one:
+  that sequence is predicted only, and the rest of the batch is unaffected. Likewise a
+  candidate blob (:func:`track_distal`) that is not finite is no candidate.
+- **Errors** are ``ValueError`` (values, shapes, devices) or ``TypeError`` (types, dtypes)
+  naming the argument or field, and for per-row faults the row (``weights[1]``,
+  ``sequence 3``). No output holds NaN for input the rule accepts; empty batches (``B = 0``)
+  and single particles (``M = 1``) are valid everywhere. Geometric maps
+  (:func:`radial_correction`) take a NaN point to NaN (a missing point stays missing) but
+  refuse non-finite parameters (anchor, offsets).
 """
 
 from dkpos.tracking.association import (

@@ -10,7 +10,12 @@
  *
  * The caller (particle_filter._step_native) hands contiguous tensors by address; the random
  * numbers come from the caller (torch's generator, in the filter's fixed draw order), so a
- * frame gives the torch path's result up to round-off. Inputs are not checked here.
+ * frame gives the torch path's result up to round-off. The addresses cannot be checked here:
+ * particle_filter._check_native_buffers checks every buffer's dtype, layout, exact size and
+ * overlap before the call, and the filter's state checks keep NaN and +inf weights out. The
+ * kernel still never indexes out of its buffers whatever the values (a NaN weight total
+ * makes every resampling index clamp into [0, M)), and refuses sizes its int32 bins and
+ * scratch buffers cannot hold.
  *
  * Layout: particles component-major, (B, D, M); weights (B, M); y, mean, center (B, 2).
  * Sums run in T on LANES-wide vectors, their lanes added in a fixed order (so the sums, and
@@ -112,8 +117,9 @@ static PyObject *native_step(PyObject *self, PyObject *args) {
                           &addr[10], &addr[11], &addr[12], &addr[13], &addr[14], &sqrt_q, &sqrt_qv, &half_inv_r,
                           &log_2pi_r, &threshold))
         return NULL;
-    if (B < 0 || M < 1 || (D != 2 && D != 4)) {
-        PyErr_SetString(PyExc_ValueError, "_native.step: expected B >= 0, M >= 1 and D in (2, 4)");
+    /* M bounds the int32 histogram bins (values up to M) and the scratch sizes below */
+    if (B < 0 || M < 1 || M > INT32_MAX - 1 || (D != 2 && D != 4)) {
+        PyErr_SetString(PyExc_ValueError, "_native.step: expected B >= 0, 1 <= M < 2^31 - 1 and D in (2, 4)");
         return NULL;
     }
     const size_t esize = is_double ? sizeof(double) : sizeof(float);

@@ -153,9 +153,17 @@ KERNEL_ATTR static Py_ssize_t NAME(Py_ssize_t B, Py_ssize_t D, Py_ssize_t M, int
                    total is exactly 1, so a leading zero weight counts no position, and a product
                    could round to 1 - ulp and copy it */
                 for (Py_ssize_t i = 0; i < M; ++i) {
-                    const int32_t above = (int32_t)(uj + fm * ((ctot - csum[i]) / ctot));
-                    bin[i] = (int32_t)M - (above > (int32_t)M ? (int32_t)M : above);
+                    /* clamped to [0, M] before the conversion (out of range is UB), so any value,
+                       NaN included (it fails the first test), gives a bin in [0, M] */
+                    T a = uj + fm * ((ctot - csum[i]) / ctot);
+                    a = a > (T)0 ? a : (T)0;
+                    a = a < fm ? a : fm;
+                    bin[i] = (int32_t)M - (int32_t)a;
                 }
+                /* the last particle's bin is M (C_{M-1} = total: no position lies above it), which
+                   keeps every running index below M; set, not computed, so that no value of u or
+                   of the weights can take an index to M */
+                bin[M - 1] = (int32_t)M;
                 Py_ssize_t *h0 = hist, *h1 = hist + (M + 1), *h2 = hist + 2 * (M + 1), *h3 = hist + 3 * (M + 1);
                 Py_ssize_t i = 0;
                 for (; i + 4 <= M; i += 4) {
@@ -166,7 +174,8 @@ KERNEL_ATTR static Py_ssize_t NAME(Py_ssize_t B, Py_ssize_t D, Py_ssize_t M, int
                 }
                 for (; i < M; ++i) ++h0[bin[i]];
                 for (Py_ssize_t k = 0; k < M; ++k) h0[k] += h1[k] + h2[k] + h3[k];
-                /* the indices are the histogram's running sum; copy the particles as it runs */
+                /* the indices are the histogram's running sum (below M, see bin[M - 1]); copy the
+                   particles as it runs */
                 Py_ssize_t idx = 0;
                 if (D == 2)
                     for (Py_ssize_t k = 0; k < M; ++k) {

@@ -42,12 +42,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from typing import Annotated
 
 import torch
 from torch import Tensor
 
 from dkpos._checks import check_finite, check_floating, check_shape
-from dkpos.tracking.particle_filter import ParticleFilterConfig, ParticleFilterState, filter_step, initial_state
+from dkpos.config import Count, Finite, NonNegative, Positive, Range, check_fields
+from dkpos.tracking.particle_filter import (
+    ParticleFilterConfig,
+    ParticleFilterState,
+    _check_generator,
+    filter_step,
+    initial_state,
+)
 
 __all__ = [
     "blob_tips",
@@ -162,17 +170,26 @@ def radial_correction(points: Tensor, anchor: Tensor, along: float | Tensor, acr
         along, across: offsets in pixels (scalars or tensors broadcastable to ``points[..., 0]``).
 
     Returns:
-        The corrected points, ``points``' shape and dtype; differentiable in all inputs.
+        The corrected points, ``points``' shape and dtype; differentiable in all inputs. A
+        NaN point (a missing one) maps to NaN, the others are unaffected; a non-finite anchor
+        or offset raises ``ValueError``.
     """
     p = check_shape("points", points, ["...", 2], expected="(...,2)")
     check_floating("points", p)
-    a = check_shape("anchor", anchor, ["...", 2], expected="(...,2)").to(p.dtype)
+    a = check_shape("anchor", anchor, ["...", 2], expected="(...,2)")
+    check_floating("anchor", a)
+    if a.device != p.device:
+        raise ValueError(f"anchor: expected the points' device {p.device}, got {a.device}")
+    check_finite("anchor", a.detach())
+    a = a.to(p.dtype)
     if a.dim() == 2 and p.dim() > 2 and a.shape[0] == p.shape[0]:
         a = a.reshape(a.shape[0], *([1] * (p.dim() - 2)), 2)
     e, n, _ = _radial_frame(p, a)
-    al = torch.as_tensor(along, dtype=p.dtype, device=p.device)[..., None]
-    ac = torch.as_tensor(across, dtype=p.dtype, device=p.device)[..., None]
-    return p + al * e + ac * n
+    al = torch.as_tensor(along, dtype=p.dtype, device=p.device)
+    ac = torch.as_tensor(across, dtype=p.dtype, device=p.device)
+    for name, off in (("along", al), ("across", ac)):
+        check_finite(name, off.detach())
+    return p + al[..., None] * e + ac[..., None] * n
 
 
 @dataclass(frozen=True)
@@ -208,14 +225,23 @@ def calibrate_tip_model(
     """
     p = check_shape("tips", tips, ["B", "T", 2], expected="(B,T,2)")
     check_floating("tips", p)
-    check_shape("valid", valid, list(p.shape[:2]), expected=str(tuple(p.shape[:2])))
-    g = check_shape("truth", truth, list(p.shape), expected=str(tuple(p.shape))).to(p.dtype)
-    a = check_shape("anchor", anchor, [p.shape[0], 2], expected=f"({p.shape[0]},2)").to(p.dtype)
-    if not inlier_px > 0:
+    valid = check_shape("valid", valid, list(p.shape[:2]), expected=str(tuple(p.shape[:2])))
+    if valid.dtype != torch.bool:
+        raise TypeError(f"valid: expected a bool tensor, got {valid.dtype}")
+    g = check_shape("truth", truth, list(p.shape), expected=str(tuple(p.shape)))
+    check_floating("truth", g)
+    a = check_shape("anchor", anchor, [p.shape[0], 2], expected=f"({p.shape[0]},2)")
+    check_floating("anchor", a)
+    for name, t in (("valid", valid), ("truth", g), ("anchor", a)):
+        if t.device != p.device:
+            raise ValueError(f"{name}: expected the tips' device {p.device}, got {t.device}")
+    check_finite("anchor", a)
+    g, a = g.to(p.dtype), a.to(p.dtype)
+    if isinstance(inlier_px, bool) or not isinstance(inlier_px, (int, float)) or not inlier_px > 0:
         raise ValueError(f"inlier_px: expected > 0, got {inlier_px}")
     e, n, ok = _radial_frame(p, a[:, None])
     d = g - p
-    use = valid & ok & (d.norm(dim=-1) < inlier_px)
+    use = valid & ok & (d.norm(dim=-1) < inlier_px)  # a NaN tip or truth is never an inlier
     if not bool(use.any()):
         raise ValueError("tips: no frame has a valid tip within inlier_px of the truth")
     al, ac = (d * e).sum(-1)[use].double(), (d * n).sum(-1)[use].double()
@@ -242,33 +268,24 @@ class DistalTrackerConfig:
     were flat near these values). Both are disjoint from the evaluation scenes (seed 0).
     """
 
-    tip_radius: float = 16.0  # gripper sphere (0.03 m) at ~1.2 m is ~13 px; 16 px measured best (8/12/16 tried)
-    along_offset: float = -2.1  # calibrate_tip_model on the calibration scenes: EEC - tip, along base->tip
-    across_offset: float = 2.5  # same, across
-    num_particles: int = 100  # paper: M = 100
-    process_noise_var: float = 1.0  # position noise of the constant-velocity model (px^2)
-    velocity_noise_var: float = 0.5  # velocity random walk (px^2/frame^2)
-    measurement_noise_var: float = 16.0  # the tip's scatter about the EEC on them: 1.4826 MAD 4.2 / 3.7 px
-    gate: float = 4.0  # innovation gate, predictive standard deviations
-    switch_after: int = (
-        9  # re-draw the track on the distal tip after coasting this many frames (1, 5, 6, 7, 9, 12 tried)
-    )
-    distal_margin: float = 15.0  # ... or at once when the distal tip is this much farther from the base (10-40 tried)
-    max_blobs: int = 8  # candidate blobs per frame
+    # Variances are at most 1e12 px^2, as in ParticleFilterConfig (whose checks they also pass).
+    tip_radius: Positive = 16.0  # gripper sphere (0.03 m) at ~1.2 m is ~13 px; 16 px measured best (8/12/16 tried)
+    along_offset: Finite = -2.1  # calibrate_tip_model on the calibration scenes: EEC - tip, along base->tip
+    across_offset: Finite = 2.5  # same, across
+    num_particles: Annotated[int, Range(ge=1, le=100_000)] = 100  # paper: M = 100
+    process_noise_var: Annotated[float, Range(gt=0, le=1e12)] = 1.0  # position noise, constant velocity (px^2)
+    velocity_noise_var: Annotated[float, Range(gt=0, le=1e12)] = 0.5  # velocity random walk (px^2/frame^2)
+    # the tip's scatter about the EEC on them: 1.4826 MAD 4.2 / 3.7 px
+    measurement_noise_var: Annotated[float, Range(gt=0, le=1e12)] = 16.0
+    gate: Positive = 4.0  # innovation gate, predictive standard deviations
+    # re-draw the track on the distal tip after coasting this many frames (1, 5, 6, 7, 9, 12 tried)
+    switch_after: Count = 9
+    # ... or at once when the distal tip is this much farther from the base (10-40 tried), pixels
+    distal_margin: NonNegative = 15.0
+    max_blobs: Count = 8  # candidate blobs per frame
 
     def __post_init__(self) -> None:
-        for name in ("tip_radius", "process_noise_var", "velocity_noise_var", "measurement_noise_var", "gate"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
-                raise ValueError(f"{name}: expected a positive number, got {v!r}")
-        for name in ("along_offset", "across_offset", "distal_margin"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"{name}: expected a finite number of pixels, got {v!r}")
-        for name in ("num_particles", "switch_after", "max_blobs"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name}: expected an int >= 1, got {v!r}")
+        check_fields(self)
 
     def filter_config(self) -> ParticleFilterConfig:
         """The constant-velocity :class:`ParticleFilterConfig` it runs (gating is done here, not in the filter)."""
@@ -331,9 +348,10 @@ def track_distal(
 
     Args:
         candidates: ``(B,T,K,2)`` tip measurements (already :func:`radial_correction`-ed),
-            candidate 0 the distal one (as :func:`blob_tips` orders them), pixels.
+            candidate 0 the distal one (as :func:`blob_tips` orders them), pixels; non-finite
+            ones count as missing, and ``K = 0`` is a sequence without any.
         valid: ``(B,T,K)`` bool.
-        anchor: ``(B,2)`` the base pixel.
+        anchor: ``(B,2)`` the base pixel, finite.
         cfg: the settings (default :class:`DistalTrackerConfig`).
         generator: the filter's random generator (``None``: torch's global one).
 
@@ -351,9 +369,19 @@ def track_distal(
     ok = check_shape("valid", valid, [b, t, k], expected=f"({b},{t},{k})")
     if ok.dtype != torch.bool:
         raise TypeError(f"valid: expected a bool tensor, got {ok.dtype}")
+    if ok.device != c.device:
+        raise ValueError(f"valid: expected the candidates' device {c.device}, got {ok.device}")
+    a = check_shape("anchor", anchor, [b, 2], expected=f"({b},2)")
+    check_floating("anchor", a)
+    if a.device != c.device:
+        raise ValueError(f"anchor: expected the candidates' device {c.device}, got {a.device}")
+    check_finite("anchor", a)
+    a = a.to(c.dtype)
+    _check_generator("generator", generator, c.device)
+    if k == 0:  # no candidate blob in any frame: one slot that is never valid
+        c, ok, k = c.new_zeros((b, t, 1, 2)), ok.new_zeros((b, t, 1)), 1
     ok = ok & torch.isfinite(c).all(dim=-1)
     c = torch.where(ok[..., None], c, torch.zeros_like(c))
-    a = check_shape("anchor", anchor, [b, 2], expected=f"({b},2)").to(c.dtype)
     fc = cfg.filter_config()
     q, r, g2 = float(cfg.process_noise_var), float(cfg.measurement_noise_var), float(cfg.gate) ** 2
     inf = torch.full((b, k), math.inf, dtype=c.dtype, device=c.device)
@@ -431,6 +459,7 @@ def track_distal_masks(
         raise ValueError(f"scale: expected an int >= 1, got {scale!r}")
     a = check_shape("anchor", anchor, ["B", 2], expected="(B,2)")
     check_floating("anchor", a)
+    check_finite("anchor", a)
     tips, _, _, ok = blob_tips(masks, (a + 0.5) / scale - 0.5, cfg.tip_radius / scale, cfg.max_blobs)
     tips = (tips + 0.5) * scale - 0.5
     cand = radial_correction(tips, a.to(tips.device), cfg.along_offset, cfg.across_offset)

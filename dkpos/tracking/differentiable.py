@@ -24,17 +24,23 @@ resampling at all.
 from __future__ import annotations
 
 import math
+from numbers import Integral, Real
 
 import torch
 from torch import Tensor
 
-from dkpos._checks import check_floating, check_shape
-from dkpos.tracking.resampling import RESAMPLERS, normalize_log_weights
+from dkpos._checks import check_finite, check_floating, check_shape
+from dkpos.tracking.resampling import RESAMPLERS, _check_log_weights, _normalize, _refuse_weights
 
 __all__ = ["soft_resample", "ot_resample", "sinkhorn_plan", "mixture_likelihood_loss"]
 
 
 def _check_cloud(particles: object, log_weights: object) -> tuple[Tensor, Tensor]:
+    """Checked ``particles (B,M,D)`` and ``log_weights (B,M)`` (the tracking package's input rule).
+
+    The particles are finite; the log-weights share their dtype and device, may be ``-inf``
+    (zero weight) but not NaN or ``+inf``, and every row has a particle of positive weight.
+    """
     x = check_shape("particles", particles, ["B", "M", "D"], expected="(B,M,D)")
     lw = check_shape("log_weights", log_weights, ["B", "M"], expected="(B,M)")
     check_floating("particles", x)
@@ -45,6 +51,12 @@ def _check_cloud(particles: object, log_weights: object) -> tuple[Tensor, Tensor
         )
     if x.shape[1] == 0:
         raise ValueError("particles: expected at least one particle (M >= 1)")
+    if lw.dtype != x.dtype:
+        raise TypeError(f"log_weights: expected the particles' dtype {x.dtype}, got {lw.dtype}")
+    if lw.device != x.device:
+        raise ValueError(f"log_weights: expected the particles' device {x.device}, got {lw.device}")
+    check_finite("particles", x.detach())
+    _check_log_weights(lw)
     return x, lw
 
 
@@ -71,15 +83,20 @@ def soft_resample(
         ``(particles (B,M,D), log_weights (B,M))``: the selected particles
         (gathered, so gradients reach the old particles) and their normalised
         log-weights ``log w_i - log q_i`` (gradients reach the old weights
-        unless ``alpha = 1``).
+        unless ``alpha = 1``). A sequence whose draws all hit zero-weight particles
+        (possible for ``alpha < 1``) gets uniform weights.
+
+    Raises:
+        ValueError: non-finite particles, NaN or ``+inf`` log-weights, a sequence with no
+            particle of positive weight (the tracking package's input rule).
     """
     x, lw = _check_cloud(particles, log_weights)
-    if not 0.0 <= float(alpha) <= 1.0:
+    if isinstance(alpha, bool) or not isinstance(alpha, Real) or not 0.0 <= float(alpha) <= 1.0:
         raise ValueError(f"alpha: expected a value in [0, 1], got {alpha}")
     if method not in RESAMPLERS:
         raise ValueError(f"method: expected one of {sorted(RESAMPLERS)}, got {method!r}")
     m = x.shape[1]
-    lw = normalize_log_weights(lw)
+    lw = _normalize(lw)
     log_uniform = -math.log(m)
     if alpha >= 1.0:
         log_q = lw
@@ -93,7 +110,9 @@ def soft_resample(
     if alpha >= 1.0:
         # w/q = 1 exactly: plain resampling, uniform weights, no gradient through weights
         new_lw = new_lw - new_lw.detach()
-    return new_x, normalize_log_weights(new_lw)
+    # every drawn particle may have zero weight (a multinomial draw can miss the few that
+    # carry it): a per-sequence outcome, reported as uniform weights rather than raised
+    return new_x, _normalize(new_lw)
 
 
 def sinkhorn_plan(
@@ -116,11 +135,15 @@ def sinkhorn_plan(
         epsilon: entropic regularisation (> 0); smaller is closer to exact OT
             and needs more iterations.
         iterations: Sinkhorn iterations (fixed count, unrolled for autograd).
-        scale: optional ``(B,)`` cost scale ``s`` (> 0) overriding the default.
+        scale: optional ``(B,)`` cost scale ``s`` (positive, finite) overriding the default.
 
     Returns:
         ``(B,M,M)`` log-plan ``log P_ij`` whose row sums are ``w_i`` and column
         sums ``1/M`` (the columns exactly, as the last half-step fixes them).
+
+    Raises:
+        ValueError: non-finite particles, NaN or ``+inf`` log-weights, a sequence with no
+            particle of positive weight (the tracking package's input rule), a bad scale.
 
     The iterations are the log-domain updates; when every kernel entry
     ``exp(-cost/epsilon)`` is representable in float64 they are evaluated as
@@ -128,19 +151,27 @@ def sinkhorn_plan(
     log-sum-exps over ``(B,M,M)``. Cost: ``O(B M^2)`` per iteration.
     """
     x, lw = _check_cloud(particles, log_weights)
-    if not float(epsilon) > 0.0:
-        raise ValueError(f"epsilon: expected a positive value, got {epsilon}")
-    if int(iterations) < 1:
-        raise ValueError(f"iterations: expected at least 1, got {iterations}")
+    if isinstance(epsilon, bool) or not isinstance(epsilon, Real) or not math.isfinite(epsilon) or epsilon <= 0:
+        raise ValueError(f"epsilon: expected a positive finite value, got {epsilon!r}")
+    if isinstance(iterations, bool) or not isinstance(iterations, Integral) or iterations < 1:
+        raise ValueError(f"iterations: expected an int >= 1, got {iterations!r}")
     b, m, _ = x.shape
-    log_a = normalize_log_weights(lw)
+    if scale is not None:
+        s = check_shape("scale", scale, [b], expected=f"(B,) = ({b},)")
+        check_floating("scale", s)
+        if s.device != x.device:
+            raise ValueError(f"scale: expected the particles' device {x.device}, got {s.device}")
+        s = s.to(x.dtype)
+        if not bool(((s.detach() >= torch.finfo(x.dtype).tiny) & (s.detach() < torch.inf)).all()):
+            raise ValueError(f"scale: expected positive finite cost scales, got {s.detach().tolist()}")
+    if b == 0:
+        return torch.zeros((0, m, m), dtype=x.dtype, device=x.device)
+    log_a = _normalize(lw)
     log_b = torch.full_like(log_a, -math.log(m))
     if scale is None:
         s = x.std(dim=1, unbiased=False).amax(dim=-1) if m > 1 else torch.ones(b, dtype=x.dtype, device=x.device)
         good = torch.isfinite(s) & (s > 0)
         s = torch.where(good, s, torch.ones_like(s))
-    else:
-        s = check_shape("scale", scale, ["B"], expected="(B,)").to(x.dtype)
     xs = x / s[:, None, None]
     diff = xs[:, :, None, :] - xs[:, None, :, :]
     cost = (diff * diff).sum(dim=-1)  # (B,M,M)
@@ -206,6 +237,9 @@ def ot_resample(
 
     Returns:
         ``(particles (B,M,D), log_weights (B,M))`` with uniform log-weights ``-log M``.
+
+    Raises:
+        ValueError: as :func:`sinkhorn_plan`.
     """
     x, lw = _check_cloud(particles, log_weights)
     m = x.shape[1]
@@ -239,7 +273,13 @@ def mixture_likelihood_loss(
         log: whether ``weights`` holds log-weights.
 
     Returns:
-        A scalar tensor (0 when no entry is valid).
+        A scalar tensor (0 when no entry is valid, or there is none).
+
+    Raises:
+        ValueError: non-finite particles; in an entry that counts (``valid``, or every
+            entry without it) a non-finite target or weights outside the tracking
+            package's input rule (NaN, ``+inf``, negative, or no positive weight). The
+            entries that do not count may hold anything.
     """
     x = check_shape("particles", particles, ["...", "M", "D"], expected="(...,M,D)")
     w = check_shape("weights", weights, ["...", "M"], expected="(...,M)")
@@ -252,19 +292,44 @@ def mixture_likelihood_loss(
     k = y.shape[-1]
     if tuple(y.shape[:-1]) != lead or k > x.shape[-1] or k < 1:
         raise ValueError(f"target: expected {lead + ('K',)} with 1 <= K <= {x.shape[-1]}, got {tuple(y.shape)}")
+    if x.shape[-2] == 0:
+        raise ValueError("particles: expected at least one particle (M >= 1)")
+    if w.dtype != x.dtype:
+        raise TypeError(f"weights: expected the particles' dtype {x.dtype}, got {w.dtype}")
+    for name, t in (("weights", w), ("target", y)):
+        if t.device != x.device:
+            raise ValueError(f"{name}: expected the particles' device {x.device}, got {t.device}")
+    y = y.to(x.dtype)
+    if valid is None:
+        v = torch.ones(lead, dtype=torch.bool, device=x.device)
+    else:
+        v = check_shape("valid", valid, list(lead), expected=str(lead))
+        if v.dtype != torch.bool:
+            raise TypeError(f"valid: expected a bool tensor, got {v.dtype}")
+        if v.device != x.device:
+            raise ValueError(f"valid: expected the particles' device {x.device}, got {v.device}")
     bw = torch.as_tensor(bandwidth, dtype=x.dtype, device=x.device)
-    if not bool((bw > 0).all()):
-        raise ValueError(f"bandwidth: expected a positive value, got {bandwidth}")
+    bwd = bw.detach()
+    if not bool(((bwd > 0) & (bwd * bwd >= torch.finfo(x.dtype).tiny) & (bwd < torch.inf)).all()):
+        raise ValueError(f"bandwidth: expected a positive finite value (squared, normal in {x.dtype}), got {bandwidth}")
+    check_finite("particles", x.detach())
+    # the entries that count must be valid mixtures at finite targets; the others may hold anything
+    vm = v[..., None]
+    if not bool(torch.isfinite(torch.where(vm, y.detach(), torch.zeros_like(y))).all()):
+        raise ValueError("target: expected finite values where valid, got NaN or inf")
+    wd = torch.where(vm, w.detach(), torch.zeros_like(w) if log else torch.ones_like(w))
+    if wd.numel():
+        hi = wd.amax(dim=-1)  # NaN where the row holds a NaN
+        ok = torch.isfinite(hi).all() if log else (wd.amin() >= 0) & ((hi > 0) & (hi < torch.inf)).all()
+        if not bool(ok):
+            _refuse_weights("weights", wd, log=log)
     lw = w if log else torch.log(w)
-    lw = normalize_log_weights(lw)
-    d = x[..., :k] - y[..., None, :]
+    lw = _normalize(torch.where(vm, lw, torch.zeros_like(lw)))
+    d = x[..., :k] - torch.where(vm, y, torch.zeros_like(y))[..., None, :]
     log_n = -0.5 * (d * d).sum(dim=-1) / bw**2 - k * torch.log(bw) - 0.5 * k * math.log(2 * math.pi)
     nll = -torch.logsumexp(lw + log_n, dim=-1)  # (...)
     if valid is None:
-        return nll.mean()
-    v = check_shape("valid", valid, list(lead), expected=str(lead))
-    if v.dtype != torch.bool:
-        raise TypeError(f"valid: expected a bool tensor, got {v.dtype}")
+        return nll.mean() if nll.numel() else torch.zeros((), dtype=x.dtype, device=x.device)
     v = v & torch.isfinite(nll)
     n = v.sum()
     return torch.where(v, nll, torch.zeros_like(nll)).sum() / n.clamp_min(1).to(nll.dtype)

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from dkpos._checks import check_shape
+from dkpos._checks import check_finite, check_floating, check_shape
 from dkpos.tracking.association import (
     DistalTrackerConfig,
     TipModel,
@@ -122,17 +122,30 @@ def distal_blob(candidates: Tensor, candidate_valid: Tensor, anchor: Tensor) -> 
         anchor: ``(B,2)`` the base's pixel.
 
     Returns:
-        ``(uv (B,T,2), valid (B,T))``; ``uv`` is 0 where the frame has no blob.
+        ``(uv (B,T,2), valid (B,T))``; ``uv`` is 0 where the frame has no blob (non-finite
+        candidates count as none).
     """
     c = check_shape("candidates", candidates, ["B", "T", "K", 2], expected="(B,T,K,2)")
-    b = c.shape[0]
-    check_shape("candidate_valid", candidate_valid, list(c.shape[:3]), expected=str(tuple(c.shape[:3])))
-    a = check_shape("anchor", anchor, [b, 2], expected=f"({b},2)").to(c.dtype)
-    d = (c - a[:, None, None, :]).norm(dim=-1)
-    d = torch.where(candidate_valid, d, torch.full_like(d, -1.0))
-    k = d.argmax(dim=-1)
-    uv = torch.gather(c, 2, k[..., None, None].expand(-1, -1, 1, 2))[:, :, 0]
-    ok = candidate_valid.any(dim=-1)
+    check_floating("candidates", c)
+    b, t, k = c.shape[:3]
+    cv = check_shape("candidate_valid", candidate_valid, [b, t, k], expected=str((b, t, k)))
+    if cv.dtype != torch.bool:
+        raise TypeError(f"candidate_valid: expected a bool tensor, got {cv.dtype}")
+    a = check_shape("anchor", anchor, [b, 2], expected=f"({b},2)")
+    check_floating("anchor", a)
+    for name, x in (("candidate_valid", cv), ("anchor", a)):
+        if x.device != c.device:
+            raise ValueError(f"{name}: expected the candidates' device {c.device}, got {x.device}")
+    check_finite("anchor", a)
+    a = a.to(c.dtype)
+    if k == 0:
+        return c.new_zeros((b, t, 2)), cv.new_zeros((b, t))
+    cv = cv & torch.isfinite(c).all(dim=-1)  # a non-finite centroid is no blob
+    d = (torch.where(cv[..., None], c, torch.zeros_like(c)) - a[:, None, None, :]).norm(dim=-1)
+    d = torch.where(cv, d, torch.full_like(d, -1.0))
+    idx = d.argmax(dim=-1)
+    uv = torch.gather(c, 2, idx[..., None, None].expand(-1, -1, 1, 2))[:, :, 0]
+    ok = cv.any(dim=-1)
     return torch.where(ok[..., None], uv, torch.zeros_like(uv)), ok
 
 
@@ -268,8 +281,14 @@ def tracking_errors(
         tracked: ``(N,T)`` bool, frames where the estimate exists.
         tracks: the observations and truth; "raw" is the largest blob's centroid.
     """
-    check_shape("estimate", estimate, list(tracks.truth.shape), expected=str(tuple(tracks.truth.shape)))
+    est = check_shape("estimate", estimate, list(tracks.truth.shape), expected=str(tuple(tracks.truth.shape)))
+    check_floating("estimate", est)
+    tr = check_shape("tracked", tracked, list(tracks.truth.shape[:2]), expected=str(tuple(tracks.truth.shape[:2])))
+    if tr.dtype != torch.bool:
+        raise TypeError(f"tracked: expected a bool tensor, got {tr.dtype}")
     both = tracks.valid & tracked
+    if not bool(torch.isfinite(torch.where(both[..., None], est, torch.zeros_like(est))).all()):
+        raise ValueError("estimate: expected finite values where tracked, got NaN or inf")
     if not bool(both.any()):
         raise ValueError("tracks: no frame has both an observation and an estimate")
     raw = (tracks.observations - tracks.truth).norm(dim=-1)[both].double()

@@ -54,19 +54,22 @@ next frames' random numbers in a background thread; see ``benchmarks/bench_track
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import queue
 import threading
 from dataclasses import dataclass, replace
-from typing import Literal
+from numbers import Real
+from typing import Annotated, Literal
 
 import torch
 from torch import Tensor, nn
 
 from dkpos._checks import check_floating, check_shape, check_tensor
+from dkpos.config import Count, Fraction, Positive, Range, check_fields
 from dkpos.tracking.differentiable import ot_resample, soft_resample
-from dkpos.tracking.resampling import RESAMPLERS, _draw_indices
+from dkpos.tracking.resampling import _draw_indices
 
 __all__ = [
     "ParticleFilterConfig",
@@ -87,56 +90,36 @@ ResamplingName = Literal["systematic", "stratified", "multinomial", "residual", 
 class ParticleFilterConfig:
     """Settings of the end-effector particle filter (pixels, one frame per step)."""
 
-    num_particles: int = 100  # paper, "End-effector state estimation" experiment: M = 100
-    process_noise_var: float = 10.0  # paper, same section: process noise covariance 10 (px^2)
-    measurement_noise_var: float = 1.0  # paper, same section: measurement noise covariance 1 (px^2)
+    # Variances are finite and at most 1e12 px^2 (a standard deviation of 1e6 px, far past any image), so
+    # their products stay finite in float32.
+    # paper, "End-effector state estimation" experiment: M = 100; at most 1e5 (the OT resampler costs M^2)
+    num_particles: Annotated[int, Range(ge=1, le=100_000)] = 100
+    # paper, same section: process noise covariance 10 (px^2)
+    process_noise_var: Annotated[float, Range(gt=0, le=1e12)] = 10.0
+    # paper, same section: measurement noise covariance 1 (px^2)
+    measurement_noise_var: Annotated[float, Range(gt=0, le=1e12)] = 1.0
     motion_model: Literal["position", "position_velocity"] = "position"  # paper: the state is the EEC position
-    velocity_noise_var: float = 1.0  # not in the paper: velocity random walk of "position_velocity" (px^2/frame^2)
-    init_position_var: float = 10.0  # not in the paper: initial cloud around the first observation (Fig. 9a), = q
-    init_velocity_var: float = 4.0  # not in the paper: initial velocity spread of "position_velocity" (px^2/frame^2)
+    # not in the paper: velocity random walk of "position_velocity" (px^2/frame^2)
+    velocity_noise_var: Annotated[float, Range(gt=0, le=1e12)] = 1.0
+    # not in the paper: initial cloud around the first observation (Fig. 9a), = q; 0: all on the observation
+    init_position_var: Annotated[float, Range(ge=0, le=1e12)] = 10.0
+    # not in the paper: initial velocity spread of "position_velocity" (px^2/frame^2)
+    init_velocity_var: Annotated[float, Range(ge=0, le=1e12)] = 4.0
     resampling: ResamplingName = "systematic"  # not in the paper: the lowest-variance standard scheme
-    resample_threshold: float = 0.5  # not in the paper: resample when ESS < threshold * M (the usual rule)
-    soft_alpha: float = 0.5  # Karkus et al. 2018: q = alpha w + (1 - alpha)/M
+    resample_threshold: Fraction = 0.5  # not in the paper: resample when ESS < threshold * M (the usual rule)
+    soft_alpha: Fraction = 0.5  # Karkus et al. 2018: q = alpha w + (1 - alpha)/M
     soft_method: Literal["systematic", "stratified", "multinomial", "residual"] = "systematic"
-    ot_epsilon: float = 0.5  # Corenflos et al. 2021: entropic regularisation (cost scaled to the cloud spread)
-    ot_iterations: int = 50  # Sinkhorn iterations, unrolled
-    gate: float | None = None  # not in the paper: ignore an observation more than `gate` predictive sd from the cloud
-    reinit_after: int = 3  # not in the paper: re-draw the cloud on an observation after this many gated in a row
+    ot_epsilon: Positive = 0.5  # Corenflos et al. 2021: entropic regularisation (cost scaled to the cloud spread)
+    ot_iterations: Annotated[int, Range(ge=1, le=10_000)] = 50  # Sinkhorn iterations, unrolled
+    # not in the paper: ignore an observation more than `gate` predictive sd from the cloud (None: never)
+    gate: Positive | None = None
+    reinit_after: Count = 3  # not in the paper: re-draw the cloud on an observation after this many gated in a row
     learnable_noise: bool = False  # make the noise variances nn.Parameters (trained in log space)
-    prior_position: tuple[float, float] = (319.5, 239.5)  # estimate before any observation: Kinect 640x480 centre
+    # estimate before any observation (pixels): the Kinect 640x480 centre
+    prior_position: Annotated[tuple[float, float], Range()] = (319.5, 239.5)
 
     def __post_init__(self) -> None:
-        if self.num_particles < 1:
-            raise ValueError(f"num_particles: expected >= 1, got {self.num_particles}")
-        for name in ("process_noise_var", "measurement_noise_var", "velocity_noise_var"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: expected a positive variance, got {getattr(self, name)}")
-        for name in ("init_position_var", "init_velocity_var"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"{name}: expected a non-negative variance, got {getattr(self, name)}")
-        if self.motion_model not in ("position", "position_velocity"):
-            raise ValueError(f"motion_model: expected 'position' or 'position_velocity', got {self.motion_model!r}")
-        if self.resampling not in ("systematic", "stratified", "multinomial", "residual", "soft", "ot"):
-            raise ValueError(
-                f"resampling: expected one of systematic, stratified, multinomial, residual, soft, ot, "
-                f"got {self.resampling!r}"
-            )
-        if self.soft_method not in RESAMPLERS:
-            raise ValueError(f"soft_method: expected one of {sorted(RESAMPLERS)}, got {self.soft_method!r}")
-        if not 0.0 <= self.resample_threshold <= 1.0:
-            raise ValueError(f"resample_threshold: expected a value in [0, 1], got {self.resample_threshold}")
-        if not 0.0 <= self.soft_alpha <= 1.0:
-            raise ValueError(f"soft_alpha: expected a value in [0, 1], got {self.soft_alpha}")
-        if not self.ot_epsilon > 0:
-            raise ValueError(f"ot_epsilon: expected > 0, got {self.ot_epsilon}")
-        if self.ot_iterations < 1:
-            raise ValueError(f"ot_iterations: expected >= 1, got {self.ot_iterations}")
-        if self.gate is not None and not self.gate > 0:
-            raise ValueError(f"gate: expected a positive number of standard deviations or None, got {self.gate}")
-        if self.reinit_after < 1:
-            raise ValueError(f"reinit_after: expected >= 1, got {self.reinit_after}")
-        if len(self.prior_position) != 2:
-            raise ValueError(f"prior_position: expected (u, v), got {self.prior_position}")
+        check_fields(self)
 
     @property
     def state_dim(self) -> int:
@@ -215,19 +198,185 @@ class TrackResult:
 
 
 def _var(name: str, value: float | Tensor, like: Tensor) -> Tensor:
+    """A scalar variance in ``like``'s dtype and device: positive, finite and normal there (so ``1/r`` is finite)."""
+    if not isinstance(value, (Tensor, Real)) or isinstance(value, bool):
+        raise TypeError(f"{name}: expected a number or a scalar tensor, got {type(value).__name__}")
     v = torch.as_tensor(value, dtype=like.dtype, device=like.device)
     if v.dim() != 0:
         raise ValueError(f"{name}: expected a scalar variance, got shape {tuple(v.shape)}")
-    if not bool(v.detach() > 0):
-        raise ValueError(f"{name}: expected a positive variance, got {float(v.detach())}")
+    fi = torch.finfo(like.dtype)
+    vd = float(v.detach())
+    if not fi.tiny <= vd <= fi.max:  # NaN fails too
+        given = float(value.detach()) if isinstance(value, Tensor) else value
+        raise ValueError(
+            f"{name}: expected a positive variance, finite and normal in {like.dtype} "
+            f"([{fi.tiny:.3g}, {fi.max:.3g}]), got {given} ({vd} in {like.dtype})"
+        )
     return v
 
 
-def _check_obs(obs: object, valid: object | None, batch: int | None = None) -> tuple[Tensor, Tensor]:
-    y = check_shape("obs", obs, ["B", 2], expected="(B,2)")
-    check_floating("obs", y)
+def _obs_limit(dtype: torch.dtype) -> float:
+    """Largest coordinate (pixels) of a usable observation in ``dtype``: ``sqrt(max) / 4``.
+
+    Particles and observations within it have squared distances that cannot overflow
+    (4.6e18 px in float32, 3.4e153 in float64: far beyond any image).
+    """
+    return math.sqrt(torch.finfo(dtype).max) / 4
+
+
+def _check_config(cfg: object, dtype: torch.dtype) -> ParticleFilterConfig:
+    """The settings the filter's arithmetic relies on, in ``dtype`` (the dataclass checks the rest)."""
+    if not isinstance(cfg, ParticleFilterConfig):
+        raise TypeError(f"cfg: expected a ParticleFilterConfig, got {type(cfg).__name__}")
+    prior = cfg.prior_position
+    if not isinstance(prior, (tuple, list)):
+        raise ValueError(f"prior_position: expected (u, v), got {prior!r}")
+    args = (cfg.num_particles, cfg.init_position_var, cfg.init_velocity_var, tuple(prior), dtype)
+    try:  # the values, not the object, are the key: a config may be changed after it was checked
+        hash(args)
+    except TypeError:  # an unhashable value: check it uncached
+        _config_ok.__wrapped__(*args)
+    else:
+        _config_ok(*args)
+    return cfg
+
+
+@functools.lru_cache(maxsize=64, typed=True)
+def _config_ok(m: object, init_position_var: object, init_velocity_var: object, prior: tuple, dtype: torch.dtype):
+    """:func:`_check_config` on the values (cached: it runs once per frame of :func:`filter_step`)."""
+    if isinstance(m, bool) or not isinstance(m, int) or m < 1:
+        raise ValueError(f"num_particles: expected an int >= 1, got {m!r}")
+    fmax = torch.finfo(dtype).max
+    for name, val in (("init_position_var", init_position_var), ("init_velocity_var", init_velocity_var)):
+        if isinstance(val, bool) or not isinstance(val, Real) or not 0.0 <= val <= fmax:
+            raise ValueError(f"{name}: expected a non-negative variance, finite in {dtype} (<= {fmax:.3g}), got {val}")
+    lim = _obs_limit(dtype)
+    if len(prior) != 2 or not all(isinstance(c, Real) and not isinstance(c, bool) and abs(c) <= lim for c in prior):
+        raise ValueError(f"prior_position: expected (u, v), finite pixels within +-{lim:.3g} in {dtype}, got {prior}")
+
+
+def _check_generator(name: str, generator: object, device: torch.device) -> None:
+    if generator is None:
+        return
+    if not isinstance(generator, torch.Generator):
+        raise TypeError(f"{name}: expected a torch.Generator or None, got {type(generator).__name__}")
+    if generator.device.type != device.type:
+        raise ValueError(f"{name}: expected a generator on the state's device {device}, got one on {generator.device}")
+
+
+#: The fields of :class:`ParticleFilterState` besides the particles: shape (in B, M), and dtype
+#: (``None``: the particles').
+_STATE_FIELDS = (
+    ("log_weights", "BM", None),
+    ("tracked", "B", torch.bool),
+    ("center", "B2", None),
+    ("mean", "B2", None),
+    ("ess", "B", None),
+    ("resampled", "B", torch.bool),
+    ("observed", "B", torch.bool),
+    ("log_likelihood", "B", None),
+    ("rejected", "B", torch.bool),
+    ("misses", "B", torch.int64),
+)
+
+
+def _refuse_field(name: str, t: object, letters: str, shape: tuple[int, ...], want: torch.dtype | None, x: Tensor):
+    """Raise the error for state field ``name`` that is not a ``shape`` tensor of ``want`` on ``x``'s device."""
+    t = check_tensor(f"state.{name}", t)
+    if t.shape != shape:
+        raise ValueError(
+            f"state.{name}: expected ({','.join(letters)}) = {shape} (B, M from state.particles), got {tuple(t.shape)}"
+        )
+    if t.dtype != (want or x.dtype):
+        why = " (the particles' dtype)" if want is None else ""
+        raise TypeError(f"state.{name}: expected {want or x.dtype}{why}, got {t.dtype}")
+    raise ValueError(f"state.{name}: expected the particles' device {x.device}, got {t.device}")
+
+
+def _check_state(state: object, cfg: ParticleFilterConfig) -> Tensor:
+    """Check every field of a given state against ``B``, ``M``, ``D`` and the particles; return the particles.
+
+    Shapes, dtypes and devices of every field; the values the step computes with: the particles
+    finite and within ``+-finfo.max / (4M)`` (so that sums over them cannot overflow; the
+    filter's own clouds stay astronomically far from it), every sequence's log-weights without
+    NaN or ``+inf`` and with a particle of positive weight, the log-likelihood finite (it is
+    carried into the output), ``misses >= 0``. One host sync when the state is valid.
+    """
+    if not isinstance(state, ParticleFilterState):
+        raise TypeError(f"state: expected a ParticleFilterState, got {type(state).__name__}")
+    x = check_shape("state.particles", state.particles, ["B", "M", "D"], expected="(B,M,D)")
+    check_floating("state.particles", x)
+    b, m, d = x.shape
+    if m != cfg.num_particles or d != cfg.state_dim:
+        raise ValueError(
+            f"state.particles: expected (B,{cfg.num_particles},{cfg.state_dim}) for this config, got {tuple(x.shape)}"
+        )
+    dt, dev = x.dtype, x.device
+    shapes = {"BM": (b, m), "B": (b,), "B2": (b, 2)}
+    for name, shape, want in _STATE_FIELDS:
+        t = getattr(state, name)
+        if not (isinstance(t, Tensor) and t.shape == shapes[shape] and t.dtype == (want or dt) and t.device == dev):
+            _refuse_field(name, t, shape, shapes[shape], want, x)
+    _check_generator("state.generator", state.generator, x.device)
+    if b == 0:
+        return x
+    lim = torch.finfo(x.dtype).max / (4 * m)
+    xd, lwd, lld = x.detach(), state.log_weights.detach(), state.log_likelihood.detach()
+    # the filter's own particles are a (B,M,D) view of (B,D,M) storage: reduce over that, 10x faster
+    xt = xd.transpose(1, 2)
+    lo, hi = torch.aminmax(xt if xt.is_contiguous() else xd)
+    lw_max = lwd.amax(dim=-1)  # NaN anywhere in a row makes its maximum NaN
+    # one sync: a sum is finite iff every row maximum (log-likelihood) is, unless it overflows,
+    # which only sends a valid state through the exact checks below
+    lo_, hi_, lw_sum, ll_sum, misses = torch.stack(
+        [lo, hi, lw_max.sum(), lld.sum(), state.misses.amin().to(lo.dtype)]
+    ).tolist()
+    if -lim <= lo_ and hi_ <= lim and math.isfinite(lw_sum) and math.isfinite(ll_sum) and misses >= 0:
+        return x
+
+    def first(bad: Tensor) -> int:
+        return int(bad.nonzero()[0, 0])
+
+    bad_x = ~((xd >= -lim) & (xd <= lim)).flatten(1).all(dim=1)
+    if bool(bad_x.any()):
+        i = first(bad_x)
+        raise ValueError(
+            f"state.particles: expected finite values within +-{lim:.3g} (finfo.max / 4M), got "
+            f"{'NaN or inf' if not bool(torch.isfinite(xd[i]).all()) else 'a larger value'} in sequence {i}"
+        )
+    if bool(torch.isnan(lw_max).any()):
+        raise ValueError(f"state.log_weights: expected no NaN, got NaN in sequence {first(torch.isnan(lw_max))}")
+    if bool((lw_max == torch.inf).any()):
+        raise ValueError(f"state.log_weights: expected no +inf, got +inf in sequence {first(lw_max == torch.inf)}")
+    if bool((lw_max == -torch.inf).any()):
+        raise ValueError(
+            f"state.log_weights: sequence {first(lw_max == -torch.inf)} has no particle of positive weight "
+            "(every log-weight is -inf), an invalid state (the filter itself treats an observation that "
+            "explains no particle as a missing one, so its states always keep some weight)"
+        )
+    if not bool(torch.isfinite(lld).all()):
+        i = first(~torch.isfinite(lld))
+        raise ValueError(f"state.log_likelihood: expected finite values, got {float(lld[i])} in sequence {i}")
+    if misses < 0:
+        raise ValueError(f"state.misses: expected counts >= 0, got {int(state.misses.min())}")
+    return x
+
+
+def _check_obs(
+    obs: object, valid: object | None, batch: int | None = None, like: Tensor | None = None, name: str = "obs"
+) -> tuple[Tensor, Tensor]:
+    """``(y, use)``: observations ``(B,2)`` (cast to ``like``'s dtype) and whether each is usable.
+
+    Usable: ``valid`` and within :func:`_obs_limit` (so finite); the others count as missing.
+    """
+    y = check_shape(name, obs, ["B", 2], expected="(B,2)")
+    check_floating(name, y)
     if batch is not None and y.shape[0] != batch:
-        raise ValueError(f"obs: expected batch size {batch}, got {y.shape[0]}")
+        raise ValueError(f"{name}: expected batch size {batch}, got {y.shape[0]}")
+    if like is not None:
+        if y.device != like.device:
+            raise ValueError(f"{name}: expected the state's device {like.device}, got {y.device}")
+        y = y.to(like.dtype)
     if valid is None:
         v = torch.ones(y.shape[0], dtype=torch.bool, device=y.device)
     else:
@@ -235,9 +384,12 @@ def _check_obs(obs: object, valid: object | None, batch: int | None = None) -> t
         if v.dtype != torch.bool:
             raise TypeError(f"valid: expected a bool tensor, got {v.dtype}")
         if v.shape[0] != y.shape[0]:
-            raise ValueError(f"valid: expected ({y.shape[0]},) to match obs, got {tuple(v.shape)}")
-    # a non-finite observation is a missing one (e.g. the centroid of an empty mask)
-    return y, v & torch.isfinite(y).all(dim=-1)
+            raise ValueError(f"valid: expected ({y.shape[0]},) to match {name}, got {tuple(v.shape)}")
+        if v.device != y.device:
+            raise ValueError(f"valid: expected the device of {name} {y.device}, got {v.device}")
+    # a non-finite observation is a missing one (e.g. the centroid of an empty mask); so is one
+    # beyond any image, whose squared distances would overflow
+    return y, v & (y.abs() <= _obs_limit(y.dtype)).all(dim=-1)
 
 
 #: In float32 the hard paths set a particle's weight to 0 when it is below exp(-40) = 4e-18 of
@@ -366,6 +518,8 @@ def initial_state(
     """
     if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 0:
         raise ValueError(f"batch_size: expected a non-negative int, got {batch_size!r}")
+    if dtype is not None and not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
+        raise TypeError(f"dtype: expected a floating torch.dtype or None, got {dtype!r}")
     if first_obs is None:
         dtype = dtype or torch.get_default_dtype()
         first_obs = torch.full((batch_size, 2), float("nan"), dtype=dtype, device=device)
@@ -373,10 +527,13 @@ def initial_state(
             first_valid = torch.zeros(batch_size, dtype=torch.bool, device=first_obs.device)
     else:
         check_tensor("first_obs", first_obs)
+        check_floating("first_obs", first_obs)
         first_obs = first_obs.to(dtype=dtype or first_obs.dtype, device=device or first_obs.device)
-    y, v = _check_obs(first_obs, first_valid, batch_size)
-    if not y.is_floating_point():
-        raise TypeError(f"dtype: expected a floating dtype, got {y.dtype}")
+        if first_valid is not None and device is not None:
+            first_valid = check_tensor("first_valid", first_valid).to(first_obs.device)
+    y, v = _check_obs(first_obs, first_valid, batch_size, name="first_obs")
+    _check_config(cfg, y.dtype)
+    _check_generator("generator", generator, y.device)
     b, m, d = batch_size, cfg.num_particles, cfg.state_dim
     prior = torch.tensor(cfg.prior_position, dtype=y.dtype, device=y.device).expand(b, 2)
     rest = torch.zeros((b, d, m), dtype=y.dtype, device=y.device)
@@ -449,9 +606,10 @@ def filter_step(
     """Advance every sequence by one frame (predict, update, resample) and return the new state.
 
     Args:
-        state: the state after the previous frame.
-        obs: ``(B,2)`` observations (pixels); entries with ``valid`` False or
-            non-finite values are ignored (predict only).
+        state: the state after the previous frame (every field is checked, see Raises).
+        obs: ``(B,2)`` floating observations (pixels), cast to the state's dtype; entries with
+            ``valid`` False, non-finite values or coordinates beyond any image (``sqrt(finfo.max)/4``)
+            are missing ones (predict only), as is one that explains no particle.
         valid: ``(B,)`` bool, or ``None`` for all valid.
         cfg: the filter settings.
         process_noise_var, measurement_noise_var, velocity_noise_var: scalar
@@ -459,16 +617,20 @@ def filter_step(
 
     Returns:
         The new state (``state.center`` is the EEC estimate ``(B,2)``).
+
+    Raises:
+        TypeError, ValueError: naming the field or argument: a state field of the wrong shape
+            (against ``B``, ``M``, ``D`` of ``state.particles`` and ``cfg``), dtype (the
+            particles' for the floating fields) or device; non-finite particles; a sequence
+            whose log-weights hold NaN or ``+inf``, or are all ``-inf`` (no particle of positive
+            weight: the sequence index is named); a non-finite log-likelihood; a variance that
+            is not positive, finite and normal in the state's dtype (e.g. 1e40 in float32).
     """
-    x_prev = check_shape("state.particles", state.particles, ["B", "M", "D"], expected="(B,M,D)")
-    b, m, d = x_prev.shape
-    if m != cfg.num_particles or d != cfg.state_dim:
-        raise ValueError(
-            f"state.particles: expected (B,{cfg.num_particles},{cfg.state_dim}) for this config, "
-            f"got {tuple(x_prev.shape)}"
-        )
-    check_tensor("obs", obs)
-    y, v = _check_obs(obs.to(x_prev.dtype), valid, b)
+    if not isinstance(cfg, ParticleFilterConfig):
+        raise TypeError(f"cfg: expected a ParticleFilterConfig, got {type(cfg).__name__}")
+    x_prev = _check_state(state, cfg)
+    _check_config(cfg, x_prev.dtype)
+    y, v = _check_obs(obs, valid, x_prev.shape[0], like=x_prev)
     q, r, qv = _variances(cfg, x_prev, process_noise_var, measurement_noise_var, velocity_noise_var)
     return _step(state, y, v, cfg, q, r, qv)
 
@@ -759,7 +921,78 @@ def _native_applies(cfg: ParticleFilterConfig, y: Tensor, grad: bool) -> bool:
         and y.dtype in (torch.float32, torch.float64)
         and cfg.gate is None
         and cfg.resampling in ("systematic", "stratified")
+        and cfg.num_particles <= _NATIVE_MAX_M
     )
+
+
+#: The fused frame's buffers, in the order ``_native.step`` takes their addresses, with their
+#: shapes (in B, D, M; ``U``: 1 for systematic resampling, M for stratified) and dtypes
+#: (``None``: the particles'). The first six are read, the rest written.
+_NATIVE_BUFFERS = (
+    ("xs_prev", "BDM", None),
+    ("eps", "BDM", None),
+    ("u", "BU", None),
+    ("lw_prev", "BM", None),
+    ("y", "B2", None),
+    ("v", "B", torch.bool),
+    ("out_particles", "BDM", None),
+    ("out_weights", "BM", None),
+    ("lw_out", "BM", None),
+    ("mean", "B2", None),
+    ("ess", "B", None),
+    ("need", "B", torch.bool),
+    ("center", "B2", None),
+    ("step_ll", "B", None),
+    ("used", "B", torch.bool),
+)
+_NATIVE_READ = 6
+
+#: The kernel's histogram bins hold particle indices in int32.
+_NATIVE_MAX_M = 2**31 - 2
+
+
+def _check_native_buffers(buffers: tuple[Tensor, ...], b: int, d: int, m: int, stratified: bool) -> None:
+    """Everything the C frame assumes of its buffers, which it reads and writes by raw address.
+
+    Each is a contiguous CPU tensor of its dtype and exact shape (so of the size the kernel
+    walks: ``B*D*M``, ``B*M``, ...), and no written buffer overlaps any other buffer. Raises
+    ``TypeError`` (dtype) or ``ValueError`` naming the buffer; nothing that fails here reaches C.
+    """
+    if d not in (2, 4) or not 1 <= m <= _NATIVE_MAX_M or b < 0:
+        raise ValueError(f"_step_native: expected D in (2, 4) and 1 <= M <= {_NATIVE_MAX_M}, got B={b}, D={d}, M={m}")
+    dims = {"B": b, "D": d, "M": m, "U": m if stratified else 1, "2": 2}
+    dt = buffers[0].dtype
+    if dt not in (torch.float32, torch.float64):
+        raise TypeError(f"_step_native: xs_prev: expected torch.float32 or torch.float64, got {dt}")
+    spans = []
+    for i, (t, (name, shape, want)) in enumerate(zip(buffers, _NATIVE_BUFFERS, strict=True)):
+        want = dt if want is None else want
+        expected = tuple(dims[c] for c in shape)
+        if not isinstance(t, Tensor):
+            raise TypeError(f"_step_native: {name}: expected a tensor, got {type(t).__name__}")
+        if t.dtype != want:
+            raise TypeError(f"_step_native: {name}: expected {want}, got {t.dtype} {tuple(t.shape)}")
+        if t.device.type != "cpu" or not t.is_contiguous() or t.shape != expected:
+            raise ValueError(
+                f"_step_native: {name}: expected a contiguous CPU tensor of shape {expected}, got "
+                f"{'a contiguous' if t.is_contiguous() else 'a non-contiguous'} {t.device} {tuple(t.shape)}"
+            )
+        if t.numel():
+            start = t.data_ptr()
+            spans.append((start, start + t.numel() * t.element_size(), i >= _NATIVE_READ, name))
+    # sweep by start address: a buffer overlaps an earlier one iff it starts before that one's end;
+    # read-only buffers may share memory, a written one may share it with nothing
+    spans.sort()
+    end_read = end_written = 0
+    last_read = last_written = ""
+    for start, end, written, name in spans:
+        if start < end_written or (written and start < end_read):
+            other = last_written if start < end_written else last_read
+            raise ValueError(f"_step_native: {name} overlaps {other} in memory (the kernel writes one of them)")
+        if written and end > end_written:
+            end_written, last_written = end, name
+        elif not written and end > end_read:
+            end_read, last_read = end, name
 
 
 def _step_native(
@@ -780,7 +1013,8 @@ def _step_native(
     histogram form, stratified by :func:`~dkpos.tracking.resample_stratified`'s search; the
     float32 weight cut of ``_WEIGHT_CUT``). Only for :func:`_native_applies` filters; ``y (B,2)``,
     ``v (B,)`` bool, ``out_particles (B,D,M)``, ``out_weights`` and ``lw_out (B,M)``
-    contiguous, of the state's dtype; ``lw_out`` must not be the state's log-weights.
+    contiguous, of the state's dtype; no written buffer may overlap another (so ``lw_out`` is
+    not the state's log-weights). :func:`_check_native_buffers` checks all of it before the call.
     """
     xs_prev = state.particles.transpose(1, 2).contiguous()
     b, d, m = xs_prev.shape
@@ -797,12 +1031,7 @@ def _step_native(
     used = torch.empty((b,), dtype=torch.bool)
     outputs = (out_particles, out_weights, lw_out, mean, ess, need, center, step_ll, used)
     buffers = (xs_prev, eps.contiguous(), u.contiguous(), lw_prev, y, v) + outputs
-    # the kernel reads and writes raw memory: a wrong layout or dtype must not reach it
-    for t, want in zip(buffers, (dt,) * 5 + (torch.bool,) + (dt,) * 5 + (torch.bool, dt, dt, torch.bool)):
-        if t.dtype != want or not t.is_contiguous() or t.device.type != "cpu":
-            raise RuntimeError(f"_step_native: a {t.dtype} {tuple(t.shape)} buffer is not a contiguous CPU {want}")
-    if lw_out.numel() and lw_out.data_ptr() == lw_prev.data_ptr():
-        raise RuntimeError("_step_native: lw_out must not be the state's log-weights")
+    _check_native_buffers(buffers, b, d, m, cfg.resampling == "stratified")
     _native.step(
         dt == torch.float64,
         b,
@@ -946,7 +1175,8 @@ def run_filter(
     Args:
         observations: ``(B,T,2)`` motion-blob centroids ``(u, v)``, pixels; ``T >= 1``.
         valid: ``(B,T)`` bool (frame has a motion blob), or ``None`` for all
-            valid; non-finite observations count as missing.
+            valid; non-finite observations (and those beyond any image, see
+            :func:`filter_step`) count as missing.
         cfg: the filter settings.
         generator: random generator (``None``: torch's global one).
         process_noise_var, measurement_noise_var, velocity_noise_var: see :func:`filter_step`.
@@ -965,6 +1195,7 @@ def run_filter(
     """
     y = check_shape("observations", observations, ["B", "T", 2], expected="(B,T,2)")
     check_floating("observations", y)
+    _check_config(cfg, y.dtype)
     b, t = y.shape[:2]
     if t < 1:
         raise ValueError("observations: expected at least one frame (T >= 1), got T = 0")
@@ -973,7 +1204,10 @@ def run_filter(
     v = check_shape("valid", valid, [b, t], expected=f"(B,T) = ({b},{t})")
     if v.dtype != torch.bool:
         raise TypeError(f"valid: expected a bool tensor, got {v.dtype}")
-    v = v & torch.isfinite(y).all(dim=-1)
+    if v.device != y.device:
+        raise ValueError(f"valid: expected the observations' device {y.device}, got {v.device}")
+    _check_generator("generator", generator, y.device)
+    v = v & (y.abs() <= _obs_limit(y.dtype)).all(dim=-1)  # see _check_obs
     state = initial_state(cfg, b, y[:, 0], v[:, 0], generator=generator)
     q, r, qv = _variances(cfg, y, process_noise_var, measurement_noise_var, velocity_noise_var)
     grad = torch.is_grad_enabled() and any(x.requires_grad for x in (y, q, r, qv))
@@ -1058,7 +1292,8 @@ def observations_from_masks(masks: Tensor, connectivity: int = 8) -> tuple[Tenso
 
     Returns:
         ``(uv (B,T,2) float pixels (u = column, v = row), valid (B,T) bool)``;
-        ``valid`` is False for frames without motion (their ``uv`` is 0).
+        ``valid`` is False for frames without motion (their ``uv`` is 0), and for frames of
+        0 pixels. A soft mask with values outside [0, 1] (NaN included) raises ``ValueError``.
     """
     from dkpos.vision import largest_component, mask_centroid
 
@@ -1066,7 +1301,11 @@ def observations_from_masks(masks: Tensor, connectivity: int = 8) -> tuple[Tenso
     if mk.dtype != torch.bool and not mk.is_floating_point():
         raise TypeError(f"masks: expected a bool or floating tensor, got {mk.dtype}")
     b, t, _, h, w = mk.shape
-    if b * t == 0:
+    if mk.is_floating_point() and mk.numel():
+        lo, hi = torch.aminmax(mk.detach())
+        if not bool((lo >= 0) & (hi <= 1)):  # NaN fails both
+            raise ValueError(f"masks: expected soft values in [0, 1], got values in [{float(lo)}, {float(hi)}]")
+    if b * t * h * w == 0:  # no frame, or frames without pixels: no motion anywhere
         dt = mk.dtype if mk.is_floating_point() else torch.get_default_dtype()
         return torch.zeros(b, t, 2, dtype=dt, device=mk.device), torch.zeros(b, t, dtype=torch.bool, device=mk.device)
     flat = mk.reshape(b * t, 1, h, w)
@@ -1162,7 +1401,9 @@ class ParticleFilter(nn.Module):
         self, state: ParticleFilterState, obs: Tensor, valid: Tensor | None = None
     ) -> tuple[ParticleFilterState, Tensor]:
         """One frame for every sequence: ``(new state, EEC estimate (B,2))`` (the particle centre)."""
-        check_tensor("obs", obs)
+        if not isinstance(state, ParticleFilterState):
+            raise TypeError(f"state: expected a ParticleFilterState, got {type(state).__name__}")
+        check_tensor("state.particles", state.particles)
         new = filter_step(state, obs, valid, self.cfg, **self._noise(state.particles))
         return new, new.center
 

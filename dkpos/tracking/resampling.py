@@ -20,13 +20,18 @@ Round-off guard: a position past the last cumulative sum (the total is
 never a zero-weight one and never an index ``>= M``; a uniform draw of exactly
 0 cannot select a leading zero-weight particle either.
 
-A sequence whose weights are all zero (or not finite) is resampled as if its
-weights were uniform, so a batch never produces out-of-range indices. Filters
-should keep log-weights (see :func:`normalize_log_weights`) so this never
-happens silently.
+Input rule (the tracking package's, see :mod:`dkpos.tracking`): weights are finite and
+non-negative, and every row has a positive total; a NaN, ``+inf`` or negative weight, or a row
+of all zeros (nothing to draw from), raises ``ValueError`` naming ``weights`` and, for a row, its
+index. Log-weights may be ``-inf`` (a zero weight) but never NaN or ``+inf``, and a row of all
+``-inf`` has no mass. Finite weights whose total overflows the dtype, or that are all subnormal,
+are scaled by their row's largest weight first, which changes no index a representable total
+would give.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from torch import Tensor
@@ -44,18 +49,71 @@ __all__ = [
 ]
 
 
-def _check_weights(weights: object) -> Tensor:
-    w = check_shape("weights", weights, ["...", "M"], expected="(...,M)")
-    check_floating("weights", w)
+def _row_name(name: str, lead: tuple[int, ...], flat_row: int) -> str:
+    """``name[i, j]``: the leading index of row ``flat_row`` of a ``(...,M)`` tensor flattened to ``(N,M)``."""
+    idx = []
+    for size in reversed(lead):
+        idx.append(flat_row % size)
+        flat_row //= size
+    return f"{name}[{', '.join(str(i) for i in reversed(idx))}]"
+
+
+def _first_row(mask: Tensor) -> int:
+    return int(mask.reshape(-1).nonzero()[0, 0])
+
+
+def _refuse_weights(name: str, w: Tensor, log: bool, allow_empty: bool = False) -> None:
+    """Raise the ``ValueError`` for the first row of ``w (...,M)`` that breaks the input rule.
+
+    ``allow_empty``: a row with no mass is not a fault (:func:`effective_sample_size`).
+    """
+    w = w.detach()
+    lo, hi = w.amin(dim=-1), w.amax(dim=-1)  # NaN where the row holds a NaN
+    lead = tuple(w.shape[:-1])
+    if bool(torch.isnan(hi).any()):
+        raise ValueError(f"{name}: expected no NaN, got NaN in {_row_name(name, lead, _first_row(torch.isnan(hi)))}")
+    if bool((hi == torch.inf).any()):
+        row = _row_name(name, lead, _first_row(hi == torch.inf))
+        raise ValueError(f"{name}: expected finite {'log-weights or -inf' if log else 'weights'}, got +inf in {row}")
+    if not log and bool((lo < 0).any()):
+        raise ValueError(
+            f"{name}: expected non-negative weights, got {float(lo.min())} in "
+            f"{_row_name(name, lead, _first_row(lo < 0))}"
+        )
+    empty = hi == -torch.inf if log else hi <= 0
+    if not allow_empty and bool(empty.any()):
+        what = "every log-weight is -inf" if log else "every weight is 0"
+        raise ValueError(
+            f"{name}: expected every row to have a particle of positive weight, but "
+            f"{_row_name(name, lead, _first_row(empty))} has none ({what})"
+        )
+
+
+def _check_weights(weights: object, name: str = "weights") -> Tensor:
+    """The checked weights ``(...,M)`` (see the module's input rule), rescaled where their total would not be normal."""
+    w = check_shape(name, weights, ["...", "M"], expected="(...,M)")
+    check_floating(name, w)
     if w.shape[-1] == 0:
-        raise ValueError("weights: expected at least one particle (M >= 1), got M = 0")
-    if bool((w < 0).any()):
-        raise ValueError("weights: expected non-negative weights")
+        raise ValueError(f"{name}: expected at least one particle (M >= 1), got M = 0")
+    if w.numel() == 0:
+        return w
+    wd = w.detach()
+    lo, hi = wd.amin(), wd.amax(dim=-1)  # the smallest weight of all, the largest of each row
+    total = wd.sum(dim=-1)
+    tiny = torch.finfo(w.dtype).tiny
+    # one sync: every row valid (NaN fails every comparison) and its total normal and finite
+    flags = torch.stack([(lo >= 0) & ((hi > 0) & (hi < torch.inf)).all(), ((total < torch.inf) & (hi >= tiny)).all()])
+    valid, normal = flags.tolist()
+    if not valid:
+        _refuse_weights(name, w, log=False)
+    if not normal:  # a total that overflows (or rows of subnormals): scale by the row's largest weight
+        keep = ((total < torch.inf) & (hi >= tiny))[..., None]
+        w = torch.where(keep, w, w / hi[..., None])
     return w
 
 
 def _safe_weights(w: Tensor) -> Tensor:
-    """Replace rows with no positive finite mass by uniform weights."""
+    """Replace rows with no positive finite mass by uniform weights (the residual's empty remainder)."""
     finite = torch.isfinite(w).all(dim=-1, keepdim=True)
     total = torch.where(finite, w, torch.zeros_like(w)).sum(dim=-1, keepdim=True)
     bad = ~finite | (total <= 0)
@@ -67,6 +125,8 @@ def _uniform(name: str, u: Tensor | None, shape: tuple[int, ...], like: Tensor, 
         return torch.rand(shape, generator=generator, dtype=like.dtype, device=like.device)
     u = check_tensor(name, u)
     check_floating(name, u)
+    if u.device != like.device:
+        raise ValueError(f"{name}: expected the weights' device {like.device}, got {u.device}")
     if tuple(u.shape) != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {tuple(u.shape)}")
     if bool(((u < 0) | (u >= 1) | torch.isnan(u)).any()):
@@ -164,7 +224,7 @@ def resample_multinomial(weights: Tensor, u: Tensor | None = None, generator: to
     """
     w = _check_weights(weights)
     u = _uniform("u", u, tuple(w.shape), w, generator)
-    w2, lead = _flatten(_safe_weights(w))
+    w2, lead = _flatten(w)
     return _search(w2, u.reshape(w2.shape), right=False).reshape(*lead, w.shape[-1])
 
 
@@ -184,7 +244,7 @@ def resample_stratified(weights: Tensor, u: Tensor | None = None, generator: tor
     w = _check_weights(weights)
     m = w.shape[-1]
     u = _uniform("u", u, tuple(w.shape), w, generator)
-    w2, lead = _flatten(_safe_weights(w))
+    w2, lead = _flatten(w)
     ar = torch.arange(m, device=w.device, dtype=w.dtype)
     positions = (u.reshape(w2.shape) + ar) / m
     return _search(w2, positions, right=True).reshape(*lead, m)
@@ -210,7 +270,7 @@ def resample_systematic(weights: Tensor, u: Tensor | None = None, generator: tor
     if u is not None and isinstance(u, Tensor) and tuple(u.shape) == lead_shape + (1,):
         u = u[..., 0]
     u = _uniform("u", u, lead_shape, w, generator)
-    w2, lead = _flatten(_safe_weights(w))
+    w2, lead = _flatten(w)
     ar = torch.arange(m, device=w.device, dtype=w.dtype)
     positions = (u.reshape(-1, 1) + ar) / m
     return _search(w2, positions, right=True).reshape(*lead, m)
@@ -238,7 +298,7 @@ def resample_residual(weights: Tensor, u: Tensor | None = None, generator: torch
     w = _check_weights(weights)
     m = w.shape[-1]
     u = _uniform("u", u, tuple(w.shape), w, generator)
-    w2, lead = _flatten(_safe_weights(w))
+    w2, lead = _flatten(w)
     # Work in float64 so that floor(M w) is not thrown off by float32 round-off.
     wd = w2.to(torch.float64)
     mw = m * wd / wd.sum(dim=-1, keepdim=True)
@@ -264,40 +324,72 @@ def effective_sample_size(weights: Tensor, log: bool = False) -> Tensor:
         weights: ``(...,M)`` weights, or log-weights when ``log=True`` (any
             normalisation; computed stably as ``exp(2 lse(lw) - lse(2 lw))``,
             so weights that would all underflow still give a finite value).
+            NaN, ``+inf`` and negative weights raise ``ValueError`` (the module's input rule).
         log: whether ``weights`` holds log-weights.
 
     Returns:
         ``(...)`` values in ``[1, M]`` (``M`` for uniform weights). A row with no
-        mass (all zero, or all ``-inf`` log-weights) gives 0.
+        mass (all zero, or all ``-inf`` log-weights) gives 0: a diagnostic, so it
+        reports the degenerate row rather than refusing it.
     """
     w = check_shape("weights", weights, ["...", "M"], expected="(...,M)")
     check_floating("weights", w)
+    if w.shape[-1] == 0 or w.numel() == 0:
+        return torch.zeros(w.shape[:-1], dtype=w.dtype, device=w.device)
+    hi = w.detach().amax(dim=-1)  # NaN where the row holds a NaN
+    if not bool((hi < torch.inf).all() & (log or (w.detach().amin() >= 0))):  # NaN fails the comparisons
+        _refuse_weights("weights", w, log=log, allow_empty=True)
+    peak = hi[..., None]
     if log:
+        # shifted by the row's maximum so that 2 lw cannot overflow (the ESS ignores the shift)
+        w = w - torch.where(peak > -torch.inf, peak, torch.zeros_like(peak))
         lse = torch.logsumexp(w, dim=-1)
         lse2 = torch.logsumexp(2 * w, dim=-1)
         ess = torch.exp(2 * lse - lse2)
         return torch.where(torch.isfinite(lse), ess, torch.zeros_like(ess))
-    s = w.sum(dim=-1)
-    s2 = (w * w).sum(dim=-1)
+    # scaled by the row's largest weight so that neither sum overflows nor underflows
+    ws = w / torch.where(peak > 0, peak, torch.ones_like(peak))
+    s = ws.sum(dim=-1)
+    s2 = (ws * ws).sum(dim=-1)
     return torch.where(s2 > 0, s * s / torch.where(s2 > 0, s2, torch.ones_like(s2)), torch.zeros_like(s))
+
+
+def _check_log_weights(log_weights: object, name: str = "log_weights") -> Tensor:
+    """Checked log-weights ``(...,M)``: ``-inf`` allowed, NaN and ``+inf`` not, each row with a finite maximum."""
+    lw = check_shape(name, log_weights, ["...", "M"], expected="(...,M)")
+    check_floating(name, lw)
+    if lw.shape[-1] == 0:
+        raise ValueError(f"{name}: expected at least one particle (M >= 1), got M = 0")
+    if lw.numel():
+        hi = lw.detach().amax(dim=-1)  # NaN anywhere in a row makes its maximum NaN
+        if not bool(torch.isfinite(hi).all()):
+            _refuse_weights(name, lw, log=True)
+    return lw
+
+
+def _normalize(lw: Tensor) -> Tensor:
+    """``lw (...,M)`` minus its ``logsumexp``; a row with no mass (all ``-inf``) becomes uniform. Unchecked."""
+    m = lw.shape[-1]
+    peak = lw.detach().amax(dim=-1, keepdim=True)
+    ok = torch.isfinite(peak)
+    z = lw - torch.where(ok, peak, torch.zeros_like(peak))  # shifted first: lse(lw) may round to lw at 3e38
+    uniform = torch.full_like(lw, -math.log(m))
+    lse = torch.logsumexp(z, dim=-1, keepdim=True)
+    return torch.where(ok, z - torch.where(ok, lse, torch.zeros_like(lse)), uniform)
 
 
 def normalize_log_weights(log_weights: Tensor) -> Tensor:
     """Log-weights ``(...,M)`` normalised to ``logsumexp = 0``, robust to total underflow.
 
-    A row whose entries are all ``-inf`` or NaN (no particle explains the
-    observation even in log space) becomes uniform (``-log M``), and NaN
-    entries of an otherwise valid row get weight 0, so no NaN ever leaves.
+    Log-weights far below 0 (every weight underflowing in linear form) normalise exactly.
+    ``-inf`` entries are zero weights and stay ``-inf``. A NaN or ``+inf`` entry, a row of
+    all ``-inf`` (no particle has positive weight: nothing to normalise) or ``M = 0`` raises
+    ``ValueError`` naming ``log_weights`` and the row, so no NaN and no made-up distribution
+    ever leaves.
     """
-    lw = check_shape("log_weights", log_weights, ["...", "M"], expected="(...,M)")
-    check_floating("log_weights", lw)
-    m = lw.shape[-1]
-    lw = torch.where(torch.isnan(lw), torch.full_like(lw, -torch.inf), lw)
-    lse = torch.logsumexp(lw, dim=-1, keepdim=True)
-    ok = torch.isfinite(lse)
-    uniform = torch.full_like(lw, -float(torch.log(torch.tensor(float(m), dtype=torch.float64))))
-    safe_lse = torch.where(ok, lse, torch.zeros_like(lse))
-    return torch.where(ok, lw - safe_lse, uniform)
+    lw = _check_log_weights(log_weights)
+    z = lw - lw.detach().amax(dim=-1, keepdim=True)  # shifted first: lse(lw) may round to lw at 3e38
+    return z - torch.logsumexp(z, dim=-1, keepdim=True)
 
 
 #: Name -> hard resampling function (the names used by ``ParticleFilterConfig.resampling``).

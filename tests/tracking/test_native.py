@@ -239,9 +239,10 @@ def test_native_frame_refuses_wrong_buffers():
     good = (torch.empty(3, 2, 8), torch.empty(3, 8), torch.empty(3, 8))
     bad_layout = (torch.empty(3, 8, 2).transpose(1, 2), good[1], good[2])
     bad_dtype = (good[0], torch.empty(3, 8, dtype=torch.float64), good[2])
-    for outs in (bad_layout, bad_dtype):
-        with pytest.raises(RuntimeError, match="not a contiguous CPU"):
-            _step_native(state, y, v, cfg, h, *outs)
-    with pytest.raises(RuntimeError, match="must not be the state's log-weights"):
+    with pytest.raises(ValueError, match="out_particles: expected a contiguous CPU tensor"):
+        _step_native(state, y, v, cfg, h, *bad_layout)
+    with pytest.raises(TypeError, match="out_weights: expected torch.float32"):
+        _step_native(state, y, v, cfg, h, *bad_dtype)
+    with pytest.raises(ValueError, match="lw_out overlaps lw_prev"):
         _step_native(state, y, v, cfg, h, good[0], good[1], state.log_weights)
     _step_native(state, y, v, cfg, h, *good)  # and the right ones work

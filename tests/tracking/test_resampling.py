@@ -107,13 +107,44 @@ def test_unnormalised_weights_are_scaled_by_their_total():
     np.testing.assert_array_equal(scaled.numpy(), resample_systematic(w, u[:, 0]).numpy())
 
 
-def test_all_zero_weights_fall_back_to_uniform():
+def test_a_row_of_all_zero_weights_is_refused_by_name():
+    # a row with nothing to draw from is invalid input (the package's rule), never a made-up uniform draw
     w = torch.zeros(2, 5)
     w[1, 3] = 1.0
     u = torch.tensor([0.1, 0.3, 0.5, 0.7, 0.9]).expand(2, 5).contiguous()
-    idx = resample_stratified(w, u)
-    assert idx[0].tolist() == [0, 1, 2, 3, 4]
-    assert idx[1].tolist() == [3] * 5
+    for fn in (resample_multinomial, resample_stratified, resample_residual):
+        with pytest.raises(ValueError, match=r"weights\[0\] has none"):
+            fn(w, u)
+    with pytest.raises(ValueError, match=r"weights\[0\] has none"):
+        resample_systematic(w, u[:, 0])
+    assert resample_stratified(w[1:], u[1:])[0].tolist() == [3] * 5
+    w3 = torch.ones(2, 3, 4)
+    w3[1, 2] = 0.0
+    with pytest.raises(ValueError, match=r"weights\[1, 2\] has none"):
+        resample_systematic(w3)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_nan_and_inf_weights_are_refused(bad):
+    w = torch.rand(3, 6, dtype=torch.float64)
+    w[2, 1] = bad
+    for fn in (resample_multinomial, resample_stratified, resample_residual, resample_systematic):
+        with pytest.raises(ValueError, match=r"weights\[2\]"):
+            fn(w)
+
+
+def test_finite_weights_whose_total_overflows_or_underflows():
+    # rescaled by the row's largest weight: the indices of the same weights at a representable scale
+    rng = np.random.default_rng(5)
+    w = torch.from_numpy(_random_weights(rng, 16)).float()[None]
+    u = torch.rand(1, 16, generator=torch.Generator().manual_seed(0))
+    for fn in (resample_multinomial, resample_stratified, resample_residual):
+        ref = fn(w / w.amax(), u)
+        np.testing.assert_array_equal(fn(w / w.amax() * 3e38, u).numpy(), ref.numpy())
+        tiny = fn(w / w.amax() * 2**-140, u)  # subnormal in float32
+        assert bool((w.gather(1, tiny) > 0).all())
+    ref = resample_systematic(w / w.amax(), u[:, 0])
+    np.testing.assert_array_equal(resample_systematic(w / w.amax() * 3e38, u[:, 0]).numpy(), ref.numpy())
 
 
 def test_residual_deterministic_part_and_unbiasedness():
@@ -194,11 +225,14 @@ def test_every_scheme_gives_valid_indices(w, seed):
     positive = wt[0] > 0
     gen = torch.Generator().manual_seed(seed)
     for fn in (resample_multinomial, resample_stratified, resample_systematic, resample_residual):
+        if not bool(positive.any()):  # nothing to draw from: refused by name
+            with pytest.raises(ValueError, match=r"weights\[0\] has none"):
+                fn(wt, generator=gen)
+            continue
         idx = fn(wt, generator=gen)
         assert idx.shape == wt.shape and idx.dtype == torch.int64
         assert int(idx.min()) >= 0 and int(idx.max()) < w.size
-        if bool(positive.any()):
-            assert bool(positive[idx[0]].all())
+        assert bool(positive[idx[0]].all())
 
 
 def test_bad_input():
@@ -237,13 +271,23 @@ def test_effective_sample_size():
 
 
 def test_normalize_log_weights_degenerate_rows():
-    lw = torch.tensor([[-1e4, -1e4 - 1.0, -torch.inf], [-torch.inf] * 3, [0.0, float("nan"), 1.0]], dtype=torch.float64)
+    lw = torch.tensor([[-1e4, -1e4 - 1.0, -torch.inf], [-7.0, -torch.inf, -torch.inf]], dtype=torch.float64)
     out = normalize_log_weights(lw)
     assert not torch.isnan(out).any()
     np.testing.assert_allclose(torch.logsumexp(out, dim=-1).numpy(), 0.0, atol=1e-12)
     np.testing.assert_allclose(out[0, :2].exp().numpy(), [1 / (1 + np.exp(-1)), np.exp(-1) / (1 + np.exp(-1))])
-    np.testing.assert_allclose(out[1].exp().numpy(), [1 / 3] * 3)
-    assert out[2, 1].item() == -np.inf
+    assert out[0, 2].item() == -np.inf and out[1].tolist() == [0.0, -np.inf, -np.inf]
+    # the package's rule: -inf is a zero weight; NaN, +inf and a row with no mass are refused by name
+    for bad, where in (
+        ([[0.0, float("nan"), 1.0]], r"log_weights\[0\]"),
+        ([[0.0, 1.0], [torch.inf, 0.0]], r"log_weights\[1\]"),
+        ([[0.0, 1.0], [-torch.inf, -torch.inf]], r"log_weights\[1\] has none"),
+    ):
+        with pytest.raises(ValueError, match=where):
+            normalize_log_weights(torch.tensor(bad, dtype=torch.float64))
+    with pytest.raises(ValueError, match="M >= 1"):
+        normalize_log_weights(torch.zeros(2, 0))
+    assert normalize_log_weights(torch.zeros(0, 3)).shape == (0, 3)
 
 
 def test_filter_fast_systematic_equals_the_exact_one():
