@@ -13,16 +13,23 @@ Entry points: :func:`read_recording` (one folder -> ``RGBDSequence`` with
 :meth:`~Recording.frames` streaming, :meth:`~Recording.chunks` windows),
 :func:`iter_frames`, :func:`read_batch` / :func:`stack_sequences` (several
 recordings -> ``(B,T,...)``, trimmed or padded with ``meta["frame_valid"]``),
-:func:`write_recording`. Readers return :class:`~dkpos.types.RGBDSequence`
+:func:`iter_recordings` (several recordings one at a time, each read or its
+error), :func:`write_recording`. Readers return :class:`~dkpos.types.RGBDSequence`
 (the simulator's container, so the pipeline runs on both), skip corrupt frames
-(listed in ``meta["skipped_frames"]``, with a :class:`RecordingWarning`) or
-raise :class:`RecordingError` (a ``ValueError``) naming the file.
+(listed in ``meta["skipped_frames"]``, with a :class:`RecordingWarning`;
+the other frames keep their numbers in ``meta["frame_indices"]``) or raise
+:class:`RecordingError` (a ``ValueError``) naming the file. Recordings are
+untrusted input: files are opened only when they are regular files inside the
+recording's folder, sizes are checked from headers before decoding, and no
+count a file claims sizes an allocation (see :mod:`dkpos.io.recording`).
 """
 
 from dkpos.io.api import (
     FORMATS,
+    RecordingResult,
     detect_format,
     iter_frames,
+    iter_recordings,
     open_recording,
     read_batch,
     read_recording,
@@ -44,10 +51,12 @@ __all__ = [
     "Recording",
     "RecordingConfig",
     "RecordingError",
+    "RecordingResult",
     "RecordingWarning",
     "associate",
     "detect_format",
     "iter_frames",
+    "iter_recordings",
     "open_freenect",
     "open_native",
     "open_recording",

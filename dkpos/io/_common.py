@@ -15,11 +15,18 @@ tools ignore. Its schema (version 1)::
      "ground_truth": {name: {"dtype", "shape" (without B), "data": [...] | "file": "ground_truth/<name>.npy",
                              "per_frame": bool}},
      "meta": {...}, "meta_dropped": [keys that could not be stored]}
+
+A manifest is untrusted input: :func:`load_manifest` checks every field
+(types, finite numbers, a frame size within
+:data:`~dkpos.io.images.MAX_FRAME_PIXELS`, a camera of the frame size, finite
+timestamps, entries that stay inside the folder, ground truth of the shapes
+:class:`~dkpos.types.RGBDSequence` documents) and raises
+:class:`~dkpos.io.errors.RecordingError` naming the file and the field.
 """
 
 from __future__ import annotations
 
-import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,7 +35,10 @@ import torch
 from torch import Tensor
 
 from dkpos.geometry.camera import KinectV1
+from dkpos.io._files import check_entry
 from dkpos.io._serialize import (
+    PER_FRAME_KEYS,
+    PER_SEQUENCE_KEYS,
     camera_from_dict,
     camera_to_dict,
     decode_tensor,
@@ -40,9 +50,11 @@ from dkpos.io._serialize import (
     write_json,
 )
 from dkpos.io.errors import RecordingError
-from dkpos.io.images import RAW_DEPTH_MAX
-from dkpos.io.recording import FrameRef
-from dkpos.types import RGBDSequence
+from dkpos.io.images import MAX_FRAME_PIXELS, RAW_DEPTH_MAX
+from dkpos.io.recording import FrameRef, rescale_camera
+from dkpos.types import BATCH_META_KEYS, RGBDSequence, check_ground_truth
+
+__all__ = ["rescale_camera"]  # re-exported: the readers' camera rescaling lives beside the Recording
 
 MANIFEST_VERSION = 1
 GT_DIR = "ground_truth"
@@ -128,6 +140,8 @@ def build_manifest(seq: RGBDSequence, index: int, folder: Path, layout: str, fra
         gt[name] = entry
     meta, dropped = {}, []
     for key, value in seq.meta.items():
+        if key in BATCH_META_KEYS:  # rows of this batch: the reader rebuilds them for the recording it reads
+            continue
         if not isinstance(key, str) or "/" in key:
             dropped.append(str(key))
             continue
@@ -184,32 +198,51 @@ def _need(d: dict, key: str, types, where: Path):
 
 
 def load_manifest(path: Path) -> Manifest:
-    """Read and validate a manifest; every problem is a :class:`RecordingError` naming ``path``."""
-    d = read_json(path)
+    """Read and validate a manifest; every problem is a :class:`RecordingError` naming ``path``.
+
+    Frame entries are checked to stay inside the folder (absolute paths and
+    ``..`` leaving it refuse the manifest); files they name are not opened here.
+    """
+    folder = path.parent
+    d = read_json(path, folder)
     if not isinstance(d, dict):
         raise RecordingError(f"{path}: expected a JSON object")
     if d.get("format") != "dkpos":
-        raise RecordingError(f"{path}: not a dkpos manifest (format {d.get('format')!r})")
+        raise RecordingError(f"{path}: not a dkpos manifest (format {d.get('format')!r:.80})")
     version = d.get("version")
     if version != MANIFEST_VERSION:
-        raise RecordingError(f"{path}: unsupported manifest version {version!r} (this dkpos reads {MANIFEST_VERSION})")
+        raise RecordingError(
+            f"{path}: unsupported manifest version {version!r:.80} (this dkpos reads {MANIFEST_VERSION})"
+        )
     T = _need(d, "num_frames", int, path)
     H = _need(d, "height", int, path)
     W = _need(d, "width", int, path)
     fps = float(_need(d, "fps", (int, float), path))
-    if T < 1 or H < 1 or W < 1 or not fps > 0:
+    if T < 1 or H < 1 or W < 1 or not (math.isfinite(fps) and fps > 0):
         raise RecordingError(f"{path}: bad num_frames/height/width/fps {T}/{H}/{W}/{fps}")
+    if H * W > MAX_FRAME_PIXELS:
+        raise RecordingError(f"{path}: height x width {H}x{W} is above the {MAX_FRAME_PIXELS} pixels of a frame")
     ts = d.get("timestamps")
     if ts is not None:
-        if not isinstance(ts, list) or len(ts) != T or not all(isinstance(t, (int, float)) for t in ts):
+        if (
+            not isinstance(ts, list)
+            or len(ts) != T
+            or not all(isinstance(t, (int, float)) and not isinstance(t, bool) for t in ts)
+        ):
             raise RecordingError(f"{path}: 'timestamps' must be null or {T} numbers")
         ts = [float(t) for t in ts]
+        bad = [i for i, t in enumerate(ts) if not math.isfinite(t)]
+        if bad:
+            raise RecordingError(f"{path}: 'timestamps' must be finite, got NaN or inf at frame(s) {bad[:10]}")
+    ts_name = d.get("timestamps_dtype", "float64")
     ts_dtype = {"float64": torch.float64, "float32": torch.float32, "float16": torch.float16}.get(
-        d.get("timestamps_dtype", "float64")
+        ts_name if isinstance(ts_name, str) else ""
     )
     if ts_dtype is None:
-        raise RecordingError(f"{path}: bad timestamps_dtype {d.get('timestamps_dtype')!r}")
+        raise RecordingError(f"{path}: bad timestamps_dtype {d.get('timestamps_dtype')!r:.80}")
     camera = camera_from_dict(_need(d, "camera", dict, path), f"{path} (camera)")
+    if (camera.height, camera.width) != (H, W):
+        raise RecordingError(f"{path}: camera is {camera.width}x{camera.height}, the frames (width x height) {W}x{H}")
     frames = _need(d, "frames", list, path)
     if len(frames) != T:
         raise RecordingError(f"{path}: {len(frames)} frames listed, num_frames says {T}")
@@ -217,22 +250,38 @@ def load_manifest(path: Path) -> Manifest:
     for i, f in enumerate(frames):
         if not (isinstance(f, list) and len(f) == 2 and all(isinstance(s, str) and s for s in f)):
             raise RecordingError(f"{path}: frames[{i}] must be [rgb file, depth file], got {f!r:.80}")
+        for name in f:
+            why = check_entry(name)
+            if why is not None:
+                raise RecordingError(f"{path}: frames[{i}] entry {name!r:.200} {why}; refused")
         pairs.append((f[0], f[1]))
     gt, per_frame = {}, set()
-    folder = path.parent
     for name, entry in _need(d, "ground_truth", dict, path).items():
         t = decode_tensor(entry, folder, f"{path} (ground_truth[{name!r}])")
-        if entry.get("per_frame"):
+        flag = entry.get("per_frame", False)
+        if not isinstance(flag, bool):
+            raise RecordingError(f"{path}: ground_truth[{name!r}].per_frame must be a boolean, got {flag!r:.80}")
+        if name in PER_FRAME_KEYS | PER_SEQUENCE_KEYS and flag != is_per_frame(name, t[None], T):
+            stored, known = ("per frame", "per sequence") if flag else ("per sequence", "per frame")
+            raise RecordingError(f"{path}: ground_truth[{name!r}] is stored {stored}, but {name!r} is {known}")
+        if flag:
             if t.dim() == 0 or t.shape[0] != T:
                 raise RecordingError(
                     f"{path}: per-frame ground_truth[{name!r}] has {tuple(t.shape)}, expected T={T} rows"
                 )
             per_frame.add(name)
         gt[name] = t
+    try:
+        check_ground_truth({k: v[None] for k, v in gt.items()}, 1, T, H, W)
+    except (TypeError, ValueError) as e:
+        raise RecordingError(f"{path}: {e}") from None
     meta = from_jsonable(d.get("meta", {}), folder, f"{path} (meta)")
     if not isinstance(meta, dict):
         raise RecordingError(f"{path}: 'meta' must be an object")
-    return Manifest(path, str(d.get("layout", "")), T, H, W, fps, ts, ts_dtype, camera, pairs, gt, per_frame, meta)
+    for key in BATCH_META_KEYS:  # rows of the batch it was written from, not of this recording
+        meta.pop(key, None)
+    layout = d.get("layout", "")
+    return Manifest(path, str(layout), T, H, W, fps, ts, ts_dtype, camera, pairs, gt, per_frame, meta)
 
 
 def save_manifest(path: Path, manifest: dict) -> None:
@@ -262,21 +311,6 @@ def ensure_writable_folder(folder, manifest_names: tuple[str, ...], overwrite: b
     return p
 
 
-def rescale_camera(camera: KinectV1, height: int, width: int) -> KinectV1:
-    """``camera`` rescaled to an image of ``height x width`` (a resized Kinect image: focal lengths scale,
-    and the principal point keeps its place relative to pixel centres)."""
-    sx, sy = width / camera.width, height / camera.height
-    return dataclasses.replace(
-        camera,
-        fx=camera.fx * sx,
-        fy=camera.fy * sy,
-        cx=(camera.cx + 0.5) * sx - 0.5,
-        cy=(camera.cy + 0.5) * sy - 0.5,
-        width=width,
-        height=height,
-    )
-
-
 SIDECAR_NAME = "dkpos.json"
 
 
@@ -297,6 +331,7 @@ def scan_result(
     default_camera: KinectV1,
     peek_size,
     meta: dict,
+    times_file: Path | None = None,
 ) -> dict:
     """Keyword arguments for :class:`~dkpos.io.recording.Recording` from a scanned folder.
 
@@ -304,18 +339,23 @@ def scan_result(
         matched: ``(rgb file, depth file, time)`` per frame, relative to ``path``, in time order.
         camera, fps: the caller's overrides (``None``: from the sidecar, else the defaults).
         default_camera: the format's camera when neither the caller nor a sidecar gives one;
-            rescaled (:func:`rescale_camera`) when the frames have another size.
+            rescaled (:func:`rescale_camera`) to the frame size: the first of the first few frames
+            whose header gives a plausible size, else the first frame read.
         peek_size: ``(rgb file) -> (H, W) | None``, reading only a header.
         meta: what the scan found (copied into the recording's meta).
+        times_file: the file the frame times came from when there is no sidecar (named in reports).
     """
     if camera is not None and not isinstance(camera, KinectV1):
         raise TypeError(f"camera: expected a KinectV1 or None, got {type(camera).__name__}")
-    if fps is not None and (isinstance(fps, bool) or not isinstance(fps, (int, float)) or not fps > 0):
-        raise ValueError(f"fps: expected a positive number or None, got {fps!r}")
+    if fps is not None and (
+        isinstance(fps, bool) or not isinstance(fps, (int, float)) or not (math.isfinite(fps) and fps > 0)
+    ):
+        raise ValueError(f"fps: expected a positive finite number or None, got {fps!r}")
     meta = dict(meta)
     sidecar = path / SIDECAR_NAME
     m = load_manifest(sidecar) if sidecar.is_file() else None
     refs, gt, per_frame = [], {}, set()
+    follows = False
     if m is not None:
         rows = {d: k for k, (_, d) in enumerate(m.frames)}
         for rgb, depth, t in matched:
@@ -329,6 +369,7 @@ def scan_result(
         size = (m.height, m.width)
         cam = camera or m.camera
         rate = fps or m.fps
+        times_file = sidecar
     else:
         refs = [FrameRef(path / rgb, path / depth, float(t), -1) for rgb, depth, t in matched]
         implicit = False
@@ -339,14 +380,12 @@ def scan_result(
         if camera is not None:
             cam, size = camera, (camera.height, camera.width)
         else:
-            size = peek_size(refs[0].rgb) if refs else None
-            cam = default_camera
-            if size is not None and size != (cam.height, cam.width):
-                cam = rescale_camera(cam, *size)
-                meta.setdefault("notes", []).append(
-                    f"no camera given: default intrinsics rescaled from {default_camera.width}x"
-                    f"{default_camera.height} to {size[1]}x{size[0]}"
-                )
+            cam, follows, size = default_camera, True, None
+            for ref in refs[:8]:  # a header claiming a huge image is no frame size
+                hw = peek_size(ref.rgb)
+                if hw is not None and 0 < hw[0] * hw[1] <= MAX_FRAME_PIXELS:
+                    size = hw
+                    break
     return dict(
         refs=refs,
         camera=cam,
@@ -357,4 +396,6 @@ def scan_result(
         ground_truth=gt,
         per_frame=per_frame,
         meta=meta,
+        camera_follows_size=follows,
+        timestamps_file=times_file,
     )

@@ -4,7 +4,10 @@ camera model, ground-truth tensors, free-form meta.
 Small finite tensors are stored inline in the JSON (``float`` values written
 with ``repr``, so float32/float64 round-trip exactly); large or non-finite ones
 go to ``.npy`` files beside it. Every decode error is a
-:class:`~dkpos.io.errors.RecordingError` naming the file.
+:class:`~dkpos.io.errors.RecordingError` naming the file. A ``file`` entry is
+an index entry like a frame: it stays inside the folder, names a regular
+file, and its ``.npy`` header must agree with the entry and the file's length
+before anything is allocated for it.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +24,7 @@ import torch
 from torch import Tensor
 
 from dkpos.geometry.camera import DepthModel, KinectV1
+from dkpos.io._files import entry_path, open_regular, read_text
 from dkpos.io.errors import RecordingError
 
 #: Ground-truth keys indexed by frame (second dimension T), from ``dkpos.types.RGBDSequence``.
@@ -29,6 +34,8 @@ PER_SEQUENCE_KEYS = frozenset({"tc_base", "tc_px", "target_class", "T_base_cam"}
 
 #: Tensors with more elements than this are written to .npy files rather than inline.
 INLINE_LIMIT = 4096
+#: Most dimensions, and largest dimension, of a stored tensor.
+MAX_DIMS, MAX_DIM = 8, 1 << 31
 
 _DTYPES: dict[str, torch.dtype] = {
     "bool": torch.bool,
@@ -107,12 +114,16 @@ def decode_tensor(entry: Any, folder: Path, where: str) -> Tensor:
     """Inverse of :func:`encode_tensor`; ``where`` names the JSON file and key for messages."""
     if not isinstance(entry, dict) or "dtype" not in entry or "shape" not in entry:
         raise RecordingError(f"{where}: expected {{'dtype', 'shape', 'data' or 'file'}}, got {entry!r:.80}")
-    dtype = _DTYPES.get(entry["dtype"])
+    dtype = _DTYPES.get(entry["dtype"]) if isinstance(entry["dtype"], str) else None
     if dtype is None:
         raise RecordingError(f"{where}: unknown dtype {entry['dtype']!r}")
     shape = entry["shape"]
-    if not isinstance(shape, list) or not all(isinstance(s, int) and s >= 0 for s in shape):
-        raise RecordingError(f"{where}: bad shape {shape!r}")
+    if (
+        not isinstance(shape, list)
+        or len(shape) > MAX_DIMS
+        or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s < MAX_DIM for s in shape)
+    ):
+        raise RecordingError(f"{where}: bad shape {shape!r:.100} (at most {MAX_DIMS} sizes, each in 0..{MAX_DIM - 1})")
     if "data" in entry:
         data = entry["data"]
         if not isinstance(data, list) or len(data) != math.prod(shape):
@@ -123,15 +134,8 @@ def decode_tensor(entry: Any, folder: Path, where: str) -> Tensor:
             raise RecordingError(f"{where}: bad values ({e})") from None
         return src.to(dtype).reshape(shape)
     if "file" in entry:
-        path = folder / str(entry["file"])
-        try:
-            arr = np.load(path, allow_pickle=False)
-        except FileNotFoundError:
-            raise RecordingError(f"{path}: missing (named by {where})") from None
-        except (OSError, ValueError, EOFError) as e:
-            raise RecordingError(f"{path}: unreadable .npy ({e})") from None
-        if list(arr.shape) != shape:
-            raise RecordingError(f"{path}: expected shape {shape} (from {where}), got {list(arr.shape)}")
+        path = entry_path(folder, entry["file"], f"{where} file")
+        arr = _load_npy(path, folder, shape, where)
         stored = entry.get("stored_dtype")
         if stored is not None:
             if stored not in _COMPACT or str(arr.dtype) != stored:
@@ -147,6 +151,64 @@ def decode_tensor(entry: Any, folder: Path, where: str) -> Tensor:
     raise RecordingError(f"{where}: neither 'data' nor 'file' given")
 
 
+def _load_npy(path: Path, folder: Path, shape: list[int], where: str) -> np.ndarray:
+    """A ``.npy`` file whose header says ``shape``, of a plain dtype, holding exactly its data."""
+    try:
+        with open_regular(path, folder) as f:
+            version = np.lib.format.read_magic(f)
+            if version == (1, 0):
+                file_shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+            elif version == (2, 0):
+                file_shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+            else:
+                raise ValueError(f"unsupported .npy version {version}")
+            if list(file_shape) != shape:
+                raise RecordingError(f"{path}: expected shape {shape} (from {where}), got {list(file_shape)}")
+            if dtype.hasobject:
+                raise ValueError("object arrays are not stored data")
+            need = math.prod(shape) * dtype.itemsize
+            have = os.fstat(f.fileno()).st_size - f.tell()
+            if have != need:
+                raise ValueError(f"{have} bytes of data, {need} expected for shape {shape} of {dtype}")
+            f.seek(0)
+            return np.load(f, allow_pickle=False)
+    except FileNotFoundError:
+        raise RecordingError(f"{path}: missing (named by {where})") from None
+    except (OSError, ValueError, EOFError) as e:
+        if isinstance(e, RecordingError):
+            raise
+        raise RecordingError(f"{path}: unreadable .npy ({getattr(e, 'strerror', None) or e})") from None
+
+
+def _finite(value, key: str, where: str, positive: bool = False, integer: bool = False):
+    ok = not isinstance(value, bool) and isinstance(value, int if integer else (int, float))
+    ok = ok and math.isfinite(value) and (not positive or value > 0)
+    if not ok:
+        what = "an int >= 1" if integer else "a finite number > 0" if positive else "a finite number"
+        raise RecordingError(f"{where}: camera {key} must be {what}, got {value!r:.80}")
+
+
+def _check_camera(d: dict, depth: dict, where: str) -> None:
+    """The manifest's camera fields: finite intrinsics, a positive size, a known depth model."""
+    for key in ("fx", "fy"):
+        if key in d:
+            _finite(d[key], key, where, positive=True)
+    for key in ("cx", "cy", "rgb_offset"):
+        if key in d:
+            _finite(d[key], key, where)
+    for key in ("width", "height"):
+        if key in d:
+            _finite(d[key], key, where, positive=True, integer=True)
+    if "kind" in depth and depth["kind"] not in ("tan", "inverse"):
+        raise RecordingError(f"{where}: camera depth kind must be 'tan' or 'inverse', got {depth['kind']!r:.80}")
+    for key in ("H", "K", "O", "L", "a", "b", "min_depth", "max_depth"):
+        if key in depth:
+            _finite(depth[key], f"depth {key}", where)
+    lo, hi = depth.get("min_depth", DepthModel.min_depth), depth.get("max_depth", DepthModel.max_depth)
+    if not 0 <= lo < hi:
+        raise RecordingError(f"{where}: camera depth range must be 0 <= min_depth < max_depth, got {lo}, {hi}")
+
+
 def camera_to_dict(camera: KinectV1) -> dict:
     return dataclasses.asdict(camera)
 
@@ -159,9 +221,10 @@ def camera_from_dict(d: Any, where: str) -> KinectV1:
     depth = d.pop("depth", {})
     if not isinstance(depth, dict):
         raise RecordingError(f"{where}: expected a mapping for camera.depth, got {depth!r:.80}")
+    _check_camera(d, depth, where)
     try:
         return KinectV1(**d, depth=DepthModel(**depth))
-    except TypeError as e:
+    except (TypeError, ValueError) as e:  # unknown keys, or values the camera's own checks refuse
         raise RecordingError(f"{where}: bad camera ({e})") from None
 
 
@@ -214,13 +277,9 @@ def write_json(path: Path, obj: Any) -> None:
     tmp.replace(path)
 
 
-def read_json(path: Path) -> Any:
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise RecordingError(f"{path}: missing") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise RecordingError(f"{path}: unreadable ({e})") from None
+def read_json(path: Path, root: Path | None = None) -> Any:
+    """A JSON file (a regular file, inside ``root`` when given); every failure a :class:`RecordingError`."""
+    text = read_text(path, root)
     try:
         return json.loads(text)
     except json.JSONDecodeError as e:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import torch
 from torch import Tensor
@@ -14,7 +14,7 @@ from dkpos.io._common import check_folder
 from dkpos.io._serialize import is_per_frame
 from dkpos.io.errors import RecordingError
 from dkpos.io.recording import Frame, Recording
-from dkpos.types import RGBDSequence
+from dkpos.types import RGBDSequence, select_meta
 
 __all__ = [
     "FORMATS",
@@ -24,6 +24,8 @@ __all__ = [
     "iter_frames",
     "write_recording",
     "read_batch",
+    "iter_recordings",
+    "RecordingResult",
     "stack_sequences",
 ]
 
@@ -224,7 +226,11 @@ def stack_sequences(seqs: Sequence[RGBDSequence], length: Length = "equal") -> R
 
     Returns:
         The batch. ``meta["frame_valid"]`` ``(B,T)`` bool is ``False`` on padded
-        frames; ``meta["sequences"]`` holds each input's meta (one entry per
+        frames; ``meta["frame_indices"]`` ``(B,T)`` int64 holds each frame's
+        number in its recording (``-1`` on padding) and
+        ``meta["follows_previous"]`` ``(B,T)`` bool whether it directly follows
+        the frame before it (see :class:`~dkpos.types.RGBDSequence`);
+        ``meta["sequences"]`` holds each input's meta (one entry per
         input sequence, repeated for inputs with ``B > 1``); ground-truth keys
         missing from some input are dropped and named in
         ``meta["dropped_ground_truth"]``. ``timestamps`` is ``None`` when every
@@ -266,6 +272,14 @@ def stack_sequences(seqs: Sequence[RGBDSequence], length: Length = "equal") -> R
     rgb = torch.cat([_fit_time(s.rgb, T) for s in seqs])
     raw = torch.cat([_fit_time(s.raw_depth, T) for s in seqs])
     valid = torch.cat([(torch.arange(T) < s.num_frames).expand(s.batch_size, T) for s in seqs])
+    frame_indices = torch.full((len(valid), T), -1, dtype=torch.int64)
+    follows = torch.zeros((len(valid), T), dtype=torch.bool)
+    row = 0
+    for s in seqs:
+        n = min(T, s.num_frames)
+        frame_indices[row : row + s.batch_size, :n] = s.frame_indices()[:, :n]
+        follows[row : row + s.batch_size, :n] = s.follows_previous()[:, :n]
+        row += s.batch_size
     padded = bool((~valid).any())
     if all(s.timestamps is None for s in seqs) and not padded:
         ts = None
@@ -301,11 +315,20 @@ def stack_sequences(seqs: Sequence[RGBDSequence], length: Length = "equal") -> R
         gt[name] = torch.cat(parts)
     meta = {
         "frame_valid": valid,
-        "sequences": [dict(s.meta) for s in seqs for _ in range(s.batch_size)],
+        "frame_indices": frame_indices,
+        "follows_previous": follows,
+        "sequences": [_row_meta(s, b) for s in seqs for b in range(s.batch_size)],
     }
     if dropped:
         meta["dropped_ground_truth"] = dropped
     return RGBDSequence(rgb, raw, first.camera, first.fps, ts, gt, meta)
+
+
+def _row_meta(seq: RGBDSequence, b: int) -> dict:
+    """The meta of sequence ``b`` of ``seq`` on its own (its rows of the per-sequence keys)."""
+    if seq.batch_size == 1:
+        return dict(seq.meta)
+    return select_meta(seq.meta, seq.batch_size, [b])
 
 
 def read_batch(
@@ -336,3 +359,48 @@ def read_batch(
         raise ValueError("paths: expected at least one recording, got none")
     seqs = [read_recording(p, format, start, stop, camera, **options) for p in paths]
     return stack_sequences(seqs, length)
+
+
+class RecordingResult(NamedTuple):
+    """One recording of :func:`iter_recordings`: its sequence, or the error that kept it from being read."""
+
+    path: Path
+    sequence: RGBDSequence | None
+    error: RecordingError | None
+
+
+def iter_recordings(
+    paths: Sequence[str | Path],
+    format: Format = "auto",
+    start: int = 0,
+    stop: int | None = None,
+    camera: KinectV1 | None = None,
+    **options,
+) -> Iterator[RecordingResult]:
+    """Read recordings one at a time, so that N recordings cost the memory of one, and one that cannot
+    be read does not stop the others.
+
+    Each is read with :func:`read_recording` (``start:stop``, ``camera``,
+    ``options``) when the iteration reaches it; a recording that cannot be
+    read gives ``RecordingResult(path, None, error)`` (a
+    :class:`RecordingError`, which names it) instead of raising. Bad
+    arguments still raise (``TypeError``/``ValueError`` other than a
+    ``RecordingError``). For recordings too long to hold at once, open them
+    with :func:`open_recording` and read ``start:stop`` pieces or
+    :meth:`~dkpos.io.recording.Recording.chunks`.
+
+    Yields:
+        :class:`RecordingResult` ``(path, sequence, error)``, in the order of ``paths``.
+    """
+    if isinstance(paths, (str, Path)):
+        raise TypeError("paths: expected a sequence of paths, got a single path (wrap it in a list)")
+    for p in list(paths):
+        try:
+            seq = read_recording(p, format, start, stop, camera, **options)
+        except RecordingError as e:
+            yield RecordingResult(Path(p), None, e)
+        else:
+            result = RecordingResult(Path(p), seq, None)
+            del seq  # the consumer decides how long the recording lives, not this suspended frame
+            yield result
+            del result

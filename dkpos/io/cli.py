@@ -9,12 +9,13 @@ A command calls :func:`add_input_arguments` on its parser and
 from __future__ import annotations
 
 import argparse
+from collections.abc import Iterator
 from pathlib import Path
 
 from dkpos.io.config import RecordingConfig
 from dkpos.types import RGBDSequence
 
-__all__ = ["add_input_arguments", "input_config", "read_inputs"]
+__all__ = ["add_input_arguments", "input_config", "read_inputs", "iter_inputs"]
 
 
 def add_input_arguments(parser: argparse.ArgumentParser, multiple: bool = False) -> None:
@@ -73,3 +74,24 @@ def read_inputs(args: argparse.Namespace) -> RGBDSequence:
         except ValueError:
             raise ValueError(f"--length: expected equal, min, max or a frame count, got {args.length!r}") from None
     return read_batch(paths, length=length, start=args.start, stop=args.stop, config=cfg)
+
+
+def iter_inputs(args: argparse.Namespace) -> Iterator:
+    """Read ``args.input`` one recording at a time (:func:`~dkpos.io.iter_recordings`), with the settings
+    of :func:`input_config`: memory for one recording at a time, and a recording that cannot be read
+    comes back as its error instead of stopping the others.
+
+    Yields:
+        :class:`~dkpos.io.RecordingResult` ``(path, sequence, error)`` per ``--input`` folder, in order.
+
+    Raises:
+        ValueError: no ``--input``.
+        ConfigError: a bad ``--io-config`` / ``--io-set``.
+    """
+    from dkpos.io.api import iter_recordings
+
+    if not args.input:
+        raise ValueError("--input: expected a recording folder")
+    cfg = input_config(args)
+    paths = args.input if isinstance(args.input, list) else [args.input]
+    return iter_recordings(paths, start=args.start, stop=args.stop, config=cfg)

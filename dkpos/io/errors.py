@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from dkpos.errors import UserError
+
 __all__ = ["RecordingError", "FrameError", "RecordingWarning"]
 
 
-class RecordingError(ValueError):
+class RecordingError(UserError):
     """A recording cannot be read or written: missing folder, missing or malformed index,
     no readable frame, unreadable metadata, or (with ``on_error="raise"``) a bad frame.
 

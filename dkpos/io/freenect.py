@@ -26,6 +26,7 @@ frame number (dkpos knows no device clock).
 
 from __future__ import annotations
 
+import functools
 import re
 import warnings
 from pathlib import Path
@@ -46,6 +47,7 @@ from dkpos.io._common import (
     scan_result,
     sequence_arrays,
 )
+from dkpos.io._files import read_text
 from dkpos.io.associate import associate
 from dkpos.io.errors import FrameError, RecordingError, RecordingWarning
 from dkpos.io.images import read_netpbm_header, read_pgm_raw_depth, read_ppm_rgb, write_netpbm
@@ -123,16 +125,15 @@ def write_freenect(
 def parse_index(path: Path, on_error: OnError = "skip") -> tuple[list[tuple[str, float, int, str]], list[str]]:
     """Parse ``INDEX.txt``: ``(type, host time, device timestamp, file name)`` per valid line.
 
+    Only a regular file inside its folder is read (a FIFO or a symlink
+    leaving the folder is a :class:`RecordingError`). File names are
+    ``<r|d|a>-<time>-<timestamp>.<ext>``, so no entry can leave the folder.
+
     Returns:
         the entries and the messages for lines that could not be parsed
         (``on_error="raise"``: the first such line raises :class:`RecordingError`).
     """
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise RecordingError(f"{path}: missing (not a libfreenect recording, or an incomplete one)") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise RecordingError(f"{path}: unreadable ({e})") from None
+    text = read_text(path, path.parent, missing="missing (not a libfreenect recording, or an incomplete one)")
     entries, bad = [], []
     for lineno, line in enumerate(text.splitlines(), 1):
         name = line.strip()
@@ -154,11 +155,11 @@ def parse_index(path: Path, on_error: OnError = "skip") -> tuple[list[tuple[str,
     return entries, bad
 
 
-def _peek_size(path: Path) -> tuple[int, int] | None:
+def _peek_size(path: Path, root: Path) -> tuple[int, int] | None:
     try:
-        _, w, h, _ = read_netpbm_header(path)
+        _, w, h, _ = read_netpbm_header(path, root=root)
         return h, w
-    except FrameError:
+    except FrameError:  # reading the frame will report it
         return None
 
 
@@ -245,12 +246,16 @@ def open_freenect(
         warnings.warn(f"{path}: ignoring {', '.join(what)}; first: {first}", RecordingWarning, stacklevel=2)
     matched = [(rgb[j][1], depth[i][1], depth[i][0]) for i, j in pairs]
 
-    def read_depth(p: Path) -> np.ndarray:
-        return read_pgm_raw_depth(p, byteorder)[0]
+    def read_depth(p: Path, *, size=None) -> np.ndarray:
+        return read_pgm_raw_depth(p, byteorder, size=size, root=path)[0]
 
-    kw = scan_result(path, matched, camera, fps, KinectV1(), _peek_size, meta)
+    peek = functools.partial(_peek_size, root=path)
+    kw = scan_result(path, matched, camera, fps, KinectV1(), peek, meta, times_file=path / INDEX_NAME)
     refs = kw.pop("refs")
-    return Recording(path, "freenect", refs, read_ppm_rgb, read_depth, on_error=on_error, num_workers=num_workers, **kw)
+    read_rgb = functools.partial(read_ppm_rgb, root=path)
+    return Recording(
+        path, "freenect", refs, read_rgb, read_depth, on_error=on_error, num_workers=num_workers, files=True, **kw
+    )
 
 
 def read_freenect(

@@ -9,17 +9,26 @@ header, an unexpected bit depth or channel count.
 Arrays are ``(H,W,3)`` uint8 for colour and ``(H,W)`` uint16 for depth, the
 layout the files hold; the recording readers turn them into ``(3,H,W)`` /
 ``(1,H,W)`` tensors.
+
+Files are untrusted: only regular files are opened (a FIFO or device is a
+:class:`FrameError`, never waited on; see :mod:`dkpos.io._files`), and the
+image size is read from the header before any pixel is: a file of another
+size than the ``size`` asked for, or of more than :data:`MAX_FRAME_PIXELS`
+pixels (a decompression bomb), is refused without being decoded.
 """
 
 from __future__ import annotations
 
 import os
+import struct
 import zlib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
+from dkpos.io._files import NotRegularFile, open_regular
 from dkpos.io.errors import FrameError
 
 __all__ = [
@@ -33,22 +42,44 @@ __all__ = [
     "write_png_rgb",
     "write_png_u16",
     "RAW_DEPTH_MAX",
+    "MAX_FRAME_PIXELS",
+    "read_png_size",
 ]
 
 #: Largest valid Kinect v1 raw reading (11 bits; 2047 itself means "no reading").
 RAW_DEPTH_MAX = 2047
 
+#: Largest frame read, in pixels (55 Kinect v1 frames of 640x480): a header claiming more is refused
+#: before decoding. Pillow's own decompression-bomb limit (89 Mpx) is far above any depth camera's frame.
+MAX_FRAME_PIXELS = 1 << 24
+
 _WHITESPACE = b" \t\n\r\v\f"
+_HEADER_BYTES = 4096  # a netpbm header is ~15 bytes; comments may add some
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+Size = tuple[int, int] | None  # (H, W)
 
 
-def _read_bytes(path: str | os.PathLike) -> bytes:
+def _open_frame(path: str | os.PathLike, root):
+    """``open_regular`` with every failure but a traversal (``OutsideRecording``) as a :class:`FrameError`."""
     try:
-        with open(path, "rb") as f:
-            return f.read()
+        return open_regular(path, root)
     except FileNotFoundError:
         raise FrameError(path, "file is missing") from None
+    except NotRegularFile as e:
+        raise FrameError(path, e.strerror) from None
     except OSError as e:
         raise FrameError(path, f"cannot be read ({e.strerror or e})") from None
+
+
+def _check_size(path, width: int, height: int, size: Size) -> None:
+    """Refuse a ``width x height`` header before decoding: not ``size`` (H, W), or a decompression bomb."""
+    if size is not None and (height, width) != tuple(size):
+        raise FrameError(path, f"wrong size: {width}x{height}, expected {size[1]}x{size[0]}")
+    if width * height > MAX_FRAME_PIXELS:
+        raise FrameError(
+            path, f"too large: {width}x{height} = {width * height} pixels, above the {MAX_FRAME_PIXELS} of a frame"
+        )
 
 
 def _parse_header(data: bytes, path) -> tuple[bytes, int, int, int, int]:
@@ -88,20 +119,51 @@ def _parse_header(data: bytes, path) -> tuple[bytes, int, int, int, int]:
     return magic, width, height, maxval, pos + 1
 
 
-def read_netpbm_header(path: str | os.PathLike) -> tuple[str, int, int, int]:
+def read_netpbm_header(path: str | os.PathLike, *, root=None) -> tuple[str, int, int, int]:
     """``(magic, width, height, maxval)`` of a binary netpbm file, reading only its first bytes."""
     try:
-        with open(path, "rb") as f:
-            head = f.read(512)
-    except FileNotFoundError:
-        raise FrameError(path, "file is missing") from None
+        with _open_frame(path, root) as f:
+            head = f.read(_HEADER_BYTES)
     except OSError as e:
         raise FrameError(path, f"cannot be read ({e.strerror or e})") from None
     magic, w, h, maxval, _ = _parse_header(head, path)
     return magic.decode("ascii"), w, h, maxval
 
 
-def read_netpbm(path: str | os.PathLike, byteorder: Literal["big", "little"] = "big") -> np.ndarray:
+def _read_netpbm_file(
+    path, size: Size, root, check: Callable[[bytes, int], None] | None = None
+) -> tuple[bytes, tuple[bytes, int, int, int, int]]:
+    """The bytes and parsed header of a binary netpbm file.
+
+    The header is read first: ``check(magic, maxval)``, the size (``size``,
+    :data:`MAX_FRAME_PIXELS`) and the file length are checked against it
+    before the pixel data is read, so a header claiming a huge image costs
+    nothing.
+    """
+    try:
+        with _open_frame(path, root) as f:
+            total = os.fstat(f.fileno()).st_size
+            head = f.read(_HEADER_BYTES)
+            header = _parse_header(head, path)
+            magic, width, height, maxval, offset = header
+            if check is not None:
+                check(magic, maxval)
+            _check_size(path, width, height, size)
+            need = width * height * (3 if magic == b"P6" else 1) * (1 if maxval < 256 else 2)
+            have = total - offset
+            if have < need:
+                raise FrameError(path, f"truncated: {have} bytes of pixel data, expected {need} for {width}x{height}")
+            if have > need:
+                raise FrameError(path, f"{have - need} unexpected bytes after the {width}x{height} pixel data")
+            data = head + f.read(max(0, offset + need - len(head)) + 1)  # one byte more: a file that grew
+    except OSError as e:
+        raise FrameError(path, f"cannot be read ({e.strerror or e})") from None
+    return data, header
+
+
+def read_netpbm(
+    path: str | os.PathLike, byteorder: Literal["big", "little"] = "big", *, size: Size = None, root=None
+) -> np.ndarray:
     """Read a binary PGM (P5) or PPM (P6) file.
 
     Args:
@@ -109,18 +171,24 @@ def read_netpbm(path: str | os.PathLike, byteorder: Literal["big", "little"] = "
         byteorder: byte order of 16-bit samples (maxval > 255). The netpbm
             standard says ``"big"``; libfreenect's ``record`` writes the
             host's order (``"little"`` on x86 and ARM).
+        size: the expected ``(H, W)``; another size in the header is refused
+            before the pixels are read. ``None``: any size up to
+            :data:`MAX_FRAME_PIXELS`.
+        root: if given, the file must resolve (symlinks followed) inside this
+            folder, else :class:`~dkpos.io._files.OutsideRecording`.
 
     Returns:
         ``(H,W)`` (P5) or ``(H,W,3)`` (P6) array, uint8 when maxval < 256,
         else uint16 in native byte order.
 
     Raises:
-        FrameError: missing, unreadable, malformed, truncated, or with bytes
-            after the pixel data, or samples above maxval.
+        FrameError: missing, not a regular file, unreadable, malformed,
+            truncated, or with bytes after the pixel data, samples above
+            maxval, the wrong size or too large.
     """
     if byteorder not in ("big", "little"):
         raise ValueError(f"byteorder: expected 'big' or 'little', got {byteorder!r}")
-    data = _read_bytes(path)
+    data, _ = _read_netpbm_file(path, size, root)
     return _decode_netpbm(data, path, byteorder)
 
 
@@ -173,20 +241,24 @@ def write_netpbm(
         f.write(np.ascontiguousarray(image).tobytes())
 
 
-def read_ppm_rgb(path: str | os.PathLike) -> np.ndarray:
-    """An 8-bit binary PPM as ``(H,W,3)`` uint8 (libfreenect's ``r-*.ppm``)."""
-    data = _read_bytes(path)
-    magic, *_ = _parse_header(data, path)
-    if magic != b"P6":
-        raise FrameError(path, "expected a colour PPM (P6), got a grey PGM (P5)")
-    arr = _decode_netpbm(data, path, "big")
-    if arr.dtype != np.uint8:
-        raise FrameError(path, "wrong bit depth: 16-bit PPM, expected 8-bit RGB (maxval 255)")
-    return arr
+def read_ppm_rgb(path: str | os.PathLike, *, size: Size = None, root=None) -> np.ndarray:
+    """An 8-bit binary PPM as ``(H,W,3)`` uint8 (libfreenect's ``r-*.ppm``).
+
+    ``size`` and ``root`` as :func:`read_netpbm`.
+    """
+
+    def check(magic: bytes, maxval: int) -> None:
+        if magic != b"P6":
+            raise FrameError(path, "expected a colour PPM (P6), got a grey PGM (P5)")
+        if maxval >= 256:
+            raise FrameError(path, "wrong bit depth: 16-bit PPM, expected 8-bit RGB (maxval 255)")
+
+    data, _ = _read_netpbm_file(path, size, root, check)
+    return _decode_netpbm(data, path, "big")
 
 
 def read_pgm_raw_depth(
-    path: str | os.PathLike, byteorder: Literal["auto", "big", "little"] = "auto"
+    path: str | os.PathLike, byteorder: Literal["auto", "big", "little"] = "auto", *, size: Size = None, root=None
 ) -> tuple[np.ndarray, str]:
     """A 16-bit binary PGM of raw Kinect depth (libfreenect's ``d-*.pgm``).
 
@@ -195,6 +267,8 @@ def read_pgm_raw_depth(
     on x86 although netpbm says big-endian. With ``byteorder="auto"`` the order
     is the one under which every sample fits 11 bits (little when both do,
     which needs every byte below 8: a frame of readings 0..7 only).
+
+    ``size`` and ``root`` as :func:`read_netpbm`.
 
     Returns:
         ``(H,W)`` uint16 raw readings (0..2047) and the byte order used.
@@ -205,12 +279,14 @@ def read_pgm_raw_depth(
     """
     if byteorder not in ("auto", "big", "little"):
         raise ValueError(f"byteorder: expected 'auto', 'big' or 'little', got {byteorder!r}")
-    data = _read_bytes(path)
-    magic, _, _, maxval, _ = _parse_header(data, path)
-    if magic != b"P5":
-        raise FrameError(path, "expected a grey PGM (P5) of raw depth, got a colour PPM (P6)")
-    if maxval < 256:
-        raise FrameError(path, f"wrong bit depth: 8-bit PGM (maxval {maxval}), expected 16-bit raw depth")
+
+    def check(magic: bytes, maxval: int) -> None:
+        if magic != b"P5":
+            raise FrameError(path, "expected a grey PGM (P5) of raw depth, got a colour PPM (P6)")
+        if maxval < 256:
+            raise FrameError(path, f"wrong bit depth: 8-bit PGM (maxval {maxval}), expected 16-bit raw depth")
+
+    data, _ = _read_netpbm_file(path, size, root, check)
     orders = ("little", "big") if byteorder == "auto" else (byteorder,)
     arr = None
     for order in orders:
@@ -223,54 +299,101 @@ def read_pgm_raw_depth(
     )
 
 
-def _open_png(path):
+def _png_ihdr(head: bytes) -> tuple[int, int] | None:
+    """``(width, height)`` from a PNG's IHDR chunk (always first, at byte 8), or ``None`` if ``head`` has none."""
+    if len(head) < 24 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+        return None
+    return struct.unpack(">II", head[16:24])
+
+
+def read_png_size(path: str | os.PathLike, *, root=None) -> tuple[int, int] | None:
+    """``(H, W)`` of a PNG from its header alone (no pixel decoded), or ``None`` if it is not a readable PNG."""
+    try:
+        with _open_frame(path, root) as f:
+            wh = _png_ihdr(f.read(24))
+    except (FrameError, OSError):
+        return None
+    return None if wh is None else (wh[1], wh[0])
+
+
+def _read_png(path, size: Size, root, accept: Callable[[str], None], convert: Callable) -> np.ndarray:
+    """Decode a PNG: its size (from the IHDR, before Pillow sees it) and mode (``accept``) are checked
+    before the pixels are decoded; ``convert(image)`` gives the array."""
     from PIL import Image, UnidentifiedImageError
 
     try:
-        img = Image.open(path)
-        img.load()
-    except FileNotFoundError:
-        raise FrameError(path, "file is missing") from None
-    except UnidentifiedImageError:
-        raise FrameError(path, "not an image file Pillow can identify") from None
-    except (OSError, SyntaxError, ValueError) as e:  # truncated / corrupt data
-        raise FrameError(path, f"unreadable image ({e})") from None
-    if img.format != "PNG":
-        raise FrameError(path, f"expected a PNG file, got {img.format}")
-    return img
+        with _open_frame(path, root) as f:
+            wh = _png_ihdr(f.read(24))
+            if wh is not None:
+                _check_size(path, *wh, size)
+            f.seek(0)
+            try:
+                img = Image.open(f)
+            except UnidentifiedImageError:
+                raise FrameError(path, "not an image file Pillow can identify") from None
+            except (Image.DecompressionBombError, Image.DecompressionBombWarning) as e:
+                raise FrameError(path, f"too large ({e})") from None
+            except (OSError, SyntaxError, ValueError) as e:  # corrupt header
+                raise FrameError(path, f"unreadable image ({e})") from None
+            with img:
+                if img.format != "PNG":
+                    raise FrameError(path, f"expected a PNG file, got {img.format}")
+                _check_size(path, *img.size, size)
+                accept(img.mode)
+                try:
+                    img.load()
+                except (OSError, SyntaxError, ValueError) as e:  # truncated / corrupt data
+                    raise FrameError(path, f"unreadable image ({e})") from None
+                return convert(img)
+    except OSError as e:
+        raise FrameError(path, f"cannot be read ({e.strerror or e})") from None
 
 
-def read_png_rgb(path: str | os.PathLike) -> np.ndarray:
+def read_png_rgb(path: str | os.PathLike, *, size: Size = None, root=None) -> np.ndarray:
     """An 8-bit RGB PNG as ``(H,W,3)`` uint8.
 
-    Raises:
-        FrameError: missing/unreadable/truncated file, or not 8-bit RGB
-            (grey, palette, alpha and 16-bit PNGs are rejected, not converted).
-    """
-    img = _open_png(path)
-    if img.mode != "RGB":
-        raise FrameError(path, f"wrong image type: PNG mode {img.mode!r}, expected 8-bit RGB")
-    return np.array(img)  # a writeable copy
-
-
-def read_png_u16(path: str | os.PathLike) -> np.ndarray:
-    """A 16-bit grey PNG as ``(H,W)`` uint16.
+    Args:
+        size, root: as :func:`read_netpbm` (the expected ``(H, W)``, checked
+            from the header before decoding; the folder the file must lie in).
 
     Raises:
-        FrameError: missing/unreadable/truncated file, or not a 16-bit grey PNG
-            (an 8-bit PNG is "wrong bit depth").
+        FrameError: missing/unreadable/truncated file, not a regular file, not
+            8-bit RGB (grey, palette, alpha and 16-bit PNGs are rejected, not
+            converted), the wrong size or too large.
     """
-    img = _open_png(path)
-    if img.mode in ("I;16", "I;16B", "I;16L"):
-        return np.array(img, dtype=np.uint16)
-    if img.mode == "I":  # older Pillow opens 16-bit grey PNGs as 32-bit ints
-        arr = np.asarray(img)
+
+    def accept(mode: str) -> None:
+        if mode != "RGB":
+            raise FrameError(path, f"wrong image type: PNG mode {mode!r}, expected 8-bit RGB")
+
+    return _read_png(path, size, root, accept, np.array)  # np.array: a writeable copy
+
+
+def read_png_u16(path: str | os.PathLike, *, size: Size = None, root=None) -> np.ndarray:
+    """A 16-bit grey PNG as ``(H,W)`` uint16; ``size``, ``root`` as :func:`read_png_rgb`.
+
+    Raises:
+        FrameError: missing/unreadable/truncated file, not a regular file, not
+            a 16-bit grey PNG (an 8-bit PNG is "wrong bit depth"), the wrong
+            size or too large.
+    """
+
+    def accept(mode: str) -> None:
+        if mode in ("I;16", "I;16B", "I;16L", "I"):
+            return
+        if mode in ("L", "P", "1", "LA"):
+            raise FrameError(path, f"wrong bit depth: 8-bit PNG (mode {mode!r}), expected 16-bit grey")
+        raise FrameError(path, f"wrong image type: PNG mode {mode!r}, expected 16-bit grey")
+
+    def convert(img) -> np.ndarray:
+        if img.mode != "I":
+            return np.array(img, dtype=np.uint16)
+        arr = np.asarray(img)  # older Pillow opens 16-bit grey PNGs as 32-bit ints
         if arr.size and (int(arr.min()) < 0 or int(arr.max()) > 65535):
             raise FrameError(path, "wrong bit depth: values outside 16 bits")
         return arr.astype(np.uint16)
-    if img.mode in ("L", "P", "1", "LA"):
-        raise FrameError(path, f"wrong bit depth: 8-bit PNG (mode {img.mode!r}), expected 16-bit grey")
-    raise FrameError(path, f"wrong image type: PNG mode {img.mode!r}, expected 16-bit grey")
+
+    return _read_png(path, size, root, accept, convert)
 
 
 def write_png_rgb(

@@ -20,9 +20,10 @@ write leaves no readable recording rather than a partial one.
 
 from __future__ import annotations
 
+import functools
+import os
 import re
 import warnings
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -37,9 +38,10 @@ from dkpos.io._common import (
     save_manifest,
     sequence_arrays,
 )
+from dkpos.io._files import OutsideRecording, inside
 from dkpos.io.errors import FrameError, RecordingError, RecordingWarning
 from dkpos.io.images import RAW_DEPTH_MAX, read_png_rgb, read_png_u16, write_png_rgb, write_png_u16
-from dkpos.io.recording import FrameRef, OnError, Recording, default_workers
+from dkpos.io.recording import FrameRef, OnError, Recording, default_workers, run_parallel
 from dkpos.types import RGBDSequence
 
 __all__ = ["write_sequence", "read_sequence", "open_native", "MANIFEST_NAME"]
@@ -102,19 +104,13 @@ def write_sequence(
         write_png_rgb(out / names[t][0], rgb[t], compress_level)
         write_png_u16(out / names[t][1], raw[t], compress_level)
 
-    workers = default_workers() if num_workers is None else num_workers
-    if workers > 1 and T > 1:
-        with ThreadPoolExecutor(workers) as pool:
-            list(pool.map(write, range(T)))
-    else:
-        for t in range(T):
-            write(t)
+    run_parallel(write, range(T), default_workers() if num_workers is None else num_workers)
     save_manifest(out / MANIFEST_NAME, build_manifest(seq, index, out, "native", names))
     return out
 
 
-def _read_raw_png(path: Path) -> np.ndarray:
-    arr = read_png_u16(path)
+def _read_raw_png(path: Path, *, size=None, root=None) -> np.ndarray:
+    arr = read_png_u16(path, size=size, root=root)
     if arr.size and int(arr.max()) > RAW_DEPTH_MAX:
         raise FrameError(path, f"wrong bit depth: values up to {int(arr.max())} exceed 11-bit raw depth")
     return arr
@@ -138,20 +134,31 @@ def open_native(
             ``meta["extra_files"]`` and ignored).
         num_workers: decoding threads.
 
+    Frame files must lie inside ``folder``: a manifest entry that is absolute
+    or climbs out with ``..`` refuses the recording when it is opened, a frame file that is
+    a symlink leaving the folder refuses it when that frame is read
+    (:class:`~dkpos.io._files.OutsideRecording`, a ``RecordingError``).
+
     Raises:
         RecordingError: missing folder or manifest, malformed manifest,
-            missing/corrupt ground-truth file; extra files with ``on_error="raise"``.
+            missing/corrupt ground-truth file; extra files with ``on_error="raise"``;
+            a ``camera`` of another size than the frames.
     """
     path = check_folder(folder)
     mpath = path / MANIFEST_NAME
-    if not mpath.is_file():
+    if not os.path.lexists(mpath):
         raise RecordingError(f"{mpath}: missing (not a dkpos native recording)")
     m = load_manifest(mpath)
     if camera is not None and not isinstance(camera, KinectV1):
         raise TypeError(f"camera: expected a KinectV1 or None, got {type(camera).__name__}")
-    listed = {path / f for pair in m.frames for f in pair}
+    root = os.fspath(path)
+    listed = {os.path.normpath(os.path.join(root, f)) for pair in m.frames for f in pair}
     extra = sorted(
-        str(f) for sub in ("rgb", "depth") if (path / sub).is_dir() for f in (path / sub).iterdir() if f not in listed
+        str(f)
+        for sub in ("rgb", "depth")
+        if _inside_dir(path / sub, path)
+        for f in (path / sub).iterdir()
+        if os.path.normpath(f) not in listed
     )
     meta = dict(m.meta)
     if extra:
@@ -169,8 +176,8 @@ def open_native(
         path,
         "native",
         refs,
-        read_png_rgb,
-        _read_raw_png,
+        functools.partial(read_png_rgb, root=path),
+        functools.partial(_read_raw_png, root=path),
         camera if camera is not None else m.camera,
         m.fps,
         size=(m.height, m.width),
@@ -181,7 +188,20 @@ def open_native(
         meta=meta,
         on_error=on_error,
         num_workers=num_workers,
+        timestamps_file=mpath,
+        files=True,
     )
+
+
+def _inside_dir(sub: Path, root: Path) -> bool:
+    """``sub`` is a folder inside ``root`` (a frame folder that is a symlink elsewhere is not listed)."""
+    if not sub.is_dir():
+        return False
+    try:
+        inside(sub, root)
+    except OutsideRecording:
+        return False
+    return True
 
 
 def read_sequence(

@@ -18,15 +18,45 @@ raises :class:`~dkpos.io.errors.RecordingError`.
 
 Frame size: the size given by the recording's own metadata or the ``camera``
 argument when there is one; otherwise the first readable frame's size. Frames
-of another size are corrupt frames.
+of another size are corrupt frames; decoders that take a ``size`` keyword get
+the expected ``(H, W)`` and refuse such a file from its header, before
+decoding it.
+
+Frame numbers: a frame keeps its position in the recording (``Frame.index``,
+``meta["frame_indices"]``) whatever was skipped before it, and
+``meta["follows_previous"]`` says which kept frames directly follow the kept
+frame before them (``False`` at the first frame and after every gap), so a
+consumer can restart anything that needs consecutive frames there.
+
+Timestamps: non-finite times are a :class:`~dkpos.io.errors.RecordingError`;
+times that do not increase (reversed, repeated, all equal) are kept but
+reported: a :class:`~dkpos.io.errors.RecordingWarning` naming the file they
+came from and the frames, and ``meta["non_increasing_times"]`` (the frames
+whose time is not after the previous frame's).
+
+Memory: a claimed frame count never sizes an allocation by itself. A whole
+read allocates for the frames whose files exist (found with one ``lstat``
+each, before any decoding), so a manifest listing 200000 absent frames costs
+next to nothing; :meth:`Recording.frames`, :meth:`Recording.chunks` and
+``read(start, stop)`` read a long recording piece by piece.
+
+Threads: decoding runs a few frames ahead on a small pool; when the consumer
+stops (an exception, ``KeyboardInterrupt``, an abandoned stream) the frames
+still queued are cancelled and the pool is not waited for. Decoders open
+only regular files (:mod:`dkpos.io._files`), so no worker can block on a
+FIFO.
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import inspect
+import math
 import os
 import warnings
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,10 +67,11 @@ import torch
 from torch import Tensor
 
 from dkpos.geometry.camera import KinectV1
+from dkpos.io._files import OutsideRecording, inside
 from dkpos.io.errors import FrameError, RecordingError, RecordingWarning
-from dkpos.types import RGBDSequence
+from dkpos.types import BATCH_META_KEYS, RGBDSequence
 
-__all__ = ["Frame", "FrameRef", "Recording", "default_workers"]
+__all__ = ["Frame", "FrameRef", "Recording", "default_workers", "run_parallel", "rescale_camera"]
 
 OnError = Literal["skip", "raise"]
 
@@ -54,12 +85,63 @@ def default_workers() -> int:
     return max(1, min(4, n))
 
 
+@contextlib.contextmanager
+def thread_pool(workers: int) -> Iterator[ThreadPoolExecutor]:
+    """A thread pool that, when its block is left by an exception (``KeyboardInterrupt`` included) or
+    an abandoned generator, cancels the work still queued and returns without waiting for it."""
+    pool = ThreadPoolExecutor(workers, thread_name_prefix="dkpos-io")
+    try:
+        yield pool
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+
+
+def run_parallel(fn: Callable, items: Iterable, workers: int) -> list:
+    """``[fn(x) for x in items]`` on ``workers`` threads; the first error cancels what is still queued."""
+    items = list(items)
+    if workers <= 1 or len(items) <= 1:
+        return [fn(x) for x in items]
+    with thread_pool(workers) as pool:
+        futures = [pool.submit(fn, x) for x in items]
+        return [f.result() for f in futures]
+
+
+def rescale_camera(camera: KinectV1, height: int, width: int) -> KinectV1:
+    """``camera`` rescaled to an image of ``height x width`` (a resized Kinect image: focal lengths scale,
+    and the principal point keeps its place relative to pixel centres)."""
+    sx, sy = width / camera.width, height / camera.height
+    return dataclasses.replace(
+        camera,
+        fx=camera.fx * sx,
+        fy=camera.fy * sy,
+        cx=(camera.cx + 0.5) * sx - 0.5,
+        cy=(camera.cy + 0.5) * sy - 0.5,
+        width=width,
+        height=height,
+    )
+
+
+def _takes_size(fn: Callable) -> bool:
+    """Whether the decoder ``fn`` accepts a ``size`` keyword (the expected ``(H, W)``)."""
+    try:
+        return "size" in inspect.signature(fn).parameters
+    except (TypeError, ValueError):  # builtins without a signature
+        return False
+
+
+def _short(frames: list[int], n: int = 10) -> str:
+    return ", ".join(map(str, frames[:n])) + (f", ... ({len(frames)} in all)" if len(frames) > n else "")
+
+
 @dataclass(frozen=True)
 class FrameRef:
     """Where one frame lives: its RGB and raw-depth files and its time.
 
     ``source_index`` is the frame's row in the recording's stored per-frame
-    ground truth (``-1`` when it has none).
+    ground truth (``-1`` when it has none). ``rgb`` and ``depth`` are what
+    the decoders are given (files for the readers of dkpos.io).
     """
 
     rgb: Path
@@ -73,7 +155,8 @@ class Frame:
     """One decoded frame.
 
     Attributes:
-        index: position in the recording (before any frame is skipped).
+        index: position in the recording (its frame number: skipping other
+            frames does not change it).
         rgb: ``(3,H,W)`` uint8.
         raw_depth: ``(1,H,W)`` int64 raw 11-bit readings, 2047 = none.
         timestamp: seconds.
@@ -91,12 +174,22 @@ class Frame:
     depth_file: Path | None = None
 
 
-DecodeRGB = Callable[[Path], np.ndarray]  # -> (H,W,3) uint8
-DecodeDepth = Callable[[Path], np.ndarray]  # -> (H,W) integer raw readings
+DecodeRGB = Callable[..., np.ndarray]  # (path[, size=(H, W) | None]) -> (H,W,3) uint8
+DecodeDepth = Callable[..., np.ndarray]  # (path[, size=(H, W) | None]) -> (H,W) integer raw readings
 
 
 class Recording:
     """A recording on disk, read lazily. Build one with :func:`dkpos.io.open_recording`.
+
+    Args (besides the attributes): ``decode_rgb(path)`` / ``decode_depth(path)``
+    give a frame's ``(H,W,3)`` uint8 / ``(H,W)`` integer arrays and raise
+    :class:`~dkpos.io.errors.FrameError` for a bad file; a decoder that
+    accepts a ``size`` keyword is passed the expected ``(H, W)`` (``None``
+    while unknown). ``camera_follows_size``: ``camera`` is a default to be
+    rescaled to the frame size the first readable frame fixes.
+    ``timestamps_file``: the file the times came from, named in reports.
+    ``files``: the refs name files inside ``path`` that the decoders open, so
+    a frame whose file is absent is skipped without calling them.
 
     Attributes:
         path: the recording's folder.
@@ -108,7 +201,8 @@ class Recording:
             entries have one row per stored frame (see ``FrameRef.source_index``).
         per_frame: names of the per-frame ground-truth entries.
         meta: what the recording says about itself, plus what the scan found
-            (``"unmatched"`` frames, ``"extra_files"``, notes).
+            (``"unmatched"`` frames, ``"extra_files"``, ``"non_increasing_times"``,
+            notes).
         skipped: frames found corrupt so far (``{"frame", "file", "reason"}``).
     """
 
@@ -130,11 +224,16 @@ class Recording:
         meta: dict | None = None,
         on_error: OnError = "skip",
         num_workers: int | None = None,
+        camera_follows_size: bool = False,
+        timestamps_file: Path | None = None,
+        files: bool = False,
     ):
         if on_error not in ("skip", "raise"):
             raise ValueError(f"on_error: expected 'skip' or 'raise', got {on_error!r}")
-        if not fps > 0:
-            raise RecordingError(f"{path}: frame rate must be positive, got {fps}")
+        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not (math.isfinite(fps) and fps > 0):
+            raise RecordingError(f"{path}: frame rate must be a positive finite number, got {fps!r}")
+        if not isinstance(camera, KinectV1):
+            raise TypeError(f"camera: expected a KinectV1, got {type(camera).__name__}")
         self.path = Path(path)
         self.format = format
         self.refs = list(refs)
@@ -147,13 +246,64 @@ class Recording:
         self.timestamp_dtype = timestamp_dtype
         self.ground_truth = dict(ground_truth or {})
         self.per_frame = frozenset(per_frame)
-        self.meta = dict(meta or {})
+        self.meta = {k: v for k, v in (meta or {}).items() if k not in BATCH_META_KEYS}  # another batch's rows
+        if "notes" in self.meta and not isinstance(self.meta["notes"], list):  # a stored meta's, appended to
+            self.meta["notes"] = [str(self.meta["notes"])]
         self.on_error = on_error
         self.num_workers = default_workers() if num_workers is None else int(num_workers)
         if self.num_workers < 1:
             raise ValueError(f"num_workers: expected >= 1, got {num_workers}")
         self.skipped: list[dict] = []
         self._skipped_seen: set[int] = set()
+        self._camera_follows_size = camera_follows_size
+        self._files = bool(files)
+        self._parents: dict[str, bool] = {}
+        self._rgb_size = _takes_size(decode_rgb)
+        self._depth_size = _takes_size(decode_depth)
+        if size is not None:
+            self.size = None
+            self._fix_size(tuple(size))
+        self._check_times(timestamps_file or self.path)
+
+    def _fix_size(self, size: tuple[int, int]) -> None:
+        """Set the frame size; a default camera follows it, any other camera must already have it."""
+        self.size = size
+        cam = (self.camera.height, self.camera.width)
+        if cam == size:
+            return
+        if self._camera_follows_size:
+            self.meta["notes"] = [
+                *self.meta.get("notes", []),
+                f"no camera given: default intrinsics rescaled from {cam[1]}x{cam[0]} to {size[1]}x{size[0]}",
+            ]
+            self.camera = rescale_camera(self.camera, *size)
+        else:  # a RecordingError (a ValueError): this camera cannot read this recording
+            raise RecordingError(
+                f"camera: a {cam[1]}x{cam[0]} camera for the {size[1]}x{size[0]} frames of {self.path}; "
+                "give a camera of the frame size"
+            )
+
+    def _check_times(self, source) -> None:
+        times = np.array([r.timestamp for r in self.refs], dtype=np.float64)
+        bad = np.flatnonzero(~np.isfinite(times)).tolist()
+        if bad:
+            raise RecordingError(
+                f"{source}: timestamps: expected finite times, got NaN or inf at frame(s) {_short(bad)}"
+            )
+        if times.size < 2:
+            return
+        dt = np.diff(times)
+        late = (np.flatnonzero(dt <= 0) + 1).tolist()
+        if not late:
+            return
+        what = "all equal" if not dt.any() else "reversed" if (dt < 0).all() else "not increasing"
+        msg = (
+            f"{source}: timestamps {what}: frame(s) {_short(late)} of {times.size} are not later than the frame "
+            "before them (kept in file order)"
+        )
+        self.meta["non_increasing_times"] = late
+        self.meta["notes"] = [*self.meta.get("notes", []), msg]
+        warnings.warn(msg, RecordingWarning, stacklevel=4)
 
     def __len__(self) -> int:
         return len(self.refs)
@@ -165,8 +315,12 @@ class Recording:
 
     def _decode(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         ref = self.refs[i]
-        rgb = self._decode_rgb(ref.rgb)
-        depth = self._decode_depth(ref.depth)
+        size = self.size
+        rgb = self._decode_rgb(ref.rgb, size=size) if self._rgb_size else self._decode_rgb(ref.rgb)
+        if self._depth_size:
+            depth = self._decode_depth(ref.depth, size=size if size is not None else tuple(rgb.shape[:2]))
+        else:
+            depth = self._decode_depth(ref.depth)
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise FrameError(ref.rgb, f"expected an 8-bit RGB image, got {rgb.dtype} {rgb.shape}")
         if self.size is not None:
@@ -192,26 +346,70 @@ class Recording:
             raise TypeError(f"stop: expected an int or None, got {type(stop).__name__}")
         return range(*slice(start, stop).indices(n))
 
-    def _decoded(self, indices: range, window: int | None = None) -> Iterator[tuple[int, tuple | FrameError]]:
-        """Decode ``indices`` in order, ``window`` frames ahead on the thread pool."""
+    def _missing(self, i: int) -> FrameError | None:
+        """The error of frame ``i`` if one of its files is plainly absent, found with an ``lstat`` instead of
+        the decoders (so an index naming 200000 absent files costs little); ``None``: let the decoders
+        look. Only with ``files``, and only where the file's folder lies inside the recording, so an
+        absent file behind a folder symlink leaving it is still refused as a traversal by the decoders."""
+        if not self._files:
+            return None
+        for p in (self.refs[i].rgb, self.refs[i].depth):
+            parent = os.path.normpath(p.parent)
+            ok = self._parents.get(parent)
+            if ok is None:
+                try:
+                    inside(parent, self.path)
+                    ok = True
+                except OutsideRecording:
+                    ok = False
+                self._parents[parent] = ok
+            if not ok:
+                return None
+            try:
+                os.lstat(p)
+            except FileNotFoundError:
+                return FrameError(p, "file is missing")
+            except (OSError, ValueError):
+                return None
+        return None
+
+    def _decoded(
+        self, indices: range, missing: dict[int, FrameError] | None = None, job: Callable | None = None
+    ) -> Iterator[tuple[int, object]]:
+        """``(i, job(i))`` for ``indices`` in order, ``2 * num_workers`` frames ahead on the thread pool.
+
+        ``job`` defaults to decoding (:meth:`_try`); ``missing``: frames already known absent
+        (:meth:`_missing`, their error is yielded without calling ``job``), else found here.
+        """
+        job = job or self._try
+
+        def known(i: int) -> FrameError | None:
+            return missing.get(i) if missing is not None else self._missing(i)
+
         if self.num_workers == 1 or len(indices) <= 1:
             for i in indices:
-                yield i, self._try(i)
+                err = known(i)
+                yield i, err if err is not None else job(i)
             return
-        window = window or 2 * self.num_workers
-        with ThreadPoolExecutor(self.num_workers) as pool:
-            pending: deque = deque()
+        window = 2 * self.num_workers
+        with thread_pool(self.num_workers) as pool:
+            pending: deque = deque()  # (frame, future or its known error), in frame order
             it = iter(indices)
+
+            def submit(i: int) -> None:
+                err = known(i)
+                pending.append((i, err if err is not None else pool.submit(job, i)))
+
             for i in it:
-                pending.append((i, pool.submit(self._try, i)))
+                submit(i)
                 if len(pending) >= window:
                     break
             while pending:
-                i, fut = pending.popleft()
+                i, task = pending.popleft()
                 nxt = next(it, None)
                 if nxt is not None:
-                    pending.append((nxt, pool.submit(self._try, nxt)))
-                yield i, fut.result()
+                    submit(nxt)
+                yield i, task if isinstance(task, FrameError) else task.result()
 
     def _handle(self, i: int, err: FrameError) -> None:
         if self.on_error == "raise":
@@ -225,7 +423,7 @@ class Recording:
             self._handle(i, result)
             return None
         if self.size is None:  # the first readable frame fixes the size
-            self.size = tuple(result[0].shape[:2])
+            self._fix_size(tuple(result[0].shape[:2]))
         elif result[0].shape[:2] != tuple(self.size):
             h, w = result[0].shape[:2]
             self._handle(
@@ -292,74 +490,74 @@ class Recording:
         """Frames ``start:stop`` as one :class:`~dkpos.types.RGBDSequence` with ``B = 1``.
 
         ``meta`` carries ``"source"``, ``"format"``, ``"frame_indices"`` (the
-        recording positions kept, ``(T,)`` int64), ``"skipped_frames"`` and
-        whatever the scan reported. Per-frame ground truth follows the kept
-        frames; ground-truth tensors may share memory with the recording's
-        (read once, at open), so clone them before writing into them.
-        ``timestamps`` is ``None`` only when the recording stored none and the
-        frames read are ``0..T-1`` with none skipped. Memory: about 3.4 MB per
-        640x480 frame (uint8 RGB + int64 raw depth); stream long recordings
-        with :meth:`frames` or :meth:`chunks` instead.
+        recording positions kept, ``(T,)`` int64: a skipped frame leaves a gap,
+        never a renumbering), ``"follows_previous"`` (``(T,)`` bool: the kept
+        frame directly follows the previous kept one; ``False`` for the first
+        and after a gap), ``"skipped_frames"`` and whatever the scan reported.
+        Per-frame ground truth follows the kept frames; ground-truth tensors
+        may share memory with the recording's (read once, at open), so clone
+        them before writing into them. ``timestamps`` is ``None`` only when the
+        recording stored none and the frames read are ``0..T-1`` with none
+        skipped. Memory: about 3.4 MB per 640x480 frame (uint8 RGB + int64 raw
+        depth), allocated for the frames whose files exist, not for the count
+        an index claims; stream long recordings with :meth:`frames` or
+        :meth:`chunks`, or read them ``start:stop`` piece by piece.
         """
         indices = self._indices(start, stop)
         if len(indices) == 0:
             raise RecordingError(f"{self.path}: no frames in [{start}:{stop}] of a recording of {len(self)} frames")
         before = len(self.skipped)
-        n = len(indices)
-        status: list[FrameError | None] = [None] * n
-        first = None
-        if self.size is None:  # the first readable frame fixes the size
-            for k, i in enumerate(indices):
-                res = self._try(i)
-                if isinstance(res, FrameError):
-                    status[k] = res
-                    continue
-                self.size = tuple(res[0].shape[:2])
-                first = (k, res)
-                break
-        kept_k: list[int] = []
-        if self.size is not None:
-            H, W = self.size
-            rgb = np.empty((n, 3, H, W), np.uint8)
-            raw = np.empty((n, 1, H, W), np.int64)
-
-            def put(k: int, res: tuple[np.ndarray, np.ndarray]) -> None:
-                np.copyto(rgb[k], res[0].transpose(2, 0, 1))  # (H,W,3) -> (3,H,W), in the worker thread
-                np.copyto(raw[k, 0], res[1])
-
-            def work(k: int) -> None:
-                res = self._try(indices[k])  # checks the size too
-                if isinstance(res, FrameError):
-                    status[k] = res
-                else:
-                    put(k, res)
-
-            start_k = 0
-            if first is not None:
-                put(*first)
-                start_k = first[0] + 1
-            todo = range(start_k, n)
-            if self.num_workers > 1 and len(todo) > 1:
-                with ThreadPoolExecutor(self.num_workers) as pool:
-                    list(pool.map(work, todo))
-            else:
-                for k in todo:
-                    work(k)
-            kept_k = [k for k in range(n) if status[k] is None]
-        for k, err in enumerate(status):
+        missing = {}
+        for i in indices:
+            err = self._missing(i)
             if err is not None:
-                self._handle(indices[k], err)
+                missing[i] = err
+        first = None
+        if self.size is None:  # the first readable frame fixes the size (and the buffers')
+            for i in indices:
+                if i not in missing:
+                    res = self._try(i)
+                    if not isinstance(res, FrameError):
+                        self._fix_size(tuple(res[0].shape[:2]))
+                        first = (i, res)
+                        break
+                    missing[i] = res
+        # One slot per frame whose files exist: never more than the folder holds, whatever an index claims.
+        todo = [i for i in indices if i not in missing]
+        slot = {i: k for k, i in enumerate(todo)}
+        rgb = raw = None
+        if todo:
+            H, W = self.size
+            rgb, raw = np.empty((len(todo), 3, H, W), np.uint8), np.empty((len(todo), 1, H, W), np.int64)
+
+        def job(i: int) -> FrameError | None:
+            res = first[1] if first is not None and i == first[0] else self._try(i)  # checks the size too
+            if isinstance(res, FrameError):
+                return res
+            k = slot[i]
+            np.copyto(rgb[k], res[0].transpose(2, 0, 1))  # (H,W,3) -> (3,H,W), on the worker thread
+            np.copyto(raw[k, 0], res[1])
+            return None
+
+        kept: list[int] = []
+        for i, err in self._decoded(indices, missing, job):
+            if err is None:
+                kept.append(i)
+            else:
+                self._handle(i, err)
         new = self.skipped[before:]
-        if not kept_k:
+        if not kept:
             first_err = new[0] if new else {"file": self.path, "reason": "no frames"}
             raise RecordingError(
                 f"{self.path}: no readable frame in [{start}:{stop}] ({len(new)} corrupt; first: "
                 f"{first_err['file']}: {first_err['reason']})"
             )
         self._warn(new)
-        if len(kept_k) < n:
-            rgb, raw = rgb[kept_k], raw[kept_k]
-        return self._assemble([indices[k] for k in kept_k], torch.from_numpy(rgb), torch.from_numpy(raw), new)
+        for pos, i in enumerate(kept):  # close the slots of frames found corrupt (slots only move down)
+            if slot[i] != pos:
+                rgb[pos], raw[pos] = rgb[slot[i]], raw[slot[i]]
+        T = len(kept)
+        return self._assemble(kept, torch.from_numpy(rgb[:T]), torch.from_numpy(raw[:T]), new)
 
     def _assemble(self, kept: list[int], rgb: Tensor, raw: Tensor, skipped: list[dict]) -> RGBDSequence:
         T = len(kept)
@@ -389,6 +587,7 @@ class Recording:
             source=str(self.path),
             format=self.format,
             frame_indices=idx,
+            follows_previous=_follows(kept),
             skipped_frames=list(skipped),
         )
         if self.per_frame and not have_rows and self.ground_truth:
@@ -442,9 +641,16 @@ class Recording:
             else:
                 gt[name] = value[None]
         meta = dict(self.meta)
+        kept = [f.index for f in frames]
         meta.update(
             source=str(self.path),
             format=self.format,
-            frame_indices=torch.tensor([f.index for f in frames], dtype=torch.int64),
+            frame_indices=torch.tensor(kept, dtype=torch.int64),
+            follows_previous=_follows(kept),
         )
         return RGBDSequence(rgb, raw, self.camera, self.fps, ts, gt, meta)
+
+
+def _follows(kept: list[int]) -> Tensor:
+    """``(T,)`` bool: frame ``k`` directly follows frame ``k - 1`` in the recording (never the first)."""
+    return torch.tensor([k > 0 and kept[k] == kept[k - 1] + 1 for k in range(len(kept))], dtype=torch.bool)

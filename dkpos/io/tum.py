@@ -34,8 +34,8 @@ NaN where there is none.
 from __future__ import annotations
 
 import functools
+import math
 import warnings
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -55,10 +55,11 @@ from dkpos.io._common import (
     scan_result,
     sequence_arrays,
 )
+from dkpos.io._files import check_entry, read_text
 from dkpos.io.associate import associate
 from dkpos.io.errors import RecordingError, RecordingWarning
-from dkpos.io.images import read_png_rgb, read_png_u16, write_png_rgb, write_png_u16
-from dkpos.io.recording import FrameRef, OnError, Recording, default_workers
+from dkpos.io.images import read_png_rgb, read_png_size, read_png_u16, write_png_rgb, write_png_u16
+from dkpos.io.recording import FrameRef, OnError, Recording, default_workers, run_parallel
 from dkpos.types import RGBDSequence
 
 __all__ = [
@@ -237,7 +238,10 @@ def write_tum(
     if overwrite:
         for name in _LISTS:
             if (out / name).is_file():
-                entries, _ = parse_list(out / name, "skip")
+                try:
+                    entries, _ = parse_list(out / name, "skip")
+                except RecordingError:  # a list naming files outside the folder: delete none of them
+                    entries = []
                 remove_listed(out, [e for _, e in entries])
                 (out / name).unlink()
         if (out / GT_DIR).is_dir():
@@ -253,13 +257,7 @@ def write_tum(
         write_png_rgb(out / names[t][0], rgb[t], compress_level)
         write_png_u16(out / names[t][1], lut[raw[t]], compress_level)
 
-    workers = default_workers() if num_workers is None else num_workers
-    if workers > 1 and len(names) > 1:
-        with ThreadPoolExecutor(workers) as pool:
-            list(pool.map(write, range(len(names))))
-    else:
-        for t in range(len(names)):
-            write(t)
+    run_parallel(write, range(len(names)), default_workers() if num_workers is None else num_workers)
     pose = seq.ground_truth.get("T_base_cam")
     if isinstance(pose, Tensor) and pose.shape[1:] == (4, 4):
         T = pose[index % seq.batch_size].detach().cpu().to(torch.float64).numpy()
@@ -283,12 +281,13 @@ def parse_list(path: Path, on_error: OnError = "skip", columns: int = 2) -> tupl
     """Parse a TUM list file (``rgb.txt``, ``depth.txt``): ``(time, file)`` per line, and bad-line messages.
 
     ``'#'`` lines and blank lines are skipped. With ``on_error="raise"`` a bad
-    line raises :class:`RecordingError` naming ``path:line``.
+    line raises :class:`RecordingError` naming ``path:line``. A file name that
+    does not stay inside the folder (absolute, or ``..`` climbing out of it)
+    is a :class:`RecordingError` naming the line whatever ``on_error`` says:
+    the list is refused, not one frame. Only a regular file inside its folder
+    is read.
     """
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as e:
-        raise RecordingError(f"{path}: unreadable ({e})") from None
+    text = read_text(path, path.parent)
     entries, bad = [], []
     for lineno, line in enumerate(text.splitlines(), 1):
         s = line.strip()
@@ -307,6 +306,9 @@ def parse_list(path: Path, on_error: OnError = "skip", columns: int = 2) -> tupl
                 raise RecordingError(msg) from None
             bad.append(msg)
             continue
+        why = check_entry(parts[1])
+        if why is not None:
+            raise RecordingError(f"{path}:{lineno}: entry {parts[1]!r:.200} {why}; refused")
         entries.append((t, parts[1]))
     return entries, bad
 
@@ -316,22 +318,26 @@ def _list_folder(path: Path, sub: str) -> tuple[list[tuple[float, str]], list[st
     entries, bad = [], []
     for f in sorted((path / sub).iterdir()):
         try:
-            entries.append((float(f.stem), f"{sub}/{f.name}"))
+            t = float(f.stem)
         except ValueError:
+            t = math.nan
+        if math.isfinite(t):
+            entries.append((t, f"{sub}/{f.name}"))
+        else:  # "nan.png" and "inf.png" parse as floats but are no time
             bad.append(f"{f}: not named <timestamp>.png")
     return entries, bad
 
 
 def _parse_groundtruth(path: Path, on_error: OnError) -> tuple[np.ndarray, np.ndarray, list[str]]:
     times, poses, bad = [], [], []
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+    for lineno, line in enumerate(read_text(path, path.parent).splitlines(), 1):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
         try:
             v = [float(x) for x in s.split()]
-            if len(v) != 8 or not np.isfinite(v).all():
-                raise ValueError
+            if len(v) != 8 or not np.isfinite(v).all() or not np.linalg.norm(v[4:]) > 1e-9:
+                raise ValueError  # a zero quaternion is no rotation
         except ValueError:
             msg = f"{path}:{lineno}: cannot parse {s!r:.80} (expected 'timestamp tx ty tz qx qy qz qw')"
             if on_error == "raise":
@@ -341,16 +347,6 @@ def _parse_groundtruth(path: Path, on_error: OnError) -> tuple[np.ndarray, np.nd
         times.append(v[0])
         poses.append(v[1:])
     return np.asarray(times), np.asarray(poses).reshape(-1, 7), bad
-
-
-def _peek_png_size(path: Path) -> tuple[int, int] | None:
-    from PIL import Image
-
-    try:
-        with Image.open(path) as img:
-            return img.size[1], img.size[0]
-    except Exception:  # any unreadable file: the frame itself will report it
-        return None
 
 
 def open_tum(
@@ -439,7 +435,9 @@ def open_tum(
             stacklevel=2,
         )
     matched = [(rgb[j][1], depth[i][1], depth[i][0]) for i, j in pairs]
-    kw = scan_result(path, matched, camera, fps, KinectV1.primesense_default(), _peek_png_size, meta)
+    peek = functools.partial(read_png_size, root=path)
+    times_file = path / "depth.txt" if (path / "depth.txt").is_file() else path / "depth"
+    kw = scan_result(path, matched, camera, fps, KinectV1.primesense_default(), peek, meta, times_file)
     gt_file = path / "groundtruth.txt"
     if not (path / SIDECAR_NAME).is_file() and gt_file.is_file():
         times, poses, bad_gt = _parse_groundtruth(gt_file, on_error)
@@ -465,11 +463,14 @@ def open_tum(
         kw["refs"] = [FrameRef(r.rgb, r.depth, r.timestamp, i) for i, r in enumerate(kw["refs"])]
     lut = tum_to_raw_lut(kw["camera"], depth_scale)
 
-    def read_depth(p: Path) -> np.ndarray:
-        return lut[read_png_u16(p)]  # metric PNG units -> raw readings, by table
+    def read_depth(p: Path, *, size=None) -> np.ndarray:
+        return lut[read_png_u16(p, size=size, root=path)]  # metric PNG units -> raw readings, by table
 
     refs = kw.pop("refs")
-    return Recording(path, "tum", refs, read_png_rgb, read_depth, on_error=on_error, num_workers=num_workers, **kw)
+    read_rgb = functools.partial(read_png_rgb, root=path)
+    return Recording(
+        path, "tum", refs, read_rgb, read_depth, on_error=on_error, num_workers=num_workers, files=True, **kw
+    )
 
 
 def read_tum(

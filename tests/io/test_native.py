@@ -216,7 +216,10 @@ def test_writer_input_checks(tmp_path, seq):
         write_sequence(seq.rgb, tmp_path)
     with pytest.raises(ValueError, match="index: 2 out of range"):
         write_sequence(seq, tmp_path, 2)
-    bad = RGBDSequence(seq.rgb, seq.raw_depth + 2048)
+    with pytest.raises(ValueError, match="raw_depth: expected 11-bit"):
+        RGBDSequence(seq.rgb, seq.raw_depth + 2048, seq.camera)
+    bad = seq.select(slice(0, 1))
+    bad.raw_depth = bad.raw_depth + 2048  # a field assigned after construction: the writer checks it again
     with pytest.raises(ValueError, match="seq.raw_depth: expected 11-bit"):
         write_sequence(bad, tmp_path)
     with pytest.raises(ValueError, match="compress_level"):

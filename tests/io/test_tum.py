@@ -35,6 +35,10 @@ def test_metric_round_trip_keeps_every_raw_the_model_can_express():
     raw = np.arange(2048)
     png = depth_to_tum_lut(cam)[raw]
     d = paper_depth(raw)
+    # torch's tan and numpy's differ in the last bits (SIMD vs libm), a few 1e-12 of d * 5000; the rounded PNG
+    # values are equal exactly because no d * 5000 comes within 1e-4 of a rounding boundary (half-integer)
+    frac = np.nan_to_num(d) * 5000 % 1
+    assert np.abs(frac - 0.5).min() > 1e-4
     np.testing.assert_array_equal(png, np.where(np.isnan(d), 0, np.round(np.nan_to_num(d) * 5000)).astype(np.uint16))
     back = tum_to_raw_lut(cam)[png]
     valid = ~np.isnan(d)
@@ -97,6 +101,7 @@ def test_written_files_are_tum_pngs(tmp_path, seq):
         png = cv2.imread(str(tmp_path / name), cv2.IMREAD_UNCHANGED)
         assert png.dtype == np.uint16
         d = paper_depth(seq.raw_depth[0, t, 0].numpy())
+        # exact: raw readings are 0..2047, whose rounding margin the metric round-trip test checks
         np.testing.assert_array_equal(png, np.round(np.nan_to_num(d) * 5000))
     rgb_line = [ln for ln in (tmp_path / "rgb.txt").read_text().splitlines() if not ln.startswith("#")][2]
     bgr = cv2.imread(str(tmp_path / rgb_line.split()[1]))
