@@ -7,7 +7,9 @@ than a broadcasting error three calls deeper.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from numbers import Integral, Real
 
 import torch
 from torch import Tensor
@@ -18,6 +20,10 @@ __all__ = [
     "check_same_shape",
     "check_finite",
     "check_floating",
+    "check_same_device",
+    "check_same_dtype",
+    "check_number",
+    "check_int",
 ]
 
 
@@ -85,3 +91,62 @@ def check_floating(name: str, x: Tensor) -> Tensor:
     if not x.is_floating_point():
         raise TypeError(f"{name}: expected a floating-point tensor, got {x.dtype}")
     return x
+
+
+def check_same_device(ref_name: str, ref: Tensor, **tensors: object) -> None:
+    """Raise ``ValueError`` unless every keyword tensor lives on the device of ``ref``."""
+    for name, t in tensors.items():
+        t = check_tensor(name, t)
+        if t.device != ref.device:
+            raise ValueError(f"{name}: expected a tensor on the device of {ref_name} ({ref.device}), got {t.device}")
+
+
+def check_same_dtype(ref_name: str, ref: Tensor, **tensors: object) -> None:
+    """Raise ``TypeError`` unless every keyword tensor has the dtype of ``ref``."""
+    for name, t in tensors.items():
+        t = check_tensor(name, t)
+        if t.dtype != ref.dtype:
+            raise TypeError(f"{name}: expected the dtype of {ref_name} ({ref.dtype}), got {t.dtype}")
+
+
+def check_number(
+    name: str,
+    v: object,
+    *,
+    low: float | None = None,
+    high: float | None = None,
+    low_open: bool = False,
+    high_open: bool = False,
+    finite: bool = True,
+) -> float:
+    """A real Python (or NumPy) scalar parameter; return it as a float.
+
+    ``TypeError`` unless ``v`` is a real number (``bool`` is not one); ``ValueError`` if it is NaN,
+    infinite while ``finite`` is set, or outside ``[low, high]`` (``low_open``/``high_open`` make that
+    end strict).
+    """
+    if isinstance(v, bool) or not isinstance(v, Real):
+        raise TypeError(f"{name}: expected a number, got {type(v).__name__}")
+    x = float(v)
+    if math.isnan(x) or (finite and math.isinf(x)):
+        raise ValueError(f"{name}: expected a finite number, got {x}")
+    if low is not None and (x < low or (low_open and x == low)):
+        raise ValueError(f"{name}: expected a number {'>' if low_open else '>='} {low}, got {x}")
+    if high is not None and (x > high or (high_open and x == high)):
+        raise ValueError(f"{name}: expected a number {'<' if high_open else '<='} {high}, got {x}")
+    return x
+
+
+def check_int(name: str, v: object, low: int | None = None, high: int | None = None) -> int:
+    """An integer Python (or NumPy) scalar parameter within ``[low, high]``; return it as an int.
+
+    ``TypeError`` unless ``v`` is an integer (``bool`` is not one), ``ValueError`` when out of range.
+    """
+    if isinstance(v, bool) or not isinstance(v, Integral):
+        raise TypeError(f"{name}: expected an int, got {type(v).__name__}")
+    i = int(v)
+    if low is not None and i < low:
+        raise ValueError(f"{name}: expected an int >= {low}, got {i}")
+    if high is not None and i > high:
+        raise ValueError(f"{name}: expected an int <= {high}, got {i}")
+    return i

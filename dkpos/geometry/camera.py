@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Literal
+from typing import Annotated, Literal
 
 import torch
 from torch import Tensor
 
-from dkpos._checks import check_shape, check_tensor
+from dkpos._checks import check_finite, check_floating, check_same_device, check_shape, check_tensor
+from dkpos.config import Finite, NonNegative, Positive, Range, check_fields, check_rule
 
 __all__ = [
     "DepthModel",
@@ -45,17 +46,26 @@ class DepthModel:
 
     ``kind="tan"``: ``d = K tan(H raw + L) - O`` (metres, radians).
     ``kind="inverse"``: ``d = 1 / (a raw + b)`` (Burrus).
+    Every constant must be finite, ``H, K > 0``, ``a != 0`` and
+    ``0 <= min_depth < max_depth`` (``max_depth`` may be ``inf``: no limit;
+    ``ValueError`` naming the field otherwise).
     """
 
     kind: Literal["tan", "inverse"] = "tan"
-    H: float = 3.5e-4  # rad per raw step (paper)
-    K: float = 0.1236  # m (paper: 12.36 cm)
-    O: float = 0.037  # m (paper: 3.7 cm)
-    L: float = 1.18  # rad (paper)
-    a: float = -0.0030711016  # 1/m per raw step (Burrus)
-    b: float = 3.3309495161  # 1/m (Burrus)
-    min_depth: float = 0.4  # m, nearest usable Kinect v1 reading
-    max_depth: float = 5.0  # m, farthest usable reading
+    H: Positive = 3.5e-4  # rad per raw step (paper)
+    K: Positive = 0.1236  # m (paper: 12.36 cm)
+    O: Finite = 0.037  # m (paper: 3.7 cm)
+    L: Finite = 1.18  # rad (paper)
+    a: Finite = -0.0030711016  # 1/m per raw step (Burrus), non-zero
+    b: Finite = 3.3309495161  # 1/m (Burrus)
+    min_depth: NonNegative = 0.4  # m, nearest usable Kinect v1 reading
+    max_depth: Annotated[float, Range(gt=0, finite=False)] = 5.0  # m, farthest usable reading (inf: no limit)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        check_rule(self, self.min_depth < self.max_depth, ("min_depth", "max_depth"), "min_depth < max_depth")
+        # the inverse model divides by a raw step's slope
+        check_rule(self, self.a != 0, "a", "a non-zero slope (1/m per raw step)")
 
     @staticmethod
     def preset(name: Literal["paper", "magnenat", "burrus"]) -> DepthModel:
@@ -82,17 +92,24 @@ class KinectV1:
 
     Defaults are Burrus's depth-camera calibration (REFERENCE.md); the RGB
     camera's are in :meth:`rgb`. ``rgb_offset`` is the baseline (m) from the
-    IR camera to the RGB camera along x, used for registration.
+    IR camera to the RGB camera along x, used for registration. Every value
+    must be finite, the focal lengths positive and ``width``/``height`` ints
+    >= 0 (``ValueError``/``TypeError`` naming the field otherwise); ``width x
+    height`` is the size of the images the camera takes, which
+    :func:`backproject` and :func:`pixel_to_point` check.
     """
 
-    fx: float = 594.21
-    fy: float = 591.04
-    cx: float = 339.31
-    cy: float = 242.74
-    width: int = 640
-    height: int = 480
+    fx: Positive = 594.21  # focal lengths (pixels)
+    fy: Positive = 591.04
+    cx: Finite = 339.31  # principal point (pixels)
+    cy: Finite = 242.74
+    width: Annotated[int, Range(ge=0, le=100_000)] = 640  # image size (pixels); 0: a camera of empty frames
+    height: Annotated[int, Range(ge=0, le=100_000)] = 480
     depth: DepthModel = field(default_factory=DepthModel)
-    rgb_offset: float = 0.025
+    rgb_offset: Finite = 0.025  # m
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
     @staticmethod
     def rgb() -> KinectV1:
@@ -115,14 +132,35 @@ class KinectV1:
 
 
 def _model(model: DepthModel | KinectV1) -> DepthModel:
-    return model.depth if isinstance(model, KinectV1) else model
+    if isinstance(model, KinectV1):
+        return model.depth
+    if not isinstance(model, DepthModel):
+        raise TypeError(f"model: expected a DepthModel or a KinectV1, got {type(model).__name__}")
+    return model
+
+
+def _camera(name: str, camera: object) -> KinectV1:
+    if not isinstance(camera, KinectV1):
+        raise TypeError(f"{name}: expected a KinectV1, got {type(camera).__name__}")
+    return camera
+
+
+def _check_image_size(name: str, depth: Tensor, camera: KinectV1, camera_name: str = "camera") -> None:
+    """The depth image must have the size of the camera's images: other intrinsics give wrong points."""
+    H, W = depth.shape[-2], depth.shape[-1]
+    if (H, W) != (camera.height, camera.width):
+        raise ValueError(
+            f"{name}: expected {camera.height}x{camera.width} (H x W) images like {camera_name} "
+            f"({camera.width}x{camera.height}), got {H}x{W} (scale the intrinsics with the image)"
+        )
 
 
 def raw_to_depth(raw: Tensor, model: DepthModel | KinectV1 = DepthModel()) -> Tensor:
     """Metric depth (m) of raw Kinect readings, NaN where invalid.
 
     Args:
-        raw: raw 11-bit readings, any shape, integer or float dtype.
+        raw: raw 11-bit readings, any shape, integer or float dtype (not bool:
+            a mask is no reading). NaN or infinite raw values are invalid readings.
         model: the depth model (or a camera carrying one).
 
     Returns:
@@ -131,6 +169,8 @@ def raw_to_depth(raw: Tensor, model: DepthModel | KinectV1 = DepthModel()) -> Te
         pole, and depth outside ``[min_depth, max_depth]``.
     """
     check_tensor("raw", raw)
+    if raw.dtype == torch.bool or raw.is_complex():
+        raise TypeError(f"raw: expected integer or floating raw readings, got {raw.dtype}")
     m = _model(model)
     x = raw if raw.is_floating_point() else raw.to(torch.get_default_dtype())
     if m.kind == "tan":
@@ -173,6 +213,8 @@ def project(points: Tensor, camera: KinectV1 = KinectV1()) -> Tensor:
     Points at or behind the camera (z <= 0) and NaN points give NaN.
     """
     check_shape("points", points, ["...", 3])
+    check_floating("points", points)
+    camera = _camera("camera", camera)
     x, y, z = points.unbind(-1)
     front = z > 0
     z_safe = torch.where(front, z, torch.ones_like(z))
@@ -185,11 +227,15 @@ def project(points: Tensor, camera: KinectV1 = KinectV1()) -> Tensor:
 def backproject(depth: Tensor, camera: KinectV1 = KinectV1()) -> Tensor:
     """Organized point cloud ``(B,H,W,3)`` (camera frame, m) from metric depth ``(B,1,H,W)``.
 
-    NaN depth gives NaN points, so invalid pixels stay marked.
+    ``H x W`` must be the camera's ``height x width`` (``ValueError`` otherwise:
+    the intrinsics of another size give wrong points). NaN depth gives NaN
+    points, so invalid pixels stay marked.
     """
     check_shape("depth", depth, ["B", 1, "H", "W"], expected="(B,1,H,W)")
     if not depth.is_floating_point():
         raise TypeError(f"depth: expected metric float depth, got {depth.dtype} (use raw_to_depth first)")
+    camera = _camera("camera", camera)
+    _check_image_size("depth", depth, camera)
     _, _, H, W = depth.shape
     v, u = torch.meshgrid(
         torch.arange(H, dtype=depth.dtype, device=depth.device),
@@ -226,8 +272,9 @@ def pixel_to_point(depth: Tensor, uv: Tensor, camera: KinectV1 = KinectV1(), win
     depth back-projected through the sub-pixel ``uv``.
 
     Args:
-        depth: ``(B,1,H,W)`` metric depth (m), NaN invalid.
-        uv: ``(B,2)`` or ``(B,K,2)`` pixel coordinates (u = column, v = row).
+        depth: ``(B,1,H,W)`` metric depth (m), NaN invalid; ``H x W`` the camera's size.
+        uv: ``(B,2)`` or ``(B,K,2)`` pixel coordinates (u = column, v = row), on
+            the device of ``depth``; a non-finite ``uv`` is an invalid sample.
         camera: intrinsics of the depth image.
         window: odd window side in pixels (1 = the pixel itself).
 
@@ -240,7 +287,12 @@ def pixel_to_point(depth: Tensor, uv: Tensor, camera: KinectV1 = KinectV1(), win
     check_shape("depth", depth, ["B", 1, "H", "W"], expected="(B,1,H,W)")
     if not depth.is_floating_point():
         raise TypeError(f"depth: expected metric float depth, got {depth.dtype}")
+    camera = _camera("camera", camera)
+    _check_image_size("depth", depth, camera)
     check_tensor("uv", uv)
+    check_same_device("depth", depth, uv=uv)
+    if uv.dtype == torch.bool or uv.is_complex():
+        raise TypeError(f"uv: expected real pixel coordinates, got {uv.dtype}")
     single = uv.dim() == 2
     if single:
         check_shape("uv", uv, [depth.shape[0], 2], expected=f"({depth.shape[0]},2) or (B,K,2)")
@@ -248,9 +300,10 @@ def pixel_to_point(depth: Tensor, uv: Tensor, camera: KinectV1 = KinectV1(), win
     check_shape("uv", uv, [depth.shape[0], None, 2], expected=f"({depth.shape[0]},2) or ({depth.shape[0]},K,2)")
     if not uv.is_floating_point():
         uv = uv.to(depth.dtype)
-    if not isinstance(window, int) or window < 1 or window % 2 == 0:
+    if isinstance(window, bool) or not isinstance(window, int) or window < 1 or window % 2 == 0:
         raise ValueError(f"window: expected an odd int >= 1, got {window!r}")
     B, _, H, W = depth.shape
+    K = uv.shape[1]
     r = window // 2
     finite_uv = torch.isfinite(uv).all(-1)
     uv_safe = torch.where(finite_uv[..., None], uv, torch.zeros_like(uv))
@@ -261,10 +314,11 @@ def pixel_to_point(depth: Tensor, uv: Tensor, camera: KinectV1 = KinectV1(), win
     uu = ui[..., None, None] + off[None, None, None, :]  # (B,K,1,w)
     vv = vi[..., None, None] + off[None, None, :, None]  # (B,K,w,1)
     ok = (uu >= 0) & (uu < W) & (vv >= 0) & (vv < H)
-    lin = (vv.clamp(0, H - 1) * W + uu.clamp(0, W - 1)).reshape(B, uv.shape[1], -1)
-    vals = torch.gather(depth.reshape(B, 1, H * W).expand(-1, uv.shape[1], -1), 2, lin)
-    vals = torch.where(ok.reshape(B, uv.shape[1], -1), vals, torch.full_like(vals, math.nan))
-    z = torch.nanmedian(vals, dim=-1).values
+    # sizes spelled out (not -1): they are ambiguous for an empty batch
+    lin = (vv.clamp(0, H - 1) * W + uu.clamp(0, W - 1)).reshape(B, K, window * window)
+    vals = torch.gather(depth.reshape(B, 1, H * W).expand(-1, K, -1), 2, lin)
+    vals = torch.where(ok.reshape(B, K, window * window), vals, torch.full_like(vals, math.nan))
+    z = torch.nanmedian(vals, dim=-1).values if vals.numel() else vals.new_full((B, K), math.nan)
     valid = inside & torch.isfinite(z)
     z = torch.where(valid, z, torch.full_like(z, math.nan))
     x = (uv_safe[..., 0] - camera.cx) / camera.fx * z
@@ -290,13 +344,14 @@ def register_depth(
     Kinect's hardware registration).
 
     Args:
-        depth: ``(B,1,H,W)`` metric depth (m) of the depth (IR) camera.
+        depth: ``(B,1,H,W)`` metric depth (m) of the depth (IR) camera, of its size.
         depth_camera: its intrinsics.
         rgb_camera: the RGB camera (default :meth:`KinectV1.rgb`); its
             ``width``/``height`` set the output size.
         T_rgb_depth: ``(4,4)`` or ``(B,4,4)`` transform from the depth
             camera's frame to the RGB camera's (default: a translation of
-            ``-depth_camera.rgb_offset`` along x, the Kinect's baseline).
+            ``-depth_camera.rgb_offset`` along x, the Kinect's baseline); finite,
+            floating, on the device of ``depth``.
 
     Returns:
         ``(B,1,h,w)`` depth (m) in the RGB camera's frame and pixel grid, NaN
@@ -305,14 +360,21 @@ def register_depth(
     check_shape("depth", depth, ["B", 1, "H", "W"], expected="(B,1,H,W)")
     if not depth.is_floating_point():
         raise TypeError(f"depth: expected metric float depth, got {depth.dtype}")
-    rgb_camera = KinectV1.rgb() if rgb_camera is None else rgb_camera
+    depth_camera = _camera("depth_camera", depth_camera)
+    _check_image_size("depth", depth, depth_camera, "depth_camera")
+    rgb_camera = KinectV1.rgb() if rgb_camera is None else _camera("rgb_camera", rgb_camera)
     B = depth.shape[0]
     if T_rgb_depth is None:
         T_rgb_depth = torch.eye(4, dtype=depth.dtype, device=depth.device)
         T_rgb_depth[0, 3] = -depth_camera.rgb_offset
     check_shape("T_rgb_depth", T_rgb_depth, ["...", 4, 4])
+    if T_rgb_depth.dim() > 3 or (T_rgb_depth.dim() == 3 and T_rgb_depth.shape[0] not in (1, B)):
+        raise ValueError(f"T_rgb_depth: expected (4,4) or ({B},4,4), got {tuple(T_rgb_depth.shape)}")
+    check_floating("T_rgb_depth", T_rgb_depth)
+    check_same_device("depth", depth, T_rgb_depth=T_rgb_depth)
+    check_finite("T_rgb_depth", T_rgb_depth)
     T = T_rgb_depth.to(depth.dtype).expand(B, 4, 4)
-    pts = backproject(depth.detach(), depth_camera).reshape(B, -1, 3)
+    pts = backproject(depth.detach(), depth_camera).reshape(B, depth.shape[-2] * depth.shape[-1], 3)
     pts = (T[:, None, :3, :3] @ pts[..., None])[..., 0] + T[:, None, :3, 3]
     uv = project(pts, rgb_camera)
     h, w = rgb_camera.height, rgb_camera.width

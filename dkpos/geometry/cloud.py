@@ -17,7 +17,16 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-from dkpos._checks import check_floating, check_shape
+from dkpos._checks import (
+    check_finite,
+    check_floating,
+    check_int,
+    check_number,
+    check_same_device,
+    check_same_dtype,
+    check_shape,
+    check_tensor,
+)
 from dkpos.geometry.neighbors import _padded_planes, _shifted, knn_self, organized_knn_sum
 from dkpos.geometry.transforms import transform_points
 
@@ -46,14 +55,18 @@ def _check_cloud(points: Tensor, valid: Tensor | None, name: str = "points") -> 
     check_shape("valid", valid, [points.shape[0], points.shape[1]], expected=f"({points.shape[0]},{points.shape[1]})")
     if valid.dtype != torch.bool:
         raise TypeError(f"valid: expected a bool mask, got {valid.dtype}")
+    check_same_device("points", points, valid=valid)
     return valid & finite
 
 
 def _check_sor_args(k: int, std_mul: float) -> None:
     if not isinstance(k, int) or isinstance(k, bool) or k < 1:
         raise ValueError(f"k: expected an int >= 1 (PCL's setMeanK), got {k!r}")
-    if not (isinstance(std_mul, (int, float)) and math.isfinite(std_mul)):
-        raise ValueError(f"std_mul: expected a finite number, got {std_mul!r}")
+    if isinstance(std_mul, bool) or not isinstance(std_mul, (int, float)) or not math.isfinite(std_mul):
+        raise ValueError(f"std_mul: expected a finite number >= 0, got {std_mul!r}")
+    if std_mul < 0:
+        # below the mean: the rule would drop most inliers of any cloud
+        raise ValueError(f"std_mul: expected a finite number >= 0, got {std_mul!r}")
 
 
 def _organized_input(points: Tensor, valid: Tensor | None) -> Tensor:
@@ -64,6 +77,7 @@ def _organized_input(points: Tensor, valid: Tensor | None) -> Tensor:
     check_shape("valid", valid, list(points.shape[:3]), expected=str(tuple(points.shape[:3])))
     if valid.dtype != torch.bool:
         raise TypeError(f"valid: expected a bool mask, got {valid.dtype}")
+    check_same_device("points", points, valid=valid)
     return torch.where(valid[..., None], points, torch.full_like(points, math.nan))
 
 
@@ -124,6 +138,13 @@ def sor_threshold(
     """
     if semantics not in ("pcl", "open3d"):
         raise ValueError(f"semantics: expected 'pcl' or 'open3d', got {semantics!r}")
+    check_tensor("scores", scores)
+    if scores.dim() < 2:
+        raise ValueError(f"scores: expected a (B,N,...) tensor, got {tuple(scores.shape)}")
+    if not scores.is_floating_point():
+        raise TypeError(f"scores: expected floating scores, got {scores.dtype}")
+    _check_sor_args(1, std_mul)
+    flatten_from = check_int("flatten_from", flatten_from, low=1, high=scores.dim() - 1)
     s = scores.flatten(flatten_from).to(torch.float64)
     part = torch.isfinite(s)
     n = part.sum(-1).to(torch.float64)
@@ -497,13 +518,16 @@ def average_distance_simplify(
         ``keep`` ``(B,N)`` bool (False for invalid points).
     """
     valid = _check_cloud(points, valid)
-    if not (0.0 <= float(keep_ratio) <= 1.0):
-        raise ValueError(f"keep_ratio: expected a value in [0, 1], got {keep_ratio!r}")
+    keep_ratio = check_number("keep_ratio", keep_ratio, low=0.0, high=1.0)
     if allocation not in ("proportional", "equalize"):
         raise ValueError(f"allocation: expected 'proportional' or 'equalize', got {allocation!r}")
     B, N, _ = points.shape
     if N == 0:
         return torch.zeros(B, 0, dtype=torch.bool, device=points.device)
+    if isinstance(cell_size, Tensor):
+        check_same_device("points", points, cell_size=cell_size)
+    elif isinstance(cell_size, bool) or not isinstance(cell_size, (int, float)):
+        raise TypeError(f"cell_size: expected a number or a tensor, got {type(cell_size).__name__}")
     L = torch.as_tensor(cell_size, dtype=points.dtype, device=points.device)
     if L.dim() == 0:
         L = L.expand(B)
@@ -578,14 +602,17 @@ def target_cloud(cloud: Tensor, mask: Tensor, max_points: int | None = None) -> 
     check_shape("mask", mask, [B, 1, H, W], expected=f"({B},1,{H},{W})")
     if mask.dtype != torch.bool:
         raise TypeError(f"mask: expected a bool mask, got {mask.dtype}")
+    check_same_device("cloud", cloud, mask=mask)
+    if max_points is not None:
+        max_points = check_int("max_points", max_points, low=1)
     sel = mask[:, 0] & torch.isfinite(cloud).all(-1)
     flat = sel.reshape(B, H * W)
     counts = flat.sum(1)
-    n = max(int(counts.max()) if B else 0, 1)
+    n = max(int(counts.max()) if B and H * W else 0, 1)
     if max_points is not None:
-        if max_points < 1:
-            raise ValueError(f"max_points: expected >= 1, got {max_points}")
         n = min(n, max_points)
+    if H * W == 0:  # no pixel: one padding row per sample
+        return cloud.new_zeros((B, n, 3)), torch.zeros((B, n), dtype=torch.bool, device=cloud.device)
     order = torch.sort((~flat).to(torch.uint8), dim=1, stable=True).indices[:, :n]
     valid = torch.gather(flat, 1, order)
     pts = torch.gather(cloud.reshape(B, H * W, 3), 1, order[..., None].expand(-1, -1, 3))
@@ -603,21 +630,27 @@ def cloud_centroid(points: Tensor, valid: Tensor | None = None) -> tuple[Tensor,
 
     Returns:
         ``centroid`` ``(B,3)`` (NaN where ``ok`` is False) and ``ok`` ``(B,)``
-        bool: the sample had at least one valid point (positive weight).
+        bool: the sample had at least one valid point (positive weight). A
+        non-finite point or weight takes no part.
     """
     check_floating("points", points)
     if points.dim() == 4:
-        points = points.flatten(1, 2)
+        check_shape("points", points, ["B", "H", "W", 3], expected="(B,N,3) or (B,H,W,3)")
         if valid is not None:
+            check_shape("valid", valid, list(points.shape[:3]), expected=str(tuple(points.shape[:3])))
             valid = valid.flatten(1, 2)
+        points = points.flatten(1, 2)
     check_shape("points", points, ["B", "N", 3], expected="(B,N,3) or (B,H,W,3)")
     finite = torch.isfinite(points).all(-1)
     if valid is None:
         w = finite.to(points.dtype)
     else:
         check_shape("valid", valid, list(points.shape[:2]), expected=str(tuple(points.shape[:2])))
-        w = valid.to(points.dtype) if valid.dtype == torch.bool else valid
-        w = torch.where(finite, w, torch.zeros_like(w))
+        check_same_device("points", points, valid=valid)
+        if valid.dtype != torch.bool and not valid.is_floating_point():
+            raise TypeError(f"valid: expected a bool mask or floating weights, got {valid.dtype}")
+        w = valid.to(points.dtype) if valid.dtype == torch.bool else valid.to(points.dtype)
+        w = torch.where(finite & torch.isfinite(w), w, torch.zeros_like(w))
     p = torch.where(finite[..., None], points, torch.zeros_like(points))
     s = w.sum(1)
     ok = s > 0
@@ -636,7 +669,8 @@ def transform_cloud(points: Tensor, T: Tensor) -> Tensor:
         the points in frame a, same shape.
     """
     check_shape("T", T, ["B", 4, 4], expected="(B,4,4)")
-    if points.dim() not in (3, 4) or points.shape[-1] != 3:
+    check_shape("points", points, ["...", 3], expected="(B,N,3) or (B,H,W,3)")
+    if points.dim() not in (3, 4):
         raise ValueError(f"points: expected (B,N,3) or (B,H,W,3), got {tuple(points.shape)}")
     if points.shape[0] != T.shape[0]:
         raise ValueError(f"T: expected batch {points.shape[0]} like points, got {T.shape[0]}")
@@ -645,7 +679,11 @@ def transform_cloud(points: Tensor, T: Tensor) -> Tensor:
 
 
 def camera_pose_on_arm(T_base_ee: Tensor, T_ee_cam: Tensor) -> Tensor:
-    """``T_base_cam = T_base_ee @ T_ee_cam`` for an eye-in-hand camera (``(...,4,4)`` each, broadcast)."""
-    check_shape("T_base_ee", T_base_ee, ["...", 4, 4])
-    check_shape("T_ee_cam", T_ee_cam, ["...", 4, 4])
+    """``T_base_cam = T_base_ee @ T_ee_cam`` for an eye-in-hand camera (``(...,4,4)`` each, broadcast, finite)."""
+    for name, T in (("T_base_ee", T_base_ee), ("T_ee_cam", T_ee_cam)):
+        check_shape(name, T, ["...", 4, 4])
+        check_floating(name, T)
+        check_finite(name, T)
+    check_same_dtype("T_base_ee", T_base_ee, T_ee_cam=T_ee_cam)
+    check_same_device("T_base_ee", T_base_ee, T_ee_cam=T_ee_cam)
     return T_base_ee @ T_ee_cam

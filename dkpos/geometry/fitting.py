@@ -28,7 +28,7 @@ import math
 import torch
 from torch import Tensor
 
-from dkpos._checks import check_floating, check_shape
+from dkpos._checks import check_finite, check_floating, check_int, check_number, check_same_device, check_shape
 from dkpos.geometry.cloud import cloud_centroid
 
 __all__ = [
@@ -53,21 +53,58 @@ def _check(points: Tensor, valid: Tensor | None) -> Tensor:
     check_shape("valid", valid, list(points.shape[:2]), expected=str(tuple(points.shape[:2])))
     if valid.dtype != torch.bool:
         raise TypeError(f"valid: expected a bool mask, got {valid.dtype}")
+    check_same_device("points", points, valid=valid)
     return valid & finite
 
 
-def _vec(name: str, v: Tensor | None, B: int, ref: Tensor, default: tuple[float, float, float]) -> Tensor:
+def _vec(
+    name: str, v: Tensor | None, B: int, ref: Tensor, default: tuple[float, float, float], nonzero: bool = False
+) -> Tensor:
+    """A direction or position parameter ``(3,)``/``(B,3)``: finite (and not zero when it is a direction)."""
     if v is None:
         v = torch.tensor(default, dtype=ref.dtype, device=ref.device)
+    if isinstance(v, Tensor):
+        if v.dtype == torch.bool or v.is_complex():
+            raise TypeError(f"{name}: expected real coordinates, got {v.dtype}")
+        check_same_device("points", ref, **{name: v})
     v = torch.as_tensor(v, dtype=ref.dtype, device=ref.device)
     if v.shape == (3,):
         v = v.expand(B, 3)
     check_shape(name, v, [B, 3], expected=f"(3,) or ({B},3)")
+    check_finite(name, v)
+    if nonzero and bool((v == 0).all(-1).any()):
+        raise ValueError(f"{name}: expected a non-zero direction, got (0, 0, 0)")
     return v
+
+
+def _check_fraction(name: str, v: float, high: float = 1.0) -> float:
+    return check_number(name, v, low=0.0, high=high, high_open=True)
+
+
+def _degenerate(q: Tensor, w: Tensor) -> Tensor:
+    """``(B,)`` bool: the weighted points ``q`` ``(B,N,d)`` do not span ``d`` dimensions.
+
+    The smallest eigenvalue of their covariance is no larger than round-off of the largest (identical,
+    collinear or, in 3-D, coplanar points): a circle or sphere through them is not determined.
+    """
+    q, w = q.detach(), w.detach()
+    tiny = torch.finfo(q.dtype).tiny
+    ws = w.sum(1).clamp_min(tiny)
+    mean = (w[..., None] * q).sum(1) / ws[:, None]
+    c = (q - mean[:, None]) * w[..., None].sqrt()
+    # scaled to a unit spread first: the ratio test does not depend on the scale, and nothing overflows
+    c = c / c.abs().amax((1, 2), keepdim=True).clamp_min(tiny) if c.shape[1] else c
+    bad = ~torch.isfinite(c).all(-1).all(-1)
+    c = torch.where(bad[:, None, None], torch.zeros_like(c), c)
+    ev = torch.linalg.eigvalsh(c.transpose(1, 2) @ c)
+    tol = 64 * torch.finfo(q.dtype).eps * ev[:, -1]
+    return bad | ~(ev[:, -1] > 0) | ~(ev[:, 0] > tol)
 
 
 def masked_quantile(x: Tensor, mask: Tensor, q: float) -> Tensor:
     """Per-row quantile ``q`` in [0,1] of ``x`` ``(B,N)`` over ``mask`` (nearest rank); NaN for empty rows."""
+    if x.shape[1] == 0:
+        return x.new_full((x.shape[0],), math.nan)
     big = torch.finfo(x.dtype).max
     xs = torch.sort(torch.where(mask, x, torch.full_like(x, big)), dim=1).values
     n = mask.sum(1)
@@ -81,7 +118,12 @@ def _solve(A: Tensor, b: Tensor) -> Tensor:
     n = A.shape[-1]
     eye = torch.eye(n, dtype=A.dtype, device=A.device)
     scale = torch.diagonal(A, dim1=-2, dim2=-1).abs().amax(-1).clamp_min(1e-30)
-    return torch.linalg.solve(A + 1e-12 * scale[..., None, None] * eye, b[..., None])[..., 0]
+    # solve_ex: a sample whose system is still singular (in float32 the ridge can vanish) must not
+    # raise for the whole batch; its step is 0 and its fit is flagged by the caller's checks
+    sol, info = torch.linalg.solve_ex(A + 1e-12 * scale[..., None, None] * eye, b[..., None])
+    sol = sol[..., 0]
+    bad = (info != 0)[..., None] | ~torch.isfinite(sol)
+    return torch.where(bad, torch.zeros_like(sol), sol)
 
 
 def _fit_circle_nd(p: Tensor, w: Tensor, iters: int) -> tuple[Tensor, Tensor]:
@@ -115,16 +157,18 @@ def _fit_circle_nd(p: Tensor, w: Tensor, iters: int) -> tuple[Tensor, Tensor]:
 def fit_sphere(points: Tensor, valid: Tensor | None = None, iters: int = 10) -> dict[str, Tensor]:
     """Sphere through the points (m): ``{"center" (B,3), "radius" (B,), "rms" (B,), "ok" (B,)}``.
 
-    ``ok`` needs at least 4 valid points. ``rms`` is the root-mean-square
-    geometric residual (m).
+    ``ok`` needs at least 4 valid points that span 3-D (identical, collinear
+    or coplanar points determine no sphere: ``ok`` is False). ``rms`` is the
+    root-mean-square geometric residual (m). ``iters``: Gauss-Newton steps (int >= 0).
     """
     valid = _check(points, valid)
+    iters = check_int("iters", iters, low=0)
     w = valid.to(points.dtype)
     p = torch.where(valid[..., None], points, torch.zeros_like(points))
     c, r = _fit_circle_nd(p, w, iters)
     res = ((p - c[:, None]).norm(dim=-1) - r[:, None]) * w
     rms = (res.square().sum(1) / w.sum(1).clamp_min(1)).sqrt()
-    ok = (valid.sum(1) >= 4) & torch.isfinite(c).all(-1) & torch.isfinite(r)
+    ok = (valid.sum(1) >= 4) & torch.isfinite(c).all(-1) & torch.isfinite(r) & ~_degenerate(p, w)
     return {"center": c, "radius": r, "rms": rms, "ok": ok}
 
 
@@ -173,11 +217,16 @@ def fit_cylinder(
 
     Returns:
         ``{"center" (B,3), "radius" (B,), "height" (B,), "axis" (B,3),
-        "rms" (B,) side points' RMS distance to the lateral surface (m), "ok" (B,)}``.
+        "rms" (B,) side points' RMS distance to the lateral surface (m), "ok" (B,)}``;
+        ``ok`` needs 5 valid points whose side points span the plane (a circle
+        through collinear points is not determined).
     """
     valid = _check(points, valid)
+    iters = check_int("iters", iters, low=0)
+    cap_fraction = _check_fraction("cap_fraction", cap_fraction)
+    trim = _check_fraction("trim", trim, 0.5)
     B = points.shape[0]
-    u, e1, e2 = _plane_basis(_vec("up", up, B, points, (0.0, 0.0, 1.0)))
+    u, e1, e2 = _plane_basis(_vec("up", up, B, points, (0.0, 0.0, 1.0), nonzero=True))
     p = torch.where(valid[..., None], points, torch.zeros_like(points))
     h = (p * u[:, None]).sum(-1)
     h_lo, h_hi = _height_range(h, valid, trim)
@@ -191,7 +240,7 @@ def fit_cylinder(
     rms = (res.square().sum(1) / w.sum(1).clamp_min(1)).sqrt()
     h_mid = 0.5 * (h_lo + h_hi)
     center = c2[:, :1] * e1 + c2[:, 1:] * e2 + h_mid[:, None] * u
-    ok = (valid.sum(1) >= 5) & torch.isfinite(center).all(-1)
+    ok = (valid.sum(1) >= 5) & torch.isfinite(center).all(-1) & ~_degenerate(xy, w)
     return {"center": center, "radius": r, "height": h_hi - h_lo, "axis": u, "rms": rms, "ok": ok}
 
 
@@ -200,6 +249,8 @@ def _supported_bottom(h_lo: Tensor, h_hi: Tensor, support: Tensor | None, reach:
     farther than ``reach`` (m) below it (beyond that the "support" is another surface), else ``h_lo``."""
     if support is None:
         return h_lo
+    if isinstance(support, Tensor):
+        check_same_device("points", h_lo, support=support)
     support = torch.as_tensor(support, dtype=h_lo.dtype, device=h_lo.device)
     check_shape("support", support, list(h_lo.shape), expected=str(tuple(h_lo.shape)))
     use = torch.isfinite(support) & (support <= h_lo + 0.002) & (support >= h_lo - reach) & (support < h_hi)
@@ -239,12 +290,23 @@ def fit_box(
     Returns:
         ``{"center" (B,3), "size" (B,3) footprint a, b and height, "yaw" (B,)
         rad about ``up`` from the plane basis, "rms" (B,) the side points' RMS
-        distance to the nearest footprint edge (m), "ok" (B,)}``.
+        distance to the nearest footprint edge (m), "ok" (B,)}``; ``ok`` needs 4
+        valid points with a footprint of non-zero extent.
     """
     valid = _check(points, valid)
+    n_angles = check_int("n_angles", n_angles, low=1)
+    trim = _check_fraction("trim", trim, 0.5)
+    thin_ratio = check_number("thin_ratio", thin_ratio, low=0.0, high=1.0)
+    closeness_floor = check_number("closeness_floor", closeness_floor, low=0.0, low_open=True)
+    cap_fraction = _check_fraction("cap_fraction", cap_fraction)
     B = points.shape[0]
-    u, e1, e2 = _plane_basis(_vec("up", up, B, points, (0.0, 0.0, 1.0)))
+    u, e1, e2 = _plane_basis(_vec("up", up, B, points, (0.0, 0.0, 1.0), nonzero=True))
     view = _vec("viewpoint", viewpoint, B, points, (0.0, 0.0, 0.0))
+    if points.shape[1] == 0:  # no point: nothing to fit (the reductions below need one)
+        nan = points.new_full((B, 3), math.nan)
+        z = points.new_zeros(B)
+        return {"center": nan, "size": nan.clone(), "yaw": z, "rms": z.clone(),
+                "ok": torch.zeros(B, dtype=torch.bool, device=points.device)}  # fmt: skip
     p = torch.where(valid[..., None], points, torch.zeros_like(points))
     h = (p * u[:, None]).sum(-1)
     h_lo, h_hi = _height_range(h, valid, trim)
@@ -307,7 +369,11 @@ def fit_box(
     h_mid = 0.5 * (h_lo + h_hi)
     center = ex[:, None] * e1 + ey[:, None] * e2 + h_mid[:, None] * u
     size = torch.stack([a_len, b_len, h_hi - h_lo], -1)
-    ok = (valid.sum(1) >= 4) & torch.isfinite(center).all(-1)
+    # a footprint of no extent (identical or vertically stacked points) places no box
+    extent = torch.maximum(xh - xl, yh - yl)
+    scale = torch.maximum(torch.maximum(xl.abs(), xh.abs()), torch.maximum(yl.abs(), yh.abs()))
+    flat = ~(extent > 64 * torch.finfo(points.dtype).eps * scale)
+    ok = (valid.sum(1) >= 4) & torch.isfinite(center).all(-1) & ~flat
     return {"center": center, "size": size, "yaw": th[best], "rms": rms, "ok": ok}
 
 
@@ -350,22 +416,28 @@ def support_height(
     check_shape("mask", mask, [B, 1, H, W], expected=f"({B},1,{H},{W})")
     if mask.dtype != torch.bool:
         raise TypeError(f"mask: expected bool, got {mask.dtype}")
-    if bin_m <= 0 or below_m <= 0 or radius_m <= 0:
-        raise ValueError(f"bin_m, below_m, radius_m: expected > 0, got {bin_m}, {below_m}, {radius_m}")
-    if stride < 1:
-        raise ValueError(f"stride: expected >= 1, got {stride}")
-    u = _vec("up", up, B, cloud, (0.0, 0.0, 1.0))
+    check_same_device("cloud", cloud, mask=mask)
+    radius_m = check_number("radius_m", radius_m, low=0.0, low_open=True)
+    below_m = check_number("below_m", below_m, low=0.0, low_open=True)
+    bin_m = check_number("bin_m", bin_m, low=0.0, low_open=True)
+    if (below_m + 0.005) / bin_m > _MAX_BINS:
+        raise ValueError(f"bin_m: expected at most {_MAX_BINS} bins over below_m + 5 mm, got bin_m = {bin_m}")
+    min_points = check_int("min_points", min_points, low=1)
+    exclude_px = check_int("exclude_px", exclude_px, low=0)
+    stride = check_int("stride", stride, low=1)
+    u = _vec("up", up, B, cloud, (0.0, 0.0, 1.0), nonzero=True)
     u = u / u.norm(dim=-1, keepdim=True).clamp_min(1e-30)
     obj_pts = cloud[mask[:, 0]]  # the object at full resolution: its lowest point matters
     counts_obj = mask.flatten(1).sum(1)
     cloud_full = cloud
     cloud = cloud[:, ::stride, ::stride]
     grown = _grow(mask[:, 0, ::stride, ::stride], -(-exclude_px // stride))
-    pts = cloud.reshape(B, -1, 3)
+    n_px = cloud.shape[1] * cloud.shape[2]  # spelled out: -1 is ambiguous for an empty batch
+    pts = cloud.reshape(B, n_px, 3)
     finite = torch.isfinite(pts).all(-1)
     p = torch.where(finite[..., None], pts, torch.zeros_like(pts))
     h = (p * u[:, None]).sum(-1)
-    around = finite & ~grown.reshape(B, -1)
+    around = finite & ~grown.reshape(B, n_px)
     # the object's centre and its lowest height (1% quantile) from its own points, packed per sample
     owner = torch.repeat_interleave(torch.arange(B, device=cloud.device), counts_obj)
     ok_pts = torch.isfinite(obj_pts).all(-1)
@@ -388,6 +460,10 @@ def support_height(
     height = _ordered_sum(torch.where(near, h, 0.0).to(torch.float64), 1) / near.sum(1).clamp_min(1)
     height = height.to(h.dtype)
     return torch.where(found, height, torch.full_like(height, math.nan))
+
+
+#: bins of the support-height histogram at most (a tiny ``bin_m`` would ask for memory without bound)
+_MAX_BINS = 1 << 20
 
 
 def _ordered_sum(x: Tensor, dim: int) -> Tensor:
@@ -438,9 +514,12 @@ def _above_support(points: Tensor, valid: Tensor, up: Tensor | None, support: Te
     """Drop the points more than ``margin`` (m) under the support plane (a leak of the mask onto the table's
     front face or the floor): nothing of an object standing on it lies there."""
     B = points.shape[0]
-    u = _vec("up", up, B, points, (0.0, 0.0, 1.0))
+    u = _vec("up", up, B, points, (0.0, 0.0, 1.0), nonzero=True)
     u = u / u.norm(dim=-1, keepdim=True).clamp_min(1e-30)
+    if isinstance(support, Tensor):
+        check_same_device("points", points, support=support)
     support = torch.as_tensor(support, dtype=points.dtype, device=points.device)
+    check_shape("support", support, [B], expected=f"({B},)")
     h = (torch.nan_to_num(points) * u[:, None]).sum(-1)
     below = torch.isfinite(support)[:, None] & (h < (support - margin)[:, None])
     kept = valid & ~below
@@ -463,9 +542,14 @@ def select_primitive(
     sphere, its radius is at most ``max_sphere_radius_m`` (a flat face fits
     a huge sphere well). Of the plausible ones the smallest RMS residual
     wins, the recognised ``label`` ``(B,)``'s residual being divided by
-    ``label_margin`` first: the geometry overrides the classifier only
-    when it is clearly better. ``-1`` where none is plausible.
+    ``label_margin`` (finite, > 0) first: the geometry overrides the classifier
+    only when it is clearly better. ``-1`` where none is plausible. The two
+    distances are > 0 (``inf`` allowed: no bound).
     """
+    label_margin = check_number("label_margin", label_margin, low=0.0, low_open=True)
+    max_offset_m = check_number("max_offset_m", max_offset_m, low=0.0, low_open=True, finite=False)
+    max_sphere_radius_m = check_number("max_sphere_radius_m", max_sphere_radius_m, low=0.0, low_open=True, finite=False)
+    _check_label(label, surface.shape[0])
     rms = torch.stack([f["rms"] for f in fits], 1)  # (B,3)
     centers = torch.stack([f["center"] for f in fits], 1)
     ok = torch.stack([f["ok"] for f in fits], 1)
@@ -491,8 +575,8 @@ def fit_primitive(
 
     Args:
         points: ``(B,N,3)`` (m). valid: ``(B,N)`` bool or None.
-        label: ``(B,)`` int64 index into ``TARGET_CLASSES`` (cylinder, box,
-            sphere); any other value means "not recognised".
+        label: ``(B,)`` integer index into ``TARGET_CLASSES`` (cylinder, box,
+            sphere), or -1 for "not recognised"; any other value is refused.
         up, viewpoint, support: see :func:`fit_cylinder` / :func:`fit_box`.
 
     Returns:
@@ -501,13 +585,19 @@ def fit_primitive(
     """
     valid = _check(points, valid)
     _check_label(label, points.shape[0])
+    check_same_device("points", points, label=label)
     return _pick(_fits(points, valid, up, viewpoint, support), label)
 
 
 def _check_label(label: Tensor, B: int) -> None:
     check_shape("label", label, [B], expected=f"({B},)")
-    if label.is_floating_point():
+    if label.is_floating_point() or label.is_complex() or label.dtype == torch.bool:
         raise TypeError(f"label: expected integer class indices, got {label.dtype}")
+    if label.numel() and bool(((label < -1) | (label > 2)).any()):
+        bad = label[(label < -1) | (label > 2)][0].item()
+        raise ValueError(
+            f"label: expected class indices 0..2 (cylinder, box, sphere) or -1 (not recognised), got {bad}"
+        )
 
 
 def _pick(fits: tuple[dict, dict, dict], label: Tensor) -> tuple[Tensor, Tensor]:
@@ -553,6 +643,9 @@ def primitive_centroid(
         raise ValueError(f"select: expected 'label' or 'residual', got {select!r}")
     valid = _check(points, valid)
     _check_label(label, points.shape[0])
+    check_same_device("points", points, label=label)
+    label_margin = check_number("label_margin", label_margin, low=0.0, low_open=True)
+    max_offset_m = check_number("max_offset_m", max_offset_m, low=0.0, low_open=True, finite=False)
     surf, ok = cloud_centroid(points, valid)
     fits = _fits(points, valid, up, viewpoint, support)
     shape = select_primitive(fits, surf, label, label_margin, max_offset_m) if select == "residual" else label

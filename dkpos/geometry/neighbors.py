@@ -35,7 +35,7 @@ import math
 import torch
 from torch import Tensor
 
-from dkpos._checks import check_floating, check_shape
+from dkpos._checks import check_floating, check_same_device, check_same_dtype, check_shape
 
 __all__ = ["knn", "knn_self", "organized_knn_sum"]
 
@@ -50,6 +50,7 @@ def _check_cloud(name: str, points: Tensor, valid: Tensor | None) -> Tensor:
     check_shape(f"{name}_valid", valid, [points.shape[0], points.shape[1]], expected="(B,N)")
     if valid.dtype != torch.bool:
         raise TypeError(f"{name}_valid: expected a bool mask, got {valid.dtype}")
+    check_same_device(name, points, **{f"{name}_valid": valid})
     return valid & torch.isfinite(points).all(-1)
 
 
@@ -406,6 +407,8 @@ def knn(
     rvalid = _check_cloud("points", points, valid)
     if query.shape[0] != points.shape[0]:
         raise ValueError(f"points: expected batch {query.shape[0]} like query, got {points.shape[0]}")
+    check_same_device("query", query, points=points)
+    check_same_dtype("query", query, points=points)
     if not isinstance(k, int) or isinstance(k, bool) or k < 1:
         raise ValueError(f"k: expected an int >= 1, got {k!r}")
     if max_radius is not None and not (max_radius > 0 and math.isfinite(max_radius)):
@@ -422,6 +425,8 @@ def knn(
         check_shape("self_index", self_index, [B, Q], expected=f"({B},{Q})")
     if radius_hint is not None:
         check_shape("radius_hint", radius_hint, [B, Q], expected=f"({B},{Q})")
+        if radius_hint.is_floating_point() and bool(torch.isnan(radius_hint).any()):
+            raise ValueError("radius_hint: expected upper bounds (inf where unknown), got NaN")
     with torch.no_grad():
         return _knn(
             query.detach(),
@@ -445,7 +450,7 @@ def _knn(query, points, k, qvalid, rvalid, self_index, max_radius, cell_size, ra
     out_idx = torch.full((B * Q, k), -1, dtype=torch.int64, device=device)
     r_flat = rvalid.reshape(-1).nonzero().squeeze(1)  # global ref ids b*N+i
     q_flat = qvalid.reshape(-1).nonzero().squeeze(1)
-    if q_flat.numel() == 0:
+    if q_flat.numel() == 0 or r_flat.numel() == 0:  # nothing to search for, or nothing to find
         return out_d2.view(B, Q, k), out_idx.view(B, Q, k)
     r_b = torch.div(r_flat, N, rounding_mode="floor")
     q_b = torch.div(q_flat, Q, rounding_mode="floor")

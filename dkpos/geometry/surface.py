@@ -26,7 +26,7 @@ import os
 import torch
 from torch import Tensor
 
-from dkpos._checks import check_floating, check_shape
+from dkpos._checks import check_finite, check_floating, check_int, check_number, check_same_device, check_shape
 from dkpos.geometry.neighbors import knn, knn_self
 
 __all__ = [
@@ -104,11 +104,26 @@ def marching_tetrahedra(
     dev, dt = field.device, field.dtype
     if min(X, Y, Z) < 2:
         raise ValueError(f"field: expected at least 2 samples along each axis, got {tuple(field.shape[1:])}")
+    level = check_number("level", level)
+    if isinstance(origin, Tensor):
+        check_same_device("field", field, origin=origin)
     org = torch.zeros(B, 3, dtype=dt, device=dev) if origin is None else torch.as_tensor(origin, dtype=dt, device=dev)
     if org.shape == (3,):
         org = org.expand(B, 3)
     check_shape("origin", org, [B, 3], expected=f"(3,) or ({B},3)")
-    sp = torch.as_tensor(spacing, dtype=dt, device=dev).expand(3)
+    check_finite("origin", org)
+    if isinstance(spacing, Tensor):
+        check_same_device("field", field, spacing=spacing)
+    elif isinstance(spacing, bool) or not isinstance(spacing, (int, float)):
+        raise TypeError(f"spacing: expected a number or a (3,) tensor, got {type(spacing).__name__}")
+    sp = torch.as_tensor(spacing, dtype=dt, device=dev)
+    if sp.dim() > 1 or sp.numel() not in (1, 3):
+        raise ValueError(f"spacing: expected a scalar or (3,), got {tuple(sp.shape)}")
+    sp = sp.expand(3)
+    if not bool((torch.isfinite(sp) & (sp > 0)).all()):
+        raise ValueError("spacing: expected positive finite grid steps")
+    if B == 0:
+        return []
     strides = torch.tensor([Y * Z, Z, 1], dtype=torch.int64, device=dev)
     n_grid = X * Y * Z
     f = field.reshape(B, -1)
@@ -208,15 +223,16 @@ def estimate_normals(
     neighbourhood covariance (point included), as Open3D's
     ``estimate_normals``; its sign makes it face ``viewpoint`` (``(3,)`` or
     ``(B,3)``, default the origin: the camera for camera-frame points).
-    Invalid points get NaN.
+    Invalid points get NaN. ``k``: an int >= 1; ``viewpoint`` finite.
     """
     check_shape("points", points, ["B", "N", 3], expected="(B,N,3)")
     check_floating("points", points)
+    k = check_int("k", k, low=1)
     B, N, _ = points.shape
-    valid = torch.isfinite(points).all(-1) if valid is None else valid & torch.isfinite(points).all(-1)
+    valid = _valid(points, valid)
     _, idx = knn_self(points, k, valid)
     have = idx >= 0
-    nb = torch.gather(points.nan_to_num(0.0), 1, idx.clamp_min(0).reshape(B, -1)[..., None].expand(-1, -1, 3))
+    nb = torch.gather(points.nan_to_num(0.0), 1, idx.clamp_min(0).reshape(B, N * k)[..., None].expand(-1, -1, 3))
     nb = nb.reshape(B, N, k, 3)
     allp = torch.cat([points.nan_to_num(0.0)[:, :, None], nb], 2)  # (B,N,k+1,3)
     w = torch.cat([torch.ones_like(have[..., :1]), have], 2).to(points.dtype)
@@ -226,8 +242,12 @@ def estimate_normals(
     _, vec = torch.linalg.eigh(cov)
     n = vec[..., 0]
     vp = torch.zeros(3, dtype=points.dtype, device=points.device) if viewpoint is None else viewpoint
+    if isinstance(vp, Tensor):
+        check_same_device("points", points, viewpoint=vp)
     vp = torch.as_tensor(vp, dtype=points.dtype, device=points.device)
     vp = vp.expand(B, 3) if vp.shape == (3,) else vp
+    check_shape("viewpoint", vp, [B, 3], expected=f"(3,) or ({B},3)")
+    check_finite("viewpoint", vp)
     to_view = vp[:, None] - points
     n = torch.where(((n * to_view).sum(-1) < 0)[..., None], -n, n)
     return torch.where(valid[..., None], n, torch.full_like(n, math.nan))
@@ -251,23 +271,38 @@ def cloud_sdf_grid(
 
     Returns:
         ``field`` ``(B,X,Y,Z)`` (a common shape, NaN beyond each sample's
-        box) and ``origin`` ``(B,3)``; the step is ``voxel``.
+        box) and ``origin`` ``(B,3)``; the step is ``voxel``. A sample without
+        a valid point gives an all-NaN field. The grid may hold at most
+        ``2**25`` nodes (``ValueError`` naming ``voxel`` otherwise).
     """
     check_shape("points", points, ["B", "N", 3], expected="(B,N,3)")
+    check_floating("points", points)
     check_shape("normals", normals, list(points.shape), expected=str(tuple(points.shape)))
-    if not voxel > 0:
-        raise ValueError(f"voxel: expected a positive grid step (m), got {voxel}")
-    valid = torch.isfinite(points).all(-1) if valid is None else valid & torch.isfinite(points).all(-1)
+    check_same_device("points", points, normals=normals)
+    voxel = check_number("voxel", voxel, low=0.0, low_open=True)
+    if max_distance is not None:
+        max_distance = check_number("max_distance", max_distance, low=0.0, low_open=True)
+    padding = check_int("padding", padding, low=0)
+    valid = _valid(points, valid)
     valid = valid & torch.isfinite(normals).all(-1)
     B = points.shape[0]
+    if points.shape[1] == 0:  # no point: the reductions below need one; a padding one changes nothing
+        points = points.new_full((B, 1, 3), math.nan)
+        normals = points.clone()
+        valid = torch.zeros((B, 1), dtype=torch.bool, device=points.device)
     big = torch.finfo(points.dtype).max
     lo = torch.where(valid[..., None], points, big).amin(1) - padding * voxel
     hi = torch.where(valid[..., None], points, -big).amax(1) + padding * voxel
     empty = ~valid.any(1)
     lo = torch.where(empty[:, None], 0.0, lo)
     hi = torch.where(empty[:, None], voxel, hi)
-    dims = torch.ceil((hi - lo) / voxel).to(torch.int64) + 1
-    X, Y, Z = (int(v) for v in dims.amax(0).clamp_min(2))
+    steps = torch.ceil((hi - lo) / voxel)
+    if B and not bool((steps.amax(0).clamp_min(1) + 1).prod() <= _MAX_GRID_NODES):
+        raise ValueError(
+            f"voxel: a {voxel} m grid over the clouds' extent would hold more than {_MAX_GRID_NODES} nodes"
+        )
+    dims = steps.to(torch.int64) + 1
+    X, Y, Z = (int(v) for v in dims.amax(0).clamp_min(2)) if B else (2, 2, 2)
     gi = torch.stack(
         torch.meshgrid(
             torch.arange(X, device=points.device),
@@ -290,6 +325,21 @@ def cloud_sdf_grid(
     return fval.reshape(B, X, Y, Z), lo
 
 
+#: nodes of a signed-distance grid at most (about 0.8 GB of float64 node coordinates)
+_MAX_GRID_NODES = 1 << 25
+
+
+def _valid(points: Tensor, valid: Tensor | None) -> Tensor:
+    finite = torch.isfinite(points).all(-1)
+    if valid is None:
+        return finite
+    check_shape("valid", valid, list(points.shape[:2]), expected=str(tuple(points.shape[:2])))
+    if valid.dtype != torch.bool:
+        raise TypeError(f"valid: expected a bool mask, got {valid.dtype}")
+    check_same_device("points", points, valid=valid)
+    return valid & finite
+
+
 def mesh_cloud(
     points: Tensor,
     valid: Tensor | None = None,
@@ -308,7 +358,8 @@ def mesh_cloud(
         max_distance: how far from the data the surface is continued.
 
     Returns:
-        one ``(vertices (V,3), faces (F,3))`` per sample.
+        one ``(vertices (V,3), faces (F,3))`` per sample (empty for a sample
+        without valid points; an empty list for an empty batch).
     """
     normals = estimate_normals(points, valid, k_normals, viewpoint)
     field, origin = cloud_sdf_grid(points, normals, valid, voxel, max_distance)
@@ -410,11 +461,22 @@ def write_ply(
 
 
 def read_ply(path: str | os.PathLike) -> tuple[Tensor, Tensor | None]:
-    """Read a PLY written by :func:`write_ply` (or any float-xyz, int-list-face PLY): ``(vertices, faces)``."""
-    import numpy as np
+    """Read a PLY written by :func:`write_ply` (or any float-xyz, int-list-face PLY): ``(vertices, faces)``.
 
+    A file that is not such a PLY (no header, unknown types, too short a body) raises ``ValueError``
+    naming the path.
+    """
     with open(path, "rb") as fh:
         data = fh.read()
+    try:
+        return _parse_ply(data)
+    except (ValueError, KeyError, IndexError, UnicodeDecodeError) as e:
+        raise ValueError(f"path: {os.fspath(path)!r} is not a readable PLY file ({type(e).__name__}: {e})") from None
+
+
+def _parse_ply(data: bytes) -> tuple[Tensor, Tensor | None]:
+    import numpy as np
+
     end = data.index(b"end_header") + len(b"end_header")
     end = data.index(b"\n", end) + 1
     header = data[:end].decode("ascii").splitlines()

@@ -4,7 +4,14 @@ Conventions (DESIGN.md): ``T_a_b`` maps coordinates in frame ``b`` to frame
 ``a``, ``p_a = T_a_b @ p_b``; so ``T_base_cam = T_base_ee @ T_ee_cam``.
 Transforms are ``(...,4,4)`` homogeneous matrices, rotations ``(...,3,3)``,
 points ``(...,3)``. Leading dimensions broadcast. dtype and device follow the
-inputs, and every function is differentiable.
+inputs (the tensors of one call must share both: ``TypeError``/``ValueError``
+otherwise), and every function is differentiable.
+
+NaN policy: a transform, rotation, translation, angle or rotation vector with
+a NaN or infinite entry is refused (``ValueError`` naming the argument); a
+transform is a parameter, one bad entry would corrupt every point. Points
+are data: :func:`transform_points` maps a NaN point (an invalid pixel of an
+organized cloud) to a NaN point.
 """
 
 from __future__ import annotations
@@ -12,7 +19,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from dkpos._checks import check_floating, check_shape
+from dkpos._checks import check_finite, check_floating, check_same_device, check_same_dtype, check_shape
 
 __all__ = [
     "make_transform",
@@ -32,6 +39,14 @@ __all__ = [
 ]
 
 
+def _check_param(name: str, x: Tensor, pattern: list) -> Tensor:
+    """A transform-like parameter: the shape, a floating dtype, finite entries."""
+    check_shape(name, x, pattern)
+    check_floating(name, x)
+    check_finite(name, x)
+    return x
+
+
 def make_transform(rotation: Tensor | None = None, translation: Tensor | None = None) -> Tensor:
     """Build ``(...,4,4)`` from a rotation ``(...,3,3)`` and/or a translation ``(...,3)``.
 
@@ -39,11 +54,14 @@ def make_transform(rotation: Tensor | None = None, translation: Tensor | None = 
     dimensions broadcast.
     """
     if rotation is None and translation is None:
-        raise ValueError("make_transform: give a rotation, a translation or both")
+        raise ValueError("rotation, translation: give a rotation, a translation or both")
     if rotation is not None:
-        check_shape("rotation", rotation, ["...", 3, 3])
+        _check_param("rotation", rotation, ["...", 3, 3])
     if translation is not None:
-        check_shape("translation", translation, ["...", 3])
+        _check_param("translation", translation, ["...", 3])
+    if rotation is not None and translation is not None:
+        check_same_dtype("rotation", rotation, translation=translation)
+        check_same_device("rotation", rotation, translation=translation)
     ref = rotation if rotation is not None else translation
     if rotation is None:
         rotation = torch.eye(3, dtype=ref.dtype, device=ref.device).expand(*translation.shape[:-1], 3, 3)
@@ -65,22 +83,25 @@ def translation(t: Tensor) -> Tensor:
 
 def rotation_part(T: Tensor) -> Tensor:
     """``(...,3,3)`` rotation block of ``T`` ``(...,4,4)``."""
-    check_shape("T", T, ["...", 4, 4])
+    _check_param("T", T, ["...", 4, 4])
     return T[..., :3, :3]
 
 
 def translation_part(T: Tensor) -> Tensor:
     """``(...,3)`` translation column of ``T`` ``(...,4,4)``."""
-    check_shape("T", T, ["...", 4, 4])
+    _check_param("T", T, ["...", 4, 4])
     return T[..., :3, 3]
 
 
 def compose(*transforms: Tensor) -> Tensor:
     """Product ``T1 @ T2 @ ... @ Tk`` of ``(...,4,4)`` transforms, broadcasting."""
     if not transforms:
-        raise ValueError("compose: give at least one transform")
+        raise ValueError("transforms: give at least one transform")
     for i, T in enumerate(transforms):
-        check_shape(f"transforms[{i}]", T, ["...", 4, 4])
+        _check_param(f"transforms[{i}]", T, ["...", 4, 4])
+    others = {f"transforms[{i}]": T for i, T in enumerate(transforms[1:], start=1)}
+    check_same_dtype("transforms[0]", transforms[0], **others)
+    check_same_device("transforms[0]", transforms[0], **others)
     out = transforms[0]
     for T in transforms[1:]:
         out = out @ T
@@ -89,7 +110,7 @@ def compose(*transforms: Tensor) -> Tensor:
 
 def invert(T: Tensor) -> Tensor:
     """Closed-form inverse of a rigid transform ``(...,4,4)``: ``[R^T, -R^T t]``."""
-    check_shape("T", T, ["...", 4, 4])
+    _check_param("T", T, ["...", 4, 4])
     R_t = T[..., :3, :3].transpose(-1, -2)
     t = T[..., :3, 3]
     return make_transform(R_t, -(R_t @ t[..., None])[..., 0])
@@ -99,19 +120,28 @@ def transform_points(T: Tensor, points: Tensor) -> Tensor:
     """Apply ``T`` ``(...,4,4)`` to ``points`` ``(...,3)``: ``R p + t``.
 
     Leading dimensions broadcast: for a batch of clouds ``(B,N,3)`` and
-    transforms ``(B,4,4)`` pass ``T[:, None]``. NaN points stay NaN.
+    transforms ``(B,4,4)`` pass ``T[:, None]``. ``T`` must be finite; NaN
+    points stay NaN. Both floating, of one dtype and device.
     """
-    check_shape("T", T, ["...", 4, 4])
+    _check_param("T", T, ["...", 4, 4])
     check_shape("points", points, ["...", 3])
+    check_floating("points", points)
+    check_same_dtype("T", T, points=points)
+    check_same_device("T", T, points=points)
     R = T[..., :3, :3]
     t = T[..., :3, 3]
     return (R @ points[..., None])[..., 0] + t
 
 
 def _axis_rotation(angle: Tensor, axis: int) -> Tensor:
+    if isinstance(angle, bool) or not isinstance(angle, (Tensor, int, float)):
+        raise TypeError(f"angle: expected a tensor or a number, got {type(angle).__name__}")
     angle = torch.as_tensor(angle)
+    if angle.dtype == torch.bool or angle.is_complex():
+        raise TypeError(f"angle: expected real angles, got {angle.dtype}")
     if not angle.is_floating_point():
         angle = angle.to(torch.get_default_dtype())
+    check_finite("angle", angle)
     c, s = torch.cos(angle), torch.sin(angle)
     one, zero = torch.ones_like(angle), torch.zeros_like(angle)
     if axis == 0:
@@ -140,7 +170,7 @@ def rot_z(angle: Tensor | float) -> Tensor:
 
 def skew(v: Tensor) -> Tensor:
     """Cross-product matrix ``(...,3,3)`` of ``v`` ``(...,3)``: ``skew(a) @ b == a x b``."""
-    check_shape("v", v, ["...", 3])
+    _check_param("v", v, ["...", 3])
     x, y, z = v.unbind(-1)
     zero = torch.zeros_like(x)
     return torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).reshape(*v.shape, 3)
@@ -148,7 +178,7 @@ def skew(v: Tensor) -> Tensor:
 
 def vee(M: Tensor) -> Tensor:
     """Inverse of :func:`skew` on the antisymmetric part of ``M`` ``(...,3,3)`` -> ``(...,3)``."""
-    check_shape("M", M, ["...", 3, 3])
+    _check_param("M", M, ["...", 3, 3])
     return 0.5 * torch.stack(
         [M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]], dim=-1
     )
@@ -160,8 +190,7 @@ def axis_angle_to_matrix(axis_angle: Tensor) -> Tensor:
     Stable and differentiable at zero angle (Taylor series of sin(x)/x and
     (1-cos x)/x^2 below a small threshold).
     """
-    check_shape("axis_angle", axis_angle, ["...", 3])
-    check_floating("axis_angle", axis_angle)
+    _check_param("axis_angle", axis_angle, ["...", 3])
     theta2 = (axis_angle * axis_angle).sum(-1)
     small = theta2 < 1e-8
     theta2_safe = torch.where(small, torch.ones_like(theta2), theta2)
@@ -182,8 +211,7 @@ def matrix_to_axis_angle(R: Tensor) -> Tensor:
     antisymmetric part vanishes and the general form loses all precision.
     At exactly pi the sign of the axis is arbitrary (both are correct).
     """
-    check_shape("R", R, ["...", 3, 3])
-    check_floating("R", R)
+    _check_param("R", R, ["...", 3, 3])
     v = vee(R)  # sin(theta) * n
     cos = ((R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1) / 2).clamp(-1.0, 1.0)
     sin2 = (v * v).sum(-1)

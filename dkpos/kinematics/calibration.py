@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from dkpos._checks import check_finite, check_floating, check_shape
+from dkpos._checks import check_finite, check_floating, check_number, check_same_device, check_shape
 from dkpos.geometry.transforms import matrix_to_axis_angle
 from dkpos.kinematics.dh import DH_PARAMETERS, DHChain
 
@@ -72,10 +72,15 @@ def calibrate_dh(
     if not isinstance(chain, DHChain):
         raise TypeError(f"chain: expected a DHChain, got {type(chain).__name__}")
     check_shape("q", q, ["N", chain.n], expected=f"(N,{chain.n})")
+    if q.shape[0] == 0:
+        raise ValueError(f"q: expected at least one observation (N >= 1), got {tuple(q.shape)}")
     check_floating("q", q)
     check_finite("q", q)
     check_floating("observed", observed)
+    check_same_device("q", q, observed=observed)
     check_finite("observed", observed)
+    orientation_weight = check_number("orientation_weight", orientation_weight, low=0.0)
+    tolerance = check_number("tolerance", tolerance, low=0.0)
     if observed.dim() == 2:
         check_shape("observed", observed, [q.shape[0], 3], expected=f"({q.shape[0]},3) or ({q.shape[0]},4,4)")
         pose = False
@@ -92,8 +97,10 @@ def calibrate_dh(
             raise ValueError(f"mask: {name!r} is not among the fitted names {names}")
         m = torch.as_tensor(m)
         check_shape(f"mask[{name!r}]", m, [chain.n], expected=f"({chain.n},)")
+        if m.dtype != torch.bool:
+            raise TypeError(f"mask[{name!r}]: expected a bool mask, got {m.dtype}")
         masks[name] = m.to(dtype=getattr(chain, name).dtype, device=getattr(chain, name).device)
-    if not isinstance(max_iterations, int) or max_iterations < 1:
+    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
         raise ValueError(f"max_iterations: expected an int >= 1, got {max_iterations!r}")
 
     chain.requires_grad_dh(True, names=names)

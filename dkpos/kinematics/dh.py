@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from dkpos._checks import check_floating, check_shape
+from dkpos._checks import check_finite, check_floating, check_same_device, check_same_dtype, check_shape, check_tensor
 
 __all__ = ["DHLink", "DHChain", "dh_matrix", "DH_PARAMETERS"]
 
@@ -86,7 +86,8 @@ def dh_matrix(a: Tensor, alpha: Tensor, d: Tensor, theta: Tensor, modified: bool
     """Homogeneous transform ``(...,4,4)`` of DH links, from their full parameters.
 
     Args:
-        a, alpha, d, theta: ``(...)`` broadcastable tensors (m, rad, m, rad); ``theta`` and ``d``
+        a, alpha, d, theta: ``(...)`` broadcastable floating tensors of one dtype and device, finite
+            (m, rad, m, rad; ``ValueError`` naming the argument for NaN or inf); ``theta`` and ``d``
             already include the joint value.
         modified: ``False`` for standard DH ``Rz(theta) Tz(d) Tx(a) Rx(alpha)``, ``True`` for modified
             DH ``Tx(a) Rx(alpha) Rz(theta) Tz(d)``, or a bool tensor broadcastable to the others to choose
@@ -95,6 +96,27 @@ def dh_matrix(a: Tensor, alpha: Tensor, d: Tensor, theta: Tensor, modified: bool
     Returns:
         ``(...,4,4)`` with the broadcast leading shape. Differentiable in every argument.
     """
+    args = {"a": a, "alpha": alpha, "d": d, "theta": theta}
+    for name, v in args.items():
+        check_tensor(name, v)
+        check_floating(name, v)
+        check_finite(name, v)
+    check_same_dtype("a", a, alpha=alpha, d=d, theta=theta)
+    check_same_device("a", a, alpha=alpha, d=d, theta=theta)
+    if not isinstance(modified, bool):
+        check_tensor("modified", modified)
+        if modified.dtype != torch.bool:
+            raise TypeError(f"modified: expected a bool or a bool tensor, got {modified.dtype}")
+    try:
+        torch.broadcast_shapes(a.shape, alpha.shape, d.shape, theta.shape)
+    except RuntimeError:
+        shapes = ", ".join(f"{k} {tuple(v.shape)}" for k, v in args.items())
+        raise ValueError(f"a, alpha, d, theta: expected broadcastable shapes, got {shapes}") from None
+    return _dh_matrix(a, alpha, d, theta, modified)
+
+
+def _dh_matrix(a: Tensor, alpha: Tensor, d: Tensor, theta: Tensor, modified: bool | Tensor) -> Tensor:
+    """:func:`dh_matrix` without the input checks (the chain's own, already valid, tensors)."""
     a, alpha, d, theta = torch.broadcast_tensors(a, alpha, d, theta)
     ct, st = torch.cos(theta), torch.sin(theta)
     ca, sa = torch.cos(alpha), torch.sin(alpha)
@@ -236,12 +258,14 @@ class DHChain(nn.Module):
     def _check_q(self, q: Tensor) -> Tensor:
         check_shape("q", q, ["...", self.n], expected=f"(...,{self.n})")
         check_floating("q", q)
+        # a joint vector is a state, not a sample that may be missing: NaN or inf is refused
+        check_finite("q", q)
         return q
 
     # ---------------------------------------------------------- kinematics
 
     def link_transforms(self, q: Tensor) -> Tensor:
-        """The individual link transforms ``A_i`` ``(...,n,4,4)`` for joints ``q`` ``(...,n)``."""
+        """The individual link transforms ``A_i`` ``(...,n,4,4)`` for finite joints ``q`` ``(...,n)``."""
         self._check_q(q)
         a, alpha, d, theta, offset = self._params(q)
         qv = q + offset
@@ -253,10 +277,9 @@ class DHChain(nn.Module):
             theta_full = theta + qv
             d_full = d.expand_as(qv)
         modified = self.modified.to(q.device) if self._modified is None else self._modified
-        return dh_matrix(a, alpha, d_full, theta_full, modified)
+        return _dh_matrix(a, alpha, d_full, theta_full, modified)
 
     def _flat_q(self, q: Tensor) -> tuple[Tensor, tuple[int, ...]]:
-        self._check_q(q)
         lead = tuple(q.shape[:-1])
         return q.reshape(-1, self.n), lead
 
@@ -277,17 +300,21 @@ class DHChain(nn.Module):
         The key is the dtype/device of ``like`` and the parameter tensors themselves with their
         version counters: an in-place update (an optimiser step, ``copy_`` under ``no_grad``) or
         ``.to()`` invalidates it. (Writing through ``.data`` bypasses version counters; don't.)
+        Values computed under ``torch.inference_mode()`` are inference tensors, which autograd
+        cannot save for backward: they are kept in a slot of their own and only served inside
+        inference mode, so a chain used once for inference still trains afterwards.
         """
         tensors = [getattr(self, f) for f in DH_PARAMETERS] + [self.base, self.tool]
         needs_grad = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
         if needs_grad:
             return compute()
+        slot = (name, torch.is_inference_mode_enabled())
         key = (None if like is None else (like.dtype, like.device), tuple(t._version for t in tensors))
-        hit = self._cache.get(name)
+        hit = self._cache.get(slot)
         if hit is not None and hit[0] == key and all(a is b for a, b in zip(hit[2], tensors)):
             return hit[1]
         value = compute()
-        self._cache[name] = (key, value, tensors)
+        self._cache[slot] = (key, value, tensors)
         return value
 
     def _compute_constants(self, like: Tensor) -> dict:
@@ -318,8 +345,13 @@ class DHChain(nn.Module):
         (``base @ A_1 @ ... @ A_i``). The tool transform is NOT applied.
 
         Args:
-            q: joint values ``(...,n)`` (rad, or m for prismatic joints).
+            q: finite joint values ``(...,n)`` (rad, or m for prismatic joints).
         """
+        self._check_q(q)
+        return self._link_frames(q)
+
+    def _link_frames(self, q: Tensor) -> Tensor:
+        """:meth:`link_frames` without the input checks (for solvers whose iterates are valid)."""
         qf, lead = self._flat_q(q)
         c = self._constants(q)
         base = c["base"]
@@ -342,10 +374,16 @@ class DHChain(nn.Module):
     def forward_kinematics(self, q: Tensor) -> Tensor:
         """End-effector pose ``T_world_tool`` ``(...,4,4)`` for joints ``q`` ``(...,n)``.
 
-        ``base @ A_1 @ ... @ A_n @ tool``; dtype and device follow ``q``. Each link costs one small
-        GEMM with a constant matrix and two fused multiply-adds over the batch (the constant parts
-        of consecutive links are merged, see :func:`dh_split`), computed batch-last.
+        ``base @ A_1 @ ... @ A_n @ tool``; dtype and device follow ``q``, which must be finite
+        (``ValueError`` naming ``q`` otherwise). Each link costs one small GEMM with a constant matrix
+        and two fused multiply-adds over the batch (the constant parts of consecutive links are
+        merged, see :func:`dh_split`), computed batch-last.
         """
+        self._check_q(q)
+        return self._forward_kinematics(q)
+
+    def _forward_kinematics(self, q: Tensor) -> Tensor:
+        """:meth:`forward_kinematics` without the input checks (for solvers whose iterates are valid)."""
         qf, lead = self._flat_q(q)
         c = self._constants(q)
         qt = (qf + c["q_shift"]).T
@@ -377,9 +415,14 @@ class DHChain(nn.Module):
         Rows ``[v; w]``: linear velocity of the tool origin (m/s) and angular velocity (rad/s)
         per unit joint rate, so ``[v; w] = J @ qdot``. Revolute joint ``i`` with axis ``z`` through
         ``o``: ``[z x (p - o); z]``; prismatic: ``[z; 0]``. For standard DH the axis of joint ``i`` is
-        z of frame ``i-1``, for modified DH z of frame ``i``.
+        z of frame ``i-1``, for modified DH z of frame ``i``. ``q`` ``(...,n)`` must be finite.
         """
-        frames = self.link_frames(q)
+        self._check_q(q)
+        return self._jacobian(q)
+
+    def _jacobian(self, q: Tensor) -> Tensor:
+        """:meth:`jacobian` without the input checks."""
+        frames = self._link_frames(q)
         p = (frames[..., -1, :, :] @ self.tool.to(dtype=q.dtype, device=q.device))[..., :3, 3]
         if self._modified is None:
             sel = self.modified.to(q.device)[:, None, None]
@@ -415,7 +458,7 @@ class DHChain(nn.Module):
 
     def random_configurations(self, batch: int, generator: torch.Generator | None = None, dtype=None) -> Tensor:
         """``(batch,n)`` joint values drawn uniformly within ``qlim`` (float64 by default)."""
-        if not isinstance(batch, int) or batch < 0:
+        if isinstance(batch, bool) or not isinstance(batch, int) or batch < 0:
             raise ValueError(f"batch: expected a non-negative int, got {batch!r}")
         lim = self.qlim.detach()
         u = torch.rand(batch, self.n, generator=generator, dtype=torch.float64)
@@ -485,6 +528,6 @@ def dh_split(chain: DHChain, like: Tensor, fold_joint_angle: bool = False) -> tu
     d0 = torch.where(pr, d + offset, d)
     a_pre = torch.where(md, a, zero)
     alpha_pre = torch.where(md, alpha, zero)
-    pre = dh_matrix(a_pre, alpha_pre, d0, theta0, True)  # Tx(a) Rx(alpha) Rz(theta0) Tz(d0)
-    post = dh_matrix(torch.where(md, zero, a), torch.where(md, zero, alpha), zero, zero, False)
+    pre = _dh_matrix(a_pre, alpha_pre, d0, theta0, True)  # Tx(a) Rx(alpha) Rz(theta0) Tz(d0)
+    post = _dh_matrix(torch.where(md, zero, a), torch.where(md, zero, alpha), zero, zero, False)
     return pre, post

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from dkpos._checks import check_finite, check_floating, check_shape
+from dkpos._checks import check_finite, check_floating, check_same_device, check_shape, check_tensor
 from dkpos.geometry.transforms import invert, matrix_to_axis_angle, transform_points
 from dkpos.kinematics.dh import DHChain
 
@@ -52,7 +52,18 @@ BRANCHES: tuple[tuple[str, str], ...] = (("front", "up"), ("front", "down"), ("b
 
 
 def wrap_angle(x: Tensor) -> Tensor:
-    """Angles wrapped to ``[-pi, pi)``, element-wise (differentiable, gradient 1)."""
+    """Angles wrapped to ``[-pi, pi)``, element-wise (differentiable, gradient 1).
+
+    ``x``: a floating tensor of finite angles (rad); NaN or inf has no wrapped value (``ValueError``).
+    """
+    check_tensor("x", x)
+    check_floating("x", x)
+    check_finite("x", x)
+    return _wrap(x)
+
+
+def _wrap(x: Tensor) -> Tensor:
+    """:func:`wrap_angle` without the input checks."""
     return x - 2 * math.pi * torch.floor((x + math.pi) / (2 * math.pi))
 
 
@@ -205,11 +216,18 @@ def _default_chain(chain: DHChain | None) -> DHChain:
     return chain
 
 
-def _check_position(position: Tensor) -> Tensor:
+def _check_position(position: Tensor) -> tuple[Tensor, Tensor | None]:
+    """IK targets ``(B,3)``: a target with a NaN or inf coordinate is a per-sample failure, not an error.
+
+    Returns the targets with those rows replaced by the origin (so the batched solve stays finite) and
+    the ``(B,)`` finite mask, or ``None`` when every target is finite.
+    """
     check_shape("position", position, ["B", 3], expected="(B,3)")
     check_floating("position", position)
-    check_finite("position", position)
-    return position
+    finite = torch.isfinite(position).all(-1)
+    if bool(finite.all()):
+        return position, None
+    return torch.where(finite[:, None], position, torch.zeros_like(position)), finite
 
 
 def _as_batch(name: str, x: Tensor | float, like: Tensor) -> Tensor:
@@ -297,10 +315,11 @@ def paper_arm_ik(
 
     Returns:
         :class:`IKSolutions` with ``K = 4`` branches in :data:`BRANCHES` order. Batched, no loop;
-        differentiable where valid.
+        differentiable where valid. A target with a NaN or infinite coordinate is not reachable
+        (``valid = reachable = False`` on its row, finite ``q``); the other rows are unaffected.
     """
     chain = _default_chain(chain)
-    _check_position(position)
+    position, finite = _check_position(position)
     B = position.shape[0]
     k = _ik_constants(chain, position)
     geo = k["geo"]
@@ -319,6 +338,8 @@ def paper_arm_ik(
     q = torch.stack(torch.broadcast_tensors(th1, th2, th3, th4, th5), dim=-1) - k["off"]
     q, ok = _wrap_into_limits(q, k["lim"])
     within = ok.all(dim=-1)
+    if finite is not None:
+        reachable = reachable & finite[:, None]
     return IKSolutions(q=q, valid=reachable & within, reachable=reachable, within_limits=within)
 
 
@@ -375,6 +396,14 @@ def _safe_norm(v: Tensor) -> Tensor:
     return torch.sqrt(sq.clamp_min(tiny)).masked_fill(sq < tiny, 0.0)
 
 
+def _scaled_norm(v: Tensor) -> Tensor:
+    """Euclidean norm over the last dimension without overflow (scaled by the largest entry), with a
+    finite gradient at zero."""
+    s = v.detach().abs().amax(-1, keepdim=True)
+    s = torch.where(s > 0, s, torch.ones_like(s))
+    return _safe_norm(v / s) * s[..., 0]
+
+
 def _pitch_interval(geo: PaperArmGeometry, R: Tensor, Z: Tensor, c3_min: float):
     """Centre ``beta`` and half-widths ``[lo, hi]`` of the pitches whose wrist point is reachable.
 
@@ -427,13 +456,18 @@ def paper_arm_ik_position(
     Returns:
         :class:`IKResult`. Unreachable targets come back with ``valid = False`` and the candidate
         (clamped into the limits) whose EEC is closest to the target; never NaN, never an exception
-        for a bad sample.
+        for a bad sample. A target with a NaN or infinite coordinate gets ``valid = False``,
+        ``q = q_ref`` clamped into the limits, ``position_error = inf`` (no distance to it),
+        the preferred pitch and branch 0; the other rows are unaffected. A far target gives its
+        true (finite) distance: the norm is computed without overflow.
     """
     chain = _default_chain(chain)
     geo = paper_arm_geometry(chain)
-    _check_position(position)
-    if not isinstance(pitch_samples, int) or pitch_samples < 0:
+    position, finite = _check_position(position)
+    if isinstance(pitch_samples, bool) or not isinstance(pitch_samples, int) or pitch_samples < 0:
         raise ValueError(f"pitch_samples: expected an int >= 0, got {pitch_samples!r}")
+    if not isinstance(over_the_back, bool):
+        raise TypeError(f"over_the_back: expected a bool, got {type(over_the_back).__name__}")
     B = position.shape[0]
     dtype, device = position.dtype, position.device
     pref = _as_batch("preferred_pitch", preferred_pitch, position)
@@ -442,10 +476,16 @@ def paper_arm_ik_position(
         q_ref = k["home"].expand(B, 5)
     check_shape("q_ref", q_ref, [B, 5], expected=f"({B},5)")
     check_floating("q_ref", q_ref)
-    check_finite("q_ref", q_ref)
+    check_same_device("position", position, q_ref=q_ref)
+    check_finite("q_ref", q_ref)  # the current joints are a state: unlike a target, NaN is an error
     q_ref = q_ref.to(dtype)
     lim = chain.qlim.to(dtype=dtype, device=device)
     off = k["off"]
+    if B == 0:
+        z = position.new_zeros(0)
+        none = torch.zeros(0, dtype=torch.bool, device=device)
+        first = torch.zeros(0, dtype=torch.long, device=device)
+        return IKResult(q=position.new_zeros((0, 5)), valid=none, position_error=z, pitch=z.clone(), branch=first)
 
     p = _local(chain, position)
     psi, rxy = _azimuth(p[:, 0], p[:, 1], q_ref[:, 0] + off[0])
@@ -459,7 +499,7 @@ def paper_arm_ik_position(
     R = plane_sign[None, :] * rxy[:, None]  # (B,2)
     pref_plane = torch.stack([pref, math.pi - pref], dim=-1)  # (B,2) preferred pitch in each plane
     beta, lo, hi, feasible = _pitch_interval(geo, R, Z[:, None], c3_min)
-    delta = wrap_angle(pref_plane - beta)
+    delta = _wrap(pref_plane - beta)
     sgn = torch.where(delta >= 0, 1.0, -1.0).to(dtype)
     proj = beta + sgn * torch.minimum(torch.maximum(delta.abs(), lo), hi)
     proj = torch.where(feasible, proj, beta)  # unreachable: stretch towards the target
@@ -479,6 +519,13 @@ def paper_arm_ik_position(
             branch.index_copy(0, idx, b2),
             position_error.index_copy(0, idx, e2),
         )
+    if finite is not None:  # targets with no position: the current joints, flagged
+        bad = ~finite
+        q_best = torch.where(bad[:, None], torch.minimum(torch.maximum(q_ref, lim[:, 0]), lim[:, 1]), q_best)
+        valid_best = valid_best & finite
+        position_error = torch.where(bad, torch.full_like(position_error, math.inf), position_error)
+        pitch_best = torch.where(bad, _wrap(pref), pitch_best)
+        branch = torch.where(bad, torch.zeros_like(branch), branch)
     return IKResult(q=q_best, valid=valid_best, position_error=position_error, pitch=pitch_best, branch=branch)
 
 
@@ -501,9 +548,9 @@ def _best_candidate(ctx, phi: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, T
     allowed = torch.ones_like(back) if over_the_back else ~back
     valid = reachable & ok.all(-1) & allowed
     phys_pitch = torch.where(back, math.pi - phi, phi)
-    dev = wrap_angle(phys_pitch - pref[:, None, None, None]).abs()
+    dev = _wrap(phys_pitch - pref[:, None, None, None]).abs()
     # joint distance to q_ref (wrapped), only as a tie-breaker between equally good pitches
-    dist = wrap_angle(q - q_ref[:, None, None, None, :]).norm(dim=-1)
+    dist = _wrap(q - q_ref[:, None, None, None, :]).norm(dim=-1)
     cost_valid = dev + 1e-3 * dist
     # invalid candidates: clamp into the limits and rank by the distance of their EEC to the target
     qc = torch.minimum(torch.maximum(q, lim[:, 0]), lim[:, 1])
@@ -518,12 +565,15 @@ def _best_candidate(ctx, phi: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, T
     # any valid candidate (cost < 10) beats all invalid ones; disallowed branches come last
     # (ties among invalid ones, e.g. equally far, again go to the candidate nearest q_ref)
     cost = torch.where(valid, cost_valid, 1e6 + err + 1e-6 * dist + 1e9 * (~allowed).to(dtype))
-    best = cost.reshape(B, -1).argmin(dim=1)
-    q_best = qc.reshape(B, -1, 5).gather(1, best[:, None, None].expand(B, 1, 5))[:, 0]
-    valid_best = valid.reshape(B, -1).gather(1, best[:, None])[:, 0]
-    pitch_best = wrap_angle(phys_pitch.reshape(B, -1).gather(1, best[:, None])[:, 0])
+    n_cand = 2 * P * 2  # sizes spelled out: -1 is ambiguous for an empty batch
+    best = cost.reshape(B, n_cand).argmin(dim=1)
+    q_best = qc.reshape(B, n_cand, 5).gather(1, best[:, None, None].expand(B, 1, 5))[:, 0]
+    valid_best = valid.reshape(B, n_cand).gather(1, best[:, None])[:, 0]
+    pitch_best = _wrap(phys_pitch.reshape(B, n_cand).gather(1, best[:, None])[:, 0])
     branch = (best // (P * 2)) * 2 + best % 2
-    err_best = err.reshape(B, -1).gather(1, best[:, None])[:, 0]
+    # the chosen candidate's distance again, scaled: squares of a far target's coordinates overflow
+    pc_best = pc.reshape(B, n_cand, 3).gather(1, best[:, None, None].expand(B, 1, 3))[:, 0]
+    err_best = _scaled_norm(pc_best - p)
     return q_best, valid_best, pitch_best, branch, err_best
 
 
@@ -609,11 +659,14 @@ def dls_ik(
         generator: ``torch.Generator`` for the restarts (deterministic for a given seed).
 
     Returns:
-        :class:`DLSResult`; per-sample failures are flags, never exceptions or NaN. Not differentiable
-        (runs under ``no_grad``); differentiate through :meth:`DHChain.forward_kinematics` instead.
+        :class:`DLSResult`; per-sample failures are flags, never exceptions or NaN. A target with a
+        NaN or infinite entry is such a failure: ``converged = False``, ``q`` the (clamped) start
+        joints, both errors ``inf``; the other rows are unaffected. Not differentiable (runs under
+        ``no_grad``); differentiate through :meth:`DHChain.forward_kinematics` instead.
     """
     if not isinstance(chain, DHChain):
         raise TypeError(f"chain: expected a DHChain, got {type(chain).__name__}")
+    check_tensor("target", target)
     check_floating("target", target)
     if target.dim() == 2:
         check_shape("target", target, ["B", 3], expected="(B,3) or (B,4,4)")
@@ -624,7 +677,8 @@ def dls_ik(
         check_shape("target", target, ["B", 4, 4], expected="(B,3) or (B,4,4)")
         orientation = True
         pose = target
-    check_finite("target", target)
+    finite = torch.isfinite(target.flatten(1)).all(-1)
+    missing = None if bool(finite.all()) else ~finite
     for name, v, lo in (
         ("max_iterations", max_iterations, 1),
         ("restarts", restarts, 0),
@@ -647,7 +701,10 @@ def dls_ik(
         q0 = lim.mean(dim=1).expand(B, n)
     check_shape("q0", q0, [B, n], expected=f"({B},{n})")
     check_floating("q0", q0)
+    check_same_device("target", target, q0=q0)
     check_finite("q0", q0)
+    if generator is not None and not isinstance(generator, torch.Generator):
+        raise TypeError(f"generator: expected a torch.Generator or None, got {type(generator).__name__}")
     m = 6 if orientation else 3
     weight = torch.ones(m, dtype=dtype, device=device)
     if orientation:
@@ -668,10 +725,10 @@ def dls_ik(
         return out
 
     def evaluate(q: Tensor, tgt: Tensor):
-        T = chain.forward_kinematics(q)
+        T = chain._forward_kinematics(q)  # iterates are finite by construction (rejected steps are undone)
         e, er = _pose_error(T, tgt, orientation)
-        pe = e[:, :3].norm(dim=-1)
-        re = er.norm(dim=-1) if orientation else torch.zeros_like(pe)
+        pe = _scaled_norm(e[:, :3])  # a far target's squared coordinates overflow: scale first
+        re = _scaled_norm(er) if orientation else torch.zeros_like(pe)
         return e * weight, pe, re
 
     def done_mask(pe: Tensor, re: Tensor) -> Tensor:
@@ -679,6 +736,9 @@ def dls_ik(
 
     with torch.no_grad():
         q = clamp(q0.detach().to(dtype).clone())
+        if missing is not None:  # a target that is not there: aim at the start pose, so the row stays put
+            here = chain._forward_kinematics(q)
+            pose = torch.where(missing[:, None, None], here, pose)
         e, pe, re = evaluate(q, pose)
         cost = (e * e).sum(-1)
         best = (q.clone(), pe.clone(), re.clone(), cost.clone())
@@ -694,7 +754,7 @@ def dls_ik(
             iterations[a] += 1
             attempt_it[a] += 1
             qa, ea, la = q[a], e[a], lam[a]
-            J = chain.jacobian(qa)
+            J = chain._jacobian(qa)
             Jw = (J if orientation else J[:, :3]) * weight[:, None]
             dq = _dls_step(Jw, ea, la, eye)
             if joint_limits:
@@ -733,9 +793,14 @@ def dls_ik(
         for dst, src in zip(best, (q, pe, re, cost)):
             dst[improved] = src[improved]
         best_q, best_pe, best_re, _ = best
+        converged = done_mask(best_pe, best_re)
+        if missing is not None:
+            converged = converged & ~missing
+            best_pe = torch.where(missing, torch.full_like(best_pe, math.inf), best_pe)
+            best_re = torch.where(missing, torch.full_like(best_re, math.inf), best_re)
     return DLSResult(
         q=best_q,
-        converged=done_mask(best_pe, best_re),
+        converged=converged,
         position_error=best_pe,
         orientation_error=best_re,
         iterations=iterations,

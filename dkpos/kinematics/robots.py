@@ -35,10 +35,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import torch
 from torch import Tensor
 
+from dkpos.config import Length, Range, check_fields, check_rule
 from dkpos.kinematics.dh import DHChain, DHLink
 
 __all__ = [
@@ -66,20 +68,40 @@ class ArmConfig:
     """
 
     # "Kinematics analysis": "the waist length is 76 mm" (J2 axis height above the base origin).
-    waist_length_m: float = 0.076
+    waist_length_m: Annotated[float, Range(ge=0, le=10)] = 0.076
     # r1, r2, r3: named in the paper, values not given; ours, chosen so the paper's target is
     # comfortably reachable (see dkpos.kinematics.robots).
-    arm_length_m: float = 0.45
-    forearm_length_m: float = 0.40
-    wrist_length_m: float = 0.15
-    # Joint limits J1..J5 (degrees; not in the paper): full waist turn, arm above the mounting
-    # plane, elbow +-150, wrist pitch +-135, full wrist roll.
-    qlim_low_deg: list[float] = field(default_factory=lambda: [-180.0, 0.0, -150.0, -135.0, -180.0])
-    qlim_high_deg: list[float] = field(default_factory=lambda: [180.0, 180.0, 150.0, 135.0, 180.0])
-    # Home configuration J1..J5 (degrees): upper arm vertical, forearm and gripper horizontal, forward.
-    home_deg: list[float] = field(default_factory=lambda: [0.0, 90.0, -90.0, 0.0, 0.0])
+    arm_length_m: Annotated[float, Range(ge=0, le=10)] = 0.45
+    forearm_length_m: Annotated[float, Range(ge=0, le=10)] = 0.40
+    wrist_length_m: Annotated[float, Range(ge=0, le=10)] = 0.15
+    # Joint limits J1..J5 (degrees in [-360, 360]; not in the paper): full waist turn, arm above the mounting
+    # plane, elbow +-150, wrist pitch +-135, full wrist roll. low <= high, joint by joint.
+    qlim_low_deg: Annotated[list[float], Range(ge=-360, le=360), Length(5)] = field(
+        default_factory=lambda: [-180.0, 0.0, -150.0, -135.0, -180.0]
+    )
+    qlim_high_deg: Annotated[list[float], Range(ge=-360, le=360), Length(5)] = field(
+        default_factory=lambda: [180.0, 180.0, 150.0, 135.0, 180.0]
+    )
+    # Home configuration J1..J5 (degrees, within the limits): upper arm vertical, forearm and gripper
+    # horizontal, forward.
+    home_deg: Annotated[list[float], Range(ge=-360, le=360), Length(5)] = field(
+        default_factory=lambda: [0.0, 90.0, -90.0, 0.0, 0.0]
+    )
     # Position-only IK: the tool pitch (approach elevation, degrees) to keep when reachable.
-    preferred_pitch_deg: float = 0.0
+    preferred_pitch_deg: Annotated[float, Range(ge=-180, le=180)] = 0.0
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        low, high, home = self.qlim_low_deg, self.qlim_high_deg, self.home_deg
+        check_rule(
+            self, all(lo <= hi for lo, hi in zip(low, high)), ("qlim_low_deg", "qlim_high_deg"), "low <= high per joint"
+        )
+        check_rule(
+            self,
+            all(lo <= h <= hi for lo, h, hi in zip(low, home, high)),
+            ("home_deg", "qlim_low_deg", "qlim_high_deg"),
+            "every joint of home_deg within its limits",
+        )
 
 
 #: The home configuration of :func:`paper_arm`, radians: upper arm vertical, forearm and gripper
@@ -108,6 +130,10 @@ def paper_arm(
             raise ValueError(f"config.{key}: expected a finite length >= 0, got {v!r}")
     if len(cfg.qlim_low_deg) != 5 or len(cfg.qlim_high_deg) != 5:
         raise ValueError("config.qlim_low_deg/qlim_high_deg: expected 5 values each")
+    for key in ("qlim_low_deg", "qlim_high_deg"):
+        for v in getattr(cfg, key):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"config.{key}: expected 5 finite angles (degrees), got {list(getattr(cfg, key))}")
     lim = [(lo * _DEG, hi * _DEG) for lo, hi in zip(cfg.qlim_low_deg, cfg.qlim_high_deg)]
     half = math.pi / 2
     links = [
@@ -128,6 +154,9 @@ def paper_arm_home(
     cfg = config or ArmConfig()
     if len(cfg.home_deg) != 5:
         raise ValueError(f"config.home_deg: expected 5 values, got {len(cfg.home_deg)}")
+    for v in cfg.home_deg:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"config.home_deg: expected 5 finite angles (degrees), got {list(cfg.home_deg)}")
     return torch.tensor([v * _DEG for v in cfg.home_deg], dtype=dtype, device=device)
 
 

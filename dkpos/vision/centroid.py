@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from dkpos._checks import check_same_shape
+from dkpos._checks import check_finite, check_number, check_same_device, check_same_shape, check_shape
 from dkpos.vision._util import as_hard_mask, check_image, check_mask, check_temperature
 from dkpos.vision.segment import otsu_from_histogram
 
@@ -39,7 +39,8 @@ def mask_centroid(mask: Tensor) -> tuple[Tensor, Tensor]:
     """Centroid of each mask, weighted by the mask values.
 
     Args:
-        mask: ``(B,1,H,W)`` bool (hard) or floating weights >= 0 (soft; differentiable).
+        mask: ``(B,1,H,W)`` bool (hard) or floating weights >= 0 (soft; differentiable;
+            a NaN or infinite weight counts as 0, with zero gradient).
 
     Returns:
         ``(uv, valid)``: ``uv`` ``(B,2)`` pixels, ``u`` = column, ``v`` = row
@@ -49,6 +50,8 @@ def mask_centroid(mask: Tensor) -> tuple[Tensor, Tensor]:
     mask = check_mask("mask", mask)
     dt = _float_dtype(mask)
     w = mask.to(dt)[:, 0]
+    if mask.is_floating_point():
+        w = torch.where(torch.isfinite(w), w, torch.zeros_like(w))  # zero gradient there: no NaN reaches the rest
     h, wd = w.shape[-2:]
     rows = torch.arange(h, dtype=dt, device=w.device)
     cols = torch.arange(wd, dtype=dt, device=w.device)
@@ -103,13 +106,16 @@ def target_centroid(
         mask: ``(B,1,H,W)`` target region (bool, or floating taken as ``> 0.5``);
             only its bounding rows/columns are used, as in the paper.
         threshold: ``None`` (default) for the adaptive threshold T, the Otsu
-            threshold of the grey values inside each box; or a fixed T (float
-            or ``(B,)``) in the units of ``gray``.
+            threshold of the grey values inside each box; or a fixed finite T
+            (float or ``(B,)`` tensor) in the units of ``gray``.
         polarity: ``"bright"`` (weights ``p - T``), ``"dark"`` (``T - p``), or
             ``"auto"`` (bright iff the region's mean grey is at least the mean of
             the rest of its box).
         temperature: ``None`` for the hard weights ``max(., 0)``; otherwise the
             softplus temperature, in the units of ``gray``.
+
+    A non-finite grey pixel (NaN: no reading) takes no part: it is left out of
+    the Otsu histogram and of the polarity means and gets weight 0.
 
     Returns:
         ``(uv, valid)``: ``uv`` ``(B,2)`` pixels (u = column, v = row); ``valid``
@@ -119,25 +125,41 @@ def target_centroid(
     gray = check_image("gray", gray, 1)
     mask = check_mask("mask", mask)
     check_same_shape(expected="(B,1,H,W)", gray=gray, mask=mask)
+    check_same_device("gray", gray, mask=mask)
     if polarity not in ("auto", "bright", "dark"):
         raise ValueError(f"polarity: expected 'auto', 'bright' or 'dark', got {polarity!r}")
     tau = check_temperature(temperature)
     if gray.dtype == torch.bool:
         raise TypeError("gray: expected a numeric image, got bool")
+    if threshold is not None and not isinstance(threshold, Tensor):
+        check_number("threshold", threshold)
+    elif isinstance(threshold, Tensor):
+        if threshold.dim() > 1 or (threshold.dim() == 1 and threshold.shape[0] != gray.shape[0]):
+            check_shape("threshold", threshold, [gray.shape[0]], expected=f"a number or ({gray.shape[0]},)")
+        check_same_device("gray", gray, threshold=threshold)
+        check_finite("threshold", threshold)
     dt = _float_dtype(gray)
     g = gray.to(dt)[:, 0]
     b, h, w = g.shape
+    reading = None  # (B,H,W) bool where the grey value is finite; None: all are
+    if gray.is_floating_point():
+        fin = torch.isfinite(g)
+        if not bool(fin.all()):
+            reading = fin
+            g = torch.where(fin, g, torch.zeros_like(g))  # replaced before the arithmetic: no NaN in backward
     box, valid = bounding_box(mask)
     rows = torch.arange(h, device=g.device)
     cols = torch.arange(w, device=g.device)
     in_r = (rows[None] >= box[:, 0:1]) & (rows[None] <= box[:, 1:2])
     in_c = (cols[None] >= box[:, 2:3]) & (cols[None] <= box[:, 3:4])
     inbox = (in_r[:, :, None] & in_c[:, None, :]) & valid[:, None, None]
+    if reading is not None:
+        inbox = inbox & reading
     scale = 255.0 if gray.is_floating_point() else 1.0
     if threshold is None:
         q = (g.detach() * scale).round().clamp(0, 255).long()
         hist = torch.zeros(b, 256, dtype=torch.float64, device=g.device)
-        hist.scatter_add_(1, q.reshape(b, -1), inbox.reshape(b, -1).to(torch.float64))
+        hist.scatter_add_(1, q.reshape(b, h * w), inbox.reshape(b, h * w).to(torch.float64))
         # half a level above Otsu's last background level: x > t <=> x > otsu on grey levels, and both
         # classes get non-zero weights (bright: p - t, dark: t - p)
         t = (otsu_from_histogram(hist).to(dt) + 0.5) / scale

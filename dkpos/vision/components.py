@@ -170,8 +170,8 @@ def largest_component(mask: Tensor, connectivity: int = 8) -> Tensor:
 
     Args:
         mask: ``(B,1,H,W)`` bool (hard) or floating (soft: components of
-            ``mask > 0.5``; the soft values are kept on the chosen component
-            and zeroed elsewhere, so gradients flow through them).
+            ``mask > 0.5``, NaN never foreground; the soft values are kept on the
+            chosen component and zeroed elsewhere, so gradients flow through them).
         connectivity: 8 (default) or 4.
 
     Returns:
@@ -188,7 +188,8 @@ def largest_component(mask: Tensor, connectivity: int = 8) -> Tensor:
     keep = keep.view(b, 1, h, w)
     if mask.dtype == torch.bool:
         return keep
-    return mask * keep
+    # where, not a product: a NaN soft value (never foreground) outside the kept component becomes 0
+    return torch.where(keep, mask, torch.zeros_like(mask))
 
 
 def largest_runs(runs: Runs, batch: int) -> Tensor:

@@ -18,6 +18,7 @@ import math
 import torch
 from torch import Tensor
 
+from dkpos._checks import check_number, check_same_device
 from dkpos.vision._median_net import median_programs
 from dkpos.vision._selection import run_program
 from dkpos.vision._util import (
@@ -252,7 +253,8 @@ def median_blur(x: Tensor, ksize: int = 3) -> Tensor:
 
     Args:
         x: ``(B,C,H,W)``, any real dtype (uint8 for the fast exact hard path;
-            floating works too and passes gradients to the selected pixels).
+            floating works too and passes gradients to the selected pixels). A NaN
+            pixel (no reading) makes every window holding it NaN.
         ksize: odd window side (3 and 5 are the paper's sizes; any odd size works).
 
     Returns:
@@ -286,7 +288,8 @@ def sobel(x: Tensor) -> tuple[Tensor, Tensor]:
     """3x3 Sobel derivatives with replicated borders (as ``cv2.Sobel(..., ksize=3, BORDER_REPLICATE)``).
 
     Args:
-        x: ``(B,C,H,W)``; uint8 gives int16 exactly (OpenCV's ``CV_16S``), floating keeps its dtype.
+        x: ``(B,C,H,W)``; uint8 gives int16 exactly (OpenCV's ``CV_16S``), floating keeps its dtype
+            (a NaN pixel makes the derivatives of the pixels around it NaN).
 
     Returns:
         ``(dx, dy)``, each ``(B,C,H,W)``: ``dx`` along columns (u), ``dy`` along rows (v).
@@ -356,8 +359,6 @@ def _canny_core(x: Tensor, low: float, high: float, l2: bool) -> Tensor:
 
     fast_l1 = x.dtype == torch.uint8 and not l2 and not x.requires_grad
     dx, dy, mag = _sobel_l1_u8(x) if fast_l1 else (*sobel(x), None)
-    if low > high:
-        low, high = high, low
     integer = not dx.is_floating_point()
     if integer:
         if l2:
@@ -436,8 +437,9 @@ def canny(
             Sobel scale, 0..2040 for L1); floating runs the same algorithm in
             floating point (thresholds on the Sobel scale of ``x``'s units, so
             for [0,1] images divide OpenCV's thresholds by 255).
-        low, high: hysteresis thresholds (swapped if ``low > high``); with
-            ``l2_gradient`` they apply to ``sqrt(dx^2 + dy^2)``.
+        low, high: hysteresis thresholds, ``0 <= low <= high`` (finite); with
+            ``l2_gradient`` they apply to ``sqrt(dx^2 + dy^2)``. (OpenCV swaps a
+            reversed pair silently; here it is an error.)
         l2_gradient: use the L2 magnitude instead of ``|dx| + |dy|``.
         temperature: ``None`` for the hard bool edge map; otherwise a soft map
             ``edges * sigmoid((magnitude - low) / temperature)`` (the edge set is
@@ -445,24 +447,34 @@ def canny(
             hard map as the temperature goes to 0). Floating ``x`` only.
 
     Returns:
-        ``(B,C,H,W)`` bool (hard) or floating (soft).
+        ``(B,C,H,W)`` bool (hard) or floating (soft). A NaN pixel of a floating
+        image (no reading) makes no edge, nor do the pixels whose Sobel window
+        holds it; the soft map is exactly 0 there, with zero gradient.
     """
     x = check_image("x", x, None)
-    for name, v in (("low", low), ("high", high)):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
-            raise TypeError(f"{name}: expected a number, got {v!r}")
+    if x.dtype != torch.uint8 and not x.is_floating_point():
+        raise TypeError(f"x: expected uint8 or a floating dtype, got {x.dtype}")
+    low = check_number("low", low, low=0.0)
+    high = check_number("high", high, low=0.0)
+    if low > high:
+        raise ValueError(f"low, high: expected low <= high, got low={low}, high={high}")
+    if not isinstance(l2_gradient, bool):
+        raise TypeError(f"l2_gradient: expected a bool, got {type(l2_gradient).__name__}")
     tau = check_temperature(temperature)
     if tau is None:
-        return _canny_core(x.detach(), float(low), float(high), l2_gradient)
+        return _canny_core(x.detach(), low, high, l2_gradient)
     if not x.is_floating_point():
         raise TypeError(f"x: the soft mode (temperature) needs a floating image, got {x.dtype}")
-    edges = _canny_core(x.detach(), float(low), float(high), l2_gradient)
+    edges = _canny_core(x.detach(), low, high, l2_gradient)
+    bad = ~torch.isfinite(x)
+    if bool(bad.any()):  # the strength of the (hard-gated) edges must carry no NaN, forward or backward
+        x = torch.where(bad, torch.zeros_like(x), x)
     dx, dy = sobel(x)
     if l2_gradient:
         mag = torch.sqrt(dx * dx + dy * dy + torch.finfo(x.dtype).tiny)
     else:
         mag = dx.abs() + dy.abs()
-    return edges * torch.sigmoid((mag - float(min(low, high))) / tau)
+    return edges * torch.sigmoid((mag - low) / tau)
 
 
 def fuse_edges(
@@ -474,9 +486,10 @@ def fuse_edges(
     (edges at 255, float32 arithmetic, rounded half to even, saturated).
 
     Args:
-        image: ``(B,C,H,W)`` uint8 or floating in [0,1].
-        edges: ``(B,C,H,W)`` bool or floating in [0,1] (a soft edge map).
-        alpha, beta: weights (``beta`` defaults to ``1 - alpha``).
+        image: ``(B,C,H,W)`` uint8 or floating in [0,1] (NaN pixels stay NaN).
+        edges: ``(B,C,H,W)`` on the device of ``image``: bool, uint8 (0..255) or floating in
+            [0,1] (a soft edge map).
+        alpha, beta: finite weights (``beta`` defaults to ``1 - alpha``).
         gamma: offset, in the units of ``image``.
 
     Returns:
@@ -486,10 +499,12 @@ def fuse_edges(
     edges = check_image("edges", edges, None)
     if image.shape != edges.shape:
         raise ValueError(f"edges: expected the shape of image {tuple(image.shape)}, got {tuple(edges.shape)}")
-    for name, v in (("alpha", alpha), ("gamma", gamma)) + ((("beta", beta),) if beta is not None else ()):
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise TypeError(f"{name}: expected a number, got {v!r}")
-    b_ = 1.0 - alpha if beta is None else float(beta)
+    check_same_device("image", image, edges=edges)
+    if edges.dtype not in (torch.bool, torch.uint8) and not edges.is_floating_point():
+        raise TypeError(f"edges: expected a bool, uint8 or floating edge map, got {edges.dtype}")
+    alpha = check_number("alpha", alpha)
+    gamma = check_number("gamma", gamma)
+    b_ = 1.0 - alpha if beta is None else check_number("beta", beta)
     if image.dtype == torch.uint8:
         if edges.is_floating_point():
             e = edges.to(torch.float32) * 255.0
@@ -502,5 +517,5 @@ def fuse_edges(
         return torch.round(y).clamp_(0, 255).to(torch.uint8)
     if not image.is_floating_point():
         raise TypeError(f"image: expected uint8 or a floating dtype, got {image.dtype}")
-    e = edges.to(image.dtype)
+    e = edges.to(image.dtype) / 255.0 if edges.dtype == torch.uint8 else edges.to(image.dtype)
     return (alpha * image + b_ * e + gamma).clamp(0.0, 1.0)

@@ -20,8 +20,15 @@ from dkpos.vision.shape import region_properties
 __all__ = ["MotionDetector", "TargetSegmenter", "ShapeFeatures"]
 
 
+def _check_pixels(name: str, x: Tensor) -> None:
+    if x.dtype != torch.uint8 and not x.is_floating_point():
+        raise TypeError(f"{name}: expected uint8 or a floating dtype, got {x.dtype}")
+
+
 def _gray(x: Tensor, name: str) -> Tensor:
     """``(N,C,H,W)`` with C = 1 or 3 -> ``(N,1,H,W)`` grey of the same kind."""
+    if x.shape[-1] < 1 or x.shape[-2] < 1:
+        raise ValueError(f"{name}: expected a non-empty image, got shape {tuple(x.shape)}")
     if x.shape[1] == 3:
         return to_gray(x)
     if x.shape[1] == 1:
@@ -71,6 +78,9 @@ class MotionDetector(nn.Module):
         b, t, c, h, w = frames.shape
         if t < 3:
             raise ValueError(f"frames: expected at least 3 frames (B,T>=3,C,H,W), got {tuple(frames.shape)}")
+        _check_pixels("frames", frames)
+        if c not in (1, 3):
+            raise ValueError(f"frames: expected 1 (grey) or 3 (RGB) channels, got shape {tuple(frames.shape)}")
         soft = self.temperature is not None
         x = _as_float_if_soft(frames.reshape(b * t, c, h, w), soft)
         g = _gray(x, "frames")
@@ -93,7 +103,8 @@ class TargetSegmenter(nn.Module):
     """The paper's target segmentation: gray -> median -> morphology -> Canny fusion -> threshold -> region.
 
     ``forward(image)``: ``(B,3,H,W)`` RGB or ``(B,1,H,W)`` grey, uint8 (hard,
-    exact OpenCV semantics at every step) or floating in [0,1] -> ``(B,1,H,W)``
+    exact OpenCV semantics at every step) or floating in [0,1] (a pixel whose
+    grey value is NaN after the median and morphology is never target) -> ``(B,1,H,W)``
     target mask: bool when hard; floating in [0,1] when ``temperature`` is set
     (soft edges, soft threshold, soft morphology; the component choice stays
     hard and gates the soft values). Thresholds are in 8-bit grey levels and
@@ -109,6 +120,7 @@ class TargetSegmenter(nn.Module):
         check_tensor("image", image)
         if image.dim() != 4:
             raise ValueError(f"image: expected (B,C,H,W), got {tuple(image.shape)}")
+        _check_pixels("image", image)
         cfg = self.config
         tau = cfg.temperature
         soft = tau is not None
@@ -117,6 +129,10 @@ class TargetSegmenter(nn.Module):
             g = median_blur(g, cfg.median_ksize)
         for op in cfg.morphology:
             g = morphology(g, op, cfg.morph_ksize, temperature=tau)
+        # a NaN grey pixel (no reading) is never target, also when the mask is inverted
+        missing = torch.isnan(g) if g.is_floating_point() else None
+        if missing is not None and not bool(missing.any()):
+            missing = None
         scale = 1.0 if g.dtype == torch.uint8 else 1.0 / 255.0
         edges = canny(g, cfg.canny_low * scale, cfg.canny_high * scale, cfg.l2_gradient, temperature=tau)
         fused = fuse_edges(g, edges, cfg.fusion_alpha, cfg.fusion_beta)
@@ -128,6 +144,8 @@ class TargetSegmenter(nn.Module):
             m = adaptive_threshold(fused, cfg.adaptive_block, cfg.adaptive_c * scale, temperature=tau)
         if cfg.invert:
             m = ~m if m.dtype == torch.bool else 1.0 - m
+        if missing is not None:
+            m = m & ~missing if m.dtype == torch.bool else torch.where(missing, torch.zeros_like(m), m)
         if cfg.largest:
             m = largest_component(m)
         return m

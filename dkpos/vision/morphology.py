@@ -30,6 +30,10 @@ def _parse_element(ksize: int | tuple[int, int], kernel: Tensor | None, device) 
             raise TypeError(f"kernel: expected a (kh,kw) tensor, got {type(kernel).__name__}")
         if kernel.dim() != 2 or kernel.shape[0] < 1 or kernel.shape[1] < 1:
             raise ValueError(f"kernel: expected a non-empty (kh,kw) tensor, got {tuple(kernel.shape)}")
+        if kernel.device != device and kernel.device.type != "cpu":
+            raise ValueError(f"kernel: expected a tensor on cpu or on the device of x ({device}), got {kernel.device}")
+        if kernel.is_floating_point() and not bool(torch.isfinite(kernel).all()):
+            raise ValueError("kernel: expected finite values, got NaN or inf")
         k = kernel.detach().to(device=device) != 0
         if bool(k.all()):
             return None, int(k.shape[0]), int(k.shape[1])
@@ -59,15 +63,26 @@ def _combine_(out: Tensor, other: Tensor, op: str) -> None:
         torch.maximum(out, other, out=out)
 
 
+def _extent(k: int, n: int) -> tuple[int, int]:
+    """Reach ``(before, after)`` of a centred length-``k`` window on an axis of ``n`` pixels.
+
+    Pixels outside the image are ignored, so a reach beyond ``n - 1`` covers nothing more: clipping
+    it gives the same result and keeps a huge ``ksize`` from costing time or memory.
+    """
+    a = k // 2
+    last = max(n - 1, 0)
+    return min(a, last), min(k - 1 - a, last)
+
+
 def _shift_reduce_1d(x: Tensor, k: int, dim: int, op: str) -> Tensor:
     """op over ``x[i - k//2 + j], j < k`` along ``dim`` (-1 or -2), outside ignored, any dtype."""
     if k == 1:
         return x
-    a = k // 2
     n = x.shape[dim]
+    before, after = _extent(k, n)
     out = x.clone()
-    for s in range(-a, k - a):
-        if s == 0 or abs(s) >= n:
+    for s in range(-before, after + 1):
+        if s == 0:
             continue
         m = n - abs(s)
         dst = out.narrow(dim, max(0, -s), m)
@@ -96,16 +111,16 @@ def _soft_lme_1d(z: Tensor, k: int, dim: int, count: Tensor) -> tuple[Tensor, Te
     """log-sum-exp of ``z`` over a centred window along ``dim`` with -inf outside; also window counts."""
     if k == 1:
         return z, count
-    a = k // 2
-    if dim == -1:
-        p = pad_constant(z, 0, 0, a, k - 1 - a, float("-inf"))
-        c = pad_constant(count, 0, 0, a, k - 1 - a, 0.0)
-    else:
-        p = pad_constant(z, a, k - 1 - a, 0, 0, float("-inf"))
-        c = pad_constant(count, a, k - 1 - a, 0, 0, 0.0)
     n = z.shape[dim]
-    vals = torch.stack([p.narrow(dim, j, n) for j in range(k)])
-    cnt = torch.stack([c.narrow(dim, j, n) for j in range(k)]).sum(0)
+    a, b = _extent(k, n)
+    if dim == -1:
+        p = pad_constant(z, 0, 0, a, b, float("-inf"))
+        c = pad_constant(count, 0, 0, a, b, 0.0)
+    else:
+        p = pad_constant(z, a, b, 0, 0, float("-inf"))
+        c = pad_constant(count, a, b, 0, 0, 0.0)
+    vals = torch.stack([p.narrow(dim, j, n) for j in range(a + b + 1)])
+    cnt = torch.stack([c.narrow(dim, j, n) for j in range(a + b + 1)]).sum(0)
     return torch.logsumexp(vals, dim=0), cnt
 
 
@@ -142,12 +157,13 @@ def morphology(
 
     Args:
         x: ``(B,C,H,W)``: bool (binary), integer (grey, e.g. uint8) or floating
-            (grey / soft mask).
+            (grey / soft mask; a NaN pixel makes every output pixel whose element covers it NaN).
         op: ``"erode"``, ``"dilate"``, ``"open"`` (erode then dilate) or ``"close"``.
         ksize: side of the square element, or ``(kh, kw)``; ignored when ``kernel`` is given.
         kernel: optional ``(kh,kw)`` flat element (nonzero = member), anchor at ``(kh//2, kw//2)``.
         iterations: times each elementary operation is applied (``cv2`` semantics:
-            opening = ``iterations`` erosions then as many dilations).
+            opening = ``iterations`` erosions then as many dilations). The hard mode stops early
+            at a fixed point; the soft mode, and an element without its anchor, allow at most 256.
         temperature: ``None`` for the hard operation; otherwise the log-mean-exp
             temperature (floating ``x`` only; same units as ``x``).
 
@@ -162,13 +178,34 @@ def morphology(
     tau = check_temperature(temperature)
     if tau is not None and not x.is_floating_point():
         raise TypeError(f"x: the soft mode (temperature) needs a floating tensor, got {x.dtype}")
+    if tau is not None and iterations > _SOFT_MAX_ITERATIONS:
+        # the soft operation has no exact fixed point to stop at: each iteration costs a full pass
+        raise ValueError(f"iterations: expected at most {_SOFT_MAX_ITERATIONS} in the soft mode, got {iterations}")
     k, kh, kw = _parse_element(ksize, kernel, x.device)
+    if k is not None and not bool(k[kh // 2, kw // 2]) and iterations > _SOFT_MAX_ITERATIONS:
+        # without its anchor an element need not reach a fixed point (it can cycle): bound the count
+        raise ValueError(
+            f"iterations: expected at most {_SOFT_MAX_ITERATIONS} with an element that leaves out its anchor, "
+            f"got {iterations}"
+        )
     steps = {"erode": ["min"], "dilate": ["max"], "open": ["min", "max"], "close": ["max", "min"]}[op]
     out = x
     for elementary in steps:
-        for _ in range(iterations):
-            out = _hard(out, k, kh, kw, elementary) if tau is None else _soft(out, k, kh, kw, elementary, tau)
+        for i in range(iterations):
+            if tau is not None:
+                out = _soft(out, k, kh, kw, elementary, tau)
+                continue
+            new = _hard(out, k, kh, kw, elementary)
+            # a hard operation applied to its own result changes nothing more: a huge count stops there
+            if i >= _CONVERGENCE_CHECK_FROM and torch.equal(new, out):
+                break
+            out = new
     return out if out is not x else x.clone()
+
+
+#: iterations from which the hard mode checks for a fixed point (the check costs one comparison pass)
+_CONVERGENCE_CHECK_FROM = 4
+_SOFT_MAX_ITERATIONS = 256
 
 
 def erode(x: Tensor, ksize: int | tuple[int, int] = 3, kernel: Tensor | None = None, iterations: int = 1,

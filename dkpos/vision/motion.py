@@ -13,7 +13,7 @@ import math
 import torch
 from torch import Tensor
 
-from dkpos._checks import check_same_shape, check_shape
+from dkpos._checks import check_number, check_same_device, check_same_shape, check_shape
 from dkpos.vision._util import check_image, check_temperature
 
 __all__ = ["three_frame_difference", "motion_masks", "frame_difference_mask"]
@@ -26,24 +26,51 @@ _BLOCK_PIXELS = 1 << 20
 
 
 def _check_threshold(threshold: object) -> float:
-    if isinstance(threshold, bool) or not isinstance(threshold, (int, float)):
-        raise TypeError(f"threshold: expected a float, got {type(threshold).__name__}")
-    if threshold != threshold:
-        raise ValueError("threshold: expected a number, got NaN")
-    return float(threshold)
+    # a threshold <= 0 marks every pixel as moving and one >= 1 none: both are configuration errors
+    return check_number("threshold", threshold, low=0.0, high=1.0, low_open=True, high_open=True)
+
+
+def _check_frames(ref_name: str, ref: Tensor, **others: Tensor) -> None:
+    """Grey frames of one call: uint8 or floating, one dtype and one device (named in the error)."""
+    if ref.dtype != torch.uint8 and not ref.is_floating_point():
+        raise TypeError(f"{ref_name}: expected uint8 or a floating dtype, got {ref.dtype}")
+    for name, t in others.items():
+        if t.dtype != ref.dtype:
+            raise TypeError(f"{name}: expected the dtype of {ref_name} ({ref.dtype}), got {t.dtype}")
+    check_same_device(ref_name, ref, **others)
+
+
+def _soft_difference(a: Tensor, b: Tensor, t: float, tau: float) -> Tensor:
+    """``sigmoid((|a - b| - t) / tau)`` of floating frames; exactly 0, with zero gradient, where either is NaN.
+
+    A NaN pixel has no reading, so it is never moving. The NaN entries are replaced before the
+    arithmetic (not after), so no NaN reaches the backward pass of the finite pixels.
+    """
+    d = (a - b).abs()
+    out = torch.sigmoid((d - t) / tau)
+    missing = torch.isnan(d)
+    if not bool(missing.any()):
+        return out
+    a_s = torch.where(missing, torch.zeros_like(a), a)
+    b_s = torch.where(missing, torch.zeros_like(b), b)
+    out = torch.sigmoid(((a_s - b_s).abs() - t) / tau)
+    return torch.where(missing, torch.zeros_like(out), out)
 
 
 def frame_difference_mask(a: Tensor, b: Tensor, threshold: float = 0.0118, temperature: float | None = None) -> Tensor:
     """``|a - b| > threshold`` (hard, bool) or ``sigmoid((|a - b| - threshold) / temperature)`` (soft).
 
     Args:
-        a, b: same-shaped grey tensors: uint8 in [0,255] or floating in [0,1].
-        threshold: in [0,1] grey units (uint8 inputs compare against ``255 * threshold``).
+        a, b: same-shaped grey tensors (one dtype, one device): uint8 in [0,255] or floating in
+            [0,1], NaN where a pixel has no reading (never moving: False, or exactly 0 when soft).
+        threshold: in (0,1) grey units (uint8 inputs compare against ``255 * threshold``).
         temperature: ``None`` for the hard mask, else the sigmoid width (grey units).
+
+    Returns:
+        the shape of ``a``: bool (hard) or floating in [0,1] (soft).
     """
     check_same_shape(a=a, b=b)
-    if a.dtype != b.dtype:
-        raise TypeError(f"b: expected the dtype of a ({a.dtype}), got {b.dtype}")
+    _check_frames("a", a, b=b)
     t = _check_threshold(threshold)
     tau = check_temperature(temperature)
     if a.dtype == torch.uint8:
@@ -52,22 +79,15 @@ def frame_difference_mask(a: Tensor, b: Tensor, threshold: float = 0.0118, tempe
             af = a.to(torch.get_default_dtype()) * scale
             bf = b.to(torch.get_default_dtype()) * scale
             return torch.sigmoid(((af - bf).abs() - t) / tau)
-        c = _uint8_level(t)
-        if c < 0:
-            return torch.ones(a.shape, dtype=torch.bool, device=a.device)
-        if c >= 255:
-            return torch.zeros(a.shape, dtype=torch.bool, device=a.device)
+        c = _uint8_level(t)  # in [0, 254] for a threshold in (0, 1)
         d = torch.maximum(a, b)
         m = torch.minimum(a, b)
         d -= m  # |a - b| without leaving uint8
         # compare with a filled tensor (vectorised, unlike a Python scalar), reusing m's memory
         return torch.gt(d, m.fill_(c))
-    if not a.is_floating_point():
-        raise TypeError(f"a: expected uint8 or a floating dtype, got {a.dtype}")
-    d = (a - b).abs()
     if tau is None:
-        return d > t
-    return torch.sigmoid((d - t) / tau)
+        return (a - b).abs() > t  # a NaN difference compares False: no motion
+    return _soft_difference(a, b, t, tau)
 
 
 def three_frame_difference(
@@ -80,8 +100,9 @@ def three_frame_difference(
     """Motion mask of frame ``cur`` from its two neighbours (paper, three-frame differencing).
 
     Args:
-        prev, cur, next: grey frames ``(B,1,H,W)``: uint8 in [0,255] or floating in [0,1].
-        threshold: the binary threshold T on absolute differences, [0,1] grey units
+        prev, cur, next: grey frames ``(B,1,H,W)`` of one dtype and device: uint8 in [0,255] or
+            floating in [0,1]; a NaN pixel has no reading and is never moving.
+        threshold: the binary threshold T on absolute differences, in (0,1) grey units
             (the paper's 0.0118; on uint8 frames it means ``|d| > floor(255 T) = 3``).
         temperature: ``None`` for the hard mask; otherwise the width of the
             sigmoid that replaces the step, for a differentiable mask.
@@ -91,6 +112,7 @@ def three_frame_difference(
     """
     check_image("prev", prev, 1)
     check_same_shape(expected="(B,1,H,W)", prev=prev, cur=cur, next=next)
+    _check_frames("prev", prev, cur=cur, next=next)
     m1 = frame_difference_mask(cur, prev, threshold, temperature)
     m2 = frame_difference_mask(next, cur, threshold, temperature)
     return m1 & m2 if m1.dtype == torch.bool else m1 * m2
@@ -146,7 +168,7 @@ def motion_masks(gray_seq: Tensor, threshold: float = 0.0118, temperature: float
     Each consecutive difference is computed once and shared by the two masks that use it.
 
     Args:
-        gray_seq: ``(B,T,1,H,W)`` grey frames (uint8 or floating in [0,1]), ``T >= 3``.
+        gray_seq: ``(B,T,1,H,W)`` grey frames (uint8 or floating in [0,1], NaN: no reading), ``T >= 3``.
         threshold, temperature: as in :func:`three_frame_difference`.
 
     Returns:
@@ -155,9 +177,10 @@ def motion_masks(gray_seq: Tensor, threshold: float = 0.0118, temperature: float
     check_shape("gray_seq", gray_seq, ["B", "T", 1, "H", "W"], expected="(B,T,1,H,W)")
     if gray_seq.shape[1] < 3:
         raise ValueError(f"gray_seq: expected at least 3 frames (B,T>=3,1,H,W), got {tuple(gray_seq.shape)}")
+    _check_frames("gray_seq", gray_seq)
+    t = _check_threshold(threshold)
+    check_temperature(temperature)
     if gray_seq.dtype == torch.uint8 and temperature is None:
-        c = _uint8_level(_check_threshold(threshold))
-        if 0 <= c < 255:
-            return _motion_masks_u8(gray_seq, c)
+        return _motion_masks_u8(gray_seq, _uint8_level(t))
     d = frame_difference_mask(gray_seq[:, 1:], gray_seq[:, :-1], threshold, temperature)  # (B,T-1,...)
     return d[:, :-1] & d[:, 1:] if d.dtype == torch.bool else d[:, :-1] * d[:, 1:]

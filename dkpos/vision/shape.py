@@ -202,8 +202,8 @@ def region_properties(mask: Tensor, largest: bool = True) -> RegionProperties:
     az = torch.where(az > math.pi / 2, az - math.pi, az)
     az = torch.where(az <= -math.pi / 2, az + math.pi, az)
     tie_key = torch.where(d2 == best, az.abs() - 1e-9 * (az > 0), float("inf"))
-    flat_idx = tie_key.reshape(b, -1).argmin(-1)
-    azimuth = az.reshape(b, -1).gather(1, flat_idx[:, None])[:, 0]
+    flat_idx = tie_key.reshape(b, k * k).argmin(-1)  # sizes spelled out: -1 is ambiguous for B = 0
+    azimuth = az.reshape(b, k * k).gather(1, flat_idx[:, None])[:, 0]
     longest = best.reshape(b).clamp(min=0).to(torch.float64).sqrt()
     azimuth = torch.where(valid & (longest > 0), azimuth, torch.zeros_like(azimuth))
 

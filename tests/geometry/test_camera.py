@@ -92,7 +92,7 @@ def test_raw_to_depth_never_raises_and_is_nan_or_in_range(values):
 
 
 def test_backproject_then_project_returns_the_pixels():
-    cam = KinectV1()
+    cam = KinectV1(fx=59.421, fy=59.104, cx=33.931, cy=24.274, width=64, height=48)  # the default, 1/10 scale
     g = torch.Generator().manual_seed(0)
     depth = 0.5 + 3 * torch.rand(2, 1, 48, 64, generator=g, dtype=torch.float64)
     depth[0, 0, 3, 4] = float("nan")
@@ -152,12 +152,35 @@ def test_pixel_to_point_gradcheck_uv():
 
 
 def test_pixel_to_point_rejects_bad_input():
+    cam = KinectV1(cx=10.0, cy=8.0, width=20, height=16)
     with pytest.raises(ValueError, match="depth"):
-        pixel_to_point(torch.zeros(1, 16, 20), torch.zeros(1, 2))
+        pixel_to_point(torch.zeros(1, 16, 20), torch.zeros(1, 2), cam)
     with pytest.raises(ValueError, match="uv"):
-        pixel_to_point(torch.zeros(1, 1, 16, 20), torch.zeros(2, 2))
+        pixel_to_point(torch.zeros(1, 1, 16, 20), torch.zeros(2, 2), cam)
     with pytest.raises(ValueError, match="window"):
-        pixel_to_point(torch.zeros(1, 1, 16, 20), torch.zeros(1, 2), window=4)
+        pixel_to_point(torch.zeros(1, 1, 16, 20), torch.zeros(1, 2), cam, window=4)
+    # depth of another size than the camera's images: the intrinsics would give wrong points
+    with pytest.raises(ValueError, match="depth"):
+        pixel_to_point(torch.zeros(1, 1, 16, 20), torch.zeros(1, 2))
+    with pytest.raises(ValueError, match="depth"):
+        backproject(torch.ones(1, 1, 12, 16), KinectV1())
+    with pytest.raises(ValueError, match="uv"):
+        pixel_to_point(torch.zeros(1, 1, 16, 20), torch.zeros(1, 2, device="meta"), cam)
+    pts, ok = pixel_to_point(torch.zeros(0, 1, 16, 20), torch.zeros(0, 3, 2), cam)
+    assert pts.shape == (0, 3, 3) and ok.shape == (0, 3)
+
+
+def test_camera_models_refuse_non_finite_or_impossible_values():
+    for kw in ({"fx": float("inf")}, {"fy": 0.0}, {"cx": float("nan")}, {"width": -1}, {"rgb_offset": float("nan")}):
+        with pytest.raises(ValueError, match=next(iter(kw))):
+            KinectV1(**kw)
+    with pytest.raises(TypeError, match="height"):
+        KinectV1(height=4.5)
+    for kw in ({"H": float("nan")}, {"K": -1.0}, {"a": 0.0}, {"min_depth": 6.0}, {"kind": "cubic"}):
+        with pytest.raises(ValueError, match=next(iter(kw)).replace("min_depth", "max_depth")):
+            DepthModel(**kw)
+    with pytest.raises(TypeError, match="raw"):
+        raw_to_depth(torch.ones(3, dtype=torch.bool))
 
 
 def test_register_depth_of_a_frontal_plane():

@@ -108,19 +108,26 @@ def test_organized_sor_equals_window_knn_reference_and_agrees_with_exact(frame):
     assert agreement >= 0.98, agreement
 
 
-def _window_scores_reference(F: np.ndarray, k: int, window: int) -> np.ndarray:
-    """NumPy: mean of the k smallest distances to the valid points of each pixel's disk (NaN: invalid)."""
+def _window_scores_reference(F: np.ndarray, k: int, window: int, cond: bool = False):
+    """NumPy: mean of the k smallest distances to the valid points of each pixel's disk (NaN: invalid).
+
+    With ``cond``, also each pixel's ``sum(all its disk distances) / sum(the k smallest)`` (>= 1).
+    """
     H, W, _ = F.shape
     R = window // 2
     offs = [(dy, dx) for dy in range(-R, R + 1) for dx in range(-R, R + 1) if 0 < dy * dy + dx * dx <= R * R]
     pad = np.full((H + 2 * R, W + 2 * R, 3), np.nan)
     pad[R : R + H, R : R + W] = F
     D = np.stack([np.linalg.norm(F - pad[R + dy : R + dy + H, R + dx : R + dx + W], axis=-1) for dy, dx in offs], -1)
-    D = np.sort(np.where(np.isnan(D), np.inf, D), axis=-1)[..., :k]
+    D = np.sort(np.where(np.isnan(D), np.inf, D), axis=-1)
+    every = np.where(np.isfinite(D), D, 0).sum(-1)
+    D = D[..., :k]
     n = np.isfinite(D).sum(-1)
+    kept = np.where(np.isfinite(D), D, 0).sum(-1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        ref = np.where(n > 0, np.where(np.isfinite(D), D, 0).sum(-1) / n, np.inf)
-    return np.where(np.isfinite(F).all(-1), ref, np.nan)
+        ref = np.where(n > 0, kept / n, np.inf)
+        ref = np.where(np.isfinite(F).all(-1), ref, np.nan)
+        return (ref, np.where(kept > 0, every / kept, 1.0)) if cond else ref
 
 
 @pytest.mark.parametrize(
@@ -132,10 +139,20 @@ def test_organized_sor_scores_batched_with_holes(frame, k, window, dtype):
     batch = torch.cat([frame, frame.flip(1)], 0).to(dtype)
     batch[torch.rand(batch.shape[:3], generator=g) < 0.15] = float("nan")
     _, s = statistical_outlier_removal_organized(batch, k, window=window, return_scores=True)
+    # Each distance rounds to ~2 eps; with O - k <= 4 the window mode sums all O disk distances and subtracts the
+    # largest, so its error is a few eps of that total: relative to the score, eps * cond, cond = total / (sum of
+    # the k smallest), per pixel (up to ~11 here). 4 sqrt(O) eps * cond bounds O terms rounded at random with room.
+    eps = torch.finfo(dtype).eps
+    R = window // 2
+    O = sum(0 < dy * dy + dx * dx <= R * R for dy in range(-R, R + 1) for dx in range(-R, R + 1))
     for b in range(2):
-        ref = _window_scores_reference(batch[b].double().numpy(), k, window)
-        tol = 1e-12 if dtype == torch.float64 else 2e-6
-        np.testing.assert_allclose(s[b].double().numpy(), ref, rtol=tol)
+        ref, cond = _window_scores_reference(batch[b].double().numpy(), k, window, cond=True)
+        ours = s[b].double().numpy()
+        np.testing.assert_array_equal(np.isnan(ours), np.isnan(ref))
+        np.testing.assert_array_equal(np.isinf(ours), np.isinf(ref))
+        fin = np.isfinite(ref)
+        rel = np.abs(ours[fin] - ref[fin]) / (4 * np.sqrt(O) * eps * cond[fin] * ref[fin])
+        assert rel.max() <= 1, rel.max()
 
 
 def test_organized_sor_handles_nan_and_isolated_pixels():
@@ -290,8 +307,12 @@ def test_cloud_centroid_hard_soft_and_gradcheck():
 
 def test_transform_cloud_and_eye_in_hand_pose():
     g = torch.Generator().manual_seed(0)
-    T_base_ee = make_transform(rot_z(torch.tensor([0.3, -1.0], dtype=torch.float64)), torch.rand(2, 3, generator=g))
-    T_ee_cam = make_transform(rot_z(torch.tensor(0.7, dtype=torch.float64)), torch.tensor([0.0, 0.05, 0.1]))
+    T_base_ee = make_transform(
+        rot_z(torch.tensor([0.3, -1.0], dtype=torch.float64)), torch.rand(2, 3, generator=g, dtype=torch.float64)
+    )
+    T_ee_cam = make_transform(
+        rot_z(torch.tensor(0.7, dtype=torch.float64)), torch.tensor([0.0, 0.05, 0.1], dtype=torch.float64)
+    )
     T = camera_pose_on_arm(T_base_ee, T_ee_cam)
     np.testing.assert_allclose(T.numpy(), (T_base_ee @ T_ee_cam).numpy())
     pts = torch.rand(2, 4, 5, 3, generator=g, dtype=torch.float64)

@@ -119,11 +119,17 @@ def test_unknown_label_falls_back_to_the_surface_centroid():
     P, V, C, U = _batch("sphere", 2, seed=9)
     c, ok = fit_primitive(P, V, torch.tensor([2, -1]), U)
     assert ok.tolist() == [True, False] and torch.isnan(c[1]).all()
-    ca, oka = class_aware_centroid(P, V, torch.tensor([2, 7]), U)
+    ca, oka = class_aware_centroid(P, V, torch.tensor([2, -1]), U)
     np.testing.assert_allclose(ca[1].numpy(), cloud_centroid(P, V)[0][1].numpy())
     assert oka.all()
     with pytest.raises(TypeError, match="label"):
         fit_primitive(P, V, torch.tensor([0.0, 1.0]), U)
+    # a class index that names no class is an error, not "not recognised"
+    for bad in (7, 3, -2):
+        with pytest.raises(ValueError, match="label"):
+            class_aware_centroid(P, V, torch.tensor([2, bad]), U)
+        with pytest.raises(ValueError, match="label"):
+            fit_primitive(P, V, torch.tensor([bad, 0]), U)
     with pytest.raises(ValueError, match="up"):
         fit_cylinder(P, V, up=torch.zeros(3, 2))
 
@@ -243,3 +249,26 @@ def test_support_exclusion_dilation_matches_scipy(r):
     m = torch.rand(3, 40, 50, generator=torch.Generator().manual_seed(r)) > 0.97
     ref = np.stack([ndimage.binary_dilation(x, np.ones((2 * r + 1,) * 2)) if r else x for x in m.numpy()])
     np.testing.assert_array_equal(_grow(m, r).numpy(), ref)
+
+
+def test_degenerate_clouds_are_not_fits():
+    # identical, collinear and coplanar points determine no sphere; identical ones no circle and no box
+    same = torch.ones(1, 40, 3, dtype=torch.float64)
+    t = torch.linspace(0, 1, 40, dtype=torch.float64)
+    line = torch.stack([t, 2 * t, -t], -1)[None]
+    g = torch.Generator().manual_seed(0)
+    plane = torch.rand(1, 40, 3, generator=g, dtype=torch.float64)
+    plane[..., 2] = 0.5
+    for P in (same, line, plane):
+        out = fit_sphere(P)
+        assert not out["ok"].any(), P[0, :2]
+    assert not fit_cylinder(same)["ok"].any() and not fit_box(same)["ok"].any()
+    assert not fit_cylinder(line * torch.tensor([1.0, 1.0, 0.0], dtype=torch.float64))["ok"].any()
+    # a real cap of a sphere stays a fit
+    P, V, C, U = _batch("sphere", 1, seed=2)
+    assert fit_sphere(P, V)["ok"].all()
+    for f in (fit_sphere, fit_cylinder, fit_box):
+        out = f(torch.zeros(2, 0, 3, dtype=torch.float64))
+        assert not out["ok"].any() and out["center"].shape == (2, 3)
+    out = primitive_centroid(torch.zeros(1, 0, 3, dtype=torch.float64), None, torch.tensor([0]))
+    assert not out["ok"].any() and (out["shape"] == -1).all()

@@ -30,6 +30,9 @@ def test_knn_self_matches_kdtree_on_mixed_density():
         ids = np.nonzero(valid[b].numpy())[0]
         P = pts[b, valid[b]].numpy()
         dd, ii = cKDTree(P).query(P, 26)
+        # the k selected are recomputed from coordinate differences (3 squares and a sqrt, ~3 ulps in either); they
+        # are selected on a cell-centred matmul form, whose rounding (~eps h^2, h the cell) can only swap two
+        # candidates whose squared distances differ by less than that, far below 1e-12 of them here
         np.testing.assert_allclose(dist[b, valid[b]].numpy(), dd[:, 1:], rtol=1e-12, atol=1e-14)
         # indices point at points at those distances (ties aside)
         got = pts[b, idx[b, valid[b]].clamp_min(0)].numpy()

@@ -20,6 +20,8 @@ def test_fk_and_jacobian_match_roboticstoolbox(name, tgen):
     T = chain.forward_kinematics(q).numpy()
     J = chain.jacobian(q).numpy()
     F = chain.link_frames(q).numpy()
+    # FK is a product of <= 9 rigid 4x4 matrices (rotation entries <= 1, offsets <= ~1 m): any two evaluation orders
+    # agree to ~10 ulps of 1 m, the Jacobian's cross products likewise; 1e-12 (~4500 ulps) holds on any kernel
     for i, qi in enumerate(q.numpy()):
         np.testing.assert_allclose(T[i], robot.fkine(qi).A, rtol=0, atol=1e-12)
         np.testing.assert_allclose(J[i], robot.jacob0(qi), rtol=0, atol=1e-12)
@@ -150,6 +152,8 @@ def test_paper_arm_geometry_and_home():
     chain = paper_arm()
     assert chain.n == 5 and chain.qlim.shape == (5, 2)
     T0 = chain.forward_kinematics(torch.zeros(1, 5, dtype=torch.float64))[0]
+    # at q = 0 the rotation entries are 0, +-1 or cos/sin of the offsets (within 1 ulp of those), so each
+    # coordinate is a sum of <= 4 link lengths <= 1 m in some order: <= 4 roundings of 1.1e-16
     np.testing.assert_allclose(T0[:3, 3].numpy(), [0.45 + 0.40 + 0.15, 0, 0.076], atol=1e-15)
     np.testing.assert_allclose(T0[:3, 2].numpy(), [1, 0, 0], atol=1e-15)  # approach forward
     home = paper_arm_home()
@@ -315,3 +319,54 @@ def test_property_random_tables_match_hand_multiplied_matrices(links, seed):
     np.testing.assert_allclose(F_grad.detach().numpy(), chain.link_frames(q).numpy(), rtol=0, atol=1e-12)
     J = chain.jacobian(q[:1])
     torch.testing.assert_close(J, _autograd_jacobian(chain, q[:1]), rtol=0, atol=1e-9)
+
+
+def test_a_chain_used_under_inference_mode_still_trains():
+    # the memoised constants of an inference-mode call are inference tensors, which autograd cannot save
+    chain = paper_arm()
+    q = torch.zeros(4, 5, dtype=torch.float64)
+    with torch.inference_mode():
+        fk_inf = chain.forward_kinematics(q)
+        chain.jacobian(q)
+    qg = q.clone().requires_grad_(True)
+    out = chain.forward_kinematics(qg)
+    out.sum().backward()
+    assert qg.grad is not None and torch.isfinite(qg.grad).all()
+    chain.jacobian(qg).sum().backward()
+    torch.testing.assert_close(out.detach(), fk_inf.clone())
+    with torch.inference_mode():  # and back: both slots serve their own mode
+        torch.testing.assert_close(chain.forward_kinematics(q), out.detach())
+    # learnable parameters too (the cache is bypassed while they need a gradient)
+    learn = paper_arm(learnable=True)
+    with torch.inference_mode():
+        learn.forward_kinematics(q)
+    learn.forward_kinematics(q).sum().backward()
+    assert learn.a.grad is not None
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+def test_non_finite_joints_are_refused(bad):
+    chain = paper_arm()
+    q = torch.zeros(3, 5, dtype=torch.float64)
+    q[1, 2] = bad
+    for f in (chain.forward_kinematics, chain.jacobian, chain.link_frames, chain.link_transforms,
+              chain.within_limits, chain.clamp):  # fmt: skip
+        with pytest.raises(ValueError, match="q"):
+            f(q)
+    z = torch.zeros(())
+    for name in ("a", "alpha", "d", "theta"):
+        args = {"a": z, "alpha": z, "d": z, "theta": z, name: torch.tensor(bad)}
+        with pytest.raises(ValueError, match=name):
+            dh_matrix(**args)
+    with pytest.raises(TypeError, match="theta"):
+        dh_matrix(z, z, z, 0.0)
+    with pytest.raises(TypeError, match="alpha"):
+        dh_matrix(z, z.double(), z, z)
+
+
+def test_empty_batches():
+    chain = paper_arm()
+    q = torch.zeros(0, 5, dtype=torch.float64)
+    assert chain.forward_kinematics(q).shape == (0, 4, 4)
+    assert chain.jacobian(q).shape == (0, 6, 5)
+    assert chain.link_frames(q).shape == (0, 6, 4, 4)

@@ -95,3 +95,18 @@ def test_property_dls_never_nan(xyz):
     assert bool(torch.isfinite(res.q).all()) and bool(torch.isfinite(res.position_error).all())
     assert bool(chain.within_limits(res.q).all())
     assert res.position_error.item() >= 0 and not math.isnan(res.orientation_error.item())
+
+
+def test_a_target_without_position_is_a_per_sample_failure():
+    chain = paper_arm()
+    q, T = _targets(chain, 3, 4)
+    for target in (T[:, :3, 3].clone(), T.clone()):
+        target[1].view(-1)[0] = float("nan")
+        res = dls_ik(chain, target, generator=torch.Generator().manual_seed(0))
+        assert res.converged.tolist() == [True, False, True]
+        assert res.position_error[1] == math.inf and res.orientation_error[1] == math.inf
+        assert torch.isfinite(res.q).all()
+        alone = dls_ik(chain, target[[0, 2]], generator=torch.Generator().manual_seed(0))
+        assert alone.converged.all()
+    empty = dls_ik(chain, torch.zeros(0, 3, dtype=torch.float64))
+    assert empty.q.shape == (0, 5)

@@ -158,8 +158,6 @@ def test_bad_input():
     p = torch.zeros(2, 3, dtype=torch.float64)
     with pytest.raises(ValueError, match="position"):
         paper_arm_ik(torch.zeros(2, 2, dtype=torch.float64), 0.0)
-    with pytest.raises(ValueError, match="position"):
-        paper_arm_ik(torch.full((1, 3), float("nan"), dtype=torch.float64), 0.0)
     with pytest.raises(TypeError, match="position"):
         paper_arm_ik_position(torch.zeros(2, 3, dtype=torch.long))
     with pytest.raises(ValueError, match="pitch"):
@@ -170,6 +168,37 @@ def test_bad_input():
         paper_arm_ik(p, 0.0, chain=puma560())
     with pytest.raises(ValueError, match="pitch_samples"):
         paper_arm_ik_position(p, pitch_samples=-1)
+    with pytest.raises(ValueError, match="q_ref"):
+        paper_arm_ik_position(p, q_ref=torch.full((2, 5), float("nan"), dtype=torch.float64))
+    with pytest.raises(ValueError, match="pitch"):
+        paper_arm_ik(p, float("nan"))
+
+
+def test_a_target_without_position_is_a_per_sample_failure():
+    # one NaN (or inf) target among three: its row is flagged, the other two are solved as alone
+    good = torch.tensor([[0.3, 0.0, 0.5], [0.3, 0.1, 0.5]], dtype=torch.float64)
+    for bad in (float("nan"), float("inf")):
+        p = torch.tensor([[0.3, 0.0, 0.5], [bad, 0.0, 0.0], [0.3, 0.1, 0.5]], dtype=torch.float64)
+        res = paper_arm_ik_position(p)
+        ref = paper_arm_ik_position(good)
+        assert res.valid.tolist() == [True, False, True]
+        torch.testing.assert_close(res.q[[0, 2]], ref.q)
+        torch.testing.assert_close(res.position_error[[0, 2]], ref.position_error)
+        assert torch.isfinite(res.q).all() and res.position_error[1] == math.inf
+        assert bool(paper_arm().within_limits(res.q).all())
+        sol = paper_arm_ik(p, 0.0)
+        assert not sol.valid[1].any() and not sol.reachable[1].any() and torch.isfinite(sol.q).all()
+        torch.testing.assert_close(sol.q[[0, 2]], paper_arm_ik(good, 0.0).q)
+    empty = paper_arm_ik_position(torch.zeros(0, 3, dtype=torch.float64))
+    assert empty.q.shape == (0, 5) and empty.valid.shape == (0,)
+
+
+def test_a_far_target_has_its_finite_distance():
+    for dtype, x in ((torch.float64, 1e300), (torch.float32, 1e30)):
+        res = paper_arm_ik_position(torch.tensor([[x, 0.0, 0.0]], dtype=dtype))
+        assert not res.valid.any() and torch.isfinite(res.q).all()
+        assert torch.isfinite(res.position_error).all()
+        torch.testing.assert_close(res.position_error, torch.tensor([x], dtype=dtype), rtol=1e-6, atol=0)
 
 
 @settings(max_examples=60, deadline=None)

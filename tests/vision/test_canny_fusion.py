@@ -18,7 +18,7 @@ def _images(rng, n=2, hw=(36, 44)):
 
 
 @pytest.mark.parametrize("l2", [False, True])
-@pytest.mark.parametrize("thresholds", [(50, 150), (20, 60), (30.5, 80.7), (200, 100), (0, 0)])
+@pytest.mark.parametrize("thresholds", [(50, 150), (20, 60), (30.5, 80.7), (100, 200), (0, 0)])
 def test_matches_cv2_canny(rng, l2, thresholds):
     x = _images(rng)
     lo, hi = thresholds
@@ -101,6 +101,31 @@ def test_errors():
         fuse_edges(x, torch.zeros(1, 1, 4, 5, dtype=torch.bool))
     with pytest.raises(ValueError, match="x"):
         canny(torch.zeros(4, 4), 1, 2)
+    # OpenCV swaps a reversed pair silently; a reversed, negative or non-finite threshold is an error here
+    with pytest.raises(ValueError, match="low, high"):
+        canny(x, 150, 50)
+    for lo, hi in ((-1, 3), (1, float("nan")), (1, float("inf"))):
+        with pytest.raises(ValueError, match="low|high"):
+            canny(x, lo, hi)
+    with pytest.raises(TypeError, match="x"):
+        canny(torch.zeros(1, 1, 4, 4, dtype=torch.bool), 1, 2)
+    with pytest.raises(ValueError, match="edges"):
+        fuse_edges(x, torch.zeros(1, 1, 4, 4, dtype=torch.bool, device="meta"))
+    with pytest.raises(ValueError, match="alpha"):
+        fuse_edges(x, x > 0, float("nan"))
+
+
+def test_nan_pixels_make_no_edges():
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(1, 1, 12, 14, generator=g, dtype=torch.float64)
+    x[0, 0, 5, 6] = float("nan")
+    hard = canny(x, 0.05, 0.2)
+    assert not hard[0, 0, 4:7, 5:8].any()  # the NaN and the pixels whose Sobel window holds it
+    xr = x.clone().requires_grad_(True)
+    soft = canny(xr, 0.05, 0.2, temperature=0.01)
+    assert torch.isfinite(soft).all() and (soft[0, 0, 4:7, 5:8] == 0).all()
+    soft.sum().backward()
+    assert torch.isfinite(xr.grad).all()
 
 
 @pytest.mark.parametrize("pixels", [1, 7, 50, 1 << 18])

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from dkpos.vision import motion_masks, three_frame_difference
+from dkpos.vision import frame_difference_mask, motion_masks, three_frame_difference
 
 
 def _ref(prev, cur, nxt, t):
@@ -23,7 +23,7 @@ def test_uint8_equals_float_rule(rng):
     torch.testing.assert_close(ours, three_frame_difference(p.double() / 255, c.double() / 255, n.double() / 255))
 
 
-@pytest.mark.parametrize("t", [0.0, 0.0118, 0.2, 0.5, 0.999, 1.0, -0.1])
+@pytest.mark.parametrize("t", [1e-6, 0.0118, 0.2, 0.5, 0.999, 0.9999])
 def test_uint8_threshold_range(rng, t):
     f = rng.integers(0, 256, (3, 1, 1, 9, 9), dtype=np.uint8)
     p, c, n = (torch.from_numpy(a) for a in f)
@@ -70,8 +70,41 @@ def test_errors():
         three_frame_difference(a, a, a, temperature=0.0)
     with pytest.raises(TypeError, match="threshold"):
         three_frame_difference(a, a, a, threshold="x")
-    with pytest.raises(TypeError, match="b"):
+    with pytest.raises(TypeError, match="cur"):
         three_frame_difference(a, a.double(), a)
+    with pytest.raises(TypeError, match="b"):
+        frame_difference_mask(a, a.double())
+    for bad in (0.0, -1.0, 1.0, float("inf")):
+        with pytest.raises(ValueError, match="threshold"):
+            three_frame_difference(a, a, a, threshold=bad)
+        with pytest.raises(ValueError, match="threshold"):
+            motion_masks(torch.zeros(1, 3, 1, 4, 4, dtype=torch.uint8), threshold=bad)
+    with pytest.raises(ValueError, match="next"):
+        three_frame_difference(a, a, torch.zeros(1, 1, 4, 4, device="meta"))
+    with pytest.raises(TypeError, match="gray_seq"):
+        motion_masks(torch.zeros(1, 3, 1, 4, 4, dtype=torch.bool))
+
+
+def test_nan_pixels_never_move():
+    g = torch.Generator().manual_seed(3)
+    f = [torch.rand(2, 1, 5, 6, generator=g, dtype=torch.float64) for _ in range(3)]
+    f[1][0, 0, 2, 3] = float("nan")
+    hard = three_frame_difference(*f, threshold=0.05)
+    assert not hard[0, 0, 2, 3]
+    ref = _ref(*(x.numpy() for x in f), 0.05)
+    np.testing.assert_array_equal(hard.numpy(), ref)  # numpy's NaN comparisons are False too
+    xs = [x.clone().requires_grad_(True) for x in f]
+    soft = three_frame_difference(*xs, threshold=0.05, temperature=0.01)
+    assert soft[0, 0, 2, 3] == 0 and torch.isfinite(soft).all()
+    soft.sum().backward()
+    for x in xs:
+        assert torch.isfinite(x.grad).all()
+    clean = [x.clone() for x in f]
+    clean[1][0, 0, 2, 3] = 0.5
+    ref_soft = three_frame_difference(*clean, threshold=0.05, temperature=0.01)
+    keep = torch.ones_like(soft, dtype=torch.bool)
+    keep[0, 0, 2, 3] = False
+    torch.testing.assert_close(soft.detach()[keep], ref_soft[keep])
 
 
 @pytest.mark.parametrize(
@@ -80,7 +113,7 @@ def test_errors():
         ((2, 7, 1, 5, 6), 0.0118),  # one block per sequence
         ((1, 200, 1, 16, 64), 0.0118),  # frames grouped in blocks, with a remainder
         ((2, 5, 1, 40, 4000), 0.02),  # bands of rows within a frame
-        ((1, 4, 1, 3, 140000), 0.0),  # one-row bands; c = 0
+        ((1, 4, 1, 3, 140000), 0.5 / 255),  # one-row bands; c = 0
         ((1, 6, 1, 8, 8), 254.5 / 255),  # c = 254, the largest level with the integer path
     ],
 )

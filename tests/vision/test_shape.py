@@ -63,7 +63,10 @@ def test_figure2():
     assert props.rect_length.item() == pytest.approx(9.0) and props.rect_width.item() == pytest.approx(8.0)
     feats, valid = shape_features(torch.from_numpy(FIGURE2)[None, None])
     assert valid.item() and feats.shape == (1, 7) and len(FEATURE_NAMES) == 7
-    np.testing.assert_allclose(feats[0].numpy(), [22, perimeter, 41, 8, 0, 8 / 9, 41 / perimeter**2])
+    # float32 features, each at most ~3 float32 roundings (perimeter = s + sqrt(2) d, then area / perimeter^2)
+    # away from the exact value
+    rtol = 4 * np.finfo(np.float32).eps
+    np.testing.assert_allclose(feats[0].numpy(), [22, perimeter, 41, 8, 0, 8 / 9, 41 / perimeter**2], rtol=rtol)
 
 
 def test_random_blobs_match_opencv(rng):
