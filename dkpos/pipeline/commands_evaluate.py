@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -22,6 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--output", type=Path, default=Path("outputs/evaluate"), help="report folder")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_input_arguments(parser, multiple=True)
+    parser.add_argument(
+        "--chunk", type=int, default=8, help="with --input: recordings read and evaluated at a time (bounds memory)"
+    )
     parser.add_argument(
         "overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. pipeline.control.gain=0.4"
     )
@@ -47,23 +51,32 @@ def main(args: argparse.Namespace) -> int:
         print(f"dkpos evaluate: {e}", file=sys.stderr)
         return 2
     if args.input:
-        return run_recording(cfg.pipeline, args, args.output)
+        try:
+            return run_recordings(cfg.pipeline, args, args.output, quiet=args.quiet)
+        except ConfigError as e:
+            print(f"dkpos evaluate: {e}", file=sys.stderr)
+            return 2
     return run_scenes(cfg, args.output, quiet=args.quiet)
 
 
-def run_scenes(cfg, out_dir: Path, quiet: bool = False) -> int:
+def run_scenes(cfg, out_path: Path, quiet: bool = False) -> int:
+    from dkpos.outputs import OutputError, output_folder
     from dkpos.pipeline.evaluate import aggregate, evaluate_scenes
 
-    out_dir.mkdir(parents=True, exist_ok=True)
-    rows = evaluate_scenes(cfg, out_dir, progress=not quiet)
-    if rows is None:  # a non-zero DDP rank: rank 0 reports
-        return 0
-    agg = aggregate(rows, cfg.pipeline.permissible_mm)
-    agg.update({"seed": cfg.seed, "devices": cfg.devices, "batch_size": cfg.batch_size})
-    (out_dir / "results.json").write_text(json.dumps(rows, indent=1))
-    (out_dir / "summary.json").write_text(json.dumps(agg, indent=2))
+    try:
+        with output_folder(out_path) as out_dir:
+            rows = evaluate_scenes(cfg, out_dir, progress=not quiet)
+            if rows is None:  # a non-zero DDP rank: rank 0 reports
+                return 0
+            agg = aggregate(rows, cfg.pipeline.permissible_mm)
+            agg.update({"seed": cfg.seed, "devices": cfg.devices, "batch_size": cfg.batch_size})
+            (out_dir / "results.json").write_text(json.dumps(rows, indent=1))
+            (out_dir / "summary.json").write_text(json.dumps(agg, indent=2))
+    except OutputError as e:
+        print(f"dkpos evaluate: {e}", file=sys.stderr)
+        return 2
     print(format_aggregate(agg))
-    print(f"\nwrote results.json, summary.json to {out_dir}/")
+    print(f"\nwrote results.json, summary.json to {out_path}/")
     return 0
 
 
@@ -86,69 +99,206 @@ def format_aggregate(agg: dict) -> str:
     return "\n".join(lines)
 
 
-def run_recording(pipeline_cfg, args: argparse.Namespace, out_dir: Path) -> int:
+def unique_names(paths) -> list[str]:
+    """A distinct, file-name-safe name per input path: its folder name, with as many parent folders as it
+    takes to tell it from the others (``a/rec``, ``b/rec`` -> ``a-rec``, ``b-rec``), and ``-2``, ``-3``
+    for the same path given twice."""
+    parts = [Path(p).absolute().parts[1:] or ("recording",) for p in paths]
+    depth = [1] * len(parts)
+    while True:
+        names = ["-".join(pp[-d:]) for pp, d in zip(parts, depth)]
+        owners: dict[str, set] = {}
+        for n, pp in zip(names, parts):
+            owners.setdefault(n, set()).add(pp)
+        grow = [i for i, n in enumerate(names) if len(owners[n]) > 1 and depth[i] < len(parts[i])]
+        if not grow:
+            break
+        for i in grow:
+            depth[i] += 1
+    seen: dict[str, int] = {}
+    out = []
+    for n in names:
+        seen[n] = seen.get(n, 0) + 1
+        out.append(n if seen[n] == 1 else f"{n}-{seen[n]}")
+    return [re.sub(r"[^\w.+-]", "_", n) for n in out]
+
+
+def run_recordings(pipeline_cfg, args: argparse.Namespace, out_path: Path, quiet: bool = False) -> int:
     """Open-loop positioning on recordings (``--input``): the arm's positions come from the recording.
 
-    Several recordings run as one batch (see ``--length`` for unequal lengths).
-    Ground truth, where the recording carries it, is used for the errors.
+    Recordings are read and evaluated ``--chunk`` at a time (memory is bounded by the chunk, not by the
+    number of inputs); within a chunk, those of the same image size, camera, fps and length run as one
+    batch. A recording that cannot be read, or is too short for three-frame differencing, gets its own
+    status with the reason; the others are evaluated. Each gets a ``<name>_frames.json`` frame table
+    whose rows carry the recording's own frame numbers (skipped frames leave gaps, and the motion
+    window restarts after each gap). Ground truth, where the recording carries it, is used for the errors.
+
+    Returns:
+        The exit code: 0 when at least one recording was evaluated, 2 when none could be.
     """
+    import itertools
+
+    from dkpos.io.cli import iter_inputs
+    from dkpos.outputs import OutputError, output_folder
+
+    paths = args.input if isinstance(args.input, list) else [args.input]
+    names = unique_names(paths)
+    cmd = "dkpos evaluate" if hasattr(args, "chunk") else "dkpos run"
+    chunk = getattr(args, "chunk", 8)
+    try:
+        length = _parse_length(args.length)
+        if chunk < 1:
+            raise ValueError(f"--chunk: expected >= 1, got {chunk}")
+    except ValueError as e:
+        print(f"{cmd}: {e}", file=sys.stderr)
+        return 2
+    results = enumerate(iter_inputs(args))  # lazily: one recording read at a time
+    summaries: list[dict | None] = [None] * len(paths)
+    try:
+        with output_folder(out_path) as out_dir:
+            pipeline = None
+            while batch := list(itertools.islice(results, chunk)):
+                seqs = {}
+                for i, res in batch:
+                    problem = _problem(res)
+                    if problem is not None:
+                        summaries[i] = {"recording": str(paths[i]), "name": names[i], **problem}
+                        print(f"{cmd}: {paths[i]}: {problem['status']}: {problem['reason']}", file=sys.stderr)
+                    else:
+                        seqs[i] = res.sequence
+                del batch, res
+                if not seqs:
+                    continue
+                if pipeline is None:
+                    from dkpos.pipeline.positioning import PositioningPipeline
+
+                    pipeline = PositioningPipeline(pipeline_cfg)
+                for group in _groups(seqs, length):
+                    for i, s in _evaluate_group(pipeline, pipeline_cfg, [seqs[i] for i in group], length, group):
+                        s = {"recording": str(paths[i]), "name": names[i], **s}
+                        rows = s.pop("rows")
+                        (out_dir / f"{names[i]}_frames.json").write_text(json.dumps(rows, indent=1))
+                        summaries[i] = s
+                del seqs
+            done = [s for s in summaries if s is not None]
+            if not any("last_estimated_frame" in s for s in done):
+                reasons = "; ".join(f"{s['recording']}: {s['reason']}" for s in done)
+                raise _NothingEvaluated(f"no recording could be evaluated ({reasons})")
+            (out_dir / "summary.json").write_text(json.dumps(done, indent=2))
+    except OutputError as e:
+        print(f"{cmd}: {e}", file=sys.stderr)
+        return 2
+    except _NothingEvaluated as e:
+        print(f"{cmd}: {e}", file=sys.stderr)
+        return 2
+    for s in summaries:
+        print(json.dumps(s, indent=2))
+    print(f"\nwrote summary.json and per-recording frame tables to {out_path}/")
+    return 0
+
+
+class _NothingEvaluated(Exception):
+    pass
+
+
+#: Three-frame differencing needs three frames.
+MIN_FRAMES = 3
+
+
+def _parse_length(text):
+    if text in (None, "equal", "min", "max"):
+        return text or "equal"
+    try:
+        n = int(text)
+    except (TypeError, ValueError):
+        raise ValueError(f"--length: expected equal, min, max or a frame count, got {text!r}") from None
+    if n < MIN_FRAMES:
+        raise ValueError(f"--length: expected a frame count >= {MIN_FRAMES}, got {n}")
+    return n
+
+
+def _problem(res) -> dict | None:
+    """``None`` for a recording that can be evaluated, else its ``{"status", "reason", ...}``."""
+    if res.error is not None:
+        return {"status": "unreadable", "reason": str(res.error)}
+    seq = res.sequence
+    if seq.num_frames < MIN_FRAMES:
+        return {
+            "status": "too_short",
+            "reason": f"{seq.num_frames} readable frame(s), three-frame differencing needs {MIN_FRAMES}",
+            "frames": seq.num_frames,
+            "skipped_frames": seq.meta.get("skipped_frames", []),
+        }
+    return None
+
+
+def _groups(seqs: dict, length) -> list[list[int]]:
+    """Indices of the sequences that can share a batch (same image size, camera, fps, rgb dtype, length)."""
+    groups: dict[tuple, list[int]] = {}
+    for i, s in seqs.items():
+        key = (s.image_size, repr(s.camera), s.fps, s.rgb.dtype, s.num_frames if length == "equal" else None)
+        groups.setdefault(key, []).append(i)
+    return list(groups.values())
+
+
+def _evaluate_group(pipeline, pipeline_cfg, seqs, length, indices):
+    """Run one batch of recordings; yields ``(index, summary with "rows")`` per recording."""
     import torch
 
-    from dkpos.io import RecordingError
-    from dkpos.io.cli import read_inputs
-    from dkpos.pipeline.positioning import PositioningPipeline, Status
+    from dkpos.io.api import stack_sequences
+    from dkpos.pipeline.positioning import Status
 
-    try:
-        seq = read_inputs(args)
-    except (RecordingError, ValueError) as e:
-        print(f"dkpos: {e}", file=sys.stderr)
-        return 2
+    seq = seqs[0] if len(seqs) == 1 else stack_sequences(seqs, length)
     gt = seq.ground_truth
     T_base_cam = gt.get("T_base_cam")
+    metas = seq.meta.get("sequences", [seq.meta])
     if T_base_cam is None and pipeline_cfg.T_base_cam is None:
-        print("dkpos: the recording has no camera pose; set T_base_cam in the config", file=sys.stderr)
-        return 2
-    out_dir.mkdir(parents=True, exist_ok=True)
-    pipeline = PositioningPipeline(pipeline_cfg)
+        for i in indices:
+            yield (
+                i,
+                {
+                    "status": "no_camera_pose",
+                    "reason": "the recording has no camera pose; set T_base_cam",
+                    "frames": seq.num_frames,
+                    "rows": [],
+                },
+            )
+        return
     out = pipeline(seq, T_base_cam=T_base_cam, q=gt.get("q"))
-    paths = args.input if isinstance(args.input, list) else [args.input]
-    summaries = []
-    for b, path in enumerate(paths):
-        est = out.error_base[b]
+    frame_numbers = seq.frame_indices()  # (B,T), -1 on padding
+    for b, i in enumerate(indices):
+        meta = metas[b]
+        numbers = [int(f) for f in frame_numbers[b] if f >= 0]
+        T = len(numbers)
+        est = out.error_base[b, :T]
         ok = torch.isfinite(est).all(-1)
         last = int(ok.nonzero().max()) if bool(ok.any()) else -1
         s = {
-            "recording": str(path),
-            "frames": seq.num_frames,
-            "skipped_frames": seq.meta.get("skipped_frames", []),
+            "frames": T,
+            "skipped_frames": meta.get("skipped_frames", []),
             "status": Status(int(out.status[b])).name.lower(),
             "target_class": int(out.target_label[b]),
             "tc_px": [round(v, 2) for v in out.tc_px[b].tolist()],
             "tc_base_mm": _mm(out.tc_base[b]),
-            "last_estimated_frame": last,
+            "last_estimated_frame": numbers[last] if last >= 0 else -1,
             "estimated_error_mm": _mm(est[last]) if last >= 0 else None,
         }
         if "eec_base" in gt and "tc_base" in gt:
-            true_err = gt["eec_base"][b].double() - gt["tc_base"][b].double()
+            true_err = gt["eec_base"][b, :T].double() - gt["tc_base"][b].double()
             s["true_error_mm"] = _mm(true_err[last]) if last >= 0 else None
-            eec_err = (out.eec_base[b] - gt["eec_base"][b].double()).norm(dim=-1)
+            eec_err = (out.eec_base[b, :T] - gt["eec_base"][b, :T].double()).norm(dim=-1)
             fin = eec_err[torch.isfinite(eec_err)]
             s["eec_error_mm"] = {"mean": _scalar_mm(fin.mean()), "max": _scalar_mm(fin.max())} if fin.numel() else None
             s["tc_error_mm"] = _mm(out.tc_base[b] - gt["tc_base"][b].double())
-        rows = [
+        s["rows"] = [
             {
-                "frame": t,
+                "frame": numbers[t],
                 "observed": bool(out.eec_observed[b, t]),
                 **dict(zip(("eec_x_mm", "eec_y_mm", "eec_z_mm"), _mm(out.eec_base[b, t]))),
             }
-            for t in range(seq.num_frames)
+            for t in range(T)
         ]
-        (out_dir / f"{Path(path).name or 'recording'}_frames.json").write_text(json.dumps(rows, indent=1))
-        summaries.append(s)
-        print(json.dumps(s, indent=2))
-    (out_dir / "summary.json").write_text(json.dumps(summaries, indent=2))
-    print(f"\nwrote summary.json and per-recording frame tables to {out_dir}/")
-    return 0
+        yield i, s
 
 
 def _mm(x) -> list[float | None]:

@@ -20,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("--config", type=Path, default=None, help="pipeline YAML (default configs/pipeline.yaml)")
     parser.add_argument("--output", type=Path, default=Path("outputs/run"), help="report folder")
-    parser.add_argument("--seed", type=int, default=0, help="sensor-noise seed of the simulation")
+    parser.add_argument("--seed", type=int, default=None, help="sensor-noise seed of the simulation (default 0)")
     parser.add_argument("--scene-seed", type=int, default=None, help="a random scene instead of the paper's")
     parser.add_argument("--no-figures", action="store_true", help="skip the figures and the mesh")
     parser.add_argument("--every", type=int, default=4, help="print every N-th frame of the table")
@@ -42,6 +42,7 @@ def main(args: argparse.Namespace) -> int:
     import torch
 
     from dkpos.config import ConfigError
+    from dkpos.outputs import OutputError, output_folder
 
     try:
         cfg = load_pipeline_config(args.config, args.overrides)
@@ -49,9 +50,17 @@ def main(args: argparse.Namespace) -> int:
         print(f"dkpos run: {e}", file=sys.stderr)
         return 2
     if args.input is not None:
-        from dkpos.pipeline.commands_evaluate import run_recording
+        given = {"--scene-seed": args.scene_seed, "--seed": args.seed}
+        unused = [flag for flag, value in given.items() if value is not None]
+        if unused:
+            print(
+                f"dkpos run: {' and '.join(unused)} select a simulated scene and do nothing with --input",
+                file=sys.stderr,
+            )
+            return 2
+        from dkpos.pipeline.commands_evaluate import run_recordings
 
-        return run_recording(cfg, args, args.output)
+        return run_recordings(cfg, args, args.output, quiet=args.quiet)
 
     from dkpos.pipeline.loop import run_closed_loop
     from dkpos.pipeline.positioning import PositioningPipeline
@@ -59,30 +68,40 @@ def main(args: argparse.Namespace) -> int:
     from dkpos.sim import Renderer, SceneBatch, default_scene, sample_scenes
 
     torch.set_num_threads(max(1, torch.get_num_threads()))
-    out_dir = args.output
-    out_dir.mkdir(parents=True, exist_ok=True)
-    scene = default_scene() if args.scene_seed is None else sample_scenes(1, seed=args.scene_seed)[0]
-    batch = SceneBatch.from_scenes([scene])
-    renderer = Renderer()
-    pipeline = PositioningPipeline(cfg)
-    gen = torch.Generator().manual_seed(args.seed)
-    t0 = time.perf_counter()
-    keep = (0, 20, 40, -1)
-    result = run_closed_loop(
-        pipeline, renderer, batch, generator=gen, keep_frames=keep, keep_intermediates=True, progress=not args.quiet
-    )
-    wall = time.perf_counter() - t0
-    rows = frame_table(result)
-    s = summary(result, cfg.permissible_mm, extra={"wall_time_s": round(wall, 2), "scene": scene.name})
-    print(format_table(rows, every=max(1, args.every)))
-    print()
-    print(format_summary(s))
-    write_table(rows, out_dir / "table.csv")
-    write_summary(s, out_dir / "summary.json")
-    written = ["table.csv", "summary.json"]
-    if not args.no_figures:
-        written += write_figures(result, cfg, out_dir)
-    print(f"\nwrote {', '.join(written)} to {out_dir}/ ({wall:.1f} s)")
+    try:
+        with output_folder(args.output) as out_dir:
+            scene = default_scene() if args.scene_seed is None else sample_scenes(1, seed=args.scene_seed)[0]
+            batch = SceneBatch.from_scenes([scene])
+            renderer = Renderer()
+            pipeline = PositioningPipeline(cfg)
+            gen = torch.Generator().manual_seed(args.seed or 0)
+            t0 = time.perf_counter()
+            keep = (0, 20, 40, -1)
+            result = run_closed_loop(
+                pipeline,
+                renderer,
+                batch,
+                generator=gen,
+                keep_frames=keep,
+                keep_intermediates=True,
+                progress=not args.quiet,
+            )
+            wall = time.perf_counter() - t0
+            rows = frame_table(result)
+            s = summary(result, cfg.permissible_mm, extra={"wall_time_s": round(wall, 2), "scene": scene.name})
+            print(format_table(rows, every=max(1, args.every)))
+            print()
+            print(format_summary(s))
+            written = []
+            if not args.no_figures:
+                written += write_figures(result, cfg, out_dir)
+            write_table(rows, out_dir / "table.csv")
+            write_summary(s, out_dir / "summary.json")
+            written += ["table.csv", "summary.json"]
+    except OutputError as e:
+        print(f"dkpos run: {e}", file=sys.stderr)
+        return 2
+    print(f"\nwrote {', '.join(written)} to {args.output}/ ({wall:.1f} s)")
     return 0 if s["success"] else 1
 
 

@@ -56,18 +56,23 @@ def main(args: argparse.Namespace) -> int:
     except ConfigError as e:
         print(f"dkpos train-end-to-end: {e}", file=sys.stderr)
         return 2
-    torch.set_num_threads(max(1, torch.get_num_threads()))
-    out = args.output
-    out.mkdir(parents=True, exist_ok=True)
-    s = run_experiment(cfg, out_dir=out, progress=not args.quiet)
-    print()
-    print(format_report(s))
-    if not args.no_figures:
-        from dkpos.pipeline.e2e_training import plot_history
+    from dkpos.outputs import OutputError, output_folder
 
-        fig = plot_history(s["history"])
-        fig.savefig(out / "training.png", dpi=110)
-    print(f"\nwrote summary.json, end_to_end.pt, logs/, checkpoints/ to {out}/")
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    try:
+        with output_folder(args.output) as out:
+            s = run_experiment(cfg, out_dir=out, progress=not args.quiet)
+            print()
+            print(format_report(s))
+            if not args.no_figures:
+                from dkpos.pipeline.e2e_training import plot_history
+
+                fig = plot_history(s["history"])
+                fig.savefig(out / "training.png", dpi=110)
+    except OutputError as e:
+        print(f"dkpos train-end-to-end: {e}", file=sys.stderr)
+        return 2
+    print(f"\nwrote summary.json, end_to_end.pt, logs/, checkpoints/ to {args.output}/")
     return 0
 
 

@@ -17,11 +17,13 @@ position-based visual servo that is robust to calibration errors:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated, Literal
 
 import torch
 from torch import Tensor
 
 from dkpos._checks import check_shape
+from dkpos.config import Count, Positive, Range, check_fields
 from dkpos.kinematics import DHChain
 from dkpos.kinematics.ik import dls_ik, paper_arm_ik_position
 
@@ -32,14 +34,20 @@ __all__ = ["ControlConfig", "ControlStep", "control_step"]
 class ControlConfig:
     """Closed-loop settings (none are in the paper, which gives no controller)."""
 
-    gain: float = 0.5  # fraction of the remaining error commanded per frame
-    max_step_m: float = 0.02  # largest commanded EE displacement per frame (0.6 m/s at 30 fps)
-    max_frames: int = 150  # frame budget of the closed loop (the paper's video has 73)
-    settle_frames: int = 3  # consecutive frames within tolerance before "positioned"
-    tolerance_fraction: float = 0.5  # stop when the estimated error is within this share of the permissible
-    preferred_pitch_deg: float = 0.0  # tool approach elevation the IK prefers (horizontal)
-    min_motion_frames: int = 4  # frames of commanded motion before the arm counts as "never moved"
-    ik: str = "closed_form"  # "closed_form" (the paper's arm) or "dls" (any DHChain)
+    # fraction of the remaining error commanded per frame, in (0, 1]: above 1 the loop overshoots the goal
+    gain: Annotated[float, Range(gt=0, le=1)] = 0.5
+    max_step_m: Positive = 0.02  # largest commanded EE displacement per frame (0.6 m/s at 30 fps)
+    max_frames: Count = 150  # frame budget of the closed loop (the paper's video has 73)
+    settle_frames: Count = 3  # consecutive frames within tolerance before "positioned"
+    # stop when the estimated error is within this share of the permissible, in (0, 1]
+    tolerance_fraction: Annotated[float, Range(gt=0, le=1)] = 0.5
+    preferred_pitch_deg: Annotated[float, Range(ge=-180, le=180)] = 0.0  # tool approach elevation the IK prefers
+    # frames of commanded motion before the arm counts as "never moved" (0: never)
+    min_motion_frames: Annotated[int, Range(ge=0)] = 4
+    ik: Literal["closed_form", "dls"] = "closed_form"  # "closed_form" (the paper's arm) or "dls" (any DHChain)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass

@@ -20,11 +20,13 @@ import math
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Annotated
 
 import lightning.pytorch as pl
 import torch
 from torch import Tensor
 
+from dkpos.config import NON_EMPTY, Count, Fraction, NonNegative, Positive, Range, Seed, check_fields, check_rule
 from dkpos.geometry.camera import KinectV1
 from dkpos.pipeline.end_to_end import EndToEndConfig, EndToEndPositioning, camera_error, se3_exp
 from dkpos.pipeline.positioning import PipelineConfig, PositioningPipeline
@@ -52,36 +54,53 @@ __all__ = [
 class DataConfig:
     """Simulated training and held-out data (ours; small enough for a CPU)."""
 
-    downscale: int = 2  # render at 640x480 / downscale (intrinsics scaled consistently)
-    train_scenes: int = 16
-    val_scenes: int = 8  # held-out soft-path validation (seed apart)
-    train_seed: int = 1001
-    val_seed: int = 2002
-    num_frames: int = 12  # frames per training sequence
-    stride: int = 5  # every stride-th frame of the 73-frame approach (the arm moves ~1-3 cm a frame)
-    batch_size: int = 4
-    sensor_seed: int = 7
+    # render at 640x480 / downscale (intrinsics scaled consistently); at most 160 (a 4x3 image)
+    downscale: Annotated[int, Range(ge=1, le=160)] = 2
+    train_scenes: Count = 16
+    val_scenes: Annotated[int, Range(ge=0)] = 8  # held-out soft-path validation (seed apart); 0: none
+    train_seed: Seed = 1001
+    val_seed: Seed = 2002
+    # frames per training sequence: three-frame differencing needs 3; (num_frames - 1) * stride < 73
+    num_frames: Annotated[int, Range(ge=3, le=73)] = 12
+    stride: Count = 5  # every stride-th frame of the 73-frame approach (the arm moves ~1-3 cm a frame)
+    batch_size: Count = 4
+    sensor_seed: Seed = 7
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        check_rule(
+            self,
+            (self.num_frames - 1) * self.stride < 73,
+            ("num_frames", "stride"),
+            "(num_frames - 1) * stride < 73, within the 73-frame approach",
+        )
 
 
 @dataclass
 class MiscalibrationConfig:
     """How the starting pipeline is wrong (issue 10: 3 cm and 3 degrees, thresholds off by 50%)."""
 
-    translation_m: float = 0.03
-    rotation_deg: float = 3.0
-    threshold_factor: float = 1.5  # motion and segmentation thresholds multiplied by this
-    seed: int = 3  # directions of the camera error
+    translation_m: Annotated[float, Range(ge=0, le=1)] = 0.03  # camera position error (m)
+    rotation_deg: Annotated[float, Range(ge=0, le=180)] = 3.0  # camera rotation error (degrees)
+    threshold_factor: Positive = 1.5  # motion and segmentation thresholds multiplied by this
+    seed: Seed = 3  # directions of the camera error
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass
 class TrainingConfig:
     """Optimisation (Lightning)."""
 
-    max_epochs: int = 30
-    final_lr_fraction: float = 0.1  # cosine decay of every group's learning rate to this share
-    gradient_clip: float = 10.0
-    seed: int = 0
-    log_every_n_steps: int = 1
+    max_epochs: Count = 30
+    final_lr_fraction: Fraction = 0.1  # cosine decay of every group's learning rate to this share
+    gradient_clip: NonNegative = 10.0  # gradient norm clip (Lightning's gradient_clip_val; 0: none)
+    seed: Seed = 0
+    log_every_n_steps: Count = 1
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass
@@ -92,11 +111,15 @@ class ExperimentConfig:
     data: DataConfig = field(default_factory=DataConfig)
     miscalibration: MiscalibrationConfig = field(default_factory=MiscalibrationConfig)
     training: TrainingConfig = field(default_factory=TrainingConfig)
-    eval_scenes: int = 12  # held-out scenes of the hard open- and closed-loop evaluation
-    eval_seed: int = 3003
-    eval_batch: int = 6
-    eval_max_frames: int = 80  # closed-loop frame budget of the evaluation (a calibrated run needs ~25)
-    pipeline_config: str | None = None  # a pipeline YAML; None: configs/pipeline.yaml defaults as in dkpos run
+    eval_scenes: Count = 12  # held-out scenes of the hard open- and closed-loop evaluation
+    eval_seed: Seed = 3003
+    eval_batch: Count = 6
+    eval_max_frames: Count = 80  # closed-loop frame budget of the evaluation (a calibrated run needs ~25)
+    # a pipeline YAML; None: configs/pipeline.yaml defaults as in dkpos run
+    pipeline_config: Annotated[str | None, NON_EMPTY] = None
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 def camera_for(downscale: int) -> KinectV1:

@@ -34,16 +34,17 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass, field, replace
-from typing import Literal
+from typing import Annotated, Literal
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from dkpos._checks import check_floating, check_shape
+from dkpos.config import NonNegative, Positive, Range, check_fields
 from dkpos.geometry.camera import KinectV1, raw_to_depth
 from dkpos.geometry.transforms import axis_angle_to_matrix, skew, transform_points
-from dkpos.types import TARGET_CLASSES, RGBDSequence
+from dkpos.types import RGBDSequence
 
 __all__ = [
     "EndToEndConfig",
@@ -77,67 +78,54 @@ class EndToEndConfig:
     learn_target_temperature: bool = True
     learn_camera: bool = True  # T_base_cam correction, se(3) in the camera frame
     learn_dh_offsets: bool = False  # joint zero offsets of `dh_offset_joints`
-    dh_offset_joints: tuple[int, ...] = (0, 1, 2, 3)  # J5 (wrist roll) does not move the EEC: no gradient
+    # joint indices in [0, 4]; J5 (wrist roll) does not move the EEC: no gradient
+    dh_offset_joints: Annotated[tuple[int, ...], Range(ge=0, le=4)] = (0, 1, 2, 3)
     learn_link_lengths: bool = False  # r1, r2 (a of J2, J3), the waist and the wrist length (d of J1, J5)
     learn_noise: bool = True  # particle-filter noise variances (log)
     learn_classifier: bool = True  # the BP net's weights (cross-entropy)
     learn_class_offsets: bool = True  # the class-aware centroid factors k_c
     # ---- soft path
-    motion_temperature: float = 1.0  # initial sigmoid width of the differencing, grey levels
-    target_temperature: float = 4.0  # initial sigmoid width of the segmentation threshold, grey levels
-    min_temperature: float = 0.25  # temperatures are kept above this (grey levels)
-    morph_temperature: float | None = None  # None: min/max morphology (sub-gradients); else log-mean-exp width
-    candidate_margin: float = 2.0  # component candidates: fused <= threshold + margin * temperature
+    motion_temperature: Positive = 1.0  # initial sigmoid width of the differencing, grey levels
+    target_temperature: Positive = 4.0  # initial sigmoid width of the segmentation threshold, grey levels
+    min_temperature: Positive = 0.25  # temperatures are kept above this (grey levels)
+    morph_temperature: Positive | None = None  # None: min/max morphology (sub-gradients); else log-mean-exp width
+    candidate_margin: NonNegative = 2.0  # component candidates: fused <= threshold + margin * temperature
     # component choice ~ area^(1/t); t -> 0 is the largest component. Training anneals t geometrically from
     # selection_temperature_start to selection_temperature: a soft choice early lets a wrong threshold see that
     # shrinking the background components moves the TC onto the target (with a hard choice the gradient
     # only sees the winning component, and its sign varies from scene to scene).
-    selection_temperature: float = 0.2
-    selection_temperature_start: float | None = 0.6
-    class_temperature: float = 0.01  # soft class probabilities softmax(-d^2 / t), d the distance to each code
-    class_offset_init: tuple[float, float, float] = (1.36, 1.0, 1.33)  # k_c: cylinder pi/4*sqrt(3), box, sphere 4/3
-    sphere_iterations: int = 6  # Gauss-Newton steps of the weighted gripper fit (then as many on the inliers)
+    selection_temperature: Positive = 0.2
+    selection_temperature_start: Positive | None = 0.6
+    class_temperature: Positive = 0.01  # soft class probabilities softmax(-d^2 / t), d the distance to each code
+    # k_c, one per class: cylinder pi/4*sqrt(3), box, sphere 4/3
+    class_offset_init: Annotated[tuple[float, float, float], Range(gt=0, le=10)] = (1.36, 1.0, 1.33)
+    # Gauss-Newton steps of the weighted gripper fit (then as many on the inliers)
+    sphere_iterations: Annotated[int, Range(ge=1, le=100)] = 6
     resampling: Literal["ot", "soft"] = "ot"  # differentiable resampling of the particle filter
-    num_particles: int = 32  # fewer than the hard filter's 100: OT costs O(M^2)
+    num_particles: Annotated[int, Range(ge=1, le=10_000)] = 32  # fewer than the hard filter's 100: OT costs O(M^2)
     # ---- loss weights and scale
-    length_scale_m: float = 0.01  # errors are measured in units of this (1 cm -> 1)
-    w_eec: float = 0.5  # filtered EEC (particle centre, lifted) vs the true EEC
-    w_observation: float = 1.0  # the frame's gripper-fit EEC vs the true EEC
-    w_tc: float = 1.0  # TC vs the true target centroid
-    w_class: float = 0.1  # cross-entropy of the soft class output
-    w_kinematic: float = 0.0  # |FK(q) - EEC_observed|: no ground truth needed (self-calibration)
+    length_scale_m: Positive = 0.01  # errors are measured in units of this (1 cm -> 1)
+    w_eec: NonNegative = 0.5  # filtered EEC (particle centre, lifted) vs the true EEC
+    w_observation: NonNegative = 1.0  # the frame's gripper-fit EEC vs the true EEC
+    w_tc: NonNegative = 1.0  # TC vs the true target centroid
+    w_class: NonNegative = 0.1  # cross-entropy of the soft class output
+    w_kinematic: NonNegative = 0.0  # |FK(q) - EEC_observed|: no ground truth needed (self-calibration)
     # whether the TC term may move the camera: off, the camera learns from the EEC terms only (many frames of
     # an accurate gripper fit), while the TC term trains the target chain; a TC still wrong because of a
     # wrong threshold would otherwise drag the camera with it
     camera_from_tc: bool = False
-    huber_delta: float = 3.0  # Huber transition of the per-point error (in length_scale_m units)
+    huber_delta: Positive = 3.0  # Huber transition of the per-point error (in length_scale_m units)
     # ---- optimisation (per-group learning rates of Adam; units per step)
-    lr_threshold: float = 3.0  # grey levels
-    lr_temperature: float = 0.05  # log grey levels
-    lr_camera: float = 4e-3  # rad and m
-    lr_dh: float = 1e-3  # rad and m
-    lr_noise: float = 0.05  # log px^2
-    lr_classifier: float = 1e-3
-    lr_class_offsets: float = 0.02
+    lr_threshold: Positive = 3.0  # grey levels
+    lr_temperature: Positive = 0.05  # log grey levels
+    lr_camera: Positive = 4e-3  # rad and m
+    lr_dh: Positive = 1e-3  # rad and m
+    lr_noise: Positive = 0.05  # log px^2
+    lr_classifier: Positive = 1e-3
+    lr_class_offsets: Positive = 0.02
 
     def __post_init__(self) -> None:
-        for name in ("motion_temperature", "target_temperature", "min_temperature", "length_scale_m", "huber_delta"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: expected > 0, got {getattr(self, name)}")
-        for name in ("selection_temperature", "selection_temperature_start"):
-            v = getattr(self, name)
-            if v is not None and not v > 0:
-                raise ValueError(f"{name}: expected > 0, got {v}")
-        if self.morph_temperature is not None and not self.morph_temperature > 0:
-            raise ValueError(f"morph_temperature: expected > 0 or None, got {self.morph_temperature}")
-        if self.resampling not in ("ot", "soft"):
-            raise ValueError(f"resampling: expected 'ot' or 'soft', got {self.resampling!r}")
-        if len(self.class_offset_init) != len(TARGET_CLASSES):
-            raise ValueError(f"class_offset_init: expected {len(TARGET_CLASSES)} values, got {self.class_offset_init}")
-        if any(not 0 <= j < 5 for j in self.dh_offset_joints):
-            raise ValueError(f"dh_offset_joints: expected joint indices in [0, 5), got {self.dh_offset_joints}")
-        if self.num_particles < 1 or self.sphere_iterations < 1:
-            raise ValueError("num_particles, sphere_iterations: expected >= 1")
+        check_fields(self)
 
 
 @dataclass

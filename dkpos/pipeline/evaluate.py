@@ -16,11 +16,13 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Annotated, Literal
 
 import lightning.pytorch as pl
 import torch
 from torch import Tensor
 
+from dkpos.config import Count, Range, Seed, check_fields
 from dkpos.pipeline.positioning import PipelineConfig, Status
 
 __all__ = [
@@ -38,13 +40,16 @@ __all__ = [
 class EvaluationConfig:
     """``configs/evaluate.yaml``."""
 
-    count: int = 256  # scenes
-    seed: int = 0
-    batch_size: int = 8  # scenes per closed-loop batch
-    devices: int = 1  # processes (CPU, gloo) or GPUs
-    accelerator: str = "cpu"
-    sensor_seed: int = 12345
+    count: Count = 256  # scenes
+    seed: Seed = 0
+    batch_size: Count = 8  # scenes per closed-loop batch
+    devices: Annotated[int, Range(ge=1, le=1024)] = 1  # processes (CPU, gloo) or GPUs
+    accelerator: Literal["cpu", "gpu", "cuda", "mps", "tpu", "hpu", "auto"] = "cpu"  # Lightning's names
+    sensor_seed: Seed = 12345
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 def scene_seed(seed: int, index: int) -> int:

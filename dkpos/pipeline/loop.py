@@ -120,10 +120,10 @@ def run_closed_loop(
             break
         # A target the arm cannot reach at all is reported, not chased.
         goal = session.current_goal()
-        reach = paper_arm_ik_position(torch.nan_to_num(goal), q_ref=q, chain=pipeline.arm).valid
+        reach = paper_arm_ik_position(goal, q_ref=q, chain=pipeline.arm).valid  # NaN goal: not valid
         out_of_reach |= target_ok & ~session.has_measurement & ~reach
         active = target_ok & ~session.positioned & ~out_of_reach & torch.isfinite(goal).all(-1)
-        step = control_step(pipeline.arm, q, torch.nan_to_num(goal), cfg, active)
+        step = control_step(pipeline.arm, q, goal, cfg, active)
         moved += (step.q - q).abs().amax(-1).gt(1e-9).to(torch.int64)
         q = step.q
         done = session.positioned | ~target_ok | out_of_reach

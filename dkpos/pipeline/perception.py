@@ -26,12 +26,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Annotated, Literal
 
 import torch
 from torch import Tensor
 
 from dkpos._checks import check_shape
+from dkpos.config import Count, Fraction, NonNegative, Positive, Range, check_fields
 from dkpos.geometry import camera as cam_mod
 from dkpos.geometry.camera import KinectV1
 from dkpos.vision import (
@@ -68,23 +69,27 @@ class EndEffectorConfig:
     """How the moving end-effector becomes an observation (ours; the paper gives no values)."""
 
     observation: Literal["motion_color", "motion"] = "motion_color"
-    hue_deg: float = 25.0  # the gripper marker's hue (the simulator's gripper is orange)
-    hue_tolerance_deg: float = 18.0
-    min_saturation: float = 0.55
-    min_value: float = 0.45
-    motion_reach_px: int = 4  # a colour blob counts as moving if motion lies within this many pixels
-    radius_m: float = (
-        0.03  # gripper radius (the simulator's sphere): the visible surface lies about 2r/3 in front of its centre
-    )
+    # the gripper marker's hue, degrees in [0, 360) (the simulator's gripper is orange)
+    hue_deg: Annotated[float, Range(ge=0, lt=360)] = 25.0
+    hue_tolerance_deg: Annotated[float, Range(gt=0, lt=180)] = 18.0  # half-width of the hue band
+    min_saturation: Fraction = 0.55  # HSV saturation and value are in [0, 1]
+    min_value: Fraction = 0.45
+    # a colour blob counts as moving if motion lies within this many pixels (0: on the blob itself)
+    motion_reach_px: Annotated[int, Range(ge=0, le=64)] = 4
+    # gripper radius (the simulator's sphere): the visible surface lies about 2r/3 in front of its centre
+    radius_m: Annotated[float, Range(gt=0, le=0.5)] = 0.03
     # blob area / expected area below this: occluded, not observed. The known-radius fit is unbiased on a
     # partial cap (an occluder only removes points); the forearm often hides half of the gripper from behind.
-    min_visible_fraction: float = 0.4
-    min_blob_px: int = 8
+    min_visible_fraction: Fraction = 0.4
+    min_blob_px: Count = 8
     # Both fit tolerances are at 1 m and grow with the square of the depth, as the Kinect's depth noise and
     # quantisation step do (~1.5 mm and ~3 mm at 1 m, four times that at 2 m).
-    fit_inlier_m: float = 0.008  # sphere-fit inliers: within this of the surface
-    fit_max_rms_m: float = 0.004  # a blob whose inliers fit worse than this is not the gripper
-    fit_min_inliers: float = 0.8
+    fit_inlier_m: Positive = 0.008  # sphere-fit inliers: within this of the surface
+    fit_max_rms_m: Positive = 0.004  # a blob whose inliers fit worse than this is not the gripper
+    fit_min_inliers: Fraction = 0.8  # share of the blob's points that must be inliers
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass
@@ -95,23 +100,30 @@ class TargetConfig:
     threshold -> largest component).
     """
 
-    reclaim_edges: int = 40  # grey levels: pixels next to the region and below threshold + this rejoin it
-    min_area_px: int = 40
-    depth_frames: int = 5  # frames whose depth is median-combined for the target cloud (static target)
-    mask_erode_px: int = 1  # drop the region's rim, where depth mixes target and background
-    sor_k: int = 25  # paper: m = 25 neighbours (PCL semantics)
-    sor_std_mul: float = 4.0  # paper: n = 4
-    simplify_cell_m: float = 0.01  # paper: cube mesh side L (value ours: 1 cm)
-    simplify_keep_ratio: float = 0.5  # paper: rate xi (value ours)
+    # grey levels: pixels next to the region and below threshold + this rejoin it (0: none)
+    reclaim_edges: Annotated[int, Range(ge=0, le=255)] = 40
+    min_area_px: Count = 40  # a smaller region is "target not found"
+    depth_frames: Count = 5  # frames whose depth is median-combined for the target cloud (static target)
+    # drop the region's rim, where depth mixes target and background (0: keep it)
+    mask_erode_px: Annotated[int, Range(ge=0, le=32)] = 1
+    # paper: m = 25 neighbours (PCL semantics); at most 1000, the kNN search holds k distances per point
+    sor_k: Annotated[int, Range(ge=1, le=1000)] = 25
+    sor_std_mul: NonNegative = 4.0  # paper: n = 4 (standard deviations above the mean distance)
+    simplify_cell_m: Annotated[float, Range(gt=0, le=1)] = 0.01  # paper: cube mesh side L (value ours: 1 cm)
+    # paper: rate xi (value ours), the share of points kept, in (0, 1] (0 would keep no cloud)
+    simplify_keep_ratio: Annotated[float, Range(gt=0, le=1)] = 0.5
     centroid: Literal["class_aware", "surface"] = "class_aware"
     #: which primitive gives the class-aware centroid: the recognised class ("label"), or the one whose fit
     #: explains the cleaned cloud best, the recognised class favoured by ``label_margin`` ("residual")
     primitive: Literal["label", "residual"] = "residual"
-    label_margin: float = 1.5
+    label_margin: Annotated[float, Range(ge=1)] = 1.5  # 1: no favour
     #: estimate the table plane the target stands on and use it as the target's bottom (the lowest rim is
     #: often hidden by the arm or lost at the depth edge); points under it are dropped from the fit
     support_plane: bool = True
-    max_fit_offset_m: float = 0.06  # a fitted centre farther than this from the surface centroid is rejected
+    max_fit_offset_m: Positive = 0.06  # a fitted centre farther than this from the surface centroid is rejected
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass
@@ -409,7 +421,18 @@ class _Raw:
         return _Raw(self.raw[index], self.lut)
 
     def metric(self) -> Tensor:
-        return torch.take(self.lut, self.raw.clamp(0, self.lut.numel() - 1))
+        check_raw_range("raw_depth", self.raw, self.lut.numel() - 1)
+        return torch.take(self.lut, self.raw)
+
+
+def check_raw_range(name: str, raw: Tensor, top: int = 2047) -> None:
+    """Refuse raw depth readings outside ``[0, top]`` (not a Kinect reading: a corrupt or foreign depth encoding)."""
+    if raw.numel():
+        lo, hi = torch.aminmax(raw)
+        if int(lo) < 0 or int(hi) > top:
+            raise ValueError(
+                f"{name}: expected raw 11-bit readings in [0, {top}], got values in [{int(lo)}, {int(hi)}]"
+            )
 
 
 def _bounding_box(mask: Tensor, margin: int) -> tuple[int, int, int, int] | None:

@@ -26,12 +26,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
-from typing import Literal
+from typing import Annotated, Literal
 
 import torch
 from torch import Tensor, nn
 
-from dkpos._checks import check_shape
+from dkpos._checks import check_finite, check_shape
+from dkpos.config import NON_EMPTY, RIGID_TRANSFORM, Range, Seed, check_fields
 from dkpos.geometry.camera import KinectV1, raw_to_depth
 from dkpos.geometry.transforms import invert, transform_points
 from dkpos.kinematics import DHChain, paper_arm
@@ -40,6 +41,7 @@ from dkpos.pipeline.perception import (
     EndEffectorConfig,
     TargetConfig,
     TargetEstimate,
+    check_raw_range,
     lift_pixel,
     motion_mask,
     observe_end_effector,
@@ -82,18 +84,21 @@ class PipelineConfig:
         default_factory=lambda: ParticleFilterConfig(motion_model="position_velocity")
     )
     control: ControlConfig = field(default_factory=ControlConfig)
-    # paper, "Positioning experiment": maximum permissible errors 20, 25, 20 mm along x, y, z.
-    permissible_mm: tuple[float, float, float] = (20.0, 25.0, 20.0)
-    # Camera pose T_base_cam (row-major 4x4) when the data carries none; None: use the data's.
-    T_base_cam: list[list[float]] | None = None
-    classifier: str | None = None  # checkpoint path; None: the model shipped with dkpos
+    # paper, "Positioning experiment": maximum permissible errors 20, 25, 20 mm along x, y, z (each > 0).
+    permissible_mm: Annotated[tuple[float, float, float], Range(gt=0)] = (20.0, 25.0, 20.0)
+    # Camera pose T_base_cam (row-major 4x4 rigid transform, metres) when the data carries none; None: the data's.
+    T_base_cam: Annotated[list[list[float]] | None, Range(), RIGID_TRANSFORM] = None
+    classifier: Annotated[str | None, NON_EMPTY] = None  # checkpoint path; None: the model shipped with dkpos
     # What re-aims the control goal: the frame's measured EEC (fresh), or the particle centre (the paper's
     # EEC estimate, which lags a fast-moving arm). The particle centre is the reported EEC either way.
     goal_from: Literal["measurement", "particle_centre"] = "measurement"
-    seed: int = 0
+    seed: Seed = 0
     # True: forward() runs the soft, learnable chain (dkpos.pipeline.end_to_end) instead of the hard one, for
     # end-to-end training; the closed loop and inference stay on the hard path.
     differentiable: bool = False
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass
@@ -181,6 +186,7 @@ class PositioningPipeline(nn.Module):
                 raise ValueError("T_base_cam: the data carries no camera pose and cfg.T_base_cam is not set")
             T_base_cam = torch.tensor(self.cfg.T_base_cam, dtype=torch.float64).expand(batch_size, 4, 4)
         check_shape("T_base_cam", T_base_cam, [batch_size, 4, 4], expected=f"({batch_size},4,4)")
+        _check_camera_pose(T_base_cam)
         if generator is None:
             generator = torch.Generator().manual_seed(self.cfg.seed)
         return PositioningSession(self, batch_size, camera, T_base_cam.to(torch.float64), generator, keep_intermediates)
@@ -210,10 +216,32 @@ class PositioningPipeline(nn.Module):
             )
         if T_base_cam is None and "T_base_cam" in seq.ground_truth:
             T_base_cam = seq.ground_truth["T_base_cam"]
-        session = self.start(seq.batch_size, seq.camera, T_base_cam, generator, keep_intermediates)
-        for t in range(seq.num_frames):
-            session.observe(seq.rgb[:, t], seq.raw_depth[:, t], None if q is None else q[:, t])
+        B, T = seq.batch_size, seq.num_frames
+        if q is not None:
+            n = self.arm.n
+            check_shape("q", q, [B, T, n], expected=f"({B},{T},{n}) joints for every frame of the sequence")
+        follows = seq.follows_previous()  # the three-frame window restarts after a skipped frame
+        session = self.start(B, seq.camera, T_base_cam, generator, keep_intermediates)
+        for t in range(T):
+            session.observe(seq.rgb[:, t], seq.raw_depth[:, t], None if q is None else q[:, t], follows=follows[:, t])
         return session.finish()
+
+
+def _check_camera_pose(T: Tensor) -> None:
+    """Refuse a camera pose that is not finite and rigid (it would turn every estimate into NaN or garbage)."""
+    T = T.to(torch.float64)
+    bad_finite = ~torch.isfinite(T).flatten(1).all(1)
+    R = T[:, :3, :3]
+    eye = torch.eye(3, dtype=T.dtype)
+    # float32 poses round-trip through YAML and recordings: 1e-4 accepts their round-off, not a skew.
+    ortho = (R.transpose(-1, -2) @ R - eye).abs().flatten(1).amax(1) <= 1e-4
+    det = torch.linalg.det(R) > 0
+    last = (T[:, 3] - torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=T.dtype)).abs().amax(1) <= 1e-9
+    bad = bad_finite | ~(ortho & det & last)
+    if bool(bad.any()):
+        b = int(bad.nonzero()[0])
+        what = "NaN or inf" if bool(bad_finite[b]) else "not a rigid transform (orthonormal rotation, last row 0 0 0 1)"
+        raise ValueError(f"T_base_cam: sequence {b}'s camera pose is {what}")
 
 
 class PositioningSession:
@@ -256,8 +284,37 @@ class PositioningSession:
         self.positioned_frame = torch.full((batch_size,), -1, dtype=torch.int64)
         self.estimated_error = torch.full((batch_size, 3), math.nan, dtype=torch.float64)
         self._est_hist: list[Tensor] = []
+        self._run = torch.zeros(batch_size, dtype=torch.int64)  # consecutive frames ending at the latest
 
     # ------------------------------------------------------------------ helpers
+    def _check_frame(self, rgb: Tensor, raw_depth: Tensor, q: Tensor | None) -> None:
+        B = self.B
+        H, W = self.camera.height, self.camera.width
+        check_shape("rgb", rgb, [B, 3, None, None], expected=f"({B},3,H,W)")
+        if tuple(rgb.shape[-2:]) != (H, W):
+            raise ValueError(
+                f"rgb: frames of {rgb.shape[-1]}x{rgb.shape[-2]} px do not match the camera's {W}x{H} "
+                "(a downscaled stream needs a camera scaled with it)"
+            )
+        check_shape("raw_depth", raw_depth, [B, 1, H, W], expected=f"({B},1,{H},{W})")
+        if rgb.is_floating_point():
+            if rgb.numel() and not (
+                bool(torch.isfinite(rgb).all()) and 0.0 <= float(rgb.min()) <= float(rgb.max()) <= 1.0
+            ):
+                raise ValueError("rgb: expected float values in [0,1] (or uint8 in [0,255]), got values outside or NaN")
+        elif rgb.dtype != torch.uint8:
+            raise TypeError(f"rgb: expected uint8 or a floating dtype, got {rgb.dtype}")
+        if raw_depth.is_floating_point() or raw_depth.dtype == torch.bool:
+            raise TypeError(f"raw_depth: expected integer raw 11-bit readings, got {raw_depth.dtype}")
+        if self.target is None:
+            # Whole frames are converted while the target is located; later frames are read at the few
+            # end-effector pixels, and checked there (a whole-frame scan per frame would cost ~10%).
+            check_raw_range("raw_depth", raw_depth)
+        if q is not None:
+            n = self.p.arm.n
+            check_shape("q", q, [B, n], expected=f"({B},{n})")
+            check_finite("q", q)
+
     @property
     def target_ready(self) -> bool:
         return self.target is not None
@@ -285,15 +342,31 @@ class PositioningSession:
 
     # ------------------------------------------------------------------ main step
     @torch.no_grad()
-    def observe(self, rgb: Tensor, raw_depth: Tensor, q: Tensor | None = None) -> None:
-        """Feed frame ``t`` of every sequence: ``rgb (B,3,H,W)``, ``raw_depth (B,1,H,W)``, joints ``q (B,n)``."""
-        check_shape("rgb", rgb, [self.B, 3, None, None], expected=f"({self.B},3,H,W)")
-        check_shape("raw_depth", raw_depth, [self.B, 1, rgb.shape[-2], rgb.shape[-1]], expected="(B,1,H,W)")
+    def observe(self, rgb: Tensor, raw_depth: Tensor, q: Tensor | None = None, follows: Tensor | None = None) -> None:
+        """Feed frame ``t`` of every sequence.
+
+        Args:
+            rgb: ``(B,3,H,W)`` uint8, or float in [0,1]; ``H,W`` the camera's image size.
+            raw_depth: ``(B,1,H,W)`` integer raw 11-bit readings in [0, 2047] (2047: none).
+            q: ``(B,n)`` joints of this frame (rad), if known.
+            follows: ``(B,)`` bool, this frame directly follows the previous one fed (default: all
+                do). Where it does not (a frame was skipped or dropped in between), the three-frame
+                window restarts there: no motion is measured across the gap.
+        """
+        self._check_frame(rgb, raw_depth, q)
+        if self.B == 0:  # an empty batch has nothing to perceive, but it keeps count of the frames
+            self.t += 1
+            return
+        if follows is None:
+            self._run += 1
+        else:
+            check_shape("follows", follows, [self.B], expected=f"({self.B},) bool")
+            self._run = torch.where(follows.to(torch.bool), self._run + 1, torch.ones_like(self._run))
         gray = preprocess_gray(rgb, self.cfg.vision.motion.median_ksize)
         if self.t == 0:
             self._first_rgb = rgb
         if self.target is None:
-            self._depths.append(torch.take(self._depth_lut, raw_depth.clamp(0, 2047)))
+            self._depths.append(torch.take(self._depth_lut, raw_depth))
             if len(self._depths) >= self.cfg.target.depth_frames:
                 self._run_target()
 
@@ -301,6 +374,7 @@ class PositioningSession:
         if len(self._gray) == 2 and self._prev is not None:
             prev_rgb, prev_raw, prev_q = self._prev
             m = motion_mask(self._gray[0], self._gray[1], gray, self.cfg.vision.motion)
+            m = m & (self._run >= 3).view(-1, 1, 1, 1)  # the window t-2..t spans no gap
             obs = observe_end_effector(
                 m, prev_rgb, prev_raw, self.camera, self.cfg.end_effector, depth_lut=self._depth_lut
             )
@@ -383,6 +457,8 @@ class PositioningSession:
     def finish(self, out_of_reach: Tensor | None = None) -> PipelineOutput:
         """Stack the per-frame records into a :class:`PipelineOutput` and decide each status."""
         B = self.B
+        if B == 0:
+            return _empty_output(self.t, self.T_base_cam)
         if self.target is None and self._depths:
             self._run_target()
         T = self.t
@@ -424,3 +500,22 @@ class PositioningSession:
             target=tgt,
             extras=extras,
         )
+
+
+def _empty_output(T: int, T_base_cam: Tensor) -> PipelineOutput:
+    """The :class:`PipelineOutput` of a batch of no sequences over ``T`` frames."""
+    f64, i64 = torch.float64, torch.int64
+    return PipelineOutput(
+        eec_px=torch.zeros(0, T, 2, dtype=f64),
+        eec_observed=torch.zeros(0, T, dtype=torch.bool),
+        eec_base=torch.zeros(0, T, 3, dtype=f64),
+        tc_px=torch.zeros(0, 2, dtype=f64),
+        tc_base=torch.zeros(0, 3, dtype=f64),
+        target_label=torch.zeros(0, dtype=i64),
+        target_score=torch.zeros(0),
+        target_recognised=torch.zeros(0, dtype=torch.bool),
+        error_base=torch.zeros(0, T, 3, dtype=f64),
+        status=torch.zeros(0, dtype=i64),
+        positioned_frame=torch.zeros(0, dtype=i64),
+        extras={"T_base_cam": T_base_cam},
+    )

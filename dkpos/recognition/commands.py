@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 __all__ = ["add_arguments", "main", "default_config_path", "SHIP_OVERRIDES"]
@@ -53,6 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from dkpos.config import ConfigError, load_config
+    from dkpos.outputs import OutputError, output_folder
     from dkpos.recognition.config import ClassifierTrainConfig
     from dkpos.recognition.training import run_training
 
@@ -71,20 +73,38 @@ def main(args: argparse.Namespace) -> int:
     try:
         cfg = load_config(ClassifierTrainConfig, path, overrides)
     except ConfigError as e:
-        print(f"dkpos train-classifier: {e}")
+        print(f"dkpos train-classifier: {e}", file=sys.stderr)
         return 2
+    seeds = None
     if getattr(args, "seeds", None) is not None:
-        from dkpos.recognition.training import parse_seeds, seed_study
+        from dkpos.recognition.training import parse_seeds
 
         if args.ship:
-            print("dkpos train-classifier: --seeds and --ship do not go together (a study ships nothing)")
+            print(
+                "dkpos train-classifier: --seeds and --ship do not go together (a study ships nothing)", file=sys.stderr
+            )
             return 2
         try:
             seeds = parse_seeds(args.seeds)
         except ValueError as e:
-            print(f"dkpos train-classifier: {e}")
+            print(f"dkpos train-classifier: {e}", file=sys.stderr)
             return 2
-        study = seed_study(cfg, seeds)
-        return 0 if study["summary"]["test_mean"] == study["summary"]["test_mean"] else 1
-    report = run_training(cfg, ship=args.ship)
-    return 0 if report["test"]["accuracy"] == report["test"]["accuracy"] else 1
+    dest = Path(cfg.out_dir)
+    try:
+        with output_folder(dest, option="--out") as tmp:
+            # Paths printed during the run name the destination, where the files are once it ends.
+            def echo(text):
+                print(str(text).replace(str(tmp), str(dest)))
+
+            cfg.out_dir = str(tmp)
+            if seeds is not None:
+                from dkpos.recognition.training import seed_study
+
+                study = seed_study(cfg, seeds, echo=echo)
+                accuracy = study["summary"]["test_mean"]
+            else:
+                accuracy = run_training(cfg, ship=args.ship, echo=echo)["test"]["accuracy"]
+    except OutputError as e:
+        print(f"dkpos train-classifier: {e}", file=sys.stderr)
+        return 2
+    return 0 if accuracy == accuracy else 1

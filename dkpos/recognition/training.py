@@ -490,7 +490,7 @@ def run_training(
         else {**robustness_seg.to_dict(), "seed": cfg.data.robustness_seed},
         "robustness_wall_time_s": t_rob,
         "paper": {**PAPER_RESULT, "correct": {k: list(v) for k, v in PAPER_RESULT["correct"].items()}},
-        "checkpoint": str(ckpt),
+        "checkpoint": ckpt.name,  # beside report.json
         "shipped": shipped,
         "figures": figures,
     }

@@ -8,6 +8,7 @@ their depth) and ``animation.gif``.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 
@@ -23,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     parser.add_argument("--ideal", action="store_true", help="switch every sensor effect off")
     parser.add_argument("--no-preview", action="store_true", help="skip the contact sheet and the animation")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing recording in --out")
+    parser.add_argument("--overwrite", action="store_true", help="replace an earlier render in --out")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -32,6 +33,7 @@ def main(args: argparse.Namespace) -> int:
     from dkpos.config import ConfigError, load_config
     from dkpos.geometry.camera import KinectV1
     from dkpos.io.native import write_sequence
+    from dkpos.outputs import OutputError, output_folder
     from dkpos.sim.config import SimConfig
     from dkpos.sim.preview import write_animation, write_contact_sheet
     from dkpos.sim.renderer import Renderer, downscaled_camera
@@ -41,19 +43,19 @@ def main(args: argparse.Namespace) -> int:
     try:
         cfg = load_config(SimConfig, args.config, args.set)
     except ConfigError as e:
-        print(f"dkpos render: {e}")
+        print(f"dkpos render: {e}", file=sys.stderr)
         return 2
     if args.frames is not None:
         cfg.scene.num_frames = args.frames
     if args.num_scenes < 1 or cfg.scene.num_frames < 1:
-        print("dkpos render: --num-scenes and --frames must be >= 1")
+        print("dkpos render: --num-scenes and --frames must be >= 1", file=sys.stderr)
         return 2
     camera = KinectV1().with_depth_model(cfg.depth_model)
     sensor = SensorModel.ideal() if args.ideal else cfg.sensor
     try:
         render_camera = downscaled_camera(camera, cfg.image_scale)
     except ValueError as e:
-        print(f"dkpos render: image_scale: {e}")
+        print(f"dkpos render: image_scale: {e}", file=sys.stderr)
         return 2
     renderer = Renderer(camera=render_camera, sensor=sensor)
     sc = cfg.scene
@@ -70,16 +72,25 @@ def main(args: argparse.Namespace) -> int:
     else:
         scenes = sample_scenes(args.num_scenes, args.seed, camera=camera, num_frames=sc.num_frames)
     batch = SceneBatch.from_scenes(scenes)
-    seq = renderer.render_sequence(batch, generator=torch.Generator().manual_seed(args.seed), fps=cfg.fps)
-    for i in range(len(scenes)):
-        folder = args.out if len(scenes) == 1 else args.out / f"scene_{i:03d}"
-        write_sequence(seq, folder, index=i, overwrite=args.overwrite)
-        if not args.no_preview:
-            write_contact_sheet(seq, folder / "contact_sheet.png", index=i)
-            write_animation(seq, folder / "animation.gif", index=i)
-        u, v = (float(x) for x in seq.ground_truth["tc_px"][i])
-        H, W = seq.image_size
-        print(
-            f"{folder}: {seq.num_frames} frames {W}x{H}, target {scenes[i].target_class}, TC pixel ({u:.1f}, {v:.1f})"
-        )
+    lines = []
+    try:
+        with output_folder(args.out, overwrite=args.overwrite, option="--out") as out:
+            seq = renderer.render_sequence(batch, generator=torch.Generator().manual_seed(args.seed), fps=cfg.fps)
+            for i in range(len(scenes)):
+                name = "" if len(scenes) == 1 else f"scene_{i:03d}"
+                folder = out / name if name else out
+                write_sequence(seq, folder, index=i)
+                if not args.no_preview:
+                    write_contact_sheet(seq, folder / "contact_sheet.png", index=i)
+                    write_animation(seq, folder / "animation.gif", index=i)
+                u, v = (float(x) for x in seq.ground_truth["tc_px"][i])
+                H, W = seq.image_size
+                lines.append(
+                    f"{args.out / name if name else args.out}: {seq.num_frames} frames {W}x{H}, "
+                    f"target {scenes[i].target_class}, TC pixel ({u:.1f}, {v:.1f})"
+                )
+    except OutputError as e:
+        print(f"dkpos render: {e}", file=sys.stderr)
+        return 2
+    print("\n".join(lines))
     return 0

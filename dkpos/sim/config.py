@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Annotated, Literal
 
+from dkpos.config import Count, Length, Range, Rule, check_fields
 from dkpos.sim.datasets import ShapeSampleConfig
 from dkpos.sim.scene import DEFAULT_CAMERA_EYE, PAPER_TC_PIXEL
 from dkpos.sim.sensor import SensorModel
@@ -17,13 +18,21 @@ class SceneConfig:
     """The default experiment (:func:`dkpos.sim.default_scene`)."""
 
     # "Positioning experiment": the video has 73 frames.
-    num_frames: int = 73
+    num_frames: Count = 73
     # Camera centre in the base frame (m); ours (the paper gives no camera pose).
-    camera_eye_m: list[float] = field(default_factory=lambda: list(DEFAULT_CAMERA_EYE))
+    camera_eye_m: Annotated[list[float], Range(), Length(3)] = field(default_factory=lambda: list(DEFAULT_CAMERA_EYE))
     # "Target recognition experiment": the TC appears at pixel (507, 306); the camera is aimed so.
-    tc_pixel: list[float] = field(default_factory=lambda: list(PAPER_TC_PIXEL))
+    tc_pixel: Annotated[
+        list[float],
+        Range(ge=0),
+        Length(2),
+        Rule(lambda p: p[0] <= 639 and p[1] <= 479, "a pixel (u, v) of the 640x480 image"),
+    ] = field(default_factory=lambda: list(PAPER_TC_PIXEL))
     # Where the end-effector starts (m, base frame); ours: above the table, beside the target.
-    eec_start_m: list[float] = field(default_factory=lambda: [0.25, 0.24, 0.89])
+    eec_start_m: Annotated[list[float], Range(), Length(3)] = field(default_factory=lambda: [0.25, 0.24, 0.89])
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass
@@ -37,6 +46,10 @@ class SimConfig:
     scene: SceneConfig = field(default_factory=SceneConfig)
     # "Object recognition": 30 cylinders, 10 boxes, 10 spheres, 20 views each.
     shapes: ShapeSampleConfig = field(default_factory=ShapeSampleConfig)
-    fps: float = 30.0  # Kinect v1 frame rate
-    # Render at 1/image_scale of 640x480 (same field of view): 1 is the Kinect; 2 or 4 for previews.
-    image_scale: int = 1
+    fps: Annotated[float, Range(gt=0, le=1000)] = 30.0  # Kinect v1 frame rate (Hz)
+    # Render at 1/image_scale of 640x480 (same field of view): 1 is the Kinect; 2 or 4 for previews; at most
+    # 160 (a 4x3 image).
+    image_scale: Annotated[int, Range(ge=1, le=160)] = 1
+
+    def __post_init__(self) -> None:
+        check_fields(self)

@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Annotated, Literal
 
 import torch
 from torch import Tensor
 from torch.utils.data import Dataset
 
+from dkpos.config import Count, Range, check_fields, check_rule
 from dkpos.geometry.camera import KinectV1
 from dkpos.sim.primitives import intersect_box, intersect_cylinder, intersect_plane, intersect_sphere
 from dkpos.sim.scene import dark_saturated_color
@@ -62,20 +64,23 @@ class ShapeSampleConfig:
             Kinect aims at, which at 1 m moves the view by about 1 degree and 1 cm.
     """
 
-    kinds_per_class: tuple[int, int, int] = (30, 10, 10)
-    views: int = 20
-    window: int = 192
-    focal_scale: float = 1.0
-    distance_m: tuple[float, float] = (0.9, 1.3)
-    elevation_deg: tuple[float, float] = (25.0, 55.0)
-    table_color: tuple[float, float, float] = (0.80, 0.68, 0.52)
-    views_mode: str = "turntable"
-    elevation_jitter_deg: float = 1.0
-    distance_jitter_m: float = 0.01
+    kinds_per_class: Annotated[tuple[int, int, int], Range(ge=0)] = (30, 10, 10)  # at least one kind in all
+    views: Count = 20
+    window: Annotated[int, Range(ge=8, le=1024)] = 192
+    focal_scale: Annotated[float, Range(gt=0, le=4)] = 1.0
+    distance_m: Annotated[tuple[float, float], Range(gt=0, le=10)] = (0.9, 1.3)  # (near, far)
+    elevation_deg: Annotated[tuple[float, float], Range(gt=0, lt=90)] = (25.0, 55.0)  # (low, high)
+    table_color: Annotated[tuple[float, float, float], Range(ge=0, le=1)] = (0.80, 0.68, 0.52)
+    views_mode: Literal["turntable", "orbit"] = "turntable"
+    elevation_jitter_deg: Annotated[float, Range(ge=0, le=45)] = 1.0
+    distance_jitter_m: Annotated[float, Range(ge=0, le=1)] = 0.01
 
     def __post_init__(self) -> None:
-        if self.views_mode not in ("turntable", "orbit"):
-            raise ValueError(f"views_mode: expected 'turntable' or 'orbit', got {self.views_mode!r}")
+        check_fields(self)
+        check_rule(self, sum(self.kinds_per_class) >= 1, "kinds_per_class", "at least one object kind")
+        for name in ("distance_m", "elevation_deg"):
+            lo, hi = getattr(self, name)
+            check_rule(self, lo <= hi, name, f"{name}[0] <= {name}[1]")
 
 
 def shape_kinds(seed: int = 0, config: ShapeSampleConfig = ShapeSampleConfig()) -> list[dict]:

@@ -21,11 +21,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Annotated
 
 import torch
 from torch import Tensor
 
 from dkpos._checks import check_shape
+from dkpos.config import Fraction, NonNegative, Range, check_fields
 from dkpos.geometry.camera import RAW_INVALID, DepthModel
 
 __all__ = ["SensorModel"]
@@ -67,27 +69,20 @@ class SensorModel:
     """
 
     depth_noise: bool = True
-    depth_noise_coeff: float = 1.425e-3
+    depth_noise_coeff: NonNegative = 1.425e-3
     edge_dropout: bool = True
-    edge_jump: float = 0.04
-    edge_dropout_prob: float = 0.6
+    edge_jump: NonNegative = 0.04
+    edge_dropout_prob: Fraction = 0.6
     grazing_dropout: bool = True
-    grazing_angle_deg: float = 80.0
+    grazing_angle_deg: Annotated[float, Range(gt=0, le=90)] = 80.0
     range_dropout: bool = True
     rgb_noise: bool = True
-    rgb_noise_std: float = 1.0 / 255.0
+    rgb_noise_std: Annotated[float, Range(ge=0, le=1)] = 1.0 / 255.0
     rgb_offset: bool = False
     fast_noise: bool = True
 
     def __post_init__(self) -> None:
-        for key in ("depth_noise_coeff", "edge_jump", "rgb_noise_std"):
-            v = getattr(self, key)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"SensorModel.{key}: expected a finite number >= 0, got {v!r}")
-        if not (0.0 <= self.edge_dropout_prob <= 1.0):
-            raise ValueError(f"SensorModel.edge_dropout_prob: expected in [0,1], got {self.edge_dropout_prob!r}")
-        if not (0.0 < self.grazing_angle_deg <= 90.0):
-            raise ValueError(f"SensorModel.grazing_angle_deg: expected in (0, 90], got {self.grazing_angle_deg!r}")
+        check_fields(self)
 
     def standard_normal(
         self, shape: tuple[int, ...], generator: torch.Generator | None, dtype: torch.dtype, device

@@ -27,6 +27,9 @@ def test_features_are_the_vision_stage_features_of_the_dataset_masks(cache):
     data = simulated_shape_features(0, cache, config=TINY)
     ds = ShapeSampleDataset(0, config=TINY)
     f, v = shape_features(ds.masks)
+    # exact, though batched by 7 there and all at once here: the features are integer pixel counts and per-mask
+    # elementwise functions, maxima and minima of them, with no floating-point sum across pixels or masks that a
+    # batch size or thread count could reorder
     torch.testing.assert_close(data.features, f.to(torch.float64), rtol=0, atol=0)
     assert torch.equal(data.valid, v) and torch.equal(data.labels, ds.labels)
     assert torch.equal(data.kind_id, ds.kind_ids) and torch.equal(data.view_id, ds.view_ids)
@@ -96,7 +99,7 @@ def test_cli_train_classifier_runs_end_to_end(tmp_path, cache, capsys):
 
 def test_bad_cli_config_key_is_reported(tmp_path, capsys):
     assert cli_main(["train-classifier", "--set", "optim.epoch=3", "--out", str(tmp_path)]) == 2
-    assert "optim.epoch" in capsys.readouterr().out
+    assert "optim.epoch" in capsys.readouterr().err
 
 
 def test_default_classifier_classifies_masks(cache):
@@ -165,7 +168,7 @@ def test_ship_flag_trains_on_the_pipeline_masks_with_trainlm(tmp_path, monkeypat
 
     seen = {}
 
-    def fake_run(cfg, ship=False):
+    def fake_run(cfg, ship=False, echo=print):
         seen["cfg"], seen["ship"] = cfg, ship
         return {"test": {"accuracy": 1.0}}
 
@@ -175,7 +178,7 @@ def test_ship_flag_trains_on_the_pipeline_masks_with_trainlm(tmp_path, monkeypat
     assert commands.main(parser.parse_args(["--ship", "--out", str(tmp_path)])) == 0
     cfg = seen["cfg"]
     assert seen["ship"] and cfg.data.source == "pipeline" and cfg.optim.method == "trainlm"
-    assert commands.main(parser.parse_args(["--ship", "--set", "optim.method=traingdx"])) == 0
+    assert commands.main(parser.parse_args(["--ship", "--set", "optim.method=traingdx", "--out", str(tmp_path)])) == 0
     assert seen["cfg"].optim.method == "traingdx"  # --set still overrides
     assert commands.main(parser.parse_args(["--out", str(tmp_path)])) == 0
     assert seen["cfg"].data.source == "protocol" and seen["cfg"].optim.method == "traingdx"

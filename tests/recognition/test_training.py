@@ -239,7 +239,7 @@ def test_seeds_flag_runs_the_study(tmp_path, monkeypatch):
 
     seen = {}
 
-    def fake_study(cfg, seeds):
+    def fake_study(cfg, seeds, echo=print):
         seen["cfg"], seen["seeds"] = cfg, seeds
         return {"summary": {"test_mean": 0.5}}
 

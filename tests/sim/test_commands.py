@@ -54,7 +54,7 @@ def test_render_random_scenes(tmp_path):
 
 def test_render_bad_config(tmp_path, capsys):
     assert main(["render", "--out", str(tmp_path), "--set", "sensor.rgb_noise_std=-1"]) == 2
-    assert "rgb_noise_std" in capsys.readouterr().out
+    assert "rgb_noise_std" in capsys.readouterr().err
     assert main(["render", "--out", str(tmp_path), "--set", "nonsense=1"]) == 2
     assert main(["render", "--out", str(tmp_path), "--frames", "0"]) == 2
 
