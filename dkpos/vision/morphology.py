@@ -197,10 +197,17 @@ def morphology(
                 continue
             new = _hard(out, k, kh, kw, elementary)
             # a hard operation applied to its own result changes nothing more: a huge count stops there
-            if i >= _CONVERGENCE_CHECK_FROM and torch.equal(new, out):
+            if i >= _CONVERGENCE_CHECK_FROM and _same(new, out):
                 break
             out = new
     return out if out is not x else x.clone()
+
+
+def _same(a: Tensor, b: Tensor) -> bool:
+    """``a`` equals ``b`` element for element, NaN equal to NaN (a NaN pixel stays NaN at the fixed point)."""
+    if not a.is_floating_point():
+        return torch.equal(a, b)
+    return bool(((a == b) | (a.isnan() & b.isnan())).all())
 
 
 #: iterations from which the hard mode checks for a fixed point (the check costs one comparison pass)
