@@ -87,6 +87,7 @@ def traingdx(
     perf, gX = evaluate(X)
     dX = lr * gX
     rec = {"X": [X.copy()], "perf": [perf], "lr": [lr], "grad_norm": [np.linalg.norm(gX)], "accepted": []}
+    rec["trial_perf"] = []
     epoch = 0
     while True:
         if perf <= goal or epoch == epochs or np.linalg.norm(gX) <= min_grad:
@@ -94,6 +95,7 @@ def traingdx(
         dX = mc * dX + (1 - mc) * lr * gX
         X2 = X + dX
         perf2, gX2 = evaluate(X2)
+        rec["trial_perf"].append(perf2)
         if perf2 / perf > max_perf_inc:
             lr = lr * lr_dec
             dX = lr * gX

@@ -30,11 +30,14 @@ def jacobian(weights, biases, transfer, x):
     return np.stack(cols, axis=1).reshape(N * S, -1)
 
 
-def trainlm(weights, biases, transfer, x, t, *, mu=1e-3, mu_dec=0.1, mu_inc=10.0, mu_max=1e10, epochs=20):
-    """Record per epoch: perf, mu, the parameter vector X (after the epoch's accepted step)."""
+def trainlm(weights, biases, transfer, x, t, *, mu=1e-3, mu_dec=0.1, mu_inc=10.0, mu_max=1e10, epochs=20, cond=False):
+    """Record per epoch: perf, mu, the parameter vector X (after the epoch's accepted step), whether a step was
+    accepted, and per trial step (one list per epoch, the accepted trial last) its perf (``trials``) and, with
+    ``cond`` (an SVD per trial, left out of timings), the 2-norm condition number of the ``J'J + mu I`` it solved
+    (``cond``). Stops, as trainlm does, once mu passes mu_max."""
     shapes = [W.shape for W in weights]
     X = pack(weights, biases)
-    rec = {"perf": [], "mu": [], "X": []}
+    rec = {"perf": [], "mu": [], "X": [], "accepted": [], "trials": [], "cond": []}
 
     def errors(X):
         w, b = unpack(X, shapes)
@@ -48,16 +51,28 @@ def trainlm(weights, biases, transfer, x, t, *, mu=1e-3, mu_dec=0.1, mu_inc=10.0
         w, b = unpack(X, shapes)
         J = jacobian(w, b, transfer, x)
         JtJ, g = J.T @ J, J.T @ e
+        accepted, trials, conds = False, [], []
         while mu <= mu_max:
-            dX = -np.linalg.solve(JtJ + mu * np.eye(X.size), g)
+            A = JtJ + mu * np.eye(X.size)
+            if cond:
+                conds.append(float(np.linalg.cond(A)))
+            dX = -np.linalg.solve(A, g)
             e2 = errors(X + dX)
             p2 = float(np.mean(e2**2))
+            trials.append(p2)
             if p2 < perf:
                 X, e, perf = X + dX, e2, p2
                 mu *= mu_dec
+                accepted = True
                 break
             mu *= mu_inc
         rec["X"].append(X.copy())
+        rec["accepted"].append(accepted)
+        rec["trials"].append(trials)
+        if cond:
+            rec["cond"].append(conds)
+        if not accepted:
+            break
     rec["perf"].append(perf)
     rec["mu"].append(mu)
     return rec

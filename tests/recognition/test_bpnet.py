@@ -21,6 +21,9 @@ def test_forward_matches_numpy_reference(rng):
     x = rng.uniform(size=(11, 7))
     ws = [layer.weight.detach().numpy() for layer in net.layers]
     bs = [layer.bias.detach().numpy() for layer in net.layers]
+    # three layers of <= 7-term dot products and a logsig / tanh (well conditioned for |n| ~ 1): the two
+    # implementations' summation orders and libm differ by a few ulps of the terms summed, ~1e-14 relative for an
+    # output that cancels to ~1e-2 of them (the init is unseeded); 1e-12 leaves >10x
     np.testing.assert_allclose(
         net(torch.from_numpy(x)).detach().numpy(), ref.forward(ws, bs, net.transfer, x)[-1], rtol=1e-12, atol=1e-14
     )

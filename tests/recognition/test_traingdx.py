@@ -26,11 +26,33 @@ def _numpy_params(net):
     return ws, bs
 
 
+def _rel_diff(rec, other, key):
+    """Per epoch, the norm-wise relative difference between two runs' records of ``key``."""
+    a = np.asarray(rec[key], dtype=np.float64)
+    a = a.reshape(len(a), -1)
+    return np.linalg.norm(np.asarray(other[key]).reshape(a.shape) - a, axis=1) / np.linalg.norm(a, axis=1)
+
+
+def _rounding_spread(rec, shadows, key):
+    """Per epoch, the largest :func:`_rel_diff` so far between ``rec`` and the shadow runs.
+
+    A shadow is the reference run on the same samples in another order: the same trajectory in exact arithmetic,
+    with every sum over the samples rounded in another order, as another BLAS kernel or thread count rounds it.
+    Their spread is thus a (Monte-Carlo arithmetic) estimate of the trajectory's rounding error: eps times its
+    condition number, which stays ~1 while the steps are stable and grows ~30x an epoch once lr (~7 by epoch 134)
+    passes the stability limit of the steepest direction, until the rejections bring lr back down.
+    """
+    return np.maximum.accumulate(np.max([_rel_diff(rec, s, key) for s in shadows], axis=0))
+
+
 def test_traingdx_matches_numpy_reference_step_for_step():
     x, t = _problem()
     net = BPNet(generator=torch.Generator().manual_seed(1), dtype=torch.float64)
     ws, bs = _numpy_params(net)
-    rec = ref.traingdx(ws, bs, net.transfer, x.numpy(), t.numpy(), mc=0.8, goal=0.0, epochs=200, min_grad=0.0, lr=0.01)
+    kw = dict(mc=0.8, goal=0.0, epochs=200, min_grad=0.0, lr=0.01)
+    rec = ref.traingdx(ws, bs, net.transfer, x.numpy(), t.numpy(), **kw)
+    perms = [np.random.default_rng(s).permutation(len(x)) for s in (0, 1)]
+    shadows = [ref.traingdx(ws, bs, net.transfer, x.numpy()[p], t.numpy()[p], **kw) for p in perms]
     ours_X = []
 
     def cb(epoch, hist):
@@ -42,12 +64,22 @@ def test_traingdx_matches_numpy_reference_step_for_step():
     assert len(h.perf) == len(rec["perf"]) == 201
     # the reference has both accepted and rejected steps, so the rejection path is exercised
     assert any(rec["accepted"]) and not all(rec["accepted"])
-    assert h.accepted == rec["accepted"]
-    # float64 rounding differs between the two (summation order) and grows ~1e5x over 200 epochs at lr ~ 7
-    np.testing.assert_allclose(h.perf, rec["perf"], rtol=1e-8, atol=0)
-    np.testing.assert_allclose(h.lr, rec["lr"], rtol=1e-12, atol=0)
-    np.testing.assert_allclose(h.grad_norm, rec["grad_norm"], rtol=1e-7, atol=1e-12)
-    np.testing.assert_allclose(np.stack(ours_X), np.stack(rec["X"]), rtol=0, atol=1e-8)
+    # decisions, exactly: lr is a product of lr_inc and lr_dec factors taken in the order of the decisions, by the
+    # same Python float multiplications in both, so equal decisions give equal bits
+    assert h.accepted == rec["accepted"] == shadows[0]["accepted"] == shadows[1]["accepted"]
+    assert h.lr == rec["lr"]
+    # values, each within 100x the rounding spread of the reference (torch's rounding has stayed within 2x of it on
+    # every kernel set tried) plus a floor of a few dozen ulps for the epochs where the spread is 0
+    eps = np.finfo(np.float64).eps
+    for key, ours in (("perf", h.perf), ("grad_norm", h.grad_norm), ("X", ours_X), ("trial_perf", h.trial_perf)):
+        rtol = 50 * eps + 100 * _rounding_spread(rec, shadows, key)
+        err = _rel_diff(rec, {key: ours}, key)
+        assert (err <= rtol).all(), (key, np.flatnonzero(err > rtol)[:5], err.max(), rtol[-1])
+    # rounding cannot have flipped a decision: each trial's perf ratio is farther from its thresholds (1.04 to
+    # accept, 1 to raise lr) than the perf tolerance of that epoch
+    ratio = np.array(rec["trial_perf"]) / np.array(rec["perf"][:-1])
+    margin = np.minimum(np.abs(ratio / 1.04 - 1), np.abs(ratio - 1))
+    assert (margin > 50 * eps + 100 * _rounding_spread(rec, shadows, "trial_perf")).all()
 
 
 def test_numpy_backprop_matches_autograd():
@@ -58,6 +90,8 @@ def test_numpy_backprop_matches_autograd():
     perf, gW, gb = ref.perf_and_grad(ws, bs, net.transfer, x.numpy(), t.numpy())
     loss = torch.nn.functional.mse_loss(net(x), t)
     loss.backward()
+    # a mean of 60 squares, and gradients summed over 20 samples through 3 layers: each off by a few dozen ulps of
+    # the terms it sums, which for entries that cancel to 1e-5 of the largest is ~1e-11 of their own size
     assert math.isclose(perf, loss.item(), rel_tol=1e-12)
     for layer, w, b in zip(net.layers, gW, gb):
         np.testing.assert_allclose(layer.weight.grad.numpy(), w, rtol=1e-10, atol=1e-14)

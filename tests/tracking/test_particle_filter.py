@@ -46,6 +46,10 @@ def _reference_filter(obs, valid, cfg, gen):
     per sequence for systematic resampling (drawn every frame, used by the
     sequences that resample). A sequence first observed at frame k > 0 sits at
     the prior until then and takes its cloud from frame k's process noise.
+    Returns the centres, the weighted means, the (B,T) resampling decisions and
+    the smallest relative distance of a decision from its threshold: of an ESS
+    from ``resample_threshold * M``, or of a systematic position ``(u + i) / M``
+    from the cumulative weight that decides which particle it takes.
     """
     obs, valid = obs.numpy(), valid.numpy() & np.isfinite(obs.numpy()).all(-1)
     b, t, _ = obs.shape
@@ -58,6 +62,7 @@ def _reference_filter(obs, valid, cfg, gen):
     x = np.where(started[:, None, None], np.nan_to_num(obs[:, 0, None, :]) + sd0 * eps0, prior)
     w = np.full((b, m), 1.0 / m)
     centers, means = [x.mean(1)], [x.mean(1)]
+    resampled, margin = np.zeros((b, t), dtype=bool), np.inf
     for k in range(1, t):
         eps = torch.randn((b, 2, m), generator=gen, dtype=torch.float64).transpose(1, 2).numpy()
         u = torch.rand((b, 1), generator=gen, dtype=torch.float64).numpy()
@@ -76,14 +81,19 @@ def _reference_filter(obs, valid, cfg, gen):
                 lw -= lw.max()
                 w[j] = np.exp(lw) / np.exp(lw).sum()
             mean[j] = (w[j][:, None] * x[j]).sum(0)
-            if 1.0 / (w[j] ** 2).sum() < cfg.resample_threshold * m:
+            ess, thr = 1.0 / (w[j] ** 2).sum(), cfg.resample_threshold * m
+            margin = min(margin, abs(ess - thr) / thr)
+            if ess < thr:
+                resampled[j, k] = True
+                positions, cum = (float(u[j, 0]) + np.arange(m)) / m, np.cumsum(w[j])
+                margin = min(margin, np.abs(positions[:, None] - cum[None, :-1]).min())
                 with mock.patch.object(fpr, "random", lambda *a, uj=float(u[j, 0]): uj):
                     idx = fpr.systematic_resample(w[j])
                 x[j] = x[j][idx]
                 w[j] = 1.0 / m
         centers.append(x.mean(1))
         means.append(mean)
-    return np.stack(centers, 1), np.stack(means, 1)
+    return np.stack(centers, 1), np.stack(means, 1), resampled, margin
 
 
 def test_matches_per_sequence_filterpy_reference():
@@ -96,10 +106,17 @@ def test_matches_per_sequence_filterpy_reference():
     obs[2, 11] = float("nan")  # missing by value: same as valid False
     gen = torch.Generator().manual_seed(3)
     res = ParticleFilter(cfg)(obs, valid, generator=_clone(gen))
-    ref_center, ref_mean = _reference_filter(obs, valid, cfg, _clone(gen))
+    ref_center, ref_mean, ref_resampled, margin = _reference_filter(obs, valid, cfg, _clone(gen))
+    # decisions, exactly: which frames resample (and, through the centres, which particles each draw takes)
+    np.testing.assert_array_equal(res.resampled.numpy(), ref_resampled)
+    assert res.resampled.any() and not res.resampled.all()
+    # ... and no decision within rounding of its threshold (the weights' relative rounding, a few eps per frame over
+    # 25 frames, stays below 1e-13), so a kernel or thread count that rounds otherwise cannot flip one
+    assert margin > 1e-10
+    # values: positions ~300 px; per frame the weighted mean of 50 particles rounds by ~50 eps |x| ~ 3e-12, and the
+    # weights carry their rounding over the 25 frames (no step amplifies it: noise is added, weights renormalised)
     np.testing.assert_allclose(res.center.numpy(), ref_center, rtol=0, atol=1e-9)
     np.testing.assert_allclose(res.mean.numpy(), ref_mean, rtol=0, atol=1e-9)
-    assert res.resampled.any() and not res.resampled.all()
 
 
 def test_posterior_matches_filterpy_kalman_filter():
@@ -212,8 +229,10 @@ def test_result_shapes_dtypes_and_weights():
         assert res.ess.shape == (2, 7) and res.observed.dtype == torch.bool and res.log_likelihood.shape == (2,)
         assert res.center.dtype == torch.float32 and res.particles.dtype == torch.float32
         np.testing.assert_allclose(res.weights.sum(-1).numpy(), 1.0, rtol=1e-5)
-        # the centre is the unweighted particle mean
-        np.testing.assert_allclose(res.center.numpy(), res.particles[..., :2].mean(-2).numpy(), rtol=1e-6)
+        # the centre is the unweighted particle mean: two float32 means of 30 positive terms summed in different
+        # orders, each within 29 roundings (eps / 2) of the exact mean, so within 30 eps of each other
+        rtol = 30 * torch.finfo(torch.float32).eps
+        np.testing.assert_allclose(res.center.numpy(), res.particles[..., :2].mean(-2).numpy(), rtol=rtol)
         assert bool(((res.ess >= 1 - 1e-4) & (res.ess <= 30 + 1e-3)).all())
 
 
