@@ -74,6 +74,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         except KeyboardInterrupt as e:
             print(f"dkpos {name}: interrupted{f' ({e})' if str(e) else ''}", file=sys.stderr)
             return 130
+        except SystemExit as e:
+            # Lightning ends an interrupted fit or predict with exit(1) from inside its KeyboardInterrupt handler
+            if isinstance(e.__context__, KeyboardInterrupt):
+                print(f"dkpos {name}: interrupted", file=sys.stderr)
+                return 130
+            raise
 
 
 def _run(name: str, rest: list[str]) -> int:
