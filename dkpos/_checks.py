@@ -15,6 +15,7 @@ import torch
 from torch import Tensor
 
 __all__ = [
+    "valid_points",
     "check_tensor",
     "check_shape",
     "check_same_shape",
@@ -150,3 +151,16 @@ def check_int(name: str, v: object, low: int | None = None, high: int | None = N
     if high is not None and i > high:
         raise ValueError(f"{name}: expected an int <= {high}, got {i}")
     return i
+
+
+def valid_points(points: Tensor, valid: Tensor | None) -> Tensor:
+    """``(B,N)`` bool: the points of ``points (B,N,3)`` that are finite and, when ``valid`` ``(B,N)`` bool is
+    given, marked valid there (its shape, dtype and device checked)."""
+    finite = torch.isfinite(points).all(-1)
+    if valid is None:
+        return finite
+    check_shape("valid", valid, list(points.shape[:2]), expected=str(tuple(points.shape[:2])))
+    if valid.dtype != torch.bool:
+        raise TypeError(f"valid: expected a bool mask, got {valid.dtype}")
+    check_same_device("points", points, valid=valid)
+    return valid & finite

@@ -28,7 +28,15 @@ import math
 import torch
 from torch import Tensor
 
-from dkpos._checks import check_finite, check_floating, check_int, check_number, check_same_device, check_shape
+from dkpos._checks import (
+    check_finite,
+    check_floating,
+    check_int,
+    check_number,
+    check_same_device,
+    check_shape,
+    valid_points,
+)
 from dkpos.geometry.cloud import cloud_centroid
 
 __all__ = [
@@ -47,14 +55,7 @@ __all__ = [
 def _check(points: Tensor, valid: Tensor | None) -> Tensor:
     check_shape("points", points, ["B", "N", 3], expected="(B,N,3)")
     check_floating("points", points)
-    finite = torch.isfinite(points).all(-1)
-    if valid is None:
-        return finite
-    check_shape("valid", valid, list(points.shape[:2]), expected=str(tuple(points.shape[:2])))
-    if valid.dtype != torch.bool:
-        raise TypeError(f"valid: expected a bool mask, got {valid.dtype}")
-    check_same_device("points", points, valid=valid)
-    return valid & finite
+    return valid_points(points, valid)
 
 
 def _vec(

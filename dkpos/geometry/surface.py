@@ -26,7 +26,15 @@ import os
 import torch
 from torch import Tensor
 
-from dkpos._checks import check_finite, check_floating, check_int, check_number, check_same_device, check_shape
+from dkpos._checks import (
+    check_finite,
+    check_floating,
+    check_int,
+    check_number,
+    check_same_device,
+    check_shape,
+    valid_points,
+)
 from dkpos.geometry.neighbors import knn, knn_self
 
 __all__ = [
@@ -229,7 +237,7 @@ def estimate_normals(
     check_floating("points", points)
     k = check_int("k", k, low=1)
     B, N, _ = points.shape
-    valid = _valid(points, valid)
+    valid = valid_points(points, valid)
     _, idx = knn_self(points, k, valid)
     have = idx >= 0
     nb = torch.gather(points.nan_to_num(0.0), 1, idx.clamp_min(0).reshape(B, N * k)[..., None].expand(-1, -1, 3))
@@ -283,7 +291,7 @@ def cloud_sdf_grid(
     if max_distance is not None:
         max_distance = check_number("max_distance", max_distance, low=0.0, low_open=True)
     padding = check_int("padding", padding, low=0)
-    valid = _valid(points, valid)
+    valid = valid_points(points, valid)
     valid = valid & torch.isfinite(normals).all(-1)
     B = points.shape[0]
     if points.shape[1] == 0:  # no point: the reductions below need one; a padding one changes nothing
@@ -327,17 +335,6 @@ def cloud_sdf_grid(
 
 #: nodes of a signed-distance grid at most (about 0.8 GB of float64 node coordinates)
 _MAX_GRID_NODES = 1 << 25
-
-
-def _valid(points: Tensor, valid: Tensor | None) -> Tensor:
-    finite = torch.isfinite(points).all(-1)
-    if valid is None:
-        return finite
-    check_shape("valid", valid, list(points.shape[:2]), expected=str(tuple(points.shape[:2])))
-    if valid.dtype != torch.bool:
-        raise TypeError(f"valid: expected a bool mask, got {valid.dtype}")
-    check_same_device("points", points, valid=valid)
-    return valid & finite
 
 
 def mesh_cloud(
