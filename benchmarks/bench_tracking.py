@@ -1,6 +1,6 @@
 """Tracking: dkpos's batched particle filter against a filterpy-based per-sequence loop.
 
-The issue's workload: 1000 sequences x 100 particles x 73 frames (the paper's
+The workload: 1000 sequences x 100 particles x 73 frames (the paper's
 video length), the paper's filter (random-walk state, process noise 10,
 measurement noise 1, pixels), systematic resampling when ESS < M/2, about
 10 % of frames without an observation. Both sides do the same work per
@@ -14,7 +14,7 @@ and both keep every frame's particle cloud and weights (for Figure 9).
 
 Further rows time the resampling functions alone on ``(B,M)`` weights
 against filterpy's looped over the rows (filterpy's residual resampling is
-biased, issue 290; it is timed for reference only), and the differentiable
+biased, filterpy issue 290; it is timed for reference only), and the differentiable
 resampling schemes, which have no peer.
 
 If the peer loop would take long, ``--peer-sequences N`` times it on the
@@ -28,9 +28,9 @@ by frame); and the pure-torch path (``native=False``) with torch's default threa
 with one thread plus the drawing thread. ``--threads`` sets torch's intra-op threads.
 
 ``--accuracy N`` adds the EEC accuracy table on N simulated Kinect sequences
-(``dkpos.tracking.evaluate``: ``sample_scenes(N, seed=0)`` rendered at 320x240, motion
+(``dkpos.studies.tracking_accuracy``: ``sample_scenes(N, seed=0)`` rendered at 320x240, motion
 masks of ``dkpos.vision.MotionDetector``, errors in 640x480 pixels against the renderer's
-true ``eec_px``): the raw observation the issue names (the largest motion blob's
+true ``eec_px``): the paper's raw observation (the largest motion blob's
 centroid), the distal blob (the one farthest from the arm base's pixel), and the filters
 on each. ``--calibrate`` also prints the end-effector blob's scatter on the calibration
 scenes (seed 101) from which the constant-velocity filter's measurement noise was set.
@@ -55,6 +55,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from dkpos.tracking import (  # noqa: E402
     ParticleFilterConfig,
+    native_available,
     ot_resample,
     resample_multinomial,
     resample_residual,
@@ -63,7 +64,6 @@ from dkpos.tracking import (  # noqa: E402
     run_filter,
     soft_resample,
 )
-from dkpos.tracking.particle_filter import native_available  # noqa: E402
 
 
 def workload(b: int, t: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -116,8 +116,8 @@ def peer_filter(obs: np.ndarray, valid: np.ndarray, cfg: ParticleFilterConfig, s
 
 
 def accuracy(n: int, calibrate: bool = False) -> None:
-    """Print the EEC accuracy table of :mod:`dkpos.tracking.evaluate` on ``n`` simulated sequences."""
-    from dkpos.tracking.evaluate import accuracy_table, simulate_tracks
+    """Print the EEC accuracy table of :mod:`dkpos.studies.tracking_accuracy` on ``n`` simulated sequences."""
+    from dkpos.studies.tracking_accuracy import accuracy_table, simulate_tracks
 
     if calibrate:
         cal = simulate_tracks(n, seed=101)

@@ -1,4 +1,4 @@
-"""Centroids: of a mask (motion blobs) and the paper's grey-weighted target centroid (TC).
+"""Centroids: of a mask (motion blobs, the tracker's observations) and the paper's grey-weighted target centroid.
 
 The paper's TC equation (section "Target centroid") sums, over the bounding
 rows ``ib..ie`` and columns ``jb..je`` of the target region, the pixel
@@ -23,9 +23,10 @@ from torch import Tensor
 
 from dkpos._checks import check_finite, check_number, check_same_device, check_same_shape, check_shape
 from dkpos.vision._util import as_hard_mask, check_image, check_mask, check_temperature
+from dkpos.vision.components import largest_component
 from dkpos.vision.segment import otsu_from_histogram
 
-__all__ = ["mask_centroid", "target_centroid", "bounding_box"]
+__all__ = ["mask_centroid", "target_centroid", "bounding_box", "observations_from_masks"]
 
 
 def _float_dtype(*xs: Tensor) -> torch.dtype:
@@ -185,3 +186,35 @@ def target_centroid(
     safe = torch.where(ok, total, torch.ones_like(total))
     uv = torch.stack([su / safe, sv / safe], -1) * ok[:, None]
     return uv, ok
+
+
+def observations_from_masks(masks: Tensor, connectivity: int = 8) -> tuple[Tensor, Tensor]:
+    """The particle filter's observation per frame: the centroid of the largest motion blob.
+
+    Args:
+        masks: ``(B,T,1,H,W)`` motion masks: bool (hard), or float in [0,1]
+            (soft: the blob is the largest component of ``mask > 0.5`` and its
+            centroid is weighted by the soft values, so it is differentiable).
+        connectivity: 8 (default) or 4, for the components.
+
+    Returns:
+        ``(uv (B,T,2) float pixels (u = column, v = row), valid (B,T) bool)``;
+        ``valid`` is False for frames without motion (their ``uv`` is 0), and for frames of
+        0 pixels. A soft mask with values outside [0, 1] (NaN included) raises ``ValueError``.
+    """
+    mk = check_shape("masks", masks, ["B", "T", 1, "H", "W"], expected="(B,T,1,H,W)")
+    if mk.dtype != torch.bool and not mk.is_floating_point():
+        raise TypeError(f"masks: expected a bool or floating tensor, got {mk.dtype}")
+    b, t, _, h, w = mk.shape
+    if mk.is_floating_point() and mk.numel():
+        lo, hi = torch.aminmax(mk.detach())
+        if not bool((lo >= 0) & (hi <= 1)):  # NaN fails both
+            raise ValueError(f"masks: expected soft values in [0, 1], got values in [{float(lo)}, {float(hi)}]")
+    if b * t * h * w == 0:  # no frame, or frames without pixels: no motion anywhere
+        dt = mk.dtype if mk.is_floating_point() else torch.get_default_dtype()
+        return torch.zeros(b, t, 2, dtype=dt, device=mk.device), torch.zeros(b, t, dtype=torch.bool, device=mk.device)
+    flat = mk.reshape(b * t, 1, h, w)
+    uv, ok = mask_centroid(largest_component(flat, connectivity=connectivity))
+    if mk.is_floating_point():
+        uv = uv.to(mk.dtype)
+    return uv.reshape(b, t, 2), ok.reshape(b, t)

@@ -19,7 +19,6 @@ if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
 
     from dkpos.tracking import TrackResult
-    from dkpos.tracking.association import DistalTrack
 
 __all__ = ["plot_tracking"]
 
@@ -29,7 +28,7 @@ def _np(x: Tensor):
 
 
 def plot_tracking(
-    result: TrackResult | DistalTrack,
+    result: TrackResult,
     truth: Tensor | None = None,
     index: int = 0,
     frames: slice | None = None,
@@ -38,7 +37,7 @@ def plot_tracking(
     figsize: tuple[float, float] = (11.0, 4.8),
 ) -> Figure:
     """Figure-9-style plot of one sequence of a :class:`~dkpos.tracking.TrackResult` or a
-    :class:`~dkpos.tracking.association.DistalTrack`.
+    :class:`~dkpos.studies.distal.DistalTrack`.
 
     Args:
         result: the filter output (``center (B,T,2)``, ``particles (B,T,M,D)``, ``tracked (B,T)``,

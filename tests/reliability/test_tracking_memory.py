@@ -20,7 +20,7 @@ import pytest
 import torch
 
 from dkpos.tracking import ParticleFilterConfig, filter_step, initial_state, native_available
-from dkpos.tracking.particle_filter import _NATIVE_BUFFERS, _check_native_buffers
+from dkpos.tracking._engines import _NATIVE_BUFFERS, _check_native_buffers
 
 ROOT = Path(__file__).resolve().parents[2]
 needs_native = pytest.mark.skipif(not native_available(), reason="the C extension is not built")
@@ -157,7 +157,7 @@ def test_d1_guard_page_reproducer_gives_a_value_error_not_a_segfault():
 _GUARDED_KERNEL = """
 import ctypes, mmap, math, numpy as np, torch
 from dkpos.tracking import _native
-from dkpos.tracking.particle_filter import _NATIVE_BUFFERS, _check_native_buffers
+from dkpos.tracking._engines import _NATIVE_BUFFERS, _check_native_buffers
 
 libc = ctypes.CDLL(None)
 P = mmap.PAGESIZE

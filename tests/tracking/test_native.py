@@ -16,7 +16,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dkpos.tracking import ParticleFilterConfig, initial_state, resample_systematic, run_filter
-from dkpos.tracking.particle_filter import _WEIGHT_CUT, _frame_draws, _Hints, _step_fast, _step_native, native_available
+from dkpos.tracking._engines import _Hints, _step_fast, _step_native, native_available
+from dkpos.tracking._pf_core import _WEIGHT_CUT, _frame_draws
 
 
 def _workload(b, t, dtype, seed=0, missing=0.15):

@@ -448,12 +448,12 @@ def test_config_defaults_yaml_and_validation(tmp_path):
     assert (cfg.num_particles, cfg.process_noise_var, cfg.measurement_noise_var) == (100, 10.0, 1.0)
     from pathlib import Path
 
-    yaml_path = Path(__file__).resolve().parents[2] / "configs" / "tracking.yaml"
-    assert load_config(ParticleFilterConfig, yaml_path) == cfg
-    over = load_config(ParticleFilterConfig, yaml_path, ["resampling=ot", "num_particles=20"])
+    yaml_path = Path(__file__).resolve().parents[2] / "configs" / "pipeline.yaml"  # its tracking section
+    assert load_config(ParticleFilterConfig, yaml_path, section="tracking") == cfg
+    over = load_config(ParticleFilterConfig, yaml_path, ["resampling=ot", "num_particles=20"], section="tracking")
     assert over.resampling == "ot" and over.num_particles == 20
     with pytest.raises(ConfigError):
-        load_config(ParticleFilterConfig, yaml_path, ["resampling=nope"])
+        load_config(ParticleFilterConfig, yaml_path, ["resampling=nope"], section="tracking")
     for bad in (
         {"num_particles": 0},
         {"process_noise_var": 0.0},
@@ -486,53 +486,6 @@ def test_gate_rejects_outliers_and_reinitialises_a_lost_track():
     plain = ParticleFilter()(obs, generator=torch.Generator().manual_seed(0))
     assert not plain.rejected.any()
     assert float((plain.center[0, 10] - truth[0, 10]).norm()) > float((res.center[0, 10] - truth[0, 10]).norm())
-
-
-def test_track_masks_uses_the_largest_blob_centroid():
-    from skimage.measure import label, regionprops
-
-    gen = torch.Generator().manual_seed(0)
-    b, t, h, w = 2, 6, 40, 56
-    yy, xx = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
-    masks = torch.zeros(b, t, 1, h, w, dtype=torch.bool)
-    for i in range(b):
-        for k in range(t):
-            cu, cv = 10 + 4 * k + 3 * i, 12 + 2 * k
-            masks[i, k, 0] = (xx - cu) ** 2 + (yy - cv) ** 2 <= 16  # the moving blob
-            masks[i, k, 0] |= (xx - 50) ** 2 + (yy - 35) ** 2 <= 2  # a smaller distractor
-    masks[1, 2] = False  # no motion in this frame
-    masks |= torch.rand(masks.shape, generator=gen) > 0.995  # specks
-    pf = ParticleFilter(ParticleFilterConfig(num_particles=10))
-    res = pf.track_masks(masks, generator=torch.Generator().manual_seed(1))
-    ref = np.zeros((b, t, 2))
-    ref_ok = np.zeros((b, t), dtype=bool)
-    for i in range(b):
-        for k in range(t):
-            lab = label(masks[i, k, 0].numpy(), connectivity=2)
-            props = regionprops(lab)
-            if props:
-                big = max(props, key=lambda p: (p.area, -p.label))
-                ref[i, k] = big.centroid[::-1]  # (row, col) -> (u, v)
-                ref_ok[i, k] = True
-    np.testing.assert_array_equal(res.observed.numpy(), ref_ok)
-    np.testing.assert_allclose(res.observations.numpy()[ref_ok], ref[ref_ok], atol=1e-5)
-    again = pf(torch.from_numpy(ref).float(), torch.from_numpy(ref_ok), generator=torch.Generator().manual_seed(1))
-    np.testing.assert_allclose(res.center.numpy(), again.center.numpy(), atol=1e-4)
-    with pytest.raises(ValueError, match="masks"):
-        pf.track_masks(torch.zeros(2, 3, 4, 4, dtype=torch.bool))
-    with pytest.raises(TypeError, match="masks"):
-        pf.track_masks(torch.zeros(1, 2, 1, 4, 4, dtype=torch.int64))
-
-
-def test_soft_masks_give_gradients_to_the_observation():
-    h, w = 24, 24
-    yy, xx = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
-    logits = torch.stack([3.0 - ((xx - 8 - k) ** 2 + (yy - 10) ** 2) / 8.0 for k in range(4)])[None, :, None]
-    logits.requires_grad_(True)
-    cfg = ParticleFilterConfig(num_particles=8, resampling="ot", resample_threshold=1.0, ot_iterations=10)
-    res = ParticleFilter(cfg).track_masks(torch.sigmoid(logits), generator=torch.Generator().manual_seed(0))
-    (g,) = torch.autograd.grad(res.center[0, -1, 0], logits)
-    assert torch.isfinite(g).all() and float(g.abs().sum()) > 0
 
 
 @pytest.mark.parametrize(
@@ -581,7 +534,7 @@ def test_prefetched_draws_give_the_same_result(model):
 def test_prefetch_hands_a_drawing_error_to_the_caller():
     import threading
 
-    import dkpos.tracking.particle_filter as pfm
+    import dkpos.tracking._engines as pfm
 
     real, calls = pfm._frame_draws, []
 

@@ -1,41 +1,31 @@
-"""The end-effector's measurement from the motion blobs, and a tracker that associates it.
+"""The end-effector measured at the distal tip of the motion blobs, and a tracker that associates it.
 
-The end-effector ends the kinematic chain: of the arm's moving parts it is the one farthest
-from the base. Three-frame differencing (``dkpos.vision.MotionDetector``) gives blobs on the
-moving links as well as on the gripper, and a blob usually holds the gripper *and* the moving
-wrist/forearm behind it, so a blob's centroid sits base-ward of the end-effector centre (EEC).
-This module measures the EEC at the blob's distal extreme instead, and tracks it:
+The end-effector ends the kinematic chain: of the arm's moving parts it is the one farthest from the
+base. Three-frame differencing (``dkpos.vision.MotionDetector``) gives blobs on the moving links as
+well as on the gripper, and a blob usually holds the gripper *and* the moving wrist/forearm behind it,
+so a blob's centroid sits base-ward of the end-effector centre (EEC). This study measures the EEC at
+the blobs' distal extreme instead, and tracks it:
 
-- :func:`blob_tips`: per motion blob, its *tip*: the centroid of the blob's pixels within a
-  gripper's pixel radius of the blob pixel farthest from the arm base's pixel (the base pixel
-  comes from the camera calibration ``T_base_cam``, needed anyway to map the EEC into the base
-  frame). Blobs are ordered by that farthest distance (the *reach*), so tip 0 is the distal end
-  of the whole moving region.
-- :func:`radial_correction`: the tip's remaining bias, expressed in the frame the arm defines
-  in the image: *along* the base-to-tip direction (the tip is a crescent of the gripper's
-  moving rim, not its centre) and *across* it; :func:`calibrate_tip_model` measures both
-  offsets and the scatter about them on calibration scenes with ground truth.
-- :func:`track_distal`: a constant-velocity particle filter (``dkpos.tracking.filter_step``)
-  fed the distal tip, with an association rule built on the same fact. Per frame: the
-  distal tip within the gate of the filter's prediction updates the filter. Otherwise the
-  distal tip is elsewhere, and either (a) another blob lies within the gate: the track sits on
-  a proximal part of the moving arm, so it is re-drawn on the distal tip at once; or (b) the
-  distal tip lies more than ``distal_margin`` pixels farther from the base than the
-  prediction (nothing of the arm lies beyond the end-effector: it is the end-effector
-  re-appearing): re-drawn at once too; or (c) no blob is near the prediction: the gripper has
-  left the masks (it moves too slowly for the differencing, typically at the end of a motion,
-  while proximal links still move and make the distal blob), so the filter coasts on its
-  constant-velocity prediction, for at most ``switch_after`` frames before it is re-drawn on
-  the distal tip. It is causal: the estimate of frame ``t`` uses frames ``<= t`` only.
+- :func:`blob_tips`: per motion blob, the centroid of its pixels within a gripper's pixel radius of
+  its pixel farthest from the arm base's pixel (from the camera calibration ``T_base_cam``); blobs
+  ordered by that farthest distance (the *reach*), so tip 0 is the distal end of the moving region.
+- :func:`radial_correction`: the tip's remaining bias, *along* the base-to-tip direction (the tip is
+  a crescent of the gripper's moving rim, not its centre) and *across* it;
+  :func:`calibrate_tip_model` measures both offsets and the scatter about them on calibration scenes.
+- :func:`track_distal`: a constant-velocity particle filter (``dkpos.tracking.filter_step``) fed the
+  distal tip. Per frame: the distal tip within the gate of the filter's prediction updates it.
+  Otherwise the track is re-drawn on the distal tip at once when (a) another blob lies within the
+  gate (the track sits on a proximal part of the arm) or (b) the distal tip lies more than
+  ``distal_margin`` pixels farther from the base than the prediction (the end-effector
+  re-appearing); else (c) no blob is near the prediction (the gripper moves too slowly for the
+  differencing while proximal links still move), and the filter coasts on its prediction for at
+  most ``switch_after`` frames before it is re-drawn on the distal tip. It is causal.
 
-Errors of the frames this cannot fix, which set the 95th percentile of the error: at the start
-of a motion the first blobs are often the links' high-contrast edges while the slow, uniformly
-coloured gripper gives none yet (no blob is near the EEC at all, so no association can help);
-and when a link's blob reaches farther from the base than the gripper's (the arm reaching
-towards the camera), the distal rule picks the link. Between them the measurement's error is
-a slowly varying bias (lag-1 autocorrelation ~0.8 on the calibration scenes), which no causal
-filter averages out: the tracker's gain is in the frames it coasts through. See
-:mod:`dkpos.tracking.evaluate` for the accuracy table.
+The frames it cannot fix set the 95th percentile of the error: at the start of a motion the first
+blobs are often the links' edges while the slow gripper gives none, and when a link reaches farther
+from the base than the gripper (towards the camera) the distal rule picks the link. Between them the
+measurement's error is a slowly varying bias, which no causal filter averages out: the tracker gains
+in the frames it coasts through. :mod:`dkpos.studies.tracking_accuracy` gives the accuracy table.
 """
 
 from __future__ import annotations
@@ -49,13 +39,9 @@ from torch import Tensor
 
 from dkpos._checks import check_finite, check_floating, check_shape
 from dkpos.config import Count, Finite, NonNegative, Positive, Range, check_fields
-from dkpos.tracking.particle_filter import (
-    ParticleFilterConfig,
-    ParticleFilterState,
-    _check_generator,
-    filter_step,
-    initial_state,
-)
+from dkpos.tracking import ParticleFilterConfig, ParticleFilterState, filter_step, initial_state
+from dkpos.tracking._pf_core import _check_generator
+from dkpos.vision import connected_components
 
 __all__ = [
     "blob_tips",
@@ -93,8 +79,6 @@ def blob_tips(
         (earlier in raster order) first. Missing blobs have ``tips = 0``, ``reach = -1``.
         On ``masks``' device. Memory: the ``(B*T, H*W)`` labels, then per foreground pixel.
     """
-    from dkpos.vision import connected_components
-
     mk = check_shape("masks", masks, ["B", "T", 1, "H", "W"], expected="(B,T,1,H,W)")
     if mk.dtype != torch.bool:
         raise TypeError(f"masks: expected a bool tensor, got {mk.dtype}")
@@ -262,7 +246,7 @@ class DistalTrackerConfig:
 
     None of these is in the paper (its filter is fed the largest blob's centroid). The tip's
     offsets and scatter are measured on the calibration scenes
-    ``dkpos.sim.sample_scenes(16, seed=101)`` (:func:`dkpos.tracking.evaluate.calibrate`); the
+    ``dkpos.sim.sample_scenes(16, seed=101)`` (:func:`dkpos.studies.tracking_accuracy.calibrate`); the
     filter's noises, the gate and the switching rules were chosen on those and on
     ``sample_scenes(48, seed=101)`` (small grids, mean and 95th-percentile error; the results
     were flat near these values). Both are disjoint from the evaluation scenes (seed 0).

@@ -1,35 +1,26 @@
-"""Accuracy of the end-effector tracker on simulated sequences with ground truth.
+"""Accuracy of the end-effector trackers on simulated sequences with ground truth.
 
-The issue's observation is the centroid of the largest motion blob of three-frame
-differencing (``dkpos.vision.MotionDetector``), with a validity flag for frames without
-motion. On the simulator (``dkpos.sim``) that centroid is biased (it is the centroid of the
-moving *region*, not the end-effector centre) and, more than jittery, it is often the wrong
-blob: the edges of the moving links give blobs as large as the gripper's, so in many frames
-the largest blob lies on the upper arm, 100-250 px (640x480 pixels) from the gripper. A
-single-target filter fed that centroid follows whichever blob it is given: it can smooth
-the jitter but not undo a wrong blob. So the table scores, beside the raw observations:
+The paper's observation is the centroid of the largest motion blob of three-frame differencing
+(``dkpos.vision.MotionDetector``), with a validity flag for frames without motion. On the simulator
+(``dkpos.sim``) that centroid is biased (it is the centroid of the moving *region*, not the
+end-effector centre) and, more than jittery, it is often the wrong blob: the moving links' edges
+give blobs as large as the gripper's, so in many frames the largest blob lies on the upper arm,
+100-250 px (640x480 pixels) from the gripper. A single-target filter can smooth the jitter but not
+undo a wrong blob. So the table scores, beside the raw observations:
 
-- the paper's filter and a constant-velocity one with a gate, each on the largest blob's
-  centroid (the issue's observation) and on the centroid of the blob farthest from the arm
-  base (:func:`distal_blob`; the end-effector ends the kinematic chain);
-- the distal-tip tracker of :mod:`dkpos.tracking.association`: the measurement is each
-  blob's distal extreme (:func:`~dkpos.tracking.association.blob_tips`, the blob's pixels
-  within a gripper's radius of its point farthest from the base) with the radial bias
-  calibrated on the calibration scenes removed, and a constant-velocity filter that takes
-  the distal tip when it agrees with its prediction, re-draws the track on it when another
-  blob sits at the prediction (the track is on a proximal link) or it reaches farther out,
-  and otherwise coasts (:func:`~dkpos.tracking.association.track_distal`).
+- the paper's filter and a constant-velocity one with a gate, each on the largest blob's centroid
+  and on the centroid of the blob farthest from the arm base (:func:`distal_blob`);
+- the distal-tip tracker of :mod:`dkpos.studies.distal` (:func:`~dkpos.studies.distal.track_distal`
+  on the bias-corrected :func:`~dkpos.studies.distal.blob_tips`).
 
-Calibration: every setting not from the paper was measured or chosen on calibration scenes,
-ground truth being used only there: the distal tip's radial offsets and scatter on
+Calibration: every setting not from the paper was measured or chosen on calibration scenes, ground
+truth being used only there: the distal tip's radial offsets and scatter on
 ``sample_scenes(16, seed=101)`` (:func:`calibrate`), the distal-tip tracker's noises, gate and
-switching rules on those and on ``sample_scenes(48, seed=101)``. The table is computed on
-the evaluation scenes (seed 0).
-
-Errors are in pixels of the 640x480 Kinect image (observations and truth rendered at a
-lower resolution are mapped to it, so the filter's noise settings keep their meaning),
-against the renderer's true end-effector centre ``eec_px``, over the frames where the raw
-observation exists (and the tracker has started).
+switching rules on those and on ``sample_scenes(48, seed=101)``. The table is computed on the
+evaluation scenes (seed 0). Errors are in pixels of the 640x480 Kinect image (observations and truth
+rendered at a lower resolution are mapped to it, so the noise settings keep their meaning), against
+the renderer's true end-effector centre ``eec_px``, over the frames where the raw observation exists
+(and the tracker has started).
 """
 
 from __future__ import annotations
@@ -40,7 +31,10 @@ import torch
 from torch import Tensor
 
 from dkpos._checks import check_finite, check_floating, check_shape
-from dkpos.tracking.association import (
+from dkpos.geometry.camera import KinectV1, project
+from dkpos.geometry.transforms import invert, transform_points
+from dkpos.sim import Renderer, SceneBatch, downscaled_camera, sample_scenes
+from dkpos.studies.distal import (
     DistalTrackerConfig,
     TipModel,
     blob_tips,
@@ -48,7 +42,8 @@ from dkpos.tracking.association import (
     radial_correction,
     track_distal,
 )
-from dkpos.tracking.particle_filter import ParticleFilterConfig, run_filter
+from dkpos.tracking import ParticleFilterConfig, run_filter
+from dkpos.vision import MotionDetector, connected_components
 
 __all__ = [
     "SimulatedTracks",
@@ -79,7 +74,7 @@ class SimulatedTracks:
         truth: ``(N,T,2)`` the true end-effector centre ``eec_px``.
         base_px: ``(N,2)`` the arm base's image position (from the camera calibration ``T_base_cam``).
         scale: the rendering was at ``1/scale`` of the camera's size.
-        tips: optional ``(N,T,K,2)`` the blobs' distal tips (:func:`~dkpos.tracking.association.blob_tips`),
+        tips: optional ``(N,T,K,2)`` the blobs' distal tips (:func:`~dkpos.studies.distal.blob_tips`),
             farthest-reaching first, not bias-corrected.
         tip_valid: optional ``(N,T,K)`` bool, whether that tip exists.
     """
@@ -94,7 +89,7 @@ class SimulatedTracks:
 
     @property
     def observations(self) -> Tensor:
-        """``(N,T,2)`` the issue's observation: the largest blob's centroid (0 where none)."""
+        """``(N,T,2)`` the paper's observation: the largest blob's centroid (0 where none)."""
         return self.candidates[:, :, 0]
 
     @property
@@ -160,10 +155,8 @@ def blob_candidates(masks: Tensor, max_blobs: int = 8, connectivity: int = 8) ->
     Returns:
         ``(uv (B,T,K,2) float pixels (u = column, v = row), area (B,T,K) int64, valid (B,T,K) bool)``.
         Blob 0 is the largest (ties: the first in raster order), the observation of
-        :func:`~dkpos.tracking.observations_from_masks`; missing blobs have ``uv = 0``.
+        :func:`~dkpos.vision.observations_from_masks`; missing blobs have ``uv = 0``.
     """
-    from dkpos.vision import connected_components
-
     mk = check_shape("masks", masks, ["B", "T", 1, "H", "W"], expected="(B,T,1,H,W)")
     if mk.dtype != torch.bool:
         raise TypeError(f"masks: expected a bool tensor, got {mk.dtype}")
@@ -203,17 +196,12 @@ def simulate_tracks(
             than full size); positions are mapped back to 640x480 pixels.
         max_blobs: blobs kept per frame.
         chunk: sequences rendered together.
-        tip_radius: the blobs' tip radius (pixels of 640x480) of :func:`~dkpos.tracking.association.blob_tips`
+        tip_radius: the blobs' tip radius (pixels of 640x480) of :func:`~dkpos.studies.distal.blob_tips`
             (default ``DistalTrackerConfig().tip_radius``).
 
     Returns:
         :class:`SimulatedTracks` for frames ``1..T-2``, with the distal tips.
     """
-    from dkpos.geometry.camera import KinectV1, project
-    from dkpos.geometry.transforms import invert, transform_points
-    from dkpos.sim import Renderer, SceneBatch, downscaled_camera, sample_scenes
-    from dkpos.vision import MotionDetector
-
     cam = downscaled_camera(KinectV1(), scale)
     scenes = sample_scenes(n, seed, camera=cam)
     renderer = Renderer(camera=cam)
@@ -260,7 +248,7 @@ def simulate_tracks(
 class AccuracyRow:
     """EEC errors (pixels) of one tracker on a set of sequences, over the frames with an observation.
 
-    ``raw_*`` is the issue's observation (the largest blob's centroid) on the same frames.
+    ``raw_*`` is the paper's observation (the largest blob's centroid) on the same frames.
     """
 
     tracker: str
@@ -312,10 +300,10 @@ OBSERVATIONS = ("largest", "distal", "tip")
 def tracker_configs(measurement_sd: float = 6.0) -> dict[str, tuple[ParticleFilterConfig, str]]:
     """The trackers of :func:`accuracy_table`: name -> (config, observation).
 
-    Observations: ``"largest"`` the issue's (the largest blob's centroid), ``"distal"`` the
+    Observations: ``"largest"`` the paper's (the largest blob's centroid), ``"distal"`` the
     blob farthest from the arm base (:func:`distal_blob`), ``"tip"`` the bias-corrected distal
     tip (:func:`distal_tip_candidates`, candidate 0; without association: these rows show
-    what :func:`~dkpos.tracking.association.track_distal`'s rule adds). The constant-velocity filter's
+    what :func:`~dkpos.studies.distal.track_distal`'s rule adds). The constant-velocity filter's
     measurement noise ``measurement_sd`` (pixels per axis) is the frame-to-frame scatter of
     the end-effector blob's centroid about the true centre measured on the calibration
     scenes (``sample_scenes(16, seed=101)``: 6.4 px in u, 3.8 px in v), disjoint from the
@@ -348,7 +336,7 @@ def distal_tip_candidates(tracks: SimulatedTracks, cfg: DistalTrackerConfig | No
 
     Candidate 0 is the distal tip (the observation of the distal-tip tracker, without
     association); ``cfg``'s ``along_offset`` / ``across_offset`` are removed in the radial
-    frame (:func:`~dkpos.tracking.association.radial_correction`). Missing tips are 0.
+    frame (:func:`~dkpos.studies.distal.radial_correction`). Missing tips are 0.
     """
     cfg = DistalTrackerConfig() if cfg is None else cfg
     if tracks.tips is None or tracks.tip_valid is None:
@@ -361,7 +349,7 @@ def calibrate(tracks: SimulatedTracks, inlier_px: float = 30.0) -> TipModel:
     """The distal tip's radial bias and scatter on calibration scenes (their ground truth is used).
 
     Use it only on the calibration scenes (``simulate_tracks(16, seed=CALIBRATION_SEED)``):
-    the defaults of :class:`~dkpos.tracking.association.DistalTrackerConfig` are its result
+    the defaults of :class:`~dkpos.studies.distal.DistalTrackerConfig` are its result
     there (``along_offset``, ``across_offset``; ``measurement_noise_var`` ~ the scatter squared).
     """
     if tracks.tips is None or tracks.tip_valid is None:
@@ -384,7 +372,7 @@ def accuracy_table(
         configs: name -> ``(config, observation)`` (see :func:`tracker_configs`, the default).
         seed: the filters' random seed.
         distal_tracker: the settings of the distal-tip tracker (default
-            :class:`~dkpos.tracking.association.DistalTrackerConfig`, calibrated on seed 101).
+            :class:`~dkpos.studies.distal.DistalTrackerConfig`, calibrated on seed 101).
 
     Returns:
         One :class:`AccuracyRow` per tracker, after two rows for the raw observations

@@ -7,9 +7,8 @@ import pytest
 import torch
 from skimage.measure import label, regionprops
 
-from dkpos.tracking import ParticleFilterConfig, run_filter
-from dkpos.tracking.association import DistalTrackerConfig, calibrate_tip_model, radial_correction
-from dkpos.tracking.evaluate import (
+from dkpos.studies.distal import DistalTrackerConfig, calibrate_tip_model, radial_correction
+from dkpos.studies.tracking_accuracy import (
     DISTAL_TIP_ROW,
     SimulatedTracks,
     accuracy_table,
@@ -21,6 +20,7 @@ from dkpos.tracking.evaluate import (
     tracker_configs,
     tracking_errors,
 )
+from dkpos.tracking import ParticleFilterConfig, run_filter
 
 
 def test_blob_candidates_match_skimage_regionprops():
@@ -118,7 +118,7 @@ def test_simulated_tracker_beats_the_largest_blob_observation():
     res = run_filter(obs, ok, cfg, generator=torch.Generator().manual_seed(0))
     frames, raw_mean, raw_p95, mean, p95 = tracking_errors(res.center, res.tracked, tracks)
     assert frames > 50
-    # the observation (the largest blob) is often the upper arm's: the tracker on the distal blob is better
+    # the paper's observation (the largest blob) is often the upper arm's: the tracker on the distal blob is better
     assert mean < 0.7 * raw_mean and p95 < raw_p95
     _, _, _, distal_mean, _ = tracking_errors(obs, ok, tracks)
     assert distal_mean < raw_mean

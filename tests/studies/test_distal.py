@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
@@ -12,8 +10,7 @@ from hypothesis import strategies as st
 from scipy.stats import median_abs_deviation
 from skimage.measure import label, regionprops
 
-from dkpos.config import load_config
-from dkpos.tracking.association import (
+from dkpos.studies.distal import (
     DistalTrackerConfig,
     blob_tips,
     calibrate_tip_model,
@@ -156,8 +153,9 @@ def test_calibrate_tip_model_recovers_a_radial_bias():
 
 
 def test_config_yaml_and_validation():
-    path = Path(__file__).resolve().parents[2] / "configs" / "tracking_distal.yaml"
-    assert load_config(DistalTrackerConfig, path) == DistalTrackerConfig()
+    # the values calibrated on dkpos.sim.sample_scenes(16, seed=101) (configs/tracking_distal.yaml held them)
+    d = DistalTrackerConfig()
+    assert (d.tip_radius, d.along_offset, d.across_offset, d.measurement_noise_var) == (16.0, -2.1, 2.5, 16.0)
     fc = DistalTrackerConfig().filter_config()
     assert fc.motion_model == "position_velocity" and fc.gate is None and fc.num_particles == 100
     for bad in ({"gate": 0.0}, {"switch_after": 0}, {"tip_radius": -1.0}, {"along_offset": float("nan")}):
