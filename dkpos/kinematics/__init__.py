@@ -2,13 +2,17 @@
 
 - :mod:`~dkpos.kinematics.dh`: :class:`DHLink`, :class:`DHChain` (forward kinematics, link frames,
   geometric Jacobian; standard and modified DH, revolute and prismatic joints; learnable tables).
-- :mod:`~dkpos.kinematics.ik`: the paper arm's closed form (:func:`paper_arm_ik`, all branches;
-  :func:`paper_arm_ik_position`, one per target for the closed loop) and damped least squares for any
-  chain (:func:`dls_ik`).
+- :mod:`~dkpos.kinematics.ik`: the solvers' names. :mod:`~dkpos.kinematics.ik_closed_form`: the paper
+  arm's closed form (:func:`paper_arm_ik`, all branches; :func:`paper_arm_ik_position`, one per target
+  for the closed loop); :mod:`~dkpos.kinematics.ik_dls`: damped least squares for any chain
+  (:func:`dls_ik`); :mod:`~dkpos.kinematics.ik_common`: the shared result :class:`DLSResult`, the
+  solver signature :data:`IKSolver`, :func:`wrap_angle`.
 - :mod:`~dkpos.kinematics.bridge`: :func:`to_pytorch_kinematics` (a ``pk.SerialChain`` equal to a chain).
 - :mod:`~dkpos.kinematics.calibration`: :func:`calibrate_dh` (fit DH parameters to observed poses).
-- :mod:`~dkpos.kinematics.robots`: the paper's 5-DOF arm (:func:`paper_arm`) and presets
-  (:func:`puma560`, :func:`ur5` standard DH; :func:`panda` modified DH).
+- :mod:`~dkpos.kinematics.robots`: one file per arm and the registry :data:`ROBOTS` of :class:`Robot`
+  records (chain, home, limits, IK solver, drawn size; :func:`robot` by name): the paper's 5-DOF arm
+  (:func:`paper_arm`, :func:`paper_robot`) and presets (:func:`puma560`, :func:`ur5` standard DH;
+  :func:`panda` modified DH).
 """
 
 from dkpos.kinematics.bridge import to_pytorch_kinematics
@@ -19,6 +23,7 @@ from dkpos.kinematics.ik import (
     DLSResult,
     IKResult,
     IKSolutions,
+    IKSolver,
     PaperArmGeometry,
     PaperArmIK,
     dls_ik,
@@ -30,11 +35,16 @@ from dkpos.kinematics.ik import (
 from dkpos.kinematics.robots import (
     PAPER_ARM_HOME,
     PAPER_TARGET_CENTROID,
+    ROBOTS,
     ArmConfig,
+    ClosedFormSolver,
+    Robot,
     panda,
     paper_arm,
     paper_arm_home,
+    paper_robot,
     puma560,
+    robot,
     ur5,
 )
 
@@ -51,6 +61,7 @@ __all__ = [
     "DLSResult",
     "IKResult",
     "IKSolutions",
+    "IKSolver",
     "PaperArmGeometry",
     "PaperArmIK",
     "dls_ik",
@@ -66,4 +77,9 @@ __all__ = [
     "puma560",
     "panda",
     "ur5",
+    "ClosedFormSolver",
+    "ROBOTS",
+    "Robot",
+    "paper_robot",
+    "robot",
 ]

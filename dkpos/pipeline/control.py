@@ -10,13 +10,16 @@ position-based visual servo that is robust to calibration errors:
   errors cancel in the difference (both points are seen by the same camera),
   and a small rotation error only bends the path, the loop still converges;
 - each frame the commanded EE position moves a fraction ``gain`` of the way
-  to the goal, at most ``max_step_m``, and the closed-form IK (branch nearest
-  the current joints) turns it into joints.
+  to the goal, at most ``max_step_m``, and the robot's IK solver turns it
+  into joints: for the paper arm its closed form (the branch nearest the
+  current joints), for other arms damped least squares from the current
+  joints (:attr:`dkpos.kinematics.Robot.ik`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 from typing import Annotated, Literal
 
 import torch
@@ -24,10 +27,9 @@ from torch import Tensor
 
 from dkpos._checks import check_shape
 from dkpos.config import Count, Positive, Range, check_fields
-from dkpos.kinematics import DHChain
-from dkpos.kinematics.ik import dls_ik, paper_arm_ik_position
+from dkpos.kinematics import ClosedFormSolver, DHChain, IKSolver, Robot, dls_ik
 
-__all__ = ["ControlConfig", "ControlStep", "control_step"]
+__all__ = ["ControlConfig", "ControlStep", "control_step", "solver"]
 
 
 @dataclass
@@ -41,10 +43,13 @@ class ControlConfig:
     settle_frames: Count = 3  # consecutive frames within tolerance before "positioned"
     # stop when the estimated error is within this share of the permissible, in (0, 1]
     tolerance_fraction: Annotated[float, Range(gt=0, le=1)] = 0.5
-    preferred_pitch_deg: Annotated[float, Range(ge=-180, le=180)] = 0.0  # tool approach elevation the IK prefers
+    # tool approach elevation (degrees) the paper arm's closed form prefers; it replaces the robot's own
+    preferred_pitch_deg: Annotated[float, Range(ge=-180, le=180)] = 0.0
     # frames of commanded motion before the arm counts as "never moved" (0: never)
     min_motion_frames: Annotated[int, Range(ge=0)] = 4
-    ik: Literal["closed_form", "dls"] = "closed_form"  # "closed_form" (the paper's arm) or "dls" (any DHChain)
+    # the IK solver: "auto" the robot's own (a bare chain: the paper arm's closed form), "closed_form" the
+    # paper arm's closed form (a chain of its structure), "dls" damped least squares (any chain)
+    ik: Literal["auto", "closed_form", "dls"] = "auto"
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -66,39 +71,60 @@ class ControlStep:
 
 
 def control_step(
-    chain: DHChain, q: Tensor, goal: Tensor, cfg: ControlConfig, active: Tensor | None = None
+    arm: Robot | DHChain,
+    q: Tensor,
+    goal: Tensor,
+    cfg: ControlConfig,
+    active: Tensor | None = None,
+    *,
+    ik: IKSolver | None = None,
 ) -> ControlStep:
     """Move the end-effector a bounded step towards ``goal``.
 
     Args:
-        chain: the arm (its FK is the robot's own model of itself).
+        arm: the robot (its chain's FK is the robot's own model of itself, its ``ik`` the solver), or a
+            bare chain (solved by the paper arm's closed form).
         q: ``(B,n)`` current joints (rad).
         goal: ``(B,3)`` desired EEC position (m, base frame).
-        cfg: gains and limits.
+        cfg: gains and limits; ``cfg.ik`` picks the solver (:func:`solver`).
         active: ``(B,)`` bool; inactive samples keep their joints.
+        ik: a solver ``ik(chain, target (B,3), q0 (B,n)) -> DLSResult`` to use instead of the robot's
+            (with ``cfg.ik = "auto"``).
 
     Returns:
         :class:`ControlStep`. An unreachable command keeps the current joints
         and is flagged, never raises.
     """
+    chain = arm.chain if isinstance(arm, Robot) else arm
     check_shape("q", q, ["B", chain.n], expected=f"(B,{chain.n})")
     check_shape("goal", goal, [q.shape[0], 3], expected=f"({q.shape[0]},3)")
+    solve = solver(arm, cfg, ik)
     p_now = chain.forward_kinematics(q)[:, :3, 3]
     delta = goal - p_now
     step = cfg.gain * delta
     norm = step.norm(dim=-1, keepdim=True)
     step = step * torch.clamp(cfg.max_step_m / norm.clamp_min(1e-12), max=1.0)
     commanded = p_now + step
-    if cfg.ik == "closed_form":
-        pitch = torch.full_like(commanded[:, 0], cfg.preferred_pitch_deg * torch.pi / 180.0)
-        sol = paper_arm_ik_position(commanded, preferred_pitch=pitch, q_ref=q, chain=chain)
-        q_new, ok = sol.q, sol.valid
-    elif cfg.ik == "dls":
-        sol = dls_ik(chain, commanded, q)
-        q_new, ok = sol.q, sol.converged
-    else:
-        raise ValueError(f"cfg.ik: expected 'closed_form' or 'dls', got {cfg.ik!r}")
+    sol = solve(chain, commanded, q)
+    q_new, ok = sol.q, sol.converged
     if active is None:
         active = torch.ones_like(ok)
     move = active & ok
     return ControlStep(q=torch.where(move[:, None], q_new.to(q.dtype), q), reachable=ok, commanded=commanded)
+
+
+def solver(arm: Robot | DHChain, cfg: ControlConfig, ik: IKSolver | None = None) -> IKSolver:
+    """The IK solver of a control step: by ``cfg.ik``, ``"dls"`` :func:`~dkpos.kinematics.dls_ik`,
+    ``"closed_form"`` the paper arm's closed form, ``"auto"`` ``ik`` if given, else the robot's own
+    (``arm.ik``; a bare chain: the closed form). A closed-form solver keeps ``cfg.preferred_pitch_deg``."""
+    if cfg.ik == "dls":
+        return dls_ik
+    if cfg.ik == "closed_form":
+        chosen: IKSolver = ClosedFormSolver()
+    elif cfg.ik == "auto":
+        chosen = ik if ik is not None else arm.ik if isinstance(arm, Robot) else ClosedFormSolver()
+    else:
+        raise ValueError(f"cfg.ik: expected 'auto', 'closed_form' or 'dls', got {cfg.ik!r}")
+    if isinstance(chosen, ClosedFormSolver):
+        chosen = replace(chosen, preferred_pitch=cfg.preferred_pitch_deg * math.pi / 180.0)
+    return chosen

@@ -5,12 +5,15 @@
   experiment), :func:`sample_scenes`, camera placement.
 - :mod:`~dkpos.sim.trajectory`: the end-effector approaching the target.
 - :mod:`~dkpos.sim.sensor`: the Kinect sensor model (:class:`SensorModel`).
+- :mod:`~dkpos.sim.arm`: the arm as drawn (:func:`arm_segments`, radii from the robot; :class:`ArmStyle`).
+- :mod:`~dkpos.sim.static_layer`: the scene without the arm, cast once per batch.
 - :mod:`~dkpos.sim.renderer`: the batched ray-cast :class:`Renderer`.
 - :mod:`~dkpos.sim.datasets`: torch datasets (sequences; the paper's 1000-sample shape protocol).
 """
 
+from dkpos.sim.arm import ArmStyle, arm_segments
 from dkpos.sim.datasets import SequenceDataset, ShapeSampleConfig, ShapeSampleDataset, shape_kinds
-from dkpos.sim.renderer import ArmStyle, RenderedFrame, Renderer, arm_segments, camera_rays, downscaled_camera
+from dkpos.sim.renderer import RenderedFrame, Renderer, camera_rays, downscaled_camera
 from dkpos.sim.scene import (
     DEFAULT_CAMERA_EYE,
     PAPER_TC_PIXEL,

@@ -33,97 +33,15 @@ from torch import Tensor
 from dkpos._checks import check_floating, check_shape
 from dkpos.geometry.camera import KinectV1, project, raw_to_depth
 from dkpos.geometry.transforms import invert, transform_points
-from dkpos.sim.primitives import (
-    capsule_normal,
-    capsule_t_camera,
-    intersect_box,
-    intersect_cylinder,
-    intersect_plane,
-    intersect_sphere,
-)
-from dkpos.sim.scene import GRIPPER_RADIUS, LINK_RADII, Instance, SceneBatch
+from dkpos.kinematics import DHChain, Robot, paper_robot
+from dkpos.sim.arm import ArmStyle, arm_segments
+from dkpos.sim.primitives import capsule_normal, capsule_t_camera
+from dkpos.sim.scene import Instance, SceneBatch
 from dkpos.sim.sensor import SensorModel
-from dkpos.sim.texture import checker, value_noise
+from dkpos.sim.static_layer import Layers, render_static
 from dkpos.types import RGBDSequence
 
-__all__ = ["ArmStyle", "RenderedFrame", "Renderer", "arm_segments", "camera_rays", "downscaled_camera"]
-
-
-@dataclass(frozen=True)
-class ArmStyle:
-    """How the arm is drawn: capsule radii (m) and colours (linear RGB in [0,1])."""
-
-    link_radii: tuple[float, ...] = LINK_RADII  # waist, upper arm, forearm, wrist
-    gripper_radius: float = GRIPPER_RADIUS  # the end-effector sphere, centred on the EEC
-    link_color: tuple[float, float, float] = (0.74, 0.75, 0.78)  # light metallic gray
-    gripper_color: tuple[float, float, float] = (0.98, 0.45, 0.05)  # orange
-    base_color: tuple[float, float, float] = (0.55, 0.56, 0.60)
-    base_radius: float = 0.09
-    base_height: float = 0.05
-    specular: float = 0.25
-    shininess: float = 24.0
-
-
-def arm_segments(chain, q: Tensor, style: ArmStyle = ArmStyle()) -> tuple[Tensor, Tensor, Tensor]:
-    """Capsules drawing the arm at joints ``q (...,n)``, base frame.
-
-    The segments join consecutive distinct link-frame origins (zero-length links, e.g. a wrist
-    whose pitch and roll axes meet, are skipped) up to the tool point (the EEC), where the
-    gripper sphere (a zero-length capsule) sits.
-
-    Returns:
-        ``a (...,S,3)``, ``b (...,S,3)`` end points (m) and ``radius (S,)`` (m); the last segment is
-        the gripper.
-    """
-    check_floating("q", q)
-    frames = chain.link_frames(q)  # (...,n+1,4,4)
-    tool = chain.forward_kinematics(q)[..., :3, 3]
-    pts = torch.cat([frames[..., :3, 3], tool[..., None, :]], dim=-2)  # (...,n+2,3)
-    keep = _distinct_points(chain)
-    pts = pts[..., keep, :]
-    a = pts[..., :-1, :]
-    b = pts[..., 1:, :]
-    S = a.shape[-2]
-    radii = list(style.link_radii)
-    if len(radii) < S:
-        radii = radii + [radii[-1]] * (S - len(radii))
-    radii = radii[:S]
-    eec = pts[..., -1:, :]
-    a = torch.cat([a, eec], dim=-2)
-    b = torch.cat([b, eec], dim=-2)
-    r = torch.tensor([*radii, style.gripper_radius], dtype=q.dtype, device=q.device)
-    return a, b, r
-
-
-_DISTINCT_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-def _distinct_points(chain) -> list[int]:
-    """Indices of the link-frame origins (plus the tool point) that are not on top of the previous one.
-
-    For a DH chain the distance between consecutive frame origins does not depend on ``q``, so it is
-    measured once at ``q = 0``.
-    """
-    try:
-        return _DISTINCT_CACHE[chain]
-    except (KeyError, TypeError):
-        pass
-    with torch.no_grad():
-        q0 = torch.zeros(1, chain.n, dtype=torch.float64)
-        frames = chain.link_frames(q0)[0, :, :3, 3]
-        tool = chain.forward_kinematics(q0)[0, :3, 3]
-        pts = torch.cat([frames, tool[None]], 0)
-    keep = [0]
-    for i in range(1, pts.shape[0]):
-        if float((pts[i] - pts[keep[-1]]).norm()) > 1e-6:
-            keep.append(i)
-    if keep[-1] != pts.shape[0] - 1:  # the tool point coincides with the last frame: keep the tool point
-        keep[-1] = pts.shape[0] - 1
-    try:
-        _DISTINCT_CACHE[chain] = keep
-    except TypeError:
-        pass
-    return keep
+__all__ = ["RenderedFrame", "Renderer", "camera_rays", "downscaled_camera"]
 
 
 def downscaled_camera(camera: KinectV1, factor: int) -> KinectV1:
@@ -183,19 +101,6 @@ class RenderedFrame:
 
 
 @dataclass
-class _Layers:
-    """Per-pixel buffers of B rendered views (static layer or a frame)."""
-
-    z: Tensor  # (B,H*W) depth, inf = nothing
-    color: Tensor  # (B,3,H*W) shaded RGB, as 255 * rgb + 0.5 (the sensor's input form)
-    instance: Tensor  # (B,H*W) int64
-    raw_c: Tensor  # (B,H*W) continuous raw disparity of z
-    sigma_raw: Tensor  # (B,H*W) its noise standard deviation (raw steps)
-    ok: Tensor  # (B,H*W) bool, a reading exists (surface, range, incidence)
-    edge: Tensor  # (B,H*W) bool, on the far side of a depth jump (before the random thinning)
-
-
-@dataclass
 class _ArmHits:
     """What the arm contributes at the M pixels it covers in a frame batch."""
 
@@ -215,9 +120,14 @@ class Renderer:
         camera: the depth camera (intrinsics, image size, depth model); the RGB image is
             registered to it unless ``sensor.rgb_offset``.
         sensor: the sensor effects (:class:`~dkpos.sim.sensor.SensorModel`).
-        arm: a :class:`~dkpos.kinematics.DHChain`; default :func:`dkpos.kinematics.paper_arm`.
-        style: how the arm is drawn.
+        arm: a :class:`~dkpos.kinematics.Robot` (default :func:`~dkpos.kinematics.paper_robot`), or a
+            bare :class:`~dkpos.kinematics.DHChain` (drawn with the paper robot's radii).
+        style: how the arm is drawn (:class:`~dkpos.sim.arm.ArmStyle`); radii it leaves open come
+            from the robot.
         tile: tile size (pixels) of the arm pass.
+
+    Attributes ``arm`` (the chain), ``robot`` (the :class:`~dkpos.kinematics.Robot`, ``None`` for a
+    bare chain) and ``style`` (with the radii filled in) are what is drawn.
 
     The static layer of a :class:`SceneBatch` is cached (weakly, keyed by the batch object and
     the camera), so rendering the same batch frame after frame re-casts only the arm.
@@ -227,7 +137,7 @@ class Renderer:
         self,
         camera: KinectV1 | None = None,
         sensor: SensorModel | None = None,
-        arm=None,
+        arm: Robot | DHChain | None = None,
         style: ArmStyle | None = None,
         tile: int = 16,
     ) -> None:
@@ -241,13 +151,12 @@ class Renderer:
         if not isinstance(tile, int) or tile < 1:
             raise ValueError(f"tile: expected an int >= 1, got {tile!r}")
         if arm is None:
-            from dkpos.kinematics import paper_arm
-
-            arm = paper_arm()
+            arm = paper_robot()
         self.camera = camera
         self.sensor = sensor
-        self.arm = arm
-        self.style = style
+        self.robot = arm if isinstance(arm, Robot) else None
+        self.arm = arm.chain if isinstance(arm, Robot) else arm
+        self.style = style.for_arm(arm)
         self.tile = tile
         self._rays: dict = {}
         self._static: dict = {}
@@ -271,7 +180,7 @@ class Renderer:
 
     # ------------------------------------------------------------------ static layer
 
-    def static_layers(self, batch: SceneBatch, T_base_cam: Tensor | None = None) -> _Layers:
+    def static_layers(self, batch: SceneBatch, T_base_cam: Tensor | None = None) -> Layers:
         """The cached static layer of ``batch`` (rendered on first use)."""
         if not isinstance(batch, SceneBatch):
             raise TypeError(f"batch: expected a SceneBatch, got {type(batch).__name__}")
@@ -285,160 +194,9 @@ class Renderer:
         weakref.finalize(batch, self._static.pop, key, None)
         return layers
 
-    def _render_static(self, batch: SceneBatch, T_base_cam: Tensor) -> _Layers:
-        dt, dev = batch.dtype, batch.device
-        B = len(batch)
-        d = self._rays_for(dt, dev).reshape(1, -1, 3)  # (1,P,3)
-        o = torch.zeros_like(d)
-        T_cam_base = invert(T_base_cam)  # (B,4,4)
-        R_cb = T_cam_base[:, :3, :3]
-        t_cb = T_cam_base[:, :3, 3]
-
-        P = d.shape[1]
-        z = torch.full((B, P), float("inf"), dtype=dt, device=dev)
-        normal = torch.zeros(B, P, 3, dtype=dt, device=dev)
-        instance = torch.zeros(B, P, dtype=torch.int64, device=dev)
-        all_pix = torch.arange(P, device=dev)
-        cam = self.camera
-        signs = torch.tensor(
-            [[sx, sy, sz] for sx in (-1.0, 1.0) for sy in (-1.0, 1.0) for sz in (-1.0, 1.0)], dtype=dt, device=dev
-        )
-
-        def crop(T_base_obj: Tensor, half: Tensor) -> Tensor:
-            """Pixel indices of the union (over the batch) of the object's projected bounding box."""
-            corners = transform_points(T_base_obj[:, None], signs * half[:, None, :])  # (B,8,3)
-            c = transform_points(T_cam_base[:, None], corners)
-            if bool((c[..., 2] < 0.05).any()):
-                return all_pix
-            u = cam.fx * c[..., 0] / c[..., 2] + cam.cx
-            v = cam.fy * c[..., 1] / c[..., 2] + cam.cy
-            u0 = int(max(0, math.floor(float(u.min())) - 1))
-            u1 = int(min(cam.width - 1, math.ceil(float(u.max())) + 1))
-            v0 = int(max(0, math.floor(float(v.min())) - 1))
-            v1 = int(min(cam.height - 1, math.ceil(float(v.max())) + 1))
-            if u0 > u1 or v0 > v1:
-                return all_pix[:0]
-            vv, uu = torch.meshgrid(
-                torch.arange(v0, v1 + 1, device=dev), torch.arange(u0, u1 + 1, device=dev), indexing="ij"
-            )
-            return (vv * cam.width + uu).reshape(-1)
-
-        def merge(pix: Tensor, t: Tensor, n: Tensor, inst: int) -> None:
-            t = t.expand(B, pix.numel())
-            closer = t < z[:, pix]
-            z[:, pix] = torch.where(closer, t, z[:, pix])
-            normal[:, pix] = torch.where(closer[..., None], n.expand(B, pix.numel(), 3), normal[:, pix])
-            instance[:, pix] = torch.where(closer, torch.full_like(instance[:, pix], int(inst)), instance[:, pix])
-
-        def plane(n_base: Tensor, off: Tensor, inst: int) -> None:
-            n_cam = (R_cb @ n_base[..., None])[..., 0]  # (B,3)
-            off_cam = off + (n_cam * t_cb).sum(-1)
-            merge(all_pix, *intersect_plane(o, d, n_cam[:, None], off_cam[:, None]), inst)
-
-        def oriented(T_base_obj: Tensor) -> Tensor:
-            return (invert(T_base_obj) @ T_base_cam)[:, None]  # T_obj_cam (B,1,4,4)
-
-        ez = torch.tensor([0.0, 0.0, 1.0], dtype=dt, device=dev).expand(B, 3)
-        ey = torch.tensor([0.0, 1.0, 0.0], dtype=dt, device=dev).expand(B, 3)
-        zeros = torch.zeros(B, dtype=dt, device=dev)
-        plane(ez, zeros, Instance.FLOOR)
-        plane(ey, batch.wall_y, Instance.WALL)
-        plane(torch.tensor([1.0, 0.0, 0.0], dtype=dt, device=dev).expand(B, 3), batch.wall_x, Instance.WALL)
-        # table: top slab and four legs
-        x0, x1, y0, y1 = batch.table_extent.unbind(-1)
-        top, th = batch.table_top, batch.table_thickness
-        eye4 = torch.eye(4, dtype=dt, device=dev).expand(B, 4, 4)
-
-        def box_at(center: Tensor, half: Tensor, inst: int) -> None:
-            T = eye4.clone()
-            T[:, :3, 3] = center
-            pix = crop(T, half)
-            if pix.numel():
-                merge(pix, *intersect_box(o[:, pix], d[:, pix], oriented(T), half[:, None]), inst)
-
-        box_at(
-            torch.stack([(x0 + x1) / 2, (y0 + y1) / 2, top - th / 2], -1),
-            torch.stack([(x1 - x0) / 2, (y1 - y0) / 2, th / 2], -1),
-            Instance.TABLE,
-        )
-        leg = 0.025
-        leg_h = (top - th) / 2
-        for lx, ly in ((x0 + 0.05, y0 + 0.05), (x0 + 0.05, y1 - 0.05), (x1 - 0.05, y0 + 0.05), (x1 - 0.05, y1 - 0.05)):
-            box_at(torch.stack([lx, ly, leg_h], -1), torch.stack([zeros + leg, zeros + leg, leg_h], -1), Instance.TABLE)
-        # arm mount
-        T_mount = eye4.clone()
-        T_mount[:, 2, 3] = self.style.base_height / 2
-        rb, hb = self.style.base_radius, self.style.base_height / 2
-        pix = crop(T_mount, torch.tensor([rb, rb, hb], dtype=dt, device=dev).expand(B, 3))
-        if pix.numel():
-            op, dp = o[:, pix], d[:, pix]
-            t_m, n_m = intersect_cylinder(op, dp, oriented(T_mount), zeros[:, None] + rb, zeros[:, None] + hb)
-            merge(pix, t_m, n_m, Instance.ARM_BASE)
-        # target: one of three shapes per scene
-        size = batch.target_size
-        pix = crop(batch.T_base_target, size / 2)
-        if pix.numel():
-            T_ot = oriented(batch.T_base_target)
-            op, dp = o[:, pix], d[:, pix]
-            t_c, n_c = intersect_cylinder(op, dp, T_ot, size[:, None, 0] / 2, size[:, None, 2] / 2)
-            t_b, n_b = intersect_box(op, dp, T_ot, size[:, None] / 2)
-            c_cam = transform_points(T_cam_base, batch.tc_base)
-            t_s, n_s = intersect_sphere(op, dp, c_cam[:, None], size[:, None, 0] / 2)
-            k = batch.target_class[:, None]
-            t_t = torch.where(k == 0, t_c, torch.where(k == 1, t_b, t_s))
-            n_t = torch.where((k == 0)[..., None], n_c, torch.where((k == 1)[..., None], n_b, n_s))
-            merge(pix, t_t, n_t, Instance.TARGET)
-
-        # albedo from the object and its texture, at the base-frame hit point
-        p_cam = d * torch.where(torch.isfinite(z), z, torch.zeros_like(z))[..., None]
-        p_base = transform_points(T_base_cam[:, None], p_cam)
-        albedo = torch.zeros(B, d.shape[1], 3, dtype=dt, device=dev)
-        T_target_base = invert(batch.T_base_target)
-        wood = torch.tensor([1.0, 12.0, 1.0], dtype=dt, device=dev)  # grain stretched along x
-
-        def paint(inst: int, color: Tensor, texture) -> None:
-            # texture only where this object is seen: (b, pixel) index lists, no batch loop
-            bi, pi = (instance == inst).nonzero(as_tuple=True)
-            if bi.numel() == 0:
-                return
-            pts = p_base[bi, pi]
-            seed = batch.texture_seed[bi]
-            albedo[bi, pi] = color[bi] * texture(pts, seed, bi)[:, None]
-
-        paint(
-            Instance.FLOOR,
-            batch.floor_color,
-            lambda p, s, b: 1.0 + 0.05 * (checker(p, 0.30) - 0.5) + 0.06 * (value_noise(p, 0.08, s) - 0.5),
-        )
-        paint(Instance.WALL, batch.wall_color, lambda p, s, b: 1.0 + 0.08 * (value_noise(p, 0.20, s + 1) - 0.5))
-        paint(
-            Instance.TABLE, batch.table_color, lambda p, s, b: 1.0 + 0.10 * (value_noise(p * wood, 0.25, s + 2) - 0.5)
-        )
-        paint(
-            Instance.TARGET,
-            batch.target_color,
-            lambda p, s, b: 1.0 + 0.06 * (value_noise(transform_points(T_target_base[b], p), 0.02, s + 3) - 0.5),
-        )
-        base_col = torch.tensor(self.style.base_color, dtype=dt, device=dev).expand(B, 3)
-        paint(Instance.ARM_BASE, base_col, lambda p, s, b: torch.ones_like(p[:, 0]))
-
-        light_cam = (R_cb @ batch.light_direction[..., None])[..., 0]  # (B,3)
-        lam = (normal * light_cam[:, None]).sum(-1).clamp(min=0)
-        shade = batch.ambient[:, None] + batch.diffuse[:, None] * lam
-        color = (albedo * shade[..., None]).clamp(0.0, 1.0) * 255.0 + 0.5
-        dn = d / d.norm(dim=-1, keepdim=True)
-        cos = (normal * dn).sum(-1).abs()
-        raw_c, sigma, ok = self.sensor.raw_parameters(z, self.camera.depth, cos)
-        H, W = self.camera.height, self.camera.width
-        edge = self.sensor.edge_candidates(z.reshape(B, 1, H, W)).reshape(B, -1)
-        return _Layers(
-            z=z,
-            color=color.transpose(1, 2).contiguous(),
-            instance=instance,
-            raw_c=raw_c,
-            sigma_raw=sigma,
-            ok=ok,
-            edge=edge,
+    def _render_static(self, batch: SceneBatch, T_base_cam: Tensor) -> Layers:
+        return render_static(
+            batch, T_base_cam, self.camera, self.sensor, self.style, self._rays_for(batch.dtype, batch.device)
         )
 
     # ------------------------------------------------------------------ arm pass

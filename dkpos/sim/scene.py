@@ -26,6 +26,10 @@ from torch import Tensor
 from dkpos._checks import check_shape
 from dkpos.geometry.camera import KinectV1, project
 from dkpos.geometry.transforms import invert, transform_points
+from dkpos.kinematics import DHChain, Robot, paper_robot
+from dkpos.paper import TARGET_CENTROID_MM, TC_PIXEL, VIDEO_FRAMES
+from dkpos.sim.arm import arm_segments, chain_of
+from dkpos.sim.trajectory import approach_trajectory
 from dkpos.types import TARGET_CLASSES
 
 __all__ = [
@@ -40,7 +44,7 @@ __all__ = [
 ]
 
 #: The paper's target centroid in pixels (u, v) ("Target recognition experiment": (507, 306)).
-PAPER_TC_PIXEL: tuple[float, float] = (507.0, 306.0)
+PAPER_TC_PIXEL: tuple[float, float] = TC_PIXEL
 #: Where the default camera stands (base frame, m): behind and to the right of the arm (-x, -y), above
 #: the table, 1.2 m from the target, looking down over the arm's shoulder: arm, target and table in view.
 DEFAULT_CAMERA_EYE: tuple[float, float, float] = (-0.35, -0.75, 1.65)
@@ -147,7 +151,7 @@ class Scene:
     target_class: str = "cylinder"
     target_size: tuple[float, float, float] = (0.05, 0.05, 0.13)
     target_color: tuple[float, float, float] = (0.55, 0.07, 0.05)
-    target_centroid: tuple[float, float, float] = (0.2142, -0.0039, 0.8250)
+    target_centroid: tuple[float, float, float] = tuple(v / 1000.0 for v in TARGET_CENTROID_MM)
     target_yaw: float = 0.0
     T_base_cam: Tensor | None = None
     trajectory: Tensor | None = None
@@ -318,36 +322,28 @@ class SceneBatch:
 # ----------------------------------------------------------------------------- scene construction
 
 
-def _arm():
-    from dkpos.kinematics import paper_arm
-
-    return paper_arm()
-
-
 #: Seed configuration for the start pose (rad): waist toward the start, upper arm tilted back past
 #: vertical, so the elbow stays behind the table edge and the forearm rises steeply over it.
 _ELBOW_BACK_SEED = (0.0, 2.1, -1.05, -1.05, 0.0)
 
 
-def _trajectories(chain, start: Tensor, goal: Tensor, num_frames: int) -> tuple[Tensor, Tensor]:
-    from dkpos.sim.trajectory import approach_trajectory
-
+def _trajectories(chain: DHChain, start: Tensor, goal: Tensor, num_frames: int) -> tuple[Tensor, Tensor]:
     seed = torch.tensor(_ELBOW_BACK_SEED, dtype=torch.float64).repeat(start.shape[0], 1)
     seed[:, 0] = torch.atan2(start[:, 1], start[:, 0])
     return approach_trajectory(chain, start, goal, seed, num_frames=num_frames, pitch=0.0, iterations_per_frame=4)
 
 
-#: Capsule radii (m) of the arm links as drawn by the renderer, used here for collision checks.
-LINK_RADII: tuple[float, ...] = (0.05, 0.035, 0.03, 0.02)
-GRIPPER_RADIUS: float = 0.03
-
-
-def arm_table_clearance(chain, q: Tensor, table_extent: Tensor, table_top: Tensor, thickness: Tensor) -> Tensor:
+def arm_table_clearance(
+    arm: Robot | DHChain, q: Tensor, table_extent: Tensor, table_top: Tensor, thickness: Tensor
+) -> Tensor:
     """``(B,)`` smallest distance (m) between the drawn arm surface and the table top slab over a
-    trajectory ``q (B,T,n)``; negative means the arm cuts the table."""
-    from dkpos.sim.renderer import arm_segments
+    trajectory ``q (B,T,n)`` (rad); negative means the arm cuts the table.
 
-    a, b, r = arm_segments(chain, q)  # (B,T,S,3), (B,T,S,3), (S,)
+    ``arm`` is drawn as the renderer draws it (:func:`~dkpos.sim.arm.arm_segments`: the robot's radii, a
+    bare chain with the paper robot's); ``table_extent`` ``(B,4)`` ``(x0, x1, y0, y1)``, ``table_top`` and
+    ``thickness`` ``(B,)``, metres.
+    """
+    a, b, r = arm_segments(arm, q)  # (B,T,S,3), (B,T,S,3), (S,)
     s = torch.linspace(0, 1, 16, dtype=q.dtype)
     pts = a[..., None, :] + s[:, None] * (b - a)[..., None, :]  # (B,T,S,16,3)
     x0, x1, y0, y1 = (table_extent[:, i].to(q.dtype)[:, None, None, None] for i in range(4))
@@ -363,10 +359,10 @@ def arm_table_clearance(chain, q: Tensor, table_extent: Tensor, table_top: Tenso
 def default_scene(
     camera: KinectV1 | None = None,
     eye: tuple[float, float, float] = DEFAULT_CAMERA_EYE,
-    num_frames: int = 73,
+    num_frames: int = VIDEO_FRAMES,
     eec_start: tuple[float, float, float] = (0.25, 0.24, 0.89),
     tc_pixel: tuple[float, float] = PAPER_TC_PIXEL,
-    chain=None,
+    chain: Robot | DHChain | None = None,
 ) -> Scene:
     """The paper's experiment.
 
@@ -375,7 +371,8 @@ def default_scene(
     ``eye`` aimed so that the TC projects to the paper's pixel (507, 306) ("Target recognition
     experiment"); the end-effector starting above the table at ``eec_start`` and moving onto
     the TC over ``num_frames`` = 73 frames (the paper's video), approach kept horizontal.
-    ``tc_pixel`` moves where the TC appears; ``chain`` replaces the arm (default ``paper_arm()``).
+    ``tc_pixel`` moves where the TC appears; ``chain`` replaces the arm (a :class:`~dkpos.kinematics.Robot`
+    or a :class:`~dkpos.kinematics.DHChain`; default the paper robot).
     The trajectory is cached per argument set (for the default arm); each call returns a fresh
     :class:`Scene`.
     """
@@ -407,7 +404,7 @@ def _default_cached(camera, eye, num_frames, eec_start, tc_pixel, chain):
             torch.tensor(tc_pixel, dtype=torch.float64),
             camera,
         )
-        arm = chain if chain is not None else _arm()
+        arm = chain_of(chain) if chain is not None else paper_robot().chain
         start = torch.tensor([eec_start], dtype=torch.float64)
         goal = torch.tensor([base.target_centroid], dtype=torch.float64)
         q, _ = _trajectories(arm, start, goal, num_frames)
@@ -425,8 +422,8 @@ def sample_scenes(
     n: int,
     seed: int = 0,
     camera: KinectV1 | None = None,
-    num_frames: int = 73,
-    chain=None,
+    num_frames: int = VIDEO_FRAMES,
+    chain: Robot | DHChain | None = None,
     classes: tuple[str, ...] = TARGET_CLASSES,
 ) -> list[Scene]:
     """``n`` random scenes, reproducible from ``seed``.
@@ -437,7 +434,9 @@ def sample_scenes(
     half of the image; and an end-effector start point 18-30 cm from the target, to either side of
     it, 3-10 cm higher,
     with its approach trajectory. Starts whose trajectory is out of reach or cuts the table are
-    redrawn (after six failures, with the target moved too).
+    redrawn (after six failures, with the target moved too). ``chain``: the arm (a
+    :class:`~dkpos.kinematics.Robot`, whose radii the table check uses, or a bare
+    :class:`~dkpos.kinematics.DHChain`); default the paper robot.
     """
     if not isinstance(n, int) or n < 1:
         raise ValueError(f"n: expected an int >= 1, got {n!r}")
@@ -446,7 +445,8 @@ def sample_scenes(
         if c not in TARGET_CLASSES:
             raise ValueError(f"classes: unknown class {c!r} (expected among {TARGET_CLASSES})")
     g = torch.Generator().manual_seed(int(seed))
-    arm = chain if chain is not None else _arm()
+    arm = chain if chain is not None else paper_robot()
+    arm_chain = chain_of(arm)
     cls = torch.randint(len(classes), (n,), generator=g)
     table_top = _uniform(g, n, 0.70, 0.78)
     sizes, colors = [], []
@@ -483,7 +483,7 @@ def sample_scenes(
 
     # End-effector starts: rejection-sample until the whole trajectory is reachable and clear of the table.
     start = torch.zeros(n, 3, dtype=torch.float64)
-    traj = torch.zeros(n, num_frames, arm.n, dtype=torch.float64)
+    traj = torch.zeros(n, num_frames, arm_chain.n, dtype=torch.float64)
     todo = torch.arange(n)
     for attempt in range(16):
         m = todo.numel()
@@ -499,7 +499,7 @@ def sample_scenes(
         dist = _uniform(g, m, 0.18, 0.30)
         dz = _uniform(g, m, 0.03, 0.10)
         cand = goal[todo] + torch.stack([dist * torch.cos(ang), dist * torch.sin(ang), dz], -1)
-        q, err = _trajectories(arm, cand, goal[todo], num_frames)
+        q, err = _trajectories(arm_chain, cand, goal[todo], num_frames)
         clear = arm_table_clearance(arm, q, extent[todo], table_top[todo], thick[todo])
         ok = (err.max(-1).values < 2e-3) & (clear > 0.005)
         start[todo[ok]] = cand[ok]
@@ -537,3 +537,8 @@ def with_camera(scene: Scene, T_base_cam: Tensor) -> Scene:
     """A copy of ``scene`` seen from another camera pose ``(4,4)``."""
     check_shape("T_base_cam", T_base_cam, [4, 4])
     return replace(scene, T_base_cam=T_base_cam)
+
+
+def scene_seed(seed: int, index: int) -> int:
+    """The seed of scene ``index`` in a run with ``seed`` (a large odd multiplier keeps runs apart)."""
+    return int(seed) * 1_000_003 + int(index)

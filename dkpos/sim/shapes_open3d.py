@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from dkpos.sim.renderer import ArmStyle
+from dkpos.sim.arm import ArmStyle
 from dkpos.sim.scene import Scene
 
 __all__ = ["scene_meshes"]

@@ -58,9 +58,9 @@ def test_calibration_bad_input():
 
 
 def test_arm_yaml_mirrors_dataclass_and_builds_the_arm():
-    cfg = load_config(ArmConfig, CONFIGS / "arm.yaml")
+    cfg = load_config(ArmConfig, CONFIGS / "pipeline.yaml", section="arm")
     assert dataclasses.asdict(cfg) == dataclasses.asdict(ArmConfig())
-    longer = load_config(ArmConfig, CONFIGS / "arm.yaml", ["arm_length_m=0.5"])
+    longer = load_config(ArmConfig, CONFIGS / "pipeline.yaml", ["arm_length_m=0.5"], section="arm")
     chain = paper_arm(longer)
     assert float(chain.a[1]) == 0.5 and float(chain.d[0]) == 0.076 and float(chain.d[4]) == 0.15
     torch.testing.assert_close(chain.qlim[2], torch.tensor([-150.0, 150.0], dtype=torch.float64) * DEG)

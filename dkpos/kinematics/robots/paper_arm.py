@@ -1,11 +1,10 @@
-"""DH tables of the paper's 5-DOF arm and of a few well-known arms.
+"""The paper's 5-DOF arm ("Kinematics analysis", Figure 6): DH table, limits, home, IK solver, drawn size.
 
-The paper's arm ("Kinematics analysis", Figure 6): five revolute joints, J1
-waist yaw, J2 arm pitch, J3 forearm pitch, J4 wrist pitch, J5 wrist roll;
-waist length 76 mm (J2's axis is 76 mm above the base origin, which sits at
-the centre of J1); arm length r1, forearm length r2, wrist length r3. Its DH
-Table 1 did not survive in the text, so the table below is ours, in the
-standard convention, with lengths in metres:
+Five revolute joints: J1 waist yaw, J2 arm pitch, J3 forearm pitch, J4 wrist
+pitch, J5 wrist roll; waist length 76 mm (J2's axis is 76 mm above the base
+origin, which sits at the centre of J1); arm length r1, forearm length r2,
+wrist length r3. The paper's DH Table 1 did not survive in the text, so the
+table below is ours, in the standard convention, with lengths in metres:
 
 ====  ======  =====  ======  ========  ====================================
 link  a       alpha  d       offset    joint
@@ -42,22 +41,25 @@ from torch import Tensor
 
 from dkpos.config import Length, Range, check_fields, check_rule
 from dkpos.kinematics.dh import DHChain, DHLink
+from dkpos.kinematics.ik_closed_form import paper_arm_ik_position, set_default_arm
+from dkpos.kinematics.ik_common import DLSResult
+from dkpos.kinematics.robots.base import Robot, named_configurations
+from dkpos.paper import TARGET_CENTROID_MM, WAIST_LENGTH_M
 
 __all__ = [
     "ArmConfig",
+    "ClosedFormSolver",
     "paper_arm",
     "paper_arm_home",
+    "paper_robot",
     "PAPER_ARM_HOME",
     "PAPER_TARGET_CENTROID",
-    "puma560",
-    "panda",
-    "ur5",
 ]
 
 _DEG = math.pi / 180.0
 
 #: The paper's target centroid in the base frame, metres (Table 4: (214.2, -3.9, 825.0) mm).
-PAPER_TARGET_CENTROID: tuple[float, float, float] = (0.2142, -0.0039, 0.8250)
+PAPER_TARGET_CENTROID: tuple[float, float, float] = tuple(v / 1000.0 for v in TARGET_CENTROID_MM)
 
 
 @dataclass
@@ -68,9 +70,9 @@ class ArmConfig:
     """
 
     # "Kinematics analysis": "the waist length is 76 mm" (J2 axis height above the base origin).
-    waist_length_m: Annotated[float, Range(ge=0, le=10)] = 0.076
+    waist_length_m: Annotated[float, Range(ge=0, le=10)] = WAIST_LENGTH_M
     # r1, r2, r3: named in the paper, values not given; ours, chosen so the paper's target is
-    # comfortably reachable (see dkpos.kinematics.robots).
+    # comfortably reachable (see the module docstring).
     arm_length_m: Annotated[float, Range(ge=0, le=10)] = 0.45
     forearm_length_m: Annotated[float, Range(ge=0, le=10)] = 0.40
     wrist_length_m: Annotated[float, Range(ge=0, le=10)] = 0.15
@@ -160,52 +162,57 @@ def paper_arm_home(
     return torch.tensor([v * _DEG for v in cfg.home_deg], dtype=dtype, device=device)
 
 
-def puma560() -> DHChain:
-    """Unimation Puma 560 (standard DH), as roboticstoolbox-python's ``models.DH.Puma560``.
+# The closed form falls back on this arm where a caller gives no chain or no reference joints.
+set_default_arm(paper_arm, PAPER_ARM_HOME)
 
-    Base height 26.45 in (0.67183 m) to the shoulder axis; at ``q = 0`` the tool is at
-    (0.4521, -0.1500, 1.1036) m.
+
+@dataclass(frozen=True)
+class ClosedFormSolver:
+    """The paper arm's closed form (:func:`~dkpos.kinematics.ik_closed_form.paper_arm_ik_position`) as a
+    :class:`~dkpos.kinematics.robots.Robot` solver ``ik(chain, target (B,3) m, q0 (B,5) rad) -> DLSResult``.
+
+    ``converged`` is the closed form's ``valid`` (reachable within the limits), ``q0`` its ``q_ref`` (the
+    branch nearest it wins); ``orientation_error``, ``iterations`` and ``restarts_used`` are zeros.
+
+    Attributes:
+        preferred_pitch: the tool pitch (approach elevation, rad) kept where reachable.
+        over_the_back: allow the over-the-back branches (waist turned by pi).
     """
-    inch = 0.0254
-    links = [
-        DHLink(d=26.45 * inch, a=0.0, alpha=math.pi / 2, qlim=(-160 * _DEG, 160 * _DEG)),
-        DHLink(d=0.0, a=0.4318, alpha=0.0, qlim=(-45 * _DEG, 225 * _DEG)),
-        DHLink(d=0.15005, a=0.0203, alpha=-math.pi / 2, qlim=(-225 * _DEG, 45 * _DEG)),
-        DHLink(d=0.4318, a=0.0, alpha=math.pi / 2, qlim=(-110 * _DEG, 170 * _DEG)),
-        DHLink(d=0.0, a=0.0, alpha=-math.pi / 2, qlim=(-100 * _DEG, 100 * _DEG)),
-        DHLink(d=0.0, a=0.0, alpha=0.0, qlim=(-266 * _DEG, 266 * _DEG)),
-    ]
-    return DHChain(links, name="puma560")
+
+    preferred_pitch: float = 0.0
+    over_the_back: bool = True
+
+    def __call__(self, chain: DHChain, target: Tensor, q0: Tensor) -> DLSResult:
+        res = paper_arm_ik_position(
+            target, self.preferred_pitch, q_ref=q0, chain=chain, over_the_back=self.over_the_back
+        )
+        zeros = torch.zeros(res.valid.shape, dtype=torch.long, device=res.valid.device)
+        return DLSResult(
+            q=res.q,
+            converged=res.valid,
+            position_error=res.position_error,
+            orientation_error=torch.zeros_like(res.position_error),
+            iterations=zeros,
+            restarts_used=zeros.clone(),
+        )
 
 
-def panda() -> DHChain:
-    """Franka Emika Panda (modified DH), as roboticstoolbox-python's ``models.DH.Panda``.
+def paper_robot(config: ArmConfig | None = None) -> Robot:
+    """The paper's arm as a :class:`~dkpos.kinematics.robots.Robot`: :func:`paper_arm` and
+    :func:`paper_arm_home` of ``config`` (default :class:`ArmConfig`), the closed form keeping
+    ``config.preferred_pitch_deg``, and the drawn size of the simulator (a desk-size arm: waist 5 cm,
+    upper arm 3.5 cm, forearm 3 cm, wrist 2 cm capsule radii, a 3 cm gripper sphere).
 
-    7 joints; flange 0.107 m after joint 7 and the tool ``Tz(0.103) Rz(-pi/4)`` (the gripper centre).
+    Named configurations: ``"home"``, ``"qz"`` (all zeros: stretched horizontally forward).
     """
-    h = math.pi / 2
-    links = [
-        DHLink(a=0.0, d=0.333, alpha=0.0, qlim=(-2.8973, 2.8973), modified=True),
-        DHLink(a=0.0, d=0.0, alpha=-h, qlim=(-1.7628, 1.7628), modified=True),
-        DHLink(a=0.0, d=0.316, alpha=h, qlim=(-2.8973, 2.8973), modified=True),
-        DHLink(a=0.0825, d=0.0, alpha=h, qlim=(-3.0718, -0.0698), modified=True),
-        DHLink(a=-0.0825, d=0.384, alpha=-h, qlim=(-2.8973, 2.8973), modified=True),
-        DHLink(a=0.0, d=0.0, alpha=h, qlim=(-0.0175, 3.7525), modified=True),
-        DHLink(a=0.088, d=0.107, alpha=h, qlim=(-2.8973, 2.8973), modified=True),
-    ]
-    c, s = math.cos(-math.pi / 4), math.sin(-math.pi / 4)
-    tool = torch.tensor(
-        [[c, -s, 0.0, 0.0], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, 0.103], [0.0, 0.0, 0.0, 1.0]], dtype=torch.float64
+    cfg = config or ArmConfig()
+    chain = paper_arm(cfg)
+    return Robot(
+        name="paper_arm",
+        chain=chain,
+        home=paper_arm_home(config=cfg),
+        ik=ClosedFormSolver(preferred_pitch=cfg.preferred_pitch_deg * math.pi / 180.0),
+        link_radii=(0.05, 0.035, 0.03, 0.02),  # waist, upper arm, forearm, wrist
+        gripper_radius=0.03,
+        configurations=named_configurations(qz=(0.0,) * 5),
     )
-    return DHChain(links, tool=tool, name="panda")
-
-
-def ur5() -> DHChain:
-    """Universal Robots UR5 (standard DH, a = [0, -0.425, -0.39225, 0, 0, 0],
-    d = [0.089459, 0, 0, 0.10915, 0.09465, 0.0823], alpha = [pi/2, 0, 0, pi/2, -pi/2, 0])."""
-    h = math.pi / 2
-    a = [0.0, -0.42500, -0.39225, 0.0, 0.0, 0.0]
-    d = [0.089459, 0.0, 0.0, 0.10915, 0.09465, 0.0823]
-    alpha = [h, 0.0, 0.0, h, -h, 0.0]
-    links = [DHLink(a=a[i], d=d[i], alpha=alpha[i], qlim=(-math.pi, math.pi)) for i in range(6)]
-    return DHChain(links, name="ur5")
