@@ -1,7 +1,7 @@
 """Recording I/O: dkpos.io against OpenCV (and imageio) on the same files.
 
-The issue asks that reading 73 frames of 640x480 (the paper's sequence
-length) takes under a second on 2 cores. Each row times one piece of work
+The target: reading 73 frames of 640x480 (the paper's sequence
+length) in under a second on 2 cores. Each row times one piece of work
 producing the same result both ways: ``(1,T,3,H,W)`` uint8 RGB and
 ``(1,T,1,H,W)`` int64 raw depth tensors from the folder.
 

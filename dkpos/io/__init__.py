@@ -1,6 +1,7 @@
 """dkpos.io: Kinect v1 recordings in and out.
 
-Three folder formats, each with a lazy reader and a writer:
+Three folder formats, each a module with a lazy reader and a writer, registered
+in :mod:`dkpos.io.formats`:
 
 - ``"native"``: dkpos's own (what ``dkpos render`` writes), :mod:`dkpos.io.native`.
 - ``"freenect"``: libfreenect's ``record`` tool (``INDEX.txt``, ``r-*.ppm``,
@@ -22,6 +23,34 @@ the other frames keep their numbers in ``meta["frame_indices"]``) or raise
 untrusted input: files are opened only when they are regular files inside the
 recording's folder, sizes are checked from headers before decoding, and no
 count a file claims sizes an allocation (see :mod:`dkpos.io.recording`).
+
+Adding a format
+---------------
+
+1. Write one module, say ``dkpos/io/bag.py``, with
+
+   - ``open_bag(folder, camera=None, *, on_error="skip", num_workers=None, ...)``
+     returning a :class:`Recording` (its :class:`~dkpos.io.frames.FrameRef` list and
+     two decoders; :func:`dkpos.io._common.scan_result` does the camera, fps and
+     ``dkpos.json`` sidecar part for folders of frame files). Its keyword-only
+     parameters are the options :func:`open_recording` passes on from a
+     :class:`RecordingConfig` (those named like a config key get its value);
+   - ``is_bag(folder) -> bool``, recognising the folder from its file names;
+   - optionally ``write_bag(seq, folder, index=0, **options) -> Path``;
+   - at its end, the one declaration
+     ``FORMAT = RecordingFormat("bag", is_bag, open_bag, write_bag, marker="<file it looks for>")``
+     (``write=None`` for a format that is only read; ``diagnose=`` for a helpful
+     error on a folder that is almost a recording of it), and, if wanted,
+     ``read_bag = reader("bag")``.
+
+2. Add ``"dkpos.io.bag"`` to :data:`dkpos.io.formats.FORMAT_MODULES` (its place
+   there is its turn in :func:`detect_format`).
+
+Nothing else changes: :func:`detect_format`, :func:`open_recording`,
+:func:`read_recording`, :func:`write_recording`, :data:`FORMATS`,
+``RecordingConfig.format``, the commands' ``--format`` and ``tests/io/test_api.py``
+(parametrised over the registry) pick the format up. The module must not
+import :mod:`dkpos.io.api` or :mod:`dkpos.io.config` at module level.
 """
 
 from dkpos.io.api import (
@@ -39,6 +68,7 @@ from dkpos.io.api import (
 from dkpos.io.associate import associate
 from dkpos.io.config import RecordingConfig
 from dkpos.io.errors import FrameError, RecordingError, RecordingWarning
+from dkpos.io.formats import RecordingFormat, format_names, registry
 from dkpos.io.freenect import open_freenect, read_freenect, write_freenect
 from dkpos.io.native import open_native, read_sequence, write_sequence
 from dkpos.io.recording import Frame, Recording
@@ -51,10 +81,12 @@ __all__ = [
     "Recording",
     "RecordingConfig",
     "RecordingError",
+    "RecordingFormat",
     "RecordingResult",
     "RecordingWarning",
     "associate",
     "detect_format",
+    "format_names",
     "iter_frames",
     "iter_recordings",
     "open_freenect",
@@ -66,6 +98,7 @@ __all__ = [
     "read_recording",
     "read_sequence",
     "read_tum",
+    "registry",
     "stack_sequences",
     "write_freenect",
     "write_recording",

@@ -50,8 +50,9 @@ from dkpos.io._serialize import (
     write_json,
 )
 from dkpos.io.errors import RecordingError
+from dkpos.io.frames import FrameRef
 from dkpos.io.images import MAX_FRAME_PIXELS, RAW_DEPTH_MAX
-from dkpos.io.recording import FrameRef, rescale_camera
+from dkpos.io.recording import rescale_camera
 from dkpos.types import BATCH_META_KEYS, RGBDSequence, check_ground_truth
 
 __all__ = ["rescale_camera"]  # re-exported: the readers' camera rescaling lives beside the Recording
@@ -70,6 +71,24 @@ def check_folder(path) -> Path:
     if not p.is_dir():
         raise RecordingError(f"{p}: expected a recording folder, got a file")
     return p
+
+
+def check_reader_options(on_error: str, max_time_difference: float) -> None:
+    """The options of the readers that pair two streams by time: ``on_error`` and ``max_time_difference`` (s)."""
+    if on_error not in ("skip", "raise"):
+        raise ValueError(f"on_error: expected 'skip' or 'raise', got {on_error!r}")
+    if isinstance(max_time_difference, bool) or not isinstance(max_time_difference, (int, float)):
+        raise TypeError(f"max_time_difference: expected seconds, got {type(max_time_difference).__name__}")
+    if not max_time_difference > 0:
+        raise ValueError(f"max_time_difference: expected a positive number of seconds, got {max_time_difference}")
+
+
+def frame_folder_stems(folder: Path, limit: int = 16) -> list[str] | None:
+    """The names (without ``.png``) of up to ``limit`` PNGs in ``folder/depth``, ``None`` unless ``folder``
+    has both ``rgb/`` and ``depth/`` folders: numbers (``000000``) in a native recording, times in TUM's."""
+    if not ((folder / "rgb").is_dir() and (folder / "depth").is_dir()):
+        return None
+    return [f.stem for f in (folder / "depth").iterdir() if f.suffix == ".png"][:limit]
 
 
 def check_index(seq: RGBDSequence, index: int) -> int:
@@ -120,7 +139,7 @@ def frame_times(seq: RGBDSequence, index: int) -> np.ndarray:
 
 
 def build_manifest(seq: RGBDSequence, index: int, folder: Path, layout: str, frames: list[tuple[str, str]]) -> dict:
-    """The manifest dict for sequence ``index`` (ground-truth arrays too large to inline are saved now)."""
+    """The manifest dict for sequence ``index`` (ground-truth arrays too large to inline are saved by this call)."""
     b = check_index(seq, index)
     T = seq.num_frames
     H, W = seq.image_size

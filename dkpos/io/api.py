@@ -13,6 +13,7 @@ from dkpos.geometry.camera import KinectV1
 from dkpos.io._common import check_folder
 from dkpos.io._serialize import is_per_frame
 from dkpos.io.errors import RecordingError
+from dkpos.io.formats import RecordingFormat, format_names, registry
 from dkpos.io.recording import Frame, Recording
 from dkpos.types import RGBDSequence, select_meta
 
@@ -29,65 +30,42 @@ __all__ = [
     "stack_sequences",
 ]
 
-FORMATS = ("native", "freenect", "tum")
-Format = Literal["auto", "native", "freenect", "tum"]
+#: The registered format names, in detection order (:mod:`dkpos.io.formats`).
+FORMATS = format_names()
 
 
 def detect_format(path: str | Path) -> str:
-    """The format of the recording folder ``path``: ``"native"``, ``"freenect"`` or ``"tum"``.
+    """The format of the recording folder ``path``: the first registered format whose ``detect`` accepts it.
 
-    ``sequence.json`` means native, ``INDEX.txt`` libfreenect, ``rgb.txt`` /
-    ``depth.txt`` or ``rgb/`` + ``depth/`` folders of ``<time>.png`` files TUM.
+    With the formats of dkpos: ``sequence.json`` means native, ``INDEX.txt``
+    libfreenect, ``rgb.txt`` / ``depth.txt`` or ``rgb/`` + ``depth/`` folders
+    of ``<time>.png`` files TUM.
 
     Raises:
-        RecordingError: missing folder; libfreenect frames without ``INDEX.txt``;
-            native frames (``rgb/000000.png`` ...) without ``sequence.json``;
-            nothing recognisable.
+        RecordingError: missing folder; a folder that is almost a recording of a
+            format (each format's ``diagnose``: libfreenect frames without
+            ``INDEX.txt``, native frames ``rgb/000000.png`` ... without
+            ``sequence.json``); nothing recognisable.
     """
     p = check_folder(path)
-    if (p / "sequence.json").is_file():
-        return "native"
-    if (p / "INDEX.txt").is_file():
-        return "freenect"
-    if (p / "rgb.txt").is_file() or (p / "depth.txt").is_file():
-        return "tum"
-    if (p / "rgb").is_dir() and (p / "depth").is_dir():
-        stems = [f.stem for f in (p / "depth").iterdir() if f.suffix == ".png"][:16]
-        if stems and all(s.isdigit() for s in stems):  # 000000.png ...: frame numbers, not TUM's times
-            raise RecordingError(
-                f"{p / 'sequence.json'}: missing (the folder is laid out like a dkpos native recording "
-                "whose manifest is gone; its frames cannot be read without it)"
-            )
-        return "tum"
-    names = [f.name for f in p.iterdir()]
-    if any(n.startswith(("r-", "d-")) and n.endswith((".ppm", ".pgm")) for n in names):
-        raise RecordingError(f"{p / 'INDEX.txt'}: missing (the folder holds libfreenect frames but no index)")
-    raise RecordingError(
-        f"{p}: cannot tell the recording format (no sequence.json, INDEX.txt, rgb.txt/depth.txt or rgb/+depth/)"
-    )
+    formats = registry().values()
+    for fmt in formats:
+        if fmt.detect(p):
+            return fmt.name
+    for fmt in formats:
+        problem = fmt.diagnose(p) if fmt.diagnose is not None else None
+        if problem:
+            raise RecordingError(problem)
+    markers = ", ".join(f.marker for f in formats if f.marker)
+    raise RecordingError(f"{p}: cannot tell the recording format (no {markers})")
 
 
-def _opener(format: str):
-    if format == "native":
-        from dkpos.io.native import open_native
-
-        return open_native
-    if format == "freenect":
-        from dkpos.io.freenect import open_freenect
-
-        return open_freenect
-    if format == "tum":
-        from dkpos.io.tum import open_tum
-
-        return open_tum
-    raise ValueError(f"format: expected one of 'auto', {', '.join(map(repr, FORMATS))}, got {format!r}")
-
-
-_ACCEPTS = {
-    "native": {"on_error", "num_workers"},
-    "freenect": {"on_error", "num_workers", "fps", "max_time_difference", "byteorder"},
-    "tum": {"on_error", "num_workers", "fps", "max_time_difference", "depth_scale"},
-}
+def _format(name: object) -> RecordingFormat:
+    """The registered format ``name``, else ``ValueError`` listing the choices."""
+    fmt = registry().get(name) if isinstance(name, str) else None
+    if fmt is None:
+        raise ValueError(f"format: expected one of 'auto', {', '.join(map(repr, format_names()))}, got {name!r}")
+    return fmt
 
 
 def _check_config(config):
@@ -102,25 +80,27 @@ def _check_config(config):
 
 def open_recording(
     path: str | Path,
-    format: Format = "auto",
+    format: str = "auto",
     camera: KinectV1 | None = None,
     *,
     config=None,
     **options,
 ) -> Recording:
-    """Open a recording folder lazily: its index is scanned now, frames are decoded when read.
+    """Open a recording folder lazily: its index is scanned when it is opened, frames are decoded when read.
 
     Args:
         path: the recording folder.
-        format: ``"auto"`` (:func:`detect_format`) or a format name.
+        format: ``"auto"`` (:func:`detect_format`) or a registered format's name
+            (:data:`FORMATS`).
         camera: camera model (intrinsics, depth model) overriding what the
             folder says (or the format's default when it says nothing).
         config: a :class:`~dkpos.io.config.RecordingConfig`; its format,
             camera and the settings that apply to the format are the defaults
             of ``format``, ``camera`` and ``options``.
-        **options: passed to the format's opener: ``on_error`` ("skip" or
-            "raise"), ``num_workers``, ``fps`` (freenect/tum), ``max_time_difference``
-            (freenect/tum), ``byteorder`` (freenect), ``depth_scale`` (tum).
+        **options: passed to the format's opener (``RecordingFormat.open``); those
+            of dkpos's formats: ``on_error`` ("skip" or "raise"), ``num_workers``,
+            ``fps`` (Hz; freenect/tum), ``max_time_difference`` (s; freenect/tum),
+            ``byteorder`` (freenect), ``depth_scale`` (PNG units per metre; tum).
 
     Raises:
         RecordingError: see each format's opener.
@@ -128,21 +108,20 @@ def open_recording(
     config = _check_config(config)
     if format == "auto" and config is not None:
         format = config.format
-    fmt = detect_format(path) if format == "auto" else format
-    opener = _opener(fmt)
+    fmt = _format(detect_format(path) if format == "auto" else format)
     opts = {}
     if config is not None:
         # the config's settings that apply to this format; explicit options override them
-        opts = {k: v for k, v in config.options().items() if k in _ACCEPTS[fmt]}
+        opts = {k: v for k, v in config.options().items() if k in fmt.options}
         if camera is None:
             camera = config.camera
     opts.update(options)
-    return opener(path, camera, **opts)
+    return fmt.open(path, camera, **opts)
 
 
 def read_recording(
     path: str | Path,
-    format: Format = "auto",
+    format: str = "auto",
     start: int = 0,
     stop: int | None = None,
     camera: KinectV1 | None = None,
@@ -158,7 +137,7 @@ def read_recording(
 
 def iter_frames(
     path: str | Path,
-    format: Format = "auto",
+    format: str = "auto",
     start: int = 0,
     stop: int | None = None,
     camera: KinectV1 | None = None,
@@ -172,29 +151,23 @@ def iter_frames(
 def write_recording(
     seq: RGBDSequence,
     folder: str | Path,
-    format: Literal["native", "freenect", "tum"] = "native",
+    format: str = "native",
     index: int = 0,
     **options,
 ) -> Path:
-    """Write sequence ``index`` of ``seq`` as a recording folder in ``format``.
+    """Write sequence ``index`` of ``seq`` as a recording folder in ``format`` (a registered format with a writer).
 
-    ``options`` go to :func:`~dkpos.io.native.write_sequence`,
-    :func:`~dkpos.io.freenect.write_freenect` or :func:`~dkpos.io.tum.write_tum`
-    (``overwrite``, ``compress_level``, ...). Returns the folder.
+    ``options`` go to the format's writer (``RecordingFormat.write``:
+    :func:`~dkpos.io.native.write_sequence`, :func:`~dkpos.io.freenect.write_freenect`,
+    :func:`~dkpos.io.tum.write_tum`: ``overwrite``, ``compress_level``, ...). Returns the folder.
     """
-    if format == "native":
-        from dkpos.io.native import write_sequence
-
-        return write_sequence(seq, folder, index, **options)
-    if format == "freenect":
-        from dkpos.io.freenect import write_freenect
-
-        return write_freenect(seq, folder, index, **options)
-    if format == "tum":
-        from dkpos.io.tum import write_tum
-
-        return write_tum(seq, folder, index, **options)
-    raise ValueError(f"format: expected one of {', '.join(map(repr, FORMATS))}, got {format!r}")
+    fmt = registry().get(format) if isinstance(format, str) else None
+    if fmt is None or fmt.write is None:
+        writable = ", ".join(repr(f.name) for f in registry().values() if f.write is not None)
+        if fmt is not None:
+            raise ValueError(f"format: {format!r} is read only (it has no writer); expected one of {writable}")
+        raise ValueError(f"format: expected one of {writable}, got {format!r}")
+    return fmt.write(seq, folder, index, **options)
 
 
 Length = Literal["equal", "min", "max"] | int
@@ -333,7 +306,7 @@ def _row_meta(seq: RGBDSequence, b: int) -> dict:
 
 def read_batch(
     paths: Sequence[str | Path],
-    format: Format = "auto",
+    format: str = "auto",
     length: Length = "equal",
     start: int = 0,
     stop: int | None = None,
@@ -371,7 +344,7 @@ class RecordingResult(NamedTuple):
 
 def iter_recordings(
     paths: Sequence[str | Path],
-    format: Format = "auto",
+    format: str = "auto",
     start: int = 0,
     stop: int | None = None,
     camera: KinectV1 | None = None,

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["associate"]
+__all__ = ["associate", "pair_frames"]
 
 
 def associate(
@@ -72,3 +72,23 @@ def associate(
             pairs.append((i, j))
     pairs.sort(key=lambda p: (a[p[0]], p[0]))
     return torch.tensor(pairs, dtype=torch.int64).reshape(-1, 2)
+
+
+def pair_frames(
+    depth: list[tuple[float, str]], rgb: list[tuple[float, str]], max_difference: float
+) -> tuple[list[tuple[str, str, float]], list[str]]:
+    """Pair a recording's depth frames with its RGB frames by time (:func:`associate`, depth first).
+
+    Args:
+        depth, rgb: ``(time in s, file)`` per frame of each stream.
+        max_difference: largest time gap paired (s).
+
+    Returns:
+        ``(rgb file, depth file, depth time)`` per pair, in time order (empty
+        when no frames pair), and the files left unpaired (depth, then RGB).
+    """
+    pairs = associate([t for t, _ in depth], [t for t, _ in rgb], max_difference).tolist()
+    used_d, used_r = {i for i, _ in pairs}, {j for _, j in pairs}
+    unpaired = [n for i, (_, n) in enumerate(depth) if i not in used_d]
+    unpaired += [n for j, (_, n) in enumerate(rgb) if j not in used_r]
+    return [(rgb[j][1], depth[i][1], depth[i][0]) for i, j in pairs], unpaired

@@ -13,6 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from dkpos.io.config import RecordingConfig
+from dkpos.io.formats import format_names
 from dkpos.types import RGBDSequence
 
 __all__ = ["add_input_arguments", "input_config", "read_inputs", "iter_inputs"]
@@ -26,9 +27,9 @@ def add_input_arguments(parser: argparse.ArgumentParser, multiple: bool = False)
         nargs="+" if multiple else None,
         type=Path,
         metavar="PATH",
-        help="recording folder(s): dkpos native, libfreenect record or TUM RGB-D" if multiple else "recording folder",
+        help="recording folder(s), of any --format" if multiple else "recording folder",
     )
-    g.add_argument("--format", choices=["auto", "native", "freenect", "tum"], default=None, help="recording format")
+    g.add_argument("--format", choices=["auto", *format_names()], default=None, help="recording format")
     g.add_argument("--io-config", type=Path, default=None, metavar="YAML", help="reader settings (configs/io.yaml)")
     g.add_argument("--io-set", action="append", default=[], metavar="KEY=VALUE", help="override one reader setting")
     g.add_argument("--start", type=int, default=0, help="first frame to read")
@@ -42,9 +43,10 @@ def add_input_arguments(parser: argparse.ArgumentParser, multiple: bool = False)
 
 def input_config(args: argparse.Namespace) -> RecordingConfig:
     """The :class:`RecordingConfig` the parsed arguments describe."""
-    from dkpos.config import load_config
+    from dkpos import config
 
-    cfg = load_config(RecordingConfig, args.io_config, args.io_set)
+    path = args.io_config if args.io_config is not None else config.default_config_path("io.yaml")
+    cfg = config.load_config(RecordingConfig, path, args.io_set)
     if args.format is not None:
         cfg.format = args.format
     return cfg

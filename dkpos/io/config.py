@@ -12,16 +12,21 @@ from typing import Annotated, Literal
 
 from dkpos.config import NonNegative, Range, check_fields
 from dkpos.geometry.camera import KinectV1
+from dkpos.io.formats import format_names
 
-__all__ = ["RecordingConfig"]
+__all__ = ["RecordingConfig", "FormatChoice"]
+
+#: ``"auto"`` or the name of a registered format (:mod:`dkpos.io.formats`), as a ``Literal`` of the choices.
+FormatChoice = Literal[("auto", *format_names())]
 
 
 @dataclass
 class RecordingConfig:
     """How to read a recording folder (``dkpos run --input``, ``dkpos evaluate --input``)."""
 
-    # "auto" detects the format from the folder's files (sequence.json / INDEX.txt / rgb.txt)
-    format: Literal["auto", "native", "freenect", "tum"] = "auto"
+    # "auto" detects the format from the folder's files (sequence.json / INDEX.txt / rgb.txt),
+    # else a registered format's name (dkpos.io.formats)
+    format: FormatChoice = "auto"
     # frame rate (Hz); None: from the folder (dkpos.json, else 1 / median frame interval).
     # The Kinect v1 streams at 30 Hz (paper, experimental platform).
     fps: Annotated[float, Range(gt=0, le=1000)] | None = None
@@ -43,7 +48,8 @@ class RecordingConfig:
         check_fields(self)
 
     def options(self) -> dict:
-        """The reader keyword options (everything but ``format`` and ``camera``)."""
+        """The reader keyword options (everything but ``format`` and ``camera``); a format's opener gets
+        those it takes (``RecordingFormat.options``)."""
         return {
             "fps": self.fps,
             "max_time_difference": self.max_time_difference,

@@ -40,6 +40,7 @@ from dkpos.io._common import (
     SIDECAR_NAME,
     build_manifest,
     check_folder,
+    check_reader_options,
     ensure_writable_folder,
     frame_times,
     remove_listed,
@@ -48,13 +49,14 @@ from dkpos.io._common import (
     sequence_arrays,
 )
 from dkpos.io._files import read_text
-from dkpos.io.associate import associate
+from dkpos.io.associate import pair_frames
 from dkpos.io.errors import FrameError, RecordingError, RecordingWarning
+from dkpos.io.formats import RecordingFormat, reader
 from dkpos.io.images import read_netpbm_header, read_pgm_raw_depth, read_ppm_rgb, write_netpbm
 from dkpos.io.recording import OnError, Recording
 from dkpos.types import RGBDSequence
 
-__all__ = ["write_freenect", "open_freenect", "read_freenect", "parse_index", "INDEX_NAME"]
+__all__ = ["write_freenect", "open_freenect", "read_freenect", "parse_index", "is_freenect", "INDEX_NAME", "FORMAT"]
 
 INDEX_NAME = "INDEX.txt"
 _NAME_RE = re.compile(r"^([a-z])-(\d+(?:\.\d*)?)-(\d+)\.([A-Za-z0-9]+)$")
@@ -173,7 +175,7 @@ def open_freenect(
     on_error: OnError = "skip",
     num_workers: int | None = None,
 ) -> Recording:
-    """Open a libfreenect recording lazily (the index is parsed and the streams paired now).
+    """Open a libfreenect recording lazily (the index is parsed and the streams paired when it is opened).
 
     Args:
         folder: the recording folder.
@@ -196,35 +198,47 @@ def open_freenect(
     """
     if byteorder not in ("auto", "little", "big"):
         raise ValueError(f"byteorder: expected 'auto', 'little' or 'big', got {byteorder!r}")
-    if on_error not in ("skip", "raise"):
-        raise ValueError(f"on_error: expected 'skip' or 'raise', got {on_error!r}")
-    if isinstance(max_time_difference, bool) or not isinstance(max_time_difference, (int, float)):
-        raise TypeError(f"max_time_difference: expected seconds, got {type(max_time_difference).__name__}")
-    if not max_time_difference > 0:
-        raise ValueError(f"max_time_difference: expected a positive number of seconds, got {max_time_difference}")
+    check_reader_options(on_error, max_time_difference)
     path = check_folder(folder)
-    entries, bad = parse_index(path / INDEX_NAME, on_error)
+    index = path / INDEX_NAME
+    entries, bad = parse_index(index, on_error)
     listed = {e[3] for e in entries}
     extra = sorted(
         str(path / f.name) for f in path.iterdir() if f.is_file() and _NAME_RE.match(f.name) and f.name not in listed
     )
     if extra and on_error == "raise":
-        raise RecordingError(f"{extra[0]}: not listed in {path / INDEX_NAME} ({len(extra)} extra file(s))")
+        raise RecordingError(f"{extra[0]}: not listed in {index} ({len(extra)} extra file(s))")
     depth = [(t, name) for kind, t, _, name in entries if kind == "d"]
     rgb = [(t, name) for kind, t, _, name in entries if kind == "r"]
     if not depth or not rgb:
-        raise RecordingError(f"{path / INDEX_NAME}: lists {len(depth)} depth and {len(rgb)} RGB frames; need both")
-    pairs = associate([t for t, _ in depth], [t for t, _ in rgb], max_time_difference).tolist()
-    if not pairs:
+        raise RecordingError(f"{index}: lists {len(depth)} depth and {len(rgb)} RGB frames; need both")
+    matched, unmatched = pair_frames(depth, rgb, max_time_difference)
+    if not matched:
         raise RecordingError(
-            f"{path / INDEX_NAME}: no RGB frame within {max_time_difference} s of any depth frame "
-            f"(raise max_time_difference?)"
+            f"{index}: no RGB frame within {max_time_difference} s of any depth frame (raise max_time_difference?)"
         )
-    used_d = {i for i, _ in pairs}
-    used_r = {j for _, j in pairs}
-    unmatched = [n for i, (_, n) in enumerate(depth) if i not in used_d] + [
-        n for j, (_, n) in enumerate(rgb) if j not in used_r
-    ]
+    meta = _scan_meta(path, unmatched, extra, bad)
+
+    def read_depth(p: Path, *, size=None) -> np.ndarray:
+        return read_pgm_raw_depth(p, byteorder, size=size, root=path)[0]
+
+    peek = functools.partial(_peek_size, root=path)
+    scan = scan_result(path, matched, camera, fps, KinectV1(), peek, meta, times_file=index)
+    read_rgb = functools.partial(read_ppm_rgb, root=path)
+    return Recording(
+        path,
+        "freenect",
+        decode_rgb=read_rgb,
+        decode_depth=read_depth,
+        on_error=on_error,
+        num_workers=num_workers,
+        files=True,
+        **scan,
+    )
+
+
+def _scan_meta(path: Path, unmatched: list[str], extra: list[str], bad: list[str]) -> dict:
+    """What the scan of ``path`` found besides the frames, for ``meta``; a warning names what is ignored."""
     meta: dict = {}
     if unmatched:
         meta["unmatched"] = unmatched
@@ -243,31 +257,27 @@ def open_freenect(
             if x
         ]
         first = (unmatched or extra or bad)[0]
-        warnings.warn(f"{path}: ignoring {', '.join(what)}; first: {first}", RecordingWarning, stacklevel=2)
-    matched = [(rgb[j][1], depth[i][1], depth[i][0]) for i, j in pairs]
-
-    def read_depth(p: Path, *, size=None) -> np.ndarray:
-        return read_pgm_raw_depth(p, byteorder, size=size, root=path)[0]
-
-    peek = functools.partial(_peek_size, root=path)
-    kw = scan_result(path, matched, camera, fps, KinectV1(), peek, meta, times_file=path / INDEX_NAME)
-    refs = kw.pop("refs")
-    read_rgb = functools.partial(read_ppm_rgb, root=path)
-    return Recording(
-        path, "freenect", refs, read_rgb, read_depth, on_error=on_error, num_workers=num_workers, files=True, **kw
-    )
+        warnings.warn(f"{path}: ignoring {', '.join(what)}; first: {first}", RecordingWarning, stacklevel=3)
+    return meta
 
 
-def read_freenect(
-    folder: str | Path,
-    camera: KinectV1 | None = None,
-    *,
-    start: int = 0,
-    stop: int | None = None,
-    **options,
-) -> RGBDSequence:
-    """Read a libfreenect recording (frames ``start:stop`` after pairing) as a ``B = 1`` sequence.
+def is_freenect(folder: Path) -> bool:
+    """``folder`` holds a libfreenect recording: it has an ``INDEX.txt``."""
+    return (folder / INDEX_NAME).is_file()
 
-    ``options`` as :func:`open_freenect`.
-    """
-    return open_freenect(folder, camera, **options).read(start, stop)
+
+def _index_missing(folder: Path) -> str | None:
+    """The error for a folder of libfreenect frames (``r-*.ppm``, ``d-*.pgm``) without their index."""
+    names = [f.name for f in folder.iterdir()]
+    if any(n.startswith(("r-", "d-")) and n.endswith((".ppm", ".pgm")) for n in names):
+        return f"{folder / INDEX_NAME}: missing (the folder holds libfreenect frames but no index)"
+    return None
+
+
+FORMAT = RecordingFormat(
+    "freenect", is_freenect, open_freenect, write_freenect, marker=INDEX_NAME, diagnose=_index_missing
+)
+
+#: ``read_freenect(folder, camera=None, *, start=0, stop=None, **options)``: :func:`dkpos.io.read_recording`
+#: of a libfreenect recording (frames ``start:stop`` after pairing; ``options`` as :func:`open_freenect`).
+read_freenect = reader("freenect")

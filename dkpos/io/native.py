@@ -34,17 +34,21 @@ from dkpos.io._common import (
     build_manifest,
     check_folder,
     ensure_writable_folder,
+    frame_folder_stems,
     load_manifest,
     save_manifest,
     sequence_arrays,
 )
 from dkpos.io._files import OutsideRecording, inside
+from dkpos.io._threads import default_workers, run_parallel
 from dkpos.io.errors import FrameError, RecordingError, RecordingWarning
+from dkpos.io.formats import RecordingFormat, reader
+from dkpos.io.frames import FrameRef
 from dkpos.io.images import RAW_DEPTH_MAX, read_png_rgb, read_png_u16, write_png_rgb, write_png_u16
-from dkpos.io.recording import FrameRef, OnError, Recording, default_workers, run_parallel
+from dkpos.io.recording import OnError, Recording
 from dkpos.types import RGBDSequence
 
-__all__ = ["write_sequence", "read_sequence", "open_native", "MANIFEST_NAME"]
+__all__ = ["write_sequence", "read_sequence", "open_native", "is_native", "MANIFEST_NAME", "FORMAT"]
 
 MANIFEST_NAME = "sequence.json"
 _FRAME_RE = re.compile(r"^\d{6,}\.png$")
@@ -123,7 +127,7 @@ def open_native(
     on_error: OnError = "skip",
     num_workers: int | None = None,
 ) -> Recording:
-    """Open a native recording lazily (nothing but the manifest is read now).
+    """Open a native recording lazily (nothing but the manifest is read when it is opened).
 
     Args:
         folder: a folder written by :func:`write_sequence`.
@@ -204,19 +208,26 @@ def _inside_dir(sub: Path, root: Path) -> bool:
     return True
 
 
-def read_sequence(
-    folder: str | Path,
-    camera: KinectV1 | None = None,
-    *,
-    start: int = 0,
-    stop: int | None = None,
-    on_error: OnError = "skip",
-    num_workers: int | None = None,
-) -> RGBDSequence:
-    """Read a native recording into an :class:`~dkpos.types.RGBDSequence` with ``B = 1``.
+def is_native(folder: Path) -> bool:
+    """``folder`` holds a native recording: it has a ``sequence.json`` manifest."""
+    return (folder / MANIFEST_NAME).is_file()
 
-    ``start:stop`` selects frames (Python slice semantics). See
-    :func:`open_native` for the arguments and errors and
-    :meth:`~dkpos.io.recording.Recording.read` for what ``meta`` holds.
-    """
-    return open_native(folder, camera, on_error=on_error, num_workers=num_workers).read(start, stop)
+
+def _manifest_missing(folder: Path) -> str | None:
+    """The error for ``rgb/`` and ``depth/`` folders of numbered frames (``000000.png``) without their manifest."""
+    stems = frame_folder_stems(folder)
+    if stems and all(s.isdigit() for s in stems):  # frame numbers, not TUM's times
+        return (
+            f"{folder / MANIFEST_NAME}: missing (the folder is laid out like a dkpos native recording "
+            "whose manifest is gone; its frames cannot be read without it)"
+        )
+    return None
+
+
+FORMAT = RecordingFormat(
+    "native", is_native, open_native, write_sequence, marker=MANIFEST_NAME, diagnose=_manifest_missing
+)
+
+#: ``read_sequence(folder, camera=None, *, start=0, stop=None, on_error=..., num_workers=...)``:
+#: :func:`dkpos.io.read_recording` of a native recording.
+read_sequence = reader("native")

@@ -1,7 +1,7 @@
 """The lazy recording: a list of frame files opened on demand.
 
-Every reader (native, libfreenect, TUM) scans its folder once (index files,
-names, timestamps, association) into a :class:`Recording`; pixels are decoded
+Every format's opener (:mod:`dkpos.io.formats`) scans its folder once (index
+files, names, timestamps, association) into a :class:`Recording`; pixels are decoded
 only when frames are asked for, by a small thread pool (Pillow and NumPy
 release the GIL while decoding). So a long recording can be streamed frame by
 frame (:meth:`Recording.frames`) or window by window (:meth:`Recording.chunks`)
@@ -49,16 +49,13 @@ FIFO.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import inspect
 import math
 import os
 import warnings
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Literal
 
@@ -68,44 +65,15 @@ from torch import Tensor
 
 from dkpos.geometry.camera import KinectV1
 from dkpos.io._files import OutsideRecording, inside
+from dkpos.io._threads import default_workers, run_parallel, thread_pool
 from dkpos.io.errors import FrameError, RecordingError, RecordingWarning
+from dkpos.io.frames import DecodeDepth, DecodeRGB, Frame, FrameRef
 from dkpos.types import BATCH_META_KEYS, RGBDSequence
 
+# Frame, FrameRef (dkpos.io.frames) and the thread-pool helpers (dkpos.io._threads) are importable from here too.
 __all__ = ["Frame", "FrameRef", "Recording", "default_workers", "run_parallel", "rescale_camera"]
 
 OnError = Literal["skip", "raise"]
-
-
-def default_workers() -> int:
-    """Decoding threads: the CPUs this process may use, at most 4."""
-    try:
-        n = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        n = os.cpu_count() or 1
-    return max(1, min(4, n))
-
-
-@contextlib.contextmanager
-def thread_pool(workers: int) -> Iterator[ThreadPoolExecutor]:
-    """A thread pool that, when its block is left by an exception (``KeyboardInterrupt`` included) or
-    an abandoned generator, cancels the work still queued and returns without waiting for it."""
-    pool = ThreadPoolExecutor(workers, thread_name_prefix="dkpos-io")
-    try:
-        yield pool
-    except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown(wait=True)
-
-
-def run_parallel(fn: Callable, items: Iterable, workers: int) -> list:
-    """``[fn(x) for x in items]`` on ``workers`` threads; the first error cancels what is still queued."""
-    items = list(items)
-    if workers <= 1 or len(items) <= 1:
-        return [fn(x) for x in items]
-    with thread_pool(workers) as pool:
-        futures = [pool.submit(fn, x) for x in items]
-        return [f.result() for f in futures]
 
 
 def rescale_camera(camera: KinectV1, height: int, width: int) -> KinectV1:
@@ -135,49 +103,6 @@ def _short(frames: list[int], n: int = 10) -> str:
     return ", ".join(map(str, frames[:n])) + (f", ... ({len(frames)} in all)" if len(frames) > n else "")
 
 
-@dataclass(frozen=True)
-class FrameRef:
-    """Where one frame lives: its RGB and raw-depth files and its time.
-
-    ``source_index`` is the frame's row in the recording's stored per-frame
-    ground truth (``-1`` when it has none). ``rgb`` and ``depth`` are what
-    the decoders are given (files for the readers of dkpos.io).
-    """
-
-    rgb: Path
-    depth: Path
-    timestamp: float
-    source_index: int = -1
-
-
-@dataclass
-class Frame:
-    """One decoded frame.
-
-    Attributes:
-        index: position in the recording (its frame number: skipping other
-            frames does not change it).
-        rgb: ``(3,H,W)`` uint8.
-        raw_depth: ``(1,H,W)`` int64 raw 11-bit readings, 2047 = none.
-        timestamp: seconds.
-        ground_truth: this frame's rows of the per-frame ground truth
-            (``"q"`` ``(n,)``, ``"eec_px"`` ``(2,)``, ...).
-        rgb_file, depth_file: the files it came from.
-    """
-
-    index: int
-    rgb: Tensor
-    raw_depth: Tensor
-    timestamp: float
-    ground_truth: dict[str, Tensor] = field(default_factory=dict)
-    rgb_file: Path | None = None
-    depth_file: Path | None = None
-
-
-DecodeRGB = Callable[..., np.ndarray]  # (path[, size=(H, W) | None]) -> (H,W,3) uint8
-DecodeDepth = Callable[..., np.ndarray]  # (path[, size=(H, W) | None]) -> (H,W) integer raw readings
-
-
 class Recording:
     """A recording on disk, read lazily. Build one with :func:`dkpos.io.open_recording`.
 
@@ -193,7 +118,8 @@ class Recording:
 
     Attributes:
         path: the recording's folder.
-        format: ``"native"``, ``"freenect"`` or ``"tum"``.
+        format: the name of the recording's format (``"native"``, ``"freenect"``,
+            ``"tum"``: :func:`dkpos.io.formats.format_names`).
         camera: the depth camera model the frames go with.
         fps: frame rate (Hz).
         refs: one :class:`FrameRef` per frame, in time order.

@@ -42,13 +42,16 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from dkpos.geometry import transforms
 from dkpos.geometry.camera import RAW_INVALID, DepthModel, KinectV1, depth_to_raw, raw_to_depth
 from dkpos.io._common import (
     GT_DIR,
     SIDECAR_NAME,
     build_manifest,
     check_folder,
+    check_reader_options,
     ensure_writable_folder,
+    frame_folder_stems,
     frame_times,
     remove_listed,
     save_manifest,
@@ -56,22 +59,27 @@ from dkpos.io._common import (
     sequence_arrays,
 )
 from dkpos.io._files import check_entry, read_text
-from dkpos.io.associate import associate
+from dkpos.io._threads import default_workers, run_parallel
+from dkpos.io.associate import pair_frames
 from dkpos.io.errors import RecordingError, RecordingWarning
+from dkpos.io.formats import RecordingFormat, reader
+from dkpos.io.frames import FrameRef
 from dkpos.io.images import read_png_rgb, read_png_size, read_png_u16, write_png_rgb, write_png_u16
-from dkpos.io.recording import FrameRef, OnError, Recording, default_workers, run_parallel
+from dkpos.io.recording import OnError, Recording
 from dkpos.types import RGBDSequence
 
 __all__ = [
     "write_tum",
     "open_tum",
     "read_tum",
+    "is_tum",
     "parse_list",
     "depth_to_tum_lut",
     "tum_to_raw_lut",
     "matrix_to_quaternion",
     "quaternion_to_matrix",
     "TUM_DEPTH_SCALE",
+    "FORMAT",
 ]
 
 #: TUM's depth PNG scale: a value of 5000 is one metre.
@@ -112,77 +120,36 @@ def _tum_to_raw_lut(model: DepthModel, depth_scale: float) -> np.ndarray:
 
 
 def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """``(...,3,3)`` rotation matrices -> ``(...,4)`` unit quaternions ``(x, y, z, w)``, ``w >= 0``.
+    """``(...,3,3)`` rotation matrices -> ``(...,4)`` unit quaternions ``(x, y, z, w)``, ``w >= 0`` (float64).
 
-    Shepperd's method: the largest of ``w, x, y, z`` is computed from the trace
-    first, so the result is accurate for every rotation.
+    :func:`dkpos.geometry.matrix_to_quaternion` on NumPy arrays; a matrix with
+    a NaN or infinite entry (a pose that is not known) gives a NaN quaternion,
+    so it stays unknown in a written ``groundtruth.txt``.
     """
-    R = np.asarray(R, dtype=np.float64)
+    R = torch.from_numpy(np.array(R, dtype=np.float64))  # a copy: the caller keeps its array
     if R.shape[-2:] != (3, 3):
-        raise ValueError(f"R: expected (...,3,3), got {R.shape}")
-    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    cand = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
-    k = np.argmax(cand, -1)
-    s = np.sqrt(np.maximum(np.take_along_axis(cand, k[..., None], -1)[..., 0], 1e-300)) * 2  # 4 * |largest|
-    q = np.empty(R.shape[:-2] + (4,))
-    r = R  # the four candidates (w, x, y, z), each divided by the one it computes from the diagonal
-    w_ = np.stack(
-        [
-            s / 4,
-            (r[..., 2, 1] - r[..., 1, 2]) / s,
-            (r[..., 0, 2] - r[..., 2, 0]) / s,
-            (r[..., 1, 0] - r[..., 0, 1]) / s,
-        ],
-        -1,
-    )
-    x_ = np.stack(
-        [
-            (r[..., 2, 1] - r[..., 1, 2]) / s,
-            s / 4,
-            (r[..., 0, 1] + r[..., 1, 0]) / s,
-            (r[..., 0, 2] + r[..., 2, 0]) / s,
-        ],
-        -1,
-    )
-    y_ = np.stack(
-        [
-            (r[..., 0, 2] - r[..., 2, 0]) / s,
-            (r[..., 0, 1] + r[..., 1, 0]) / s,
-            s / 4,
-            (r[..., 1, 2] + r[..., 2, 1]) / s,
-        ],
-        -1,
-    )
-    z_ = np.stack(
-        [
-            (r[..., 1, 0] - r[..., 0, 1]) / s,
-            (r[..., 0, 2] + r[..., 2, 0]) / s,
-            (r[..., 1, 2] + r[..., 2, 1]) / s,
-            s / 4,
-        ],
-        -1,
-    )
-    wxyz = np.select([k[..., None] == 0, k[..., None] == 1, k[..., None] == 2], [w_, x_, y_], z_)
-    q[..., :3], q[..., 3] = wxyz[..., 1:], wxyz[..., 0]
-    q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., 3:] < 0, -q, q)
+        raise ValueError(f"R: expected (...,3,3), got {tuple(R.shape)}")
+    known = torch.isfinite(R).flatten(-2).all(-1)
+    q = torch.full((*R.shape[:-2], 4), math.nan, dtype=torch.float64)
+    if bool(known.any()):
+        q[known] = transforms.matrix_to_quaternion(R[known])
+    return q.numpy()
 
 
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
-    """``(...,4)`` quaternions ``(x, y, z, w)`` (normalised here) -> ``(...,3,3)`` rotation matrices."""
-    q = np.asarray(q, dtype=np.float64)
-    if q.shape[-1] != 4:
-        raise ValueError(f"q: expected (...,4), got {q.shape}")
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
+    """``(...,4)`` quaternions ``(x, y, z, w)`` (normalised here) -> ``(...,3,3)`` rotation matrices (float64).
+
+    :func:`dkpos.geometry.quaternion_to_matrix` on NumPy arrays; a quaternion
+    that is zero or has a NaN or infinite entry gives a NaN matrix.
+    """
+    q = torch.from_numpy(np.array(q, dtype=np.float64))
+    if q.shape[-1:] != (4,):
+        raise ValueError(f"q: expected (...,4), got {tuple(q.shape)}")
+    known = torch.isfinite(q).all(-1) & (q != 0).any(-1)
+    R = torch.full((*q.shape[:-1], 3, 3), math.nan, dtype=torch.float64)
+    if bool(known.any()):
+        R[known] = transforms.quaternion_to_matrix(q[known])
+    return R.numpy()
 
 
 # ---- writing ----------------------------------------------------------------------------------------------
@@ -349,6 +316,74 @@ def _parse_groundtruth(path: Path, on_error: OnError) -> tuple[np.ndarray, np.nd
     return np.asarray(times), np.asarray(poses).reshape(-1, 7), bad
 
 
+def _read_streams(path: Path, on_error: OnError) -> tuple[dict[str, list[tuple[float, str]]], list[str], list[str]]:
+    """The ``"rgb"`` and ``"depth"`` entries ``(time, file)`` of ``path`` in time order, the bad-line
+    messages and the notes: from ``rgb.txt``/``depth.txt``, or the ``<time>.png`` names of a stream's
+    folder when its list is missing."""
+    streams, bad, notes = {}, [], []
+    for sub in ("rgb", "depth"):
+        lst = path / f"{sub}.txt"
+        if lst.is_file():
+            entries, b = parse_list(lst, on_error)
+        elif (path / sub).is_dir():
+            entries, b = _list_folder(path, sub)
+            notes.append(f"no {lst.name}: frames taken from {sub}/ file names")
+        else:
+            raise RecordingError(f"{lst}: missing, and no {sub}/ folder either (not a TUM RGB-D recording)")
+        streams[sub] = sorted(entries)
+        bad += b
+    return streams, bad, notes
+
+
+def _unlisted(path: Path, listed: set[str]) -> list[str]:
+    """The files of ``rgb/`` and ``depth/`` that no list names, sorted."""
+    return sorted(
+        str(f)
+        for sub in ("rgb", "depth")
+        if (path / sub).is_dir()
+        for f in (path / sub).iterdir()
+        if f"{sub}/{f.name}" not in listed
+    )
+
+
+def _scan_meta(path: Path, unmatched: list[str], extra: list[str], bad: list[str], notes: list[str]) -> dict:
+    """What the scan of ``path`` found besides the frames, for ``meta``; a warning names what is ignored."""
+    meta: dict = {}
+    for key, value in (("unmatched", unmatched), ("extra_files", extra), ("bad_list_lines", bad), ("notes", notes)):
+        if value:
+            meta[key] = value
+    if unmatched or extra or bad:
+        first = (unmatched or extra or bad)[0]
+        warnings.warn(
+            f"{path}: ignoring {len(unmatched)} unpaired frame(s), {len(extra)} unlisted file(s), "
+            f"{len(bad)} bad line(s); first: {first}",
+            RecordingWarning,
+            stacklevel=3,
+        )
+    return meta
+
+
+def _frame_poses(gt_file: Path, frame_t: np.ndarray, on_error: OnError, max_time_difference: float):
+    """``T_world_cam`` ``(T,4,4)`` float64 at the frame times ``frame_t`` ``(T,)`` (s) from ``groundtruth.txt``:
+    the pose nearest in time within ``max_time_difference``, NaN where there is none; and the bad-line messages."""
+    times, poses, bad = _parse_groundtruth(gt_file, on_error)
+    T_world_cam = np.full((len(frame_t), 4, 4), np.nan)
+    if len(times):
+        order = np.argsort(times, kind="stable")
+        st = times[order]
+        hi = np.clip(np.searchsorted(st, frame_t), 0, len(st) - 1)
+        lo = np.clip(hi - 1, 0, len(st) - 1)
+        pick = np.where(np.abs(st[lo] - frame_t) <= np.abs(st[hi] - frame_t), lo, hi)
+        near = np.abs(st[pick] - frame_t) < max_time_difference
+        j = order[pick[near]]
+        T = np.zeros((len(j), 4, 4))
+        T[:, :3, :3] = quaternion_to_matrix(poses[j, 3:])
+        T[:, :3, 3] = poses[j, :3]
+        T[:, 3, 3] = 1.0
+        T_world_cam[near] = T
+    return T_world_cam, bad
+
+
 def open_tum(
     folder: str | Path,
     camera: KinectV1 | None = None,
@@ -359,7 +394,7 @@ def open_tum(
     on_error: OnError = "skip",
     num_workers: int | None = None,
 ) -> Recording:
-    """Open a TUM RGB-D folder lazily (lists parsed and streams associated now).
+    """Open a TUM RGB-D folder lazily (the lists are parsed and the streams associated when it is opened).
 
     Args:
         folder: the recording folder.
@@ -367,7 +402,7 @@ def open_tum(
             default 525/525/319.5/239.5 that TUM documents for its raw data,
             rescaled if the frames are not 640x480). Its depth model converts
             metric depth to raw.
-        fps: overrides the frame rate (else ``dkpos.json``'s, else ``1 / median``
+        fps: overrides the frame rate (Hz; else ``dkpos.json``'s, else ``1 / median``
             depth interval).
         max_time_difference: largest RGB-depth time gap paired (s); also for
             matching ``groundtruth.txt`` poses.
@@ -381,108 +416,65 @@ def open_tum(
         RecordingError: missing folder, no list file and no ``rgb/``+``depth/``
             folders, no RGB-depth pair, malformed ``dkpos.json``.
     """
-    if on_error not in ("skip", "raise"):
-        raise ValueError(f"on_error: expected 'skip' or 'raise', got {on_error!r}")
+    check_reader_options(on_error, max_time_difference)
     if not isinstance(depth_scale, (int, float)) or not depth_scale > 0:
         raise ValueError(f"depth_scale: expected a positive number, got {depth_scale!r}")
-    if isinstance(max_time_difference, bool) or not isinstance(max_time_difference, (int, float)):
-        raise TypeError(f"max_time_difference: expected seconds, got {type(max_time_difference).__name__}")
-    if not max_time_difference > 0:
-        raise ValueError(f"max_time_difference: expected a positive number of seconds, got {max_time_difference}")
     path = check_folder(folder)
-    streams, bad, notes = {}, [], []
-    for sub in ("rgb", "depth"):
-        lst = path / f"{sub}.txt"
-        if lst.is_file():
-            entries, b = parse_list(lst, on_error)
-        elif (path / sub).is_dir():
-            entries, b = _list_folder(path, sub)
-            notes.append(f"no {lst.name}: frames taken from {sub}/ file names")
-        else:
-            raise RecordingError(f"{lst}: missing, and no {sub}/ folder either (not a TUM RGB-D recording)")
-        streams[sub] = sorted(entries)
-        bad += b
+    streams, bad, notes = _read_streams(path, on_error)
     rgb, depth = streams["rgb"], streams["depth"]
-    listed = {name for _, name in rgb + depth}
-    extra = sorted(
-        str(f)
-        for sub in ("rgb", "depth")
-        if (path / sub).is_dir()
-        for f in (path / sub).iterdir()
-        if f"{sub}/{f.name}" not in listed
-    )
+    extra = _unlisted(path, {name for _, name in rgb + depth})
     if extra and on_error == "raise":
         raise RecordingError(f"{extra[0]}: not listed in rgb.txt/depth.txt ({len(extra)} extra file(s))")
     if not rgb or not depth:
         raise RecordingError(f"{path}: {len(rgb)} RGB and {len(depth)} depth frames listed; need both")
-    pairs = associate([t for t, _ in depth], [t for t, _ in rgb], max_time_difference).tolist()
-    if not pairs:
+    matched, unmatched = pair_frames(depth, rgb, max_time_difference)
+    if not matched:
         raise RecordingError(f"{path}: no RGB frame within {max_time_difference} s of any depth frame")
-    used_d, used_r = {i for i, _ in pairs}, {j for _, j in pairs}
-    unmatched = [n for i, (_, n) in enumerate(depth) if i not in used_d] + [
-        n for j, (_, n) in enumerate(rgb) if j not in used_r
-    ]
-    meta: dict = {}
-    for key, value in (("unmatched", unmatched), ("extra_files", extra), ("bad_list_lines", bad), ("notes", notes)):
-        if value:
-            meta[key] = value
-    if unmatched or extra or bad:
-        first = (unmatched or extra or bad)[0]
-        warnings.warn(
-            f"{path}: ignoring {len(unmatched)} unpaired frame(s), {len(extra)} unlisted file(s), "
-            f"{len(bad)} bad line(s); first: {first}",
-            RecordingWarning,
-            stacklevel=2,
-        )
-    matched = [(rgb[j][1], depth[i][1], depth[i][0]) for i, j in pairs]
+    meta = _scan_meta(path, unmatched, extra, bad, notes)
     peek = functools.partial(read_png_size, root=path)
     times_file = path / "depth.txt" if (path / "depth.txt").is_file() else path / "depth"
-    kw = scan_result(path, matched, camera, fps, KinectV1.primesense_default(), peek, meta, times_file)
+    scan = scan_result(path, matched, camera, fps, KinectV1.primesense_default(), peek, meta, times_file)
     gt_file = path / "groundtruth.txt"
-    if not (path / SIDECAR_NAME).is_file() and gt_file.is_file():
-        times, poses, bad_gt = _parse_groundtruth(gt_file, on_error)
+    if not (path / SIDECAR_NAME).is_file() and gt_file.is_file():  # the sidecar's ground truth comes first
+        frame_t = np.array([t for *_, t in matched])
+        T_world_cam, bad_gt = _frame_poses(gt_file, frame_t, on_error, max_time_difference)
         if bad_gt:
-            kw["meta"].setdefault("bad_list_lines", []).extend(bad_gt)
-        T_world_cam = np.full((len(matched), 4, 4), np.nan)
-        if len(times):
-            frame_t = np.array([t for *_, t in matched])
-            order = np.argsort(times, kind="stable")
-            st = times[order]
-            hi = np.clip(np.searchsorted(st, frame_t), 0, len(st) - 1)
-            lo = np.clip(hi - 1, 0, len(st) - 1)
-            pick = np.where(np.abs(st[lo] - frame_t) <= np.abs(st[hi] - frame_t), lo, hi)
-            near = np.abs(st[pick] - frame_t) < max_time_difference
-            j = order[pick[near]]
-            T = np.zeros((len(j), 4, 4))
-            T[:, :3, :3] = quaternion_to_matrix(poses[j, 3:])
-            T[:, :3, 3] = poses[j, :3]
-            T[:, 3, 3] = 1.0
-            T_world_cam[near] = T
-        kw["ground_truth"] = {"T_world_cam": torch.from_numpy(T_world_cam)}
-        kw["per_frame"] = {"T_world_cam"}
-        kw["refs"] = [FrameRef(r.rgb, r.depth, r.timestamp, i) for i, r in enumerate(kw["refs"])]
-    lut = tum_to_raw_lut(kw["camera"], depth_scale)
+            scan["meta"].setdefault("bad_list_lines", []).extend(bad_gt)
+        scan["ground_truth"] = {"T_world_cam": torch.from_numpy(T_world_cam)}
+        scan["per_frame"] = {"T_world_cam"}
+        scan["refs"] = [FrameRef(r.rgb, r.depth, r.timestamp, i) for i, r in enumerate(scan["refs"])]
+    lut = tum_to_raw_lut(scan["camera"], depth_scale)
 
     def read_depth(p: Path, *, size=None) -> np.ndarray:
         return lut[read_png_u16(p, size=size, root=path)]  # metric PNG units -> raw readings, by table
 
-    refs = kw.pop("refs")
     read_rgb = functools.partial(read_png_rgb, root=path)
     return Recording(
-        path, "tum", refs, read_rgb, read_depth, on_error=on_error, num_workers=num_workers, files=True, **kw
+        path,
+        "tum",
+        decode_rgb=read_rgb,
+        decode_depth=read_depth,
+        on_error=on_error,
+        num_workers=num_workers,
+        files=True,
+        **scan,
     )
 
 
-def read_tum(
-    folder: str | Path,
-    camera: KinectV1 | None = None,
-    *,
-    start: int = 0,
-    stop: int | None = None,
-    **options,
-) -> RGBDSequence:
-    """Read a TUM RGB-D folder (frames ``start:stop`` after association) as a ``B = 1`` sequence.
+# ---- the format ---------------------------------------------------------------------------------------------
 
-    ``options`` as :func:`open_tum`.
-    """
-    return open_tum(folder, camera, **options).read(start, stop)
+
+def is_tum(folder: Path) -> bool:
+    """``folder`` holds a TUM RGB-D recording: it has ``rgb.txt`` or ``depth.txt``, or ``rgb/`` and
+    ``depth/`` folders whose depth PNGs are not all named by frame number (native frames are)."""
+    if any((folder / name).is_file() for name in _LISTS):
+        return True
+    stems = frame_folder_stems(folder)
+    return stems is not None and not (stems and all(s.isdigit() for s in stems))
+
+
+FORMAT = RecordingFormat("tum", is_tum, open_tum, write_tum, marker="rgb.txt/depth.txt or rgb/+depth/")
+
+#: ``read_tum(folder, camera=None, *, start=0, stop=None, **options)``: :func:`dkpos.io.read_recording` of
+#: a TUM RGB-D folder (frames ``start:stop`` after association; ``options`` as :func:`open_tum`).
+read_tum = reader("tum")

@@ -1,3 +1,8 @@
+import argparse
+import importlib
+import inspect
+import pkgutil
+import textwrap
 import threading
 import warnings
 from pathlib import Path
@@ -8,6 +13,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import dkpos.io
 from dkpos.config import load_config
 from dkpos.geometry.camera import KinectV1
 from dkpos.io import (
@@ -16,6 +22,7 @@ from dkpos.io import (
     RecordingError,
     RecordingWarning,
     detect_format,
+    formats,
     iter_frames,
     open_recording,
     read_batch,
@@ -23,7 +30,9 @@ from dkpos.io import (
     stack_sequences,
     write_recording,
 )
+from dkpos.io.cli import add_input_arguments, input_config
 from dkpos.io.config import RecordingConfig
+from dkpos.io.formats import RecordingFormat, registry
 from dkpos.io.recording import FrameRef
 from dkpos.types import RGBDSequence
 from tests.io.helpers import make_sequence
@@ -31,18 +40,112 @@ from tests.io.helpers import make_sequence
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "io.yaml"
 
 
-@pytest.mark.parametrize("fmt", FORMATS)
+# Every registered format (dkpos.io.formats.FORMAT_MODULES) runs the tests below: a new format is tested
+# by registering it.
+REGISTERED = list(registry().values())
+WRITABLE = [f for f in REGISTERED if f.write is not None]
+
+
+def test_the_registry_is_every_format_module():
+    assert FORMATS == tuple(f.name for f in REGISTERED) and FORMATS[:3] == ("native", "freenect", "tum")
+    declared = {}
+    for m in pkgutil.iter_modules(dkpos.io.__path__):
+        module = importlib.import_module(f"dkpos.io.{m.name}")
+        if isinstance(getattr(module, "FORMAT", None), RecordingFormat):
+            declared[module.__name__] = module.FORMAT
+    assert set(declared) <= set(formats.FORMAT_MODULES), "a format module that is not in FORMAT_MODULES"
+    assert all(declared[m] is registry()[declared[m].name] for m in declared)
+
+
+@pytest.mark.parametrize("fmt", WRITABLE, ids=[f.name for f in WRITABLE])
 def test_write_then_read_any_format(tmp_path, fmt):
     seq = make_sequence(B=1)
     seq.raw_depth = seq.raw_depth.clamp(400, 1000)  # expressible in TUM's metric depth too
-    write_recording(seq, tmp_path, fmt)
-    assert detect_format(tmp_path) == fmt
-    for back in (read_recording(tmp_path), read_recording(tmp_path, fmt)):
+    assert write_recording(seq, tmp_path, fmt.name) == tmp_path
+    assert fmt.detect(tmp_path)
+    assert detect_format(tmp_path) == fmt.name, "an earlier format of the registry claims this format's folders"
+    for back in (read_recording(tmp_path), read_recording(tmp_path, fmt.name)):
         assert torch.equal(back.rgb, seq.rgb) and torch.equal(back.raw_depth, seq.raw_depth)
+        assert back.meta["format"] == fmt.name
+    rec = fmt.open(tmp_path)
+    assert isinstance(rec, Recording) and rec.format == fmt.name and len(rec) == seq.num_frames
     with pytest.raises(ValueError, match="format: expected one of"):
         write_recording(seq, tmp_path / "x", "bag")
     with pytest.raises(ValueError, match="format: expected one of"):
         read_recording(tmp_path, "bag")
+
+
+@pytest.mark.parametrize("fmt", WRITABLE, ids=[f.name for f in WRITABLE])
+def test_config_and_command_line_accept_any_format(tmp_path, fmt):
+    assert fmt.options <= set(inspect.signature(fmt.open).parameters), "options the opener does not take"
+    assert {"on_error", "num_workers"} <= fmt.options
+    write_recording(make_sequence(B=1), tmp_path, fmt.name)
+    cfg = RecordingConfig(format=fmt.name, on_error="raise", num_workers=1)
+    rec = open_recording(tmp_path, config=cfg)  # only the settings the format takes are passed on
+    assert rec.format == fmt.name and rec.on_error == "raise" and rec.num_workers == 1
+    parser = argparse.ArgumentParser()
+    add_input_arguments(parser)
+    assert input_config(parser.parse_args(["--format", fmt.name])).format == fmt.name
+    (tmp_path / "empty").mkdir()
+    assert not fmt.detect(tmp_path / "empty")
+
+
+def test_a_format_is_one_module_and_one_registry_line(tmp_path, monkeypatch):
+    """A read-only format declared in a module of its own and added to FORMAT_MODULES: detected, opened, read."""
+    (tmp_path / "toy_format.py").write_text(
+        textwrap.dedent(
+            """
+            from pathlib import Path
+
+            from dkpos.geometry.camera import KinectV1
+            from dkpos.io.formats import RecordingFormat, reader
+            from dkpos.io.frames import FrameRef
+            from dkpos.io.images import read_png_rgb, read_png_u16
+            from dkpos.io.recording import Recording
+
+
+            def is_toy(folder):
+                return (folder / "TOY").is_file()
+
+
+            def open_toy(folder, camera=None, *, on_error="skip", num_workers=None):
+                folder = Path(folder)
+                rgb = sorted((folder / "rgb").glob("*.png"))
+                refs = [FrameRef(p, folder / "depth" / p.name, i / 10) for i, p in enumerate(rgb)]
+                camera = camera or KinectV1(width=16, height=12)
+                return Recording(folder, "toy", refs, read_png_rgb, read_png_u16, camera, 10.0,
+                                 on_error=on_error, num_workers=num_workers)
+
+
+            FORMAT = RecordingFormat("toy", is_toy, open_toy, marker="TOY")
+            read_toy = reader("toy")
+            """
+        )
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(formats, "FORMAT_MODULES", (*formats.FORMAT_MODULES, "toy_format"))
+    registry.cache_clear()
+    try:
+        seq = make_sequence(B=1)
+        folder = write_recording(seq, tmp_path / "rec", "native")
+        (folder / "sequence.json").rename(folder / "TOY")
+        assert detect_format(folder) == "toy"
+        back = read_recording(folder)
+        assert back.meta["format"] == "toy" and back.fps == 10.0 and torch.equal(back.rgb, seq.rgb)
+        assert torch.equal(importlib.import_module("toy_format").read_toy(folder, start=1).rgb, seq.rgb[:, 1:])
+        assert open_recording(folder, config=RecordingConfig(fps=5.0, on_error="raise")).on_error == "raise"
+        with pytest.raises(ValueError, match="'toy' is read only"):
+            write_recording(seq, tmp_path / "out", "toy")
+        with pytest.raises(RecordingError, match=r"no sequence.json, INDEX.txt, .*, TOY\)"):
+            detect_format(tmp_path)
+    finally:
+        registry.cache_clear()
+
+
+def test_a_format_declaration_is_checked():
+    with pytest.raises(ValueError, match="other than 'auto'"):
+        RecordingFormat("auto", bool, open_recording)
+    assert RecordingFormat("x", bool, lambda folder, camera=None, *, a=1, **kw: None).options == {"a"}
 
 
 def test_iter_frames_streams_what_read_returns(tmp_path, seq):
