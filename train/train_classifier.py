@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from dkpos.recognition import commands
+from dkpos.pipeline import commands_classifier as commands
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -28,11 +28,15 @@ import torch
 from torch import Tensor, nn
 
 from dkpos._checks import check_finite, check_floating, check_shape, check_tensor
+from dkpos.config import from_dict
 from dkpos.errors import CheckpointError, CheckpointNotFoundError
+from dkpos.recognition import fingerprint
 from dkpos.recognition.bpnet import TRANSFER_FUNCTIONS, BPNet
 from dkpos.recognition.coding import PAPER_CLASS_VALUES, Decision, OutputCoding
 from dkpos.recognition.scaling import MinMaxScaler, NotFittedError
 from dkpos.types import TARGET_CLASSES
+from dkpos.vision import shape_features
+from dkpos.vision.config import SegmentConfig
 
 __all__ = [
     "Classifier",
@@ -191,8 +195,6 @@ class Classifier(nn.Module):
 
         An empty or degenerate mask (no valid features) comes back not recognised.
         """
-        from dkpos.vision import shape_features
-
         check_shape("masks", check_tensor("masks", masks), ("B", 1, "H", "W"), expected="(B,1,H,W)")
         self._require_trained()
         features, valid = shape_features(masks)
@@ -473,10 +475,15 @@ def default_classifier_path() -> Path:
     return Path(str(resources.files("dkpos.recognition") / "data" / DEFAULT_MODEL_NAME))
 
 
-def load_default_classifier(map_location: str | torch.device = "cpu") -> Classifier:
+def load_default_classifier(
+    map_location: str | torch.device = "cpu", segment: SegmentConfig | None = None
+) -> Classifier:
     """The shipped, trained 7-20-3-3 classifier with its scaler.
 
-    Regenerate it with ``python train/train_classifier.py --ship``.
+    Loading checks (once per process) that the feature extraction still gives the model the features it
+    was trained on, and warns if not (see :func:`_warn_if_stale`). ``segment``: the segmentation that
+    will cut its input masks (e.g. a pipeline's ``cfg.vision.segment``), checked in place of the one
+    recorded in the checkpoint. Regenerate the model with ``python train/train_classifier.py --ship``.
     """
     path = default_classifier_path()
     if not path.is_file():
@@ -485,21 +492,23 @@ def load_default_classifier(map_location: str | torch.device = "cpu") -> Classif
             "regenerate it with `python train/train_classifier.py --ship`"
         )
     clf = Classifier.load(path, map_location=map_location)
-    _warn_if_stale(clf)
+    _warn_if_stale(clf, segment)
     return clf
 
 
 _STALE_WARNED = False
 
 
-def _warn_if_stale(clf: Classifier) -> None:
-    """Warn (once) when the feature extraction would no longer give the shipped model the features it was
+def _warn_if_stale(clf: Classifier, segment: SegmentConfig | None = None) -> None:
+    """Warn (once) when the feature extraction gives the shipped model other features than those it was
     trained on.
 
     Behavioural: the checkpoint's ``features_fingerprint`` (the features of fixed probe inputs,
     :mod:`dkpos.recognition.fingerprint`) is recomputed with the current code and compared within a small
-    tolerance, so an edit that leaves the features unchanged does not warn. A checkpoint without one
-    (written before the fingerprint existed) falls back to the digest of the feature code's sources.
+    tolerance, so an edit that leaves the features unchanged does not warn. A model of the ``"pipeline"``
+    source is measured under ``segment``, else under the segmentation its checkpoint records
+    (``features_segment``; without one there is nothing to compare). A checkpoint without a fingerprint
+    falls back to the digest of the feature code's sources.
     """
     global _STALE_WARNED
     if _STALE_WARNED:
@@ -508,13 +517,13 @@ def _warn_if_stale(clf: Classifier) -> None:
     stored = clf.metadata.get("features_fingerprint")
     try:
         if stored is not None:
-            from dkpos.recognition.fingerprint import feature_fingerprint, fingerprint_matches
-
-            stale = not fingerprint_matches(stored, feature_fingerprint(source))
+            if source == "pipeline" and segment is None:
+                if clf.metadata.get("features_segment") is None:
+                    return
+                segment = from_dict(SegmentConfig, clf.metadata["features_segment"])
+            stale = not fingerprint.fingerprint_matches(stored, fingerprint.feature_fingerprint(source, segment))
         elif clf.metadata.get("features_digest"):
-            from dkpos.recognition.datamodule import source_digest
-
-            stale = source_digest(source) != clf.metadata["features_digest"]
+            stale = fingerprint.source_digest(source) != clf.metadata["features_digest"]
         else:
             return
     except Exception:  # the feature code cannot run here (e.g. a partial install): nothing to compare
@@ -522,7 +531,7 @@ def _warn_if_stale(clf: Classifier) -> None:
     if stale:
         _STALE_WARNED = True
         warnings.warn(
-            "the shipped classifier was trained on shape features that the current dkpos.vision / "
-            "dkpos.pipeline code no longer computes; regenerate it with `python train/train_classifier.py --ship`",
+            "the shipped classifier was trained on shape features other than those the current dkpos.vision "
+            "code computes; regenerate it with `python train/train_classifier.py --ship`",
             stacklevel=3,
         )

@@ -109,9 +109,9 @@ class DataConfig:
     use_cache: bool = True  # ours: reuse the extracted features of an unchanged simulator + vision stage
     robustness_seed: Seed | None = 1  # ours: fresh scenes (new sizes, colours, poses, noise) for the robustness check
     robustness_segmented: bool = True  # ours: also classify masks segmented from the fresh RGB images (TargetSegmenter)
-    # ours: "protocol": the paper's 1000-sample protocol (dkpos.sim.ShapeSampleDataset, true silhouettes);
+    # ours: "protocol": the paper's 1000-sample protocol (the simulator's ShapeSampleDataset, true silhouettes);
     # "pipeline": targets as the positioning pipeline segments them from the first frame of random scenes
-    # (dkpos.recognition.datamodule.pipeline_view_features), what the shipped model is trained on
+    # (the simulator's TargetViewDataset), what the shipped model is trained on
     source: Literal["protocol", "pipeline"] = "protocol"
     # ours: sample_scenes seeds (training), at least one
     pipeline_seeds: Annotated[list[int], Range(ge=0, lt=2**32), Length(min=1)] = field(

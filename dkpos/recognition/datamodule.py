@@ -1,19 +1,20 @@
-"""The paper's sample set as tensors, its stratified split, and the Lightning data module.
+"""The classifier's training data: a feature table, its stratified split, and the Lightning data module.
 
 The paper ("Target recognition experiment"): 1000 samples of the 7 shape
 features (600 cylinder, 200 square, 200 sphere), 900 for training (540 / 180
 / 180) and 100 for testing (60 / 20 / 20). :func:`stratified_split` draws
 that split per class from a seed; :class:`ShapeFeatureDataModule` serves it
-full batch (one batch per epoch, as traingdx trains). :func:`simulated_shape_features`
-renders the simulator's paper-protocol dataset (``dkpos.sim.ShapeSampleDataset``)
-and extracts the features with ``dkpos.vision.shape_features``, caching the
-result on disk keyed by the seed and the source of both stages.
+full batch (one batch per epoch, as traingdx trains). The tables come from
+the caller (``dkpos train-classifier`` renders them with the simulator);
+:func:`cached_features` keeps one on disk under a key the caller derives from
+what made it (seeds, settings, the digest of the code).
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,8 +28,8 @@ from dkpos._checks import check_finite, check_floating, check_shape, check_tenso
 __all__ = [
     "stratified_split",
     "ShapeFeatures",
-    "simulated_shape_features",
-    "pipeline_view_features",
+    "default_cache_dir",
+    "cached_features",
     "concat_features",
     "ShapeFeatureDataModule",
     "FullBatch",
@@ -119,96 +120,6 @@ class ShapeFeatures:
         return d
 
 
-#: The modules whose code determines the features: the sample set's renderer and the shape features
-#: (``"mask"`` source); the target segmenter too for the ``"segmented"`` source.
-FEATURE_ROOTS = {
-    "mask": ("dkpos.sim.datasets", "dkpos.vision.shape"),
-    "segmented": ("dkpos.vision.modules",),
-    # the pipeline's own view: the full renderer (arm included) and the pipeline's target segmentation
-    "pipeline": ("dkpos.recognition.views", "dkpos.pipeline.perception", "dkpos.vision.modules"),
-}
-#: Stages the walk does not enter: imported along the way (the scene module knows the arm) but no part of
-#: rendering a lone target or measuring its silhouette.
-_NOT_FEATURE_CODE = (
-    "dkpos.kinematics",
-    "dkpos.tracking",
-    "dkpos.pipeline",
-    "dkpos.io",
-    "dkpos.viz",
-    "dkpos.recognition",
-)
-#: For the pipeline source: perception's point-cloud geometry, imported by ``dkpos.pipeline.perception`` but no
-#: part of segmenting the target or measuring its silhouette.
-_NOT_PIPELINE_FEATURE_CODE = (
-    "dkpos.geometry.cloud",
-    "dkpos.geometry.fitting",
-    "dkpos.geometry.neighbors",
-    "dkpos.geometry.surface",
-)
-
-
-def _imported_dkpos_modules(source_file: Path, package: str) -> set[str]:
-    """``dkpos`` modules that a file imports (``from dkpos.x import y`` / ``import dkpos.x`` / relative)."""
-    import ast
-
-    out: set[str] = set()
-    tree = ast.parse(source_file.read_bytes())
-    for node in ast.walk(tree):
-        if isinstance(node, ast.ImportFrom):
-            mod = node.module or ""
-            if node.level:
-                base = package.split(".")[: len(package.split(".")) - node.level + 1]
-                mod = ".".join(base + ([mod] if mod else []))
-            if mod.startswith("dkpos"):
-                out.add(mod)
-                out.update(f"{mod}.{a.name}" for a in node.names)  # "from dkpos.x import module"
-        elif isinstance(node, ast.Import):
-            out.update(a.name for a in node.names if a.name.startswith("dkpos"))
-    return out
-
-
-def feature_source_files(source: str = "mask") -> list[Path]:
-    """The source files (transitive ``dkpos`` imports of :data:`FEATURE_ROOTS`) the features depend on."""
-    import importlib.util
-
-    if source not in FEATURE_ROOTS:
-        raise ValueError(f"source: expected one of {tuple(FEATURE_ROOTS)}, got {source!r}")
-    if source == "pipeline":  # the paper-protocol renderer (dkpos.sim.datasets) plays no part
-        roots = ["dkpos.vision.shape", *FEATURE_ROOTS["pipeline"]]
-    else:
-        roots = list(FEATURE_ROOTS["mask"]) + (list(FEATURE_ROOTS[source]) if source != "mask" else [])
-    seen: dict[str, Path] = {}
-    todo = list(roots)
-    while todo:
-        name = todo.pop()
-        if name in seen or (name.startswith(_NOT_FEATURE_CODE) and name not in roots):
-            continue
-        if source == "pipeline" and name.startswith(_NOT_PIPELINE_FEATURE_CODE):
-            continue
-        try:
-            spec = importlib.util.find_spec(name)
-        except (ImportError, ValueError):
-            spec = None
-        if spec is None or not spec.origin or not spec.origin.endswith(".py"):
-            continue  # a name imported from a module, not a module
-        path = Path(spec.origin)
-        seen[name] = path
-        pkg = name if path.name == "__init__.py" else name.rpartition(".")[0]
-        todo.extend(_imported_dkpos_modules(path, pkg) - seen.keys())
-    return [seen[k] for k in sorted(seen)]
-
-
-def source_digest(source: str = "mask") -> str:
-    """A digest of the code the features depend on (:func:`feature_source_files`): a change invalidates the
-    feature cache. (Whether a trained model is stale is decided by behaviour instead, see
-    :mod:`dkpos.recognition.fingerprint`; the digest is only its fallback for checkpoints without a fingerprint.)"""
-    h = hashlib.sha256()
-    for p in feature_source_files(source):
-        h.update(p.name.encode())
-        h.update(p.read_bytes())
-    return h.hexdigest()[:16]
-
-
 def default_cache_dir() -> Path:
     """``$DKPOS_CACHE`` or ``$XDG_CACHE_HOME/dkpos`` (``~/.cache/dkpos``)."""
     if os.environ.get("DKPOS_CACHE"):
@@ -216,155 +127,32 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "dkpos"
 
 
-def simulated_shape_features(
-    seed: int = 0,
-    cache_dir: str | Path | None = None,
-    batch_size: int = 50,
-    use_cache: bool = True,
-    progress: bool = False,
-    source: str = "mask",
-    segmenter: dict | None = None,
-    **dataset_kwargs,
-) -> ShapeFeatures:
-    """Render ``dkpos.sim.ShapeSampleDataset(seed, **dataset_kwargs)`` and extract the 7 shape features.
-
-    Args:
-        seed: the dataset's seed (which objects, sizes, colours, poses, noise).
-        cache_dir: where to cache the table (default :func:`default_cache_dir`).
-        batch_size: masks per ``shape_features`` call.
-        use_cache: read / write the cache.
-        progress: show a progress bar while extracting.
-        source: ``"mask"``: the rendered target silhouettes (the paper's
-            binary segmentation, Figure 3(d)-(f)); ``"segmented"``: masks that
-            ``dkpos.vision.TargetSegmenter`` segments from the rendered RGB
-            images (colours, texture and sensor noise then matter).
-        segmenter: ``TargetSegmenter`` overrides for ``source="segmented"``
-            (default ``{"invert": True}``: the targets are darker than the table).
-        dataset_kwargs: passed to ``ShapeSampleDataset``.
-
-    Returns:
-        :class:`ShapeFeatures` with ``features`` in float64.
-    """
-    from dkpos.sim import ShapeSampleDataset
-    from dkpos.vision import shape_features
-
-    if source not in ("mask", "segmented"):
-        raise ValueError(f"source: expected 'mask' or 'segmented', got {source!r}")
-    seg_kw = dict(segmenter) if segmenter is not None else {"invert": True}
-    ident = (int(seed), sorted(dataset_kwargs.items()), source, sorted(seg_kw.items()) if source != "mask" else None)
-    key = hashlib.sha256(repr((ident, source_digest(source))).encode()).hexdigest()[:20]
-    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    path = cache / f"shape_features_{key}.pt"
-    if use_cache and path.is_file():
-        try:
-            d = torch.load(path, weights_only=True)
-            return ShapeFeatures(**d)
-        except Exception:  # a stale / partial cache file: rebuild it
-            pass
-    ds = ShapeSampleDataset(seed=seed, **dataset_kwargs)
-    masks = ds.masks
-    n = int(masks.shape[0])
-    feats, valids = [], []
-    starts = range(0, n, batch_size)
-    if progress:
-        from tqdm.auto import tqdm
-
-        starts = tqdm(starts, desc="shape features", unit="batch")
-    seg = None
-    if source == "segmented":
-        from dkpos.vision import TargetSegmenter
-
-        seg = TargetSegmenter(**seg_kw)
-    for s in starts:
-        m = masks[s : s + batch_size] if seg is None else seg(ds.images[s : s + batch_size])
-        f, v = shape_features(m)
-        feats.append(f.to(torch.float64))
-        valids.append(v.to(torch.bool))
-    out = ShapeFeatures(
-        torch.cat(feats) if feats else torch.zeros(0, 7, dtype=torch.float64),
-        ds.labels.to(torch.int64).clone(),
-        torch.cat(valids) if valids else torch.zeros(0, dtype=torch.bool),
-        ds.kind_ids.to(torch.int64).clone(),
-        ds.view_ids.to(torch.int64).clone(),
-    )
-    if use_cache:
-        cache.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        torch.save(out.to_dict(), tmp)
-        os.replace(tmp, path)
-    return out
-
-
-def pipeline_view_features(
-    n: int = 1000,
-    seed: int = 1000,
+def cached_features(
+    name: str,
+    key: object,
+    build: Callable[[], ShapeFeatures],
     cache_dir: str | Path | None = None,
     use_cache: bool = True,
-    progress: bool = False,
-    style: str = "batch",
-    window: int = 160,
-    pipeline_config=None,
 ) -> ShapeFeatures:
-    """The 7 shape features of targets segmented the way the positioning pipeline segments them.
-
-    Renders the first frame of ``n`` random scenes (``dkpos.sim.TargetViewDataset``: the full
-    Kinect camera cropped around the target, the arm at its start pose, sensor noise), segments
-    the target with ``dkpos.pipeline.perception.segment_target`` under the pipeline's settings
-    (``pipeline_config.vision.segment`` and ``.target``; default ``PipelineConfig()``) and
-    measures the region with ``dkpos.vision.shape_features``: the features
-    ``perceive_target`` hands the classifier. A scene where nothing is segmented is invalid.
+    """The feature table cached as ``<cache_dir>/<name>_<hash of key>.pt``, built by ``build()`` when absent.
 
     Args:
-        n: number of scenes.
-        seed: the scenes' seed.
-        cache_dir, use_cache, progress: as :func:`simulated_shape_features`.
-        style: ``"batch"``: the scenes of ``sample_scenes(n, seed)``; ``"evaluate"``: scene ``i``
-            is ``sample_scenes(1, seed=scene_seed(seed, i))[0]``, as ``dkpos evaluate`` draws them.
-        window: crop side (pixels).
-        pipeline_config: a ``dkpos.pipeline.PipelineConfig`` (its segmentation settings).
-
-    Returns:
-        :class:`ShapeFeatures` (float64 features; ``kind_id`` is the scene index).
+        name: the file-name prefix (which kind of table).
+        key: everything the table depends on (its ``repr`` is hashed): seeds, settings and the digest
+            of the code that renders and measures it, so that a change of any gives a new file.
+        build: makes the table.
+        cache_dir: default :func:`default_cache_dir`.
+        use_cache: read and write the cache (False: always build, write nothing).
     """
-    from dkpos.pipeline.perception import segment_target
-    from dkpos.pipeline.positioning import PipelineConfig
-    from dkpos.recognition.views import TargetViewDataset
-    from dkpos.vision import shape_features
-
-    if style not in ("batch", "evaluate"):
-        raise ValueError(f"style: expected 'batch' or 'evaluate', got {style!r}")
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ValueError(f"n: expected an int >= 1, got {n!r}")
-    cfg = pipeline_config if pipeline_config is not None else PipelineConfig()
-    ident = ("pipeline", int(n), int(seed), style, int(window), repr(cfg.vision.segment), repr(cfg.target))
-    key = hashlib.sha256(repr((ident, source_digest("pipeline"))).encode()).hexdigest()[:20]
+    digest = hashlib.sha256(repr(key).encode()).hexdigest()[:20]
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    path = cache / f"pipeline_features_{key}.pt"
+    path = cache / f"{name}_{digest}.pt"
     if use_cache and path.is_file():
         try:
             return ShapeFeatures(**torch.load(path, weights_only=True))
         except Exception:  # a stale / partial cache file: rebuild it
             pass
-    scenes = None
-    if style == "evaluate":
-        from dkpos.pipeline.evaluate import scene_seed
-        from dkpos.sim import sample_scenes
-
-        scenes = [sample_scenes(1, seed=scene_seed(seed, i))[0] for i in range(n)]
-    ds = TargetViewDataset(n, seed, window=window, scenes=scenes, progress=progress)
-    feats, valids = [], []
-    for s in range(0, len(ds), 50):
-        mask, found, _ = segment_target(ds.images[s : s + 50], cfg.vision.segment, cfg.target)
-        f, v = shape_features(mask)
-        feats.append(f.to(torch.float64))
-        valids.append(v.to(torch.bool) & found)
-    out = ShapeFeatures(
-        torch.cat(feats),
-        ds.labels.clone(),
-        torch.cat(valids),
-        torch.arange(len(ds), dtype=torch.int64),
-        None,
-    )
+    out = build()
     if use_cache:
         cache.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp")

@@ -1,38 +1,42 @@
-"""A behavioural fingerprint of the feature extraction: what a trained classifier's inputs depend on.
+"""What a trained classifier's inputs depend on: a behavioural fingerprint and a digest of the feature code.
 
-A model is stale when the code that turns an image into the 7 shape features
-would now give it different numbers. Rather than hashing source files (any
-edit, even a comment, would then count as a change), :func:`feature_fingerprint`
-runs the feature extraction on a fixed set of probe inputs, drawn in closed
-form without any simulator code, and returns their features. The training
-script stores it in the checkpoint; loading the shipped model recomputes it and
-compares (:func:`fingerprint_matches`), so only an edit that changes the
-features warns.
+:func:`feature_fingerprint` runs the feature extraction on fixed probe inputs (:func:`probe_masks`,
+:func:`probe_images`: closed-form silhouettes of boxes, cylinders and spheres at several sizes and
+angles, two regions, a single pixel, an empty mask) and returns their features. The training run
+stores it in the checkpoint; loading the shipped model recomputes it and compares
+(:func:`fingerprint_matches`), so only an edit that changes the features counts as stale.
 
-The probes (:func:`probe_masks`, 96 x 96): rotated rectangles and box-like
-hexagons (the silhouettes of boxes), stadiums (cylinders seen from above the
-table), ellipses and discs (spheres), at sizes of 10-80 pixels and at angles
-that include the ties the azimuth rule breaks (axis-aligned and 45 degrees),
-a mask of two regions (the largest-component rule), a single pixel and an
-empty mask. :func:`probe_images` paints them dark on a light, lightly textured
-table with fixed noise, for the sources that segment the target from RGB.
-
-What the fingerprint does not see: the simulator that renders the training
-set (a renderer change alters what a model would be trained on, not what the
-features of a given image are; the feature cache still keys on the source
-digest, :func:`dkpos.recognition.datamodule.source_digest`, so a retraining
-uses fresh data).
+:func:`source_digest` hashes the source files the features depend on (:func:`feature_source_files`):
+it keys the training-feature cache (a renderer change alters the training data, which the
+fingerprint does not see) and is the stale check of checkpoints written without a fingerprint.
 """
 
 from __future__ import annotations
 
+import ast
+import dataclasses
 import functools
+import hashlib
+import importlib.util
 import math
+from pathlib import Path
 
 import torch
 from torch import Tensor
 
-__all__ = ["PROBE_SIZE", "probe_masks", "probe_images", "feature_fingerprint", "fingerprint_matches"]
+from dkpos import vision
+from dkpos.vision.config import SegmentConfig
+
+__all__ = [
+    "PROBE_SIZE",
+    "probe_masks",
+    "probe_images",
+    "feature_fingerprint",
+    "fingerprint_matches",
+    "FEATURE_ROOTS",
+    "feature_source_files",
+    "source_digest",
+]
 
 #: Side (pixels) of every probe image.
 PROBE_SIZE = 96
@@ -115,54 +119,67 @@ def probe_images() -> Tensor:
     return (img.clamp(0, 1) * 255).round().to(torch.uint8)
 
 
-@functools.lru_cache(maxsize=4)
-def _fingerprint(source: str) -> tuple[tuple[float, ...], ...]:
+_SOURCES = ("mask", "segmented", "pipeline")
+
+
+def _segment_key(segment: SegmentConfig) -> tuple[tuple[str, object], ...]:
+    """A hashable form of a :class:`~dkpos.vision.config.SegmentConfig` (its fields in order)."""
+    if not isinstance(segment, SegmentConfig):
+        raise TypeError(f"segment: expected a dkpos.vision.SegmentConfig, got {type(segment).__name__}")
+    items = ((f.name, getattr(segment, f.name)) for f in dataclasses.fields(segment))
+    return tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in items)
+
+
+@functools.lru_cache(maxsize=8)
+def _fingerprint(source: str, segment: tuple[tuple[str, object], ...] | None) -> tuple[tuple[float, ...], ...]:
     # one thread: the probes are small, and a thread pool on a busy machine costs 10-30x the work itself
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        return _measure(source)
+        return _measure(source, None if segment is None else SegmentConfig(**dict(segment)))
     finally:
         torch.set_num_threads(threads)
 
 
-def _measure(source: str) -> tuple[tuple[float, ...], ...]:
-    from dkpos.vision import shape_features
-
+def _measure(source: str, segment: SegmentConfig | None) -> tuple[tuple[float, ...], ...]:
+    # the vision functions are looked up on the package at each call, so that a patched one is measured
     if source == "mask":
         mask, found = probe_masks(), None
-    elif source == "segmented":  # what simulated_shape_features(source="segmented") segments with
-        from dkpos.vision import TargetSegmenter
-
-        mask, found = TargetSegmenter(invert=True)(probe_images()), None
-    elif source == "pipeline":  # what perceive_target hands the classifier, under the pipeline's defaults
-        from dkpos.pipeline.perception import segment_target
-        from dkpos.pipeline.positioning import PipelineConfig
-
-        cfg = PipelineConfig()
-        mask, found, _ = segment_target(probe_images(), cfg.vision.segment, cfg.target)
-    else:
-        raise ValueError(f"source: expected 'mask', 'segmented' or 'pipeline', got {source!r}")
-    f, valid = shape_features(mask)
+    elif source == "segmented":  # the protocol's "segmented" source: TargetSegmenter(invert=True) of the RGB
+        mask, found = vision.TargetSegmenter(invert=True)(probe_images()), None
+    else:  # "pipeline": what perceive_target hands the classifier
+        mask, found, _ = vision.segment_target(probe_images(), segment)
+    f, valid = vision.shape_features(mask)
     valid = valid.to(torch.bool) if found is None else valid.to(torch.bool) & found
     f = torch.where(valid[:, None], f.to(torch.float64), torch.zeros_like(f, dtype=torch.float64))
     rows = torch.cat([valid.to(torch.float64)[:, None], f], dim=1)
     return tuple(tuple(float(x) for x in row) for row in rows.tolist())
 
 
-def feature_fingerprint(source: str = "mask") -> Tensor:
+def feature_fingerprint(source: str = "mask", segment: SegmentConfig | None = None) -> Tensor:
     """Features of the probe inputs under the current code: ``(K, 8)`` float64, column 0 the valid flag.
 
     Args:
         source: ``"mask"`` (``dkpos.vision.shape_features`` of :func:`probe_masks`: the paper-protocol
             model's inputs), ``"segmented"`` (the masks ``TargetSegmenter(invert=True)`` cuts from
-            :func:`probe_images`) or ``"pipeline"`` (``dkpos.pipeline.perception.segment_target`` under
-            ``PipelineConfig()``, then the shape features: what the shipped model sees).
+            :func:`probe_images`) or ``"pipeline"`` (``dkpos.vision.segment_target`` of
+            :func:`probe_images` under ``segment``, then the shape features: what the shipped model sees).
+        segment: the segmentation settings of the ``"pipeline"`` source (required there, unused by the
+            others): the positioning pipeline's, ``PipelineConfig().vision.segment``, or the
+            ``features_segment`` a checkpoint records.
 
-    Rows whose mask is empty or not found are all zeros after the flag. Computed once per process
-    and source, on one thread (30-120 ms).
+    Rows whose mask is empty or not found are all zeros after the flag. Computed once per process,
+    source and segmentation, on one thread (30-120 ms).
     """
-    return torch.tensor(_fingerprint(source), dtype=torch.float64)
+    if source not in _SOURCES:
+        raise ValueError(f"source: expected 'mask', 'segmented' or 'pipeline', got {source!r}")
+    if source == "pipeline" and segment is None:
+        raise ValueError(
+            "segment: the 'pipeline' source segments the probe images under the pipeline's settings; pass "
+            "them (PipelineConfig().vision.segment, or the features_segment a checkpoint records)"
+        )
+    key = _segment_key(segment) if source == "pipeline" else None
+    return torch.tensor(_fingerprint(source, key), dtype=torch.float64)
 
 
 def fingerprint_matches(stored: object, current: Tensor, rtol: float = 1e-5, atol: float = 1e-6) -> bool:
@@ -178,3 +195,74 @@ def fingerprint_matches(stored: object, current: Tensor, rtol: float = 1e-5, ato
     if s.shape != current.shape:
         return False
     return bool(torch.allclose(s, current.to(torch.float64), rtol=rtol, atol=atol))
+
+
+#: The vision modules whose code turns an image into the 7 features, per source. The code that renders
+#: the images (the simulator) is the data's, named by the caller (``data_modules`` below).
+FEATURE_ROOTS = {
+    "mask": ("dkpos.vision.shape",),
+    "segmented": ("dkpos.vision.shape", "dkpos.vision.modules"),
+    "pipeline": ("dkpos.vision.shape", "dkpos.vision.target"),
+}
+#: Stages (``dkpos.<stage>``) whose modules the walk does not enter, roots apart: imported along the way
+#: (the view renderer knows the arm) but no part of rendering a target or measuring its silhouette.
+_NOT_FEATURE_STAGES = ("kinematics", "tracking", "pipeline", "io", "viz", "recognition")
+
+
+def _imported_dkpos_modules(source_file: Path, package: str) -> set[str]:
+    """``dkpos`` modules that a file imports (``from dkpos.x import y`` / ``import dkpos.x`` / relative)."""
+    out: set[str] = set()
+    tree = ast.parse(source_file.read_bytes())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            mod = node.module or ""
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                mod = ".".join(base + ([mod] if mod else []))
+            if mod.startswith("dkpos"):
+                out.add(mod)
+                out.update(f"{mod}.{a.name}" for a in node.names)  # "from dkpos.x import module"
+        elif isinstance(node, ast.Import):
+            out.update(a.name for a in node.names if a.name.startswith("dkpos"))
+    return out
+
+
+def _stage(name: str) -> str:
+    parts = name.split(".")
+    return parts[1] if len(parts) > 1 else ""
+
+
+def feature_source_files(source: str = "mask", data_modules: tuple[str, ...] | list[str] = ()) -> list[Path]:
+    """The source files the features depend on: the transitive ``dkpos`` imports of the source's
+    :data:`FEATURE_ROOTS` and of ``data_modules`` (the modules that render the images, for a cache key)."""
+    if source not in FEATURE_ROOTS:
+        raise ValueError(f"source: expected one of {tuple(FEATURE_ROOTS)}, got {source!r}")
+    roots = [*FEATURE_ROOTS[source], *data_modules]
+    seen: dict[str, Path] = {}
+    todo = list(roots)
+    while todo:
+        name = todo.pop()
+        if name in seen or (_stage(name) in _NOT_FEATURE_STAGES and name not in roots):
+            continue
+        try:
+            spec = importlib.util.find_spec(name)
+        except (ImportError, ValueError):
+            spec = None
+        if spec is None or not spec.origin or not spec.origin.endswith(".py"):
+            continue  # a name imported from a module, not a module
+        path = Path(spec.origin)
+        seen[name] = path
+        pkg = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        todo.extend(_imported_dkpos_modules(path, pkg) - seen.keys())
+    return [seen[k] for k in sorted(seen)]
+
+
+def source_digest(source: str = "mask", data_modules: tuple[str, ...] | list[str] = ()) -> str:
+    """A digest of :func:`feature_source_files`: with ``data_modules`` it keys the feature cache (a renderer
+    change gives other training data); without, a checkpoint records it as its ``features_digest``, the stale
+    check of checkpoints written without a fingerprint."""
+    h = hashlib.sha256()
+    for p in feature_source_files(source, data_modules):
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:16]

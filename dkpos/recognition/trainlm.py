@@ -31,8 +31,10 @@ from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
+from torch.func import functional_call, jacrev
 
 from dkpos._checks import check_finite, check_floating, check_shape
+from dkpos.recognition.bpnet import TRANSFER_FUNCTIONS, BPNet
 from dkpos.recognition.traingdx import BestTracker, GDXHistory, GDXResult
 
 __all__ = ["LMRules", "train_lm", "jacobian"]
@@ -71,8 +73,6 @@ def _flat_params(model: nn.Module) -> tuple[list[str], list[torch.Size], list[in
 
 def _bpnet_jacobian(net, x: Tensor) -> tuple[Tensor, Tensor]:
     """Closed-form back-propagation of every output of a :class:`BPNet`, all samples at once."""
-    from dkpos.recognition.bpnet import TRANSFER_FUNCTIONS
-
     a = [x]
     for layer, name in zip(net.layers, net.transfer):
         a.append(TRANSFER_FUNCTIONS[name][0](layer(a[-1])))
@@ -105,13 +105,9 @@ def jacobian(model: nn.Module, x: Tensor, flat: Tensor | None = None) -> tuple[T
     at its own parameters is differentiated in closed form (back-propagation per output, batched
     over the samples: O(N S P)); anything else by ``torch.func.jacrev``.
     """
-    from dkpos.recognition.bpnet import BPNet
-
     if flat is None and isinstance(model, BPNet):
         with torch.no_grad():
             return _bpnet_jacobian(model, x)
-    from torch.func import functional_call, jacrev
-
     names, shapes, sizes, cur = _flat_params(model)
     flat = cur if flat is None else flat
 

@@ -6,10 +6,12 @@
   200 = 1000 images with their target masks and labels. Only the target and
   the table under it are cast, in a small window around the target (the
   crop a Kinect image would give), so the 1000 samples render in seconds.
+- :func:`shape_sample_features`: the 7 shape features of that protocol's
+  silhouettes, or of the masks the vision stage segments from its images.
 - :class:`SequenceDataset`: random scenes (:func:`~dkpos.sim.scene.sample_scenes`)
   rendered as RGB-D sequences with their ground truth, one scene per item.
 
-Both are reproducible from their seed.
+All are reproducible from their seed.
 """
 
 from __future__ import annotations
@@ -29,8 +31,10 @@ from dkpos.sim.scene import dark_saturated_color
 from dkpos.sim.sensor import SensorModel
 from dkpos.sim.texture import value_noise_2d
 from dkpos.types import TARGET_CLASSES
+from dkpos.vision.modules import TargetSegmenter
+from dkpos.vision.shape import shape_features
 
-__all__ = ["ShapeSampleConfig", "ShapeSampleDataset", "SequenceDataset", "shape_kinds"]
+__all__ = ["ShapeSampleConfig", "ShapeSampleDataset", "SequenceDataset", "shape_kinds", "shape_sample_features"]
 
 
 @dataclass(frozen=True)
@@ -227,6 +231,56 @@ class ShapeSampleDataset(Dataset):
             "kind_id": int(self.kind_ids[i]),
             "view_id": int(self.view_ids[i]),
         }
+
+
+def shape_sample_features(
+    seed: int = 0,
+    source: str = "mask",
+    segmenter: dict | None = None,
+    batch_size: int = 50,
+    progress: bool = False,
+    **dataset_kwargs,
+) -> dict[str, Tensor]:
+    """The 7 shape features (``dkpos.vision.shape_features``) of ``ShapeSampleDataset(seed, **dataset_kwargs)``.
+
+    Args:
+        seed: the dataset's seed (which objects, sizes, colours, poses, noise).
+        source: ``"mask"``: the rendered target silhouettes (the paper's binary segmentation,
+            Figure 3(d)-(f)); ``"segmented"``: the masks ``dkpos.vision.TargetSegmenter`` segments
+            from the rendered RGB images (colours, texture and sensor noise then matter).
+        segmenter: ``TargetSegmenter`` settings for ``"segmented"`` (default ``{"invert": True}``:
+            the targets are darker than the table).
+        batch_size: masks per ``shape_features`` call.
+        progress: show a progress bar while extracting.
+        dataset_kwargs: passed to :class:`ShapeSampleDataset`.
+
+    Returns:
+        ``features (N,7)`` float64, ``labels``, ``kind_id``, ``view_id`` ``(N,)`` int64 and ``valid (N,)``
+        bool (the mask has a contour).
+    """
+    if source not in ("mask", "segmented"):
+        raise ValueError(f"source: expected 'mask' or 'segmented', got {source!r}")
+    ds = ShapeSampleDataset(seed=seed, **dataset_kwargs)
+    seg = TargetSegmenter(**(segmenter if segmenter is not None else {"invert": True})) if source != "mask" else None
+    n = int(ds.masks.shape[0])
+    starts = range(0, n, batch_size)
+    if progress:
+        from tqdm.auto import tqdm
+
+        starts = tqdm(starts, desc="shape features", unit="batch")
+    feats, valids = [], []
+    for s in starts:
+        m = ds.masks[s : s + batch_size] if seg is None else seg(ds.images[s : s + batch_size])
+        f, v = shape_features(m)
+        feats.append(f.to(torch.float64))
+        valids.append(v.to(torch.bool))
+    return {
+        "features": torch.cat(feats) if feats else torch.zeros(0, 7, dtype=torch.float64),
+        "labels": ds.labels.to(torch.int64).clone(),
+        "valid": torch.cat(valids) if valids else torch.zeros(0, dtype=torch.bool),
+        "kind_id": ds.kind_ids.to(torch.int64).clone(),
+        "view_id": ds.view_ids.to(torch.int64).clone(),
+    }
 
 
 def _render_targets(

@@ -8,6 +8,8 @@ import torch
 
 import dkpos.recognition.classifier as classifier_module
 import dkpos.vision
+from dkpos.config import to_dict
+from dkpos.pipeline.config import PipelineConfig
 from dkpos.recognition import Classifier, load_default_classifier
 from dkpos.recognition.fingerprint import (
     PROBE_SIZE,
@@ -16,8 +18,11 @@ from dkpos.recognition.fingerprint import (
     fingerprint_matches,
     probe_images,
     probe_masks,
+    source_digest,
 )
 from dkpos.vision import shape_features
+
+PIPELINE_SEGMENT = PipelineConfig().vision.segment
 
 
 @pytest.fixture
@@ -54,11 +59,13 @@ def test_fingerprint_is_the_features_of_the_probes(fresh_check):
     torch.testing.assert_close(fp[v, 1:], f[v].to(torch.float64), rtol=0, atol=0)
     assert fp[~v, 1:].abs().sum() == 0  # the empty mask
     for source in ("pipeline", "segmented"):
-        other = feature_fingerprint(source)
+        other = feature_fingerprint(source, PIPELINE_SEGMENT)
         assert other.shape == (16, 8) and torch.isfinite(other).all()
         assert not torch.equal(other, fp)  # segmenting the RGB probes is part of what they measure
     with pytest.raises(ValueError, match="source"):
         feature_fingerprint("depth")
+    with pytest.raises(ValueError, match="segment"):  # the pipeline source says which segmentation
+        feature_fingerprint("pipeline")
 
 
 def test_fingerprint_matches_tolerance_and_shape():
@@ -75,15 +82,25 @@ def test_fingerprint_matches_tolerance_and_shape():
 
 def test_shipped_model_is_not_stale(fresh_check):
     clf = load_default_classifier()
-    assert fingerprint_matches(clf.metadata["features_fingerprint"], feature_fingerprint("pipeline"))
+    # trained on the pipeline's own segmentation, which its checkpoint records
+    assert clf.metadata["features_segment"] == to_dict(PIPELINE_SEGMENT)
+    assert fingerprint_matches(clf.metadata["features_fingerprint"], feature_fingerprint("pipeline", PIPELINE_SEGMENT))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         load_default_classifier()
+        load_default_classifier(segment=PIPELINE_SEGMENT)
+
+
+def test_a_caller_whose_segmentation_differs_is_warned(fresh_check):
+    from dataclasses import replace
+
+    with pytest.warns(UserWarning, match="regenerate it"):
+        load_default_classifier(segment=replace(PIPELINE_SEGMENT, reclaim_edges=0))  # the rims stay off
 
 
 def test_an_edit_that_keeps_the_features_does_not_warn(fresh_check, monkeypatch):
     # any edit of the feature code's sources changes their digest; the features stay the same
-    monkeypatch.setattr("dkpos.recognition.datamodule.source_digest", lambda source="mask": "0" * 16)
+    monkeypatch.setattr("dkpos.recognition.fingerprint.source_digest", lambda source="mask", data_modules=(): "0" * 16)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         load_default_classifier()
@@ -108,8 +125,6 @@ def test_a_real_feature_change_warns_once(fresh_check, monkeypatch):
 
 def test_checkpoint_without_fingerprint_falls_back_to_the_source_digest(fresh_check, tmp_path, monkeypatch):
     clf = load_default_classifier()
-    from dkpos.recognition.datamodule import source_digest
-
     meta = {k: v for k, v in clf.metadata.items() if k != "features_fingerprint"}
     meta["features_digest"] = source_digest("pipeline")  # today's sources
     old = Classifier(**clf.spec())
@@ -120,6 +135,6 @@ def test_checkpoint_without_fingerprint_falls_back_to_the_source_digest(fresh_ch
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         load_default_classifier()  # the digests agree
-    monkeypatch.setattr("dkpos.recognition.datamodule.source_digest", lambda source="mask": "0" * 16)
+    monkeypatch.setattr("dkpos.recognition.fingerprint.source_digest", lambda source="mask", data_modules=(): "0" * 16)
     with pytest.warns(UserWarning, match="regenerate it"):
         load_default_classifier()

@@ -5,10 +5,10 @@ import json
 import pytest
 import torch
 
-import dkpos.sim
+import dkpos.sim.datasets
 from dkpos.cli import main as cli_main
+from dkpos.pipeline.commands_classifier import simulated_shape_features
 from dkpos.recognition import Classifier, load_default_classifier
-from dkpos.recognition.datamodule import simulated_shape_features
 from dkpos.sim import ShapeSampleConfig, ShapeSampleDataset
 from dkpos.vision import shape_features
 
@@ -54,7 +54,7 @@ def test_feature_cache_is_reused(cache, monkeypatch):
     def no_render(*args, **kwargs):
         raise AssertionError("rendered again despite the cache")
 
-    monkeypatch.setattr(dkpos.sim, "ShapeSampleDataset", no_render)
+    monkeypatch.setattr(dkpos.sim.datasets, "ShapeSampleDataset", no_render)
     b = simulated_shape_features(0, cache, config=TINY)
     assert b.labels.numel() == 40 and b.valid.all()
     with pytest.raises(AssertionError, match="rendered again"):
@@ -116,7 +116,7 @@ def test_default_classifier_classifies_masks(cache):
 def test_default_classifier_recognises_the_pipelines_masks():
     """The shipped model is trained on the pipeline's own segmentation of rendered scenes: on fresh scenes
     (seed 4242, in neither its training seeds nor the evaluation's) it names most targets right."""
-    from dkpos.recognition.datamodule import pipeline_view_features
+    from dkpos.pipeline.commands_classifier import pipeline_view_features
 
     clf = load_default_classifier()
     assert clf.metadata["features_source"] == "pipeline"
@@ -129,34 +129,37 @@ def test_default_classifier_recognises_the_pipelines_masks():
 def test_shipped_model_regenerates_bit_for_bit(tmp_path):
     # the --ship run: 2000 + 256 rendered pipeline views (about 10 min on 2 quiet cores without the feature
     # cache), then 1000 trainlm epochs (about 30 s)
-    from dkpos.config import load_config
+    from dkpos.config import default_config_path, load_config
+    from dkpos.pipeline.commands_classifier import SHIP_OVERRIDES, train
     from dkpos.recognition import default_classifier_path
-    from dkpos.recognition.commands import SHIP_OVERRIDES, default_config_path
     from dkpos.recognition.config import ClassifierTrainConfig
-    from dkpos.recognition.training import run_training
 
     shipped = Classifier.load(default_classifier_path())
     cfg = load_config(
         ClassifierTrainConfig,
-        default_config_path(),
+        default_config_path("classifier.yaml"),
         [*SHIP_OVERRIDES, f"out_dir={tmp_path}", "progress=false", "figures=false"],
     )
-    run_training(cfg, echo=None)
+    train(cfg, echo=None)
     assert (tmp_path / "classifier.pt").read_bytes() == default_classifier_path().read_bytes()
     assert shipped.metadata["test_accuracy"] == Classifier.load(tmp_path / "classifier.pt").metadata["test_accuracy"]
 
 
 def test_feature_digest_follows_the_feature_code():
-    from dkpos.recognition.datamodule import feature_source_files
+    from dkpos.pipeline.commands_classifier import DATA_MODULES
+    from dkpos.recognition.fingerprint import feature_source_files
 
-    names = {p.relative_to(p.parents[1]).as_posix() for p in feature_source_files("mask")}
+    names = {p.relative_to(p.parents[1]).as_posix() for p in feature_source_files("mask", DATA_MODULES["mask"])}
     assert {"sim/datasets.py", "vision/shape.py", "vision/components.py", "geometry/camera.py"} <= names
     assert not any(n.startswith(("kinematics/", "recognition/", "pipeline/")) for n in names)
-    seg = {p.name for p in feature_source_files("segmented")}
+    seg = {p.name for p in feature_source_files("segmented", DATA_MODULES["segmented"])}
     assert {"modules.py", "filters.py", "segment.py"} <= seg
-    pipe = {p.relative_to(p.parents[1]).as_posix() for p in feature_source_files("pipeline")}
-    assert {"recognition/views.py", "pipeline/perception.py", "sim/renderer.py", "vision/shape.py"} <= pipe
+    pipe = {p.relative_to(p.parents[1]).as_posix() for p in feature_source_files("pipeline", DATA_MODULES["pipeline"])}
+    assert {"sim/views.py", "vision/target.py", "sim/renderer.py", "vision/shape.py"} <= pipe
     assert "sim/datasets.py" not in pipe  # the paper protocol's renderer plays no part
+    # without the data's modules: the feature code alone, what a checkpoint's features_digest covers
+    code = {p.relative_to(p.parents[1]).as_posix() for p in feature_source_files("pipeline")}
+    assert {"vision/target.py", "vision/shape.py"} <= code and not any(n.startswith("sim/") for n in code)
     with pytest.raises(ValueError, match="source"):
         feature_source_files("depth")
 
@@ -164,7 +167,7 @@ def test_feature_digest_follows_the_feature_code():
 def test_ship_flag_trains_on_the_pipeline_masks_with_trainlm(tmp_path, monkeypatch):
     import argparse
 
-    from dkpos.recognition import commands
+    from dkpos.pipeline import commands_classifier as commands
 
     seen = {}
 
@@ -172,7 +175,7 @@ def test_ship_flag_trains_on_the_pipeline_masks_with_trainlm(tmp_path, monkeypat
         seen["cfg"], seen["ship"] = cfg, ship
         return {"test": {"accuracy": 1.0}}
 
-    monkeypatch.setattr("dkpos.recognition.training.run_training", fake_run)
+    monkeypatch.setattr("dkpos.pipeline.commands_classifier.train", fake_run)
     parser = argparse.ArgumentParser()
     commands.add_arguments(parser)
     assert commands.main(parser.parse_args(["--ship", "--out", str(tmp_path)])) == 0

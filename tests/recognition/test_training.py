@@ -7,12 +7,15 @@ import numpy as np
 import pytest
 import torch
 
-from dkpos.config import load_config
+from dkpos.config import load_config, to_dict
+from dkpos.pipeline.commands_classifier import write_figures
+from dkpos.pipeline.config import PipelineConfig
 from dkpos.recognition import Classifier, StopRules, train_gdx
 from dkpos.recognition.config import ClassifierTrainConfig
 from dkpos.recognition.datamodule import ShapeFeatureDataModule, ShapeFeatures, stratified_split
+from dkpos.recognition.evaluation import confusion_matrix
 from dkpos.recognition.lightning import ClassifierModule, SaveBestClassifier
-from dkpos.recognition.training import confusion_matrix, run_training, train_classifier
+from dkpos.recognition.training import run_training, train_classifier
 
 from .test_classifier import blobs
 
@@ -146,7 +149,7 @@ def test_lightning_module_matches_train_gdx_with_validation_stop(tmp_path):
 def test_run_training_end_to_end_on_a_feature_table(tmp_path, capsys):
     cfg = short_cfg(tmp_path, "lightning", 120)
     cfg.figures = True
-    report = run_training(cfg, data=table(), robustness_data=table(seed=7))
+    report = run_training(cfg, data=table(), robustness_data=table(seed=7), plot=write_figures)
     out = capsys.readouterr().out
     assert "actual \\ predicted" in out and "recognition rate" in out and "Robustness" in out
     assert report["num_train"] == 90 and report["num_test"] == 10
@@ -176,17 +179,21 @@ def test_run_training_with_trainlm_and_pipeline_source(tmp_path):
     cfg.optim.method = "trainlm"
     cfg.optim.lm_epochs = 15
     cfg.data.source = "pipeline"
-    report = run_training(cfg, data=table(), robustness_data=table(seed=7), echo=None)
+    segment = PipelineConfig().vision.segment
+    with pytest.raises(ValueError, match="segment"):  # a pipeline-source model records its segmentation
+        run_training(cfg, data=table(), echo=None)
+    report = run_training(cfg, data=table(), robustness_data=table(seed=7), segment=segment, echo=None)
     assert report["data_source"] == "pipeline" and report["epochs"] <= 15
     assert report["train"]["accuracy"] >= 0.95  # the blobs are separable; 15 LM epochs fit them
     clf = Classifier.load(tmp_path / "classifier.pt")
     assert clf.metadata["features_source"] == "pipeline" and clf.metadata["config"]["optim"]["method"] == "trainlm"
+    assert clf.metadata["features_segment"] == to_dict(segment)
     # Levenberg-Marquardt lowers the MSE at every accepted epoch: the best net is the last
     saved = json.loads((tmp_path / "report.json").read_text())
     assert saved["best_epoch"] == saved["epochs"]
     cfg.optim.method = "sgd"
     with pytest.raises(ValueError, match="optim.method"):
-        run_training(cfg, data=table(), robustness_data=table(seed=7), echo=None)
+        run_training(cfg, data=table(), robustness_data=table(seed=7), segment=segment, echo=None)
     cfg.optim.method = "trainlm"
     cfg.data.source = "depth"
     with pytest.raises(ValueError, match="data.source"):
@@ -194,7 +201,7 @@ def test_run_training_with_trainlm_and_pipeline_source(tmp_path):
 
 
 def test_parse_seeds():
-    from dkpos.recognition.training import parse_seeds
+    from dkpos.recognition.study import parse_seeds
 
     assert parse_seeds("0-4") == [0, 1, 2, 3, 4]
     assert parse_seeds("3, 0-2,2,7") == [3, 0, 1, 2, 7]
@@ -205,7 +212,8 @@ def test_parse_seeds():
 
 
 def test_seed_study_rows_are_the_single_runs(tmp_path, capsys):
-    from dkpos.recognition.training import evaluate, seed_study
+    from dkpos.recognition.evaluation import evaluate
+    from dkpos.recognition.study import seed_study
 
     cfg = short_cfg(tmp_path, "lightning", 30)
     data, fresh = table(), table(seed=7)
@@ -235,7 +243,7 @@ def test_seed_study_rows_are_the_single_runs(tmp_path, capsys):
 def test_seeds_flag_runs_the_study(tmp_path, monkeypatch):
     import argparse
 
-    from dkpos.recognition import commands
+    from dkpos.pipeline import commands_classifier as commands
 
     seen = {}
 
@@ -243,7 +251,7 @@ def test_seeds_flag_runs_the_study(tmp_path, monkeypatch):
         seen["cfg"], seen["seeds"] = cfg, seeds
         return {"summary": {"test_mean": 0.5}}
 
-    monkeypatch.setattr("dkpos.recognition.training.seed_study", fake_study)
+    monkeypatch.setattr("dkpos.pipeline.commands_classifier.study", fake_study)
     parser = argparse.ArgumentParser()
     commands.add_arguments(parser)
     assert commands.main(parser.parse_args(["--seeds", "0-2", "--out", str(tmp_path)])) == 0

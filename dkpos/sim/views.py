@@ -1,21 +1,32 @@
-"""The target as the positioning pipeline sees it: training views for the shipped classifier.
+"""The target as the positioning pipeline sees it: training views and features for the shipped classifier.
 
 :class:`TargetViewDataset` renders the first frame of random scenes
-(:func:`dkpos.sim.sample_scenes`, the arm at its start pose) through the
-pipeline's own camera, cropped to a window around the target, so that the
-classifier can be trained on the masks ``dkpos.pipeline.perception.segment_target``
-cuts from exactly such frames (:func:`dkpos.recognition.datamodule.pipeline_view_features`).
+(:func:`~dkpos.sim.scene.sample_scenes`, the arm at its start pose) through the
+pipeline's own camera, cropped to a window around the target;
+:func:`target_view_features` segments the target from those frames with
+``dkpos.vision.segment_target``, as the pipeline does, and measures the 7 shape
+features of the region: the inputs the pipeline hands its classifier.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import torch
+from torch import Tensor
 from torch.utils.data import Dataset
 
-from dkpos.geometry.camera import KinectV1
+from dkpos.geometry.camera import KinectV1, project
+from dkpos.geometry.transforms import invert, transform_points
+from dkpos.kinematics import paper_arm
+from dkpos.sim.renderer import Renderer
+from dkpos.sim.scene import Instance, SceneBatch, sample_scenes, scene_seed
 from dkpos.sim.sensor import SensorModel
+from dkpos.vision.config import SegmentConfig
+from dkpos.vision.shape import shape_features
+from dkpos.vision.target import segment_target
 
-__all__ = ["TargetViewDataset"]
+__all__ = ["TargetViewDataset", "target_view_features"]
 
 
 class TargetViewDataset(Dataset):
@@ -57,13 +68,6 @@ class TargetViewDataset(Dataset):
         arm=None,
         progress: bool = False,
     ) -> None:
-        from dataclasses import replace
-
-        from dkpos.geometry.camera import project
-        from dkpos.geometry.transforms import invert, transform_points
-        from dkpos.sim.renderer import Renderer
-        from dkpos.sim.scene import Instance, SceneBatch, sample_scenes
-
         camera = camera if camera is not None else KinectV1()
         side = min(camera.width, camera.height)
         if isinstance(window, bool) or not isinstance(window, int) or not 16 <= window <= side:
@@ -72,8 +76,6 @@ class TargetViewDataset(Dataset):
             if isinstance(n, bool) or not isinstance(n, int) or n < 1:
                 raise ValueError(f"n: expected an int >= 1, got {n!r}")
             if arm is None:
-                from dkpos.kinematics import paper_arm
-
                 arm = paper_arm()
             scenes = sample_scenes(n, seed, camera=camera, chain=arm)
         elif len(scenes) == 0:
@@ -126,3 +128,53 @@ class TargetViewDataset(Dataset):
             "label": int(self.labels[i]),
             "origin": self.origins[i],
         }
+
+
+def target_view_features(
+    n: int,
+    seed: int,
+    segment: SegmentConfig,
+    style: str = "batch",
+    window: int = 160,
+    progress: bool = False,
+) -> dict[str, Tensor]:
+    """The 7 shape features of targets segmented the way the positioning pipeline segments them.
+
+    Renders the :class:`TargetViewDataset` views of ``n`` scenes, segments the target with
+    ``dkpos.vision.segment_target`` under ``segment`` (the pipeline's: ``PipelineConfig().vision.segment``)
+    and measures the region with ``dkpos.vision.shape_features``, 50 views at a time. A view where
+    nothing is segmented is invalid.
+
+    Args:
+        n: number of scenes.
+        seed: the scenes' seed.
+        segment: the segmentation settings.
+        style: ``"batch"``: the scenes of ``sample_scenes(n, seed)``; ``"evaluate"``: scene ``i`` is
+            ``sample_scenes(1, seed=scene_seed(seed, i))[0]``, as ``dkpos evaluate`` draws them.
+        window: crop side (pixels).
+        progress: show a progress bar while rendering.
+
+    Returns:
+        ``features (N,7)`` float64, ``labels (N,)`` int64, ``valid (N,)`` bool and ``kind_id (N,)``
+        int64, the scene index.
+    """
+    if style not in ("batch", "evaluate"):
+        raise ValueError(f"style: expected 'batch' or 'evaluate', got {style!r}")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"n: expected an int >= 1, got {n!r}")
+    if not isinstance(segment, SegmentConfig):
+        raise TypeError(f"segment: expected a dkpos.vision.SegmentConfig, got {type(segment).__name__}")
+    scenes = [sample_scenes(1, seed=scene_seed(seed, i))[0] for i in range(n)] if style == "evaluate" else None
+    ds = TargetViewDataset(n, seed, window=window, scenes=scenes, progress=progress)
+    feats, valids = [], []
+    for s in range(0, len(ds), 50):
+        mask, found, _ = segment_target(ds.images[s : s + 50], segment)
+        f, v = shape_features(mask)
+        feats.append(f.to(torch.float64))
+        valids.append(v.to(torch.bool) & found)
+    return {
+        "features": torch.cat(feats),
+        "labels": ds.labels.clone(),
+        "valid": torch.cat(valids),
+        "kind_id": torch.arange(len(ds), dtype=torch.int64),
+    }

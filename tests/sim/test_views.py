@@ -3,12 +3,12 @@
 import pytest
 import torch
 
-from dkpos.pipeline.perception import segment_target
-from dkpos.pipeline.positioning import PipelineConfig
-from dkpos.recognition.datamodule import concat_features, pipeline_view_features
-from dkpos.recognition.views import TargetViewDataset
+from dkpos.pipeline.commands_classifier import pipeline_view_features
+from dkpos.pipeline.config import PipelineConfig
+from dkpos.recognition.datamodule import concat_features
 from dkpos.sim import Instance, Renderer, SceneBatch, SensorModel, sample_scenes
-from dkpos.vision import shape_features
+from dkpos.sim.views import TargetViewDataset, target_view_features
+from dkpos.vision import segment_target, shape_features
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +52,7 @@ def test_pipeline_features_are_the_pipeline_segmentation_of_the_views(tmp_path):
     data = pipeline_view_features(2, 77, tmp_path, style="batch")
     ds = TargetViewDataset(2, 77)
     cfg = PipelineConfig()
-    mask, found, _ = segment_target(ds.images, cfg.vision.segment, cfg.target)
+    mask, found, _ = segment_target(ds.images, cfg.vision.segment)
     f, v = shape_features(mask)
     torch.testing.assert_close(data.features, f.to(torch.float64), rtol=0, atol=0)
     assert torch.equal(data.valid, v & found) and torch.equal(data.labels, ds.labels)
@@ -63,3 +63,5 @@ def test_pipeline_features_are_the_pipeline_segmentation_of_the_views(tmp_path):
     assert both.features.shape == (4, 7) and both.kind_id.tolist() == [0, 1, 2, 3]
     with pytest.raises(ValueError, match="style"):
         pipeline_view_features(2, 77, tmp_path, style="grid")
+    with pytest.raises(TypeError, match="segment"):  # the simulator's source takes the settings from its caller
+        target_view_features(2, 77, None)
