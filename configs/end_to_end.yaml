@@ -1,4 +1,4 @@
-# End-to-end training and the calibration experiment of issue 10 (dkpos.pipeline.e2e_training.ExperimentConfig).
+# End-to-end training and the miscalibration experiment (dkpos.pipeline.e2e_training.ExperimentConfig).
 # `dkpos train-end-to-end` / `python train/train_end_to_end.py`; any key can be overridden: training.max_epochs=20.
 # None of these values are in the paper (it trains only the classifier); they are ours.
 e2e:                               # dkpos.pipeline.end_to_end.EndToEndConfig
@@ -12,7 +12,6 @@ e2e:                               # dkpos.pipeline.end_to_end.EndToEndConfig
   learn_link_lengths: false
   learn_noise: true                # particle-filter noise variances
   learn_classifier: true           # BP net weights (cross-entropy)
-  learn_class_offsets: true        # class-aware centre behind the visible surface: k_c * width
   motion_temperature: 1.0          # grey levels
   target_temperature: 4.0          # grey levels
   selection_temperature: 0.2       # soft largest component ~ area^(1/t), annealed during training
@@ -32,7 +31,6 @@ e2e:                               # dkpos.pipeline.end_to_end.EndToEndConfig
   lr_camera: 0.004                 # rad and m per step
   lr_noise: 0.05
   lr_classifier: 0.001
-  lr_class_offsets: 0.02
 data:
   downscale: 2                     # 320x240 (intrinsics scaled with it)
   train_scenes: 16
@@ -43,7 +41,7 @@ data:
   stride: 5
   batch_size: 4
   sensor_seed: 7
-miscalibration:                    # issue 10: camera off by 3 cm and 3 degrees, thresholds off by 50%
+miscalibration:                    # the experiment: camera off by 3 cm and 3 degrees, thresholds off by 50%
   translation_m: 0.03
   rotation_deg: 3.0
   threshold_factor: 1.5

@@ -11,9 +11,9 @@ Declaring a key's domain
 
 A field declares its range beside its type, with ``typing.Annotated``::
 
-    threshold: Annotated[float, Range(gt=0, lt=1)] = 0.0118       # a step on gray in [0,1]
-    median_ksize: OddKernel = 3                                   # a named domain (below)
-    permissible_mm: Annotated[tuple[float, float, float], Range(gt=0)] = (20.0, 25.0, 20.0)
+    threshold: Annotated[float, Range(gt=0, lt=1)] = MOTION_THRESHOLD   # a step on gray in [0,1]
+    median_ksize: OddKernel = 3                                         # a named domain (below)
+    permissible_mm: Annotated[tuple[float, float, float], Range(gt=0)] = PERMISSIBLE_MM
     qlim_low_deg: Annotated[list[float], Range(ge=-360, le=360), Length(5)] = ...
     T_base_cam: Annotated[list[list[float]] | None, Range(), RIGID_TRANSFORM] = None
 
@@ -28,6 +28,9 @@ A field declares its range beside its type, with ``typing.Annotated``::
   :data:`Positive`, :data:`NonNegative`, :data:`Fraction` (a float in [0,1]), :data:`Finite`,
   :data:`OddKernel` (an odd window side in [1, 31]).
 
+A default that is one of the paper's values uses its name in :mod:`dkpos.paper` (``MOTION_THRESHOLD``), so
+each paper value is written once.
+
 The dataclass's ``__post_init__`` calls :func:`check_fields`, so the same checks run when a config is
 built in Python (``ParticleFilterConfig(process_noise_var=float("inf"))`` raises too, and so does
 ``dataclasses.replace``); rules between fields (Canny ``low <= high``) follow it as
@@ -38,6 +41,17 @@ checked again.
 
 A value of the wrong type raises :class:`ConfigTypeError` (a ``ConfigError`` and a ``TypeError``). Both are
 user errors (:class:`dkpos.errors.UserError`), which the ``dkpos`` command reports in one line with exit status 2.
+
+The shipped files
+-----------------
+
+``configs/`` holds one YAML file per command (``pipeline.yaml`` for ``dkpos run``, ``evaluate.yaml``,
+``sim.yaml`` for ``dkpos render``, ``classifier.yaml``, ``end_to_end.yaml``, ``io.yaml`` for ``--input``), each
+equal, key by key, to its dataclass's defaults (``tests/test_config.py`` checks it). The wheel ships the
+folder as ``dkpos/configs``; :func:`default_config_path` finds a file there or, in a source checkout, in
+``configs/`` beside the package, so an installed ``dkpos`` and a checkout run the same settings. Every command
+writes the configuration it resolved (file, then overrides) as ``config.yaml`` beside its outputs, and
+``--print-config`` prints it (:func:`dump_config`) without running.
 """
 
 from __future__ import annotations
@@ -48,27 +62,16 @@ import math
 import numbers
 import types
 import typing
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
-from dkpos.errors import UserError
+from dkpos import config_domains
+from dkpos.config_domains import *  # noqa: F403  (the domains are public names of dkpos.config)
+from dkpos.config_domains import ConfigError, ConfigTypeError, Length, Range, Rule, _RuleError, _short
 
 __all__ = [
-    "ConfigError",
-    "ConfigTypeError",
-    "Range",
-    "Length",
-    "Rule",
-    "RIGID_TRANSFORM",
-    "NON_EMPTY",
-    "Count",
-    "Seed",
-    "Positive",
-    "NonNegative",
-    "Fraction",
-    "Finite",
-    "OddKernel",
+    *config_domains.__all__,
     "check_fields",
     "check_rule",
     "from_dict",
@@ -76,188 +79,12 @@ __all__ = [
     "load_config",
     "parse_override",
     "save_config",
+    "dump_config",
+    "config_header",
+    "default_config_path",
 ]
 
 T = TypeVar("T")
-
-
-class ConfigError(UserError):
-    """A configuration key is unknown, or its value has the wrong type or lies outside the key's range.
-
-    The message starts with the key (``"control.gain: expected ..., got nan"``).
-    """
-
-
-class ConfigTypeError(ConfigError, TypeError):
-    """A value of the wrong type for its key (also a ``TypeError``, as for any argument of the wrong type)."""
-
-
-class _RuleError(ConfigError):
-    """A rule between fields failed; rendered again with the dotted key of the config that holds them."""
-
-    def __init__(self, owner: str, fields: tuple[str, ...], values: tuple, expected: str):
-        self.owner, self.fields, self.values, self.expected = owner, fields, values, expected
-        super().__init__(self._render(lambda f: f"{owner}.{f}"))
-
-    def _render(self, key: Callable[[str], str]) -> str:
-        got = ", ".join(f"{key(f)}={_short(v)}" for f, v in zip(self.fields, self.values))
-        return f"{key(self.fields[0])}: expected {self.expected}, got {got}"
-
-    def under(self, prefix: str) -> ConfigError:
-        return ConfigError(self._render(lambda f: f"{prefix}.{f}" if prefix else f))
-
-
-def _short(value: Any, limit: int = 200) -> str:
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
-def _num(x: float) -> str:
-    """A bound as people write it: 1, 0.5, 4096, 1e+12."""
-    if isinstance(x, float) and x.is_integer() and abs(x) < 1e6:
-        return str(int(x))
-    short = format(x, "g")
-    return short if float(short) == x else repr(x)
-
-
-# --------------------------------------------------------------------------------------------- declarations
-
-
-@dataclasses.dataclass(frozen=True)
-class Range:
-    """The domain of a number (or of every number in a list or tuple): bounds, oddness, finiteness.
-
-    Args:
-        ge, gt, le, lt: inclusive / exclusive bounds (``None``: unbounded on that side).
-        odd: the number must be an odd int (window sides).
-        finite: a float must be finite (NaN is always refused; ``False`` admits +-inf).
-    """
-
-    ge: float | None = None
-    gt: float | None = None
-    le: float | None = None
-    lt: float | None = None
-    odd: bool = False
-    finite: bool = True
-
-    def contains(self, v: float) -> bool:
-        if isinstance(v, float) and (math.isnan(v) or (self.finite and math.isinf(v))):
-            return False
-        if self.ge is not None and not v >= self.ge:
-            return False
-        if self.gt is not None and not v > self.gt:
-            return False
-        if self.le is not None and not v <= self.le:
-            return False
-        if self.lt is not None and not v < self.lt:
-            return False
-        return not self.odd or (isinstance(v, int) and v % 2 == 1)
-
-    def describe(self, v: Any) -> str:
-        if self.odd:
-            what = "an odd int"
-        elif isinstance(v, float):
-            what = "a finite float" if self.finite else "a float"
-        else:
-            what = "an int"
-        lo = ("[", self.ge) if self.ge is not None else ("(", self.gt) if self.gt is not None else None
-        hi = ("]", self.le) if self.le is not None else (")", self.lt) if self.lt is not None else None
-        if lo and hi:
-            return f"{what} in {lo[0]}{_num(lo[1])}, {_num(hi[1])}{hi[0]}"
-        if lo:
-            return f"{what} {'>=' if lo[0] == '[' else '>'} {_num(lo[1])}"
-        if hi:
-            return f"{what} {'<=' if hi[0] == ']' else '<'} {_num(hi[1])}"
-        return what
-
-    def check(self, value: Any, key: str) -> None:
-        if value is None or isinstance(value, (bool, str)):
-            return
-        if isinstance(value, (list, tuple)):
-            for i, item in enumerate(value):
-                self.check(item, f"{key}[{i}]")
-            return
-        if isinstance(value, (int, float)) and not self.contains(value):
-            raise ConfigError(f"{key}: expected {self.describe(value)}, got {_short(value)}")
-
-
-@dataclasses.dataclass(frozen=True)
-class Length:
-    """The number of items of a list or tuple: exactly ``exact``, or within ``[min, max]``."""
-
-    exact: int | None = None
-    min: int | None = None
-    max: int | None = None
-
-    def check(self, value: Any, key: str) -> None:
-        if value is None:
-            return
-        n = len(value)
-        if self.exact is not None and n != self.exact:
-            raise ConfigError(f"{key}: expected {self.exact} items, got {n}: {_short(value)}")
-        if self.min is not None and n < self.min:
-            raise ConfigError(f"{key}: expected at least {self.min} items, got {n}: {_short(value)}")
-        if self.max is not None and n > self.max:
-            raise ConfigError(f"{key}: expected at most {self.max} items, got {n}: {_short(value)}")
-
-
-@dataclasses.dataclass(frozen=True)
-class Rule:
-    """Any other check of a value: ``test(value)`` must hold; ``expected`` says what in the error."""
-
-    test: Callable[[Any], bool]
-    expected: str
-
-    def check(self, value: Any, key: str) -> None:
-        if value is not None and not self.test(value):
-            raise ConfigError(f"{key}: expected {self.expected}, got {_short(value)}")
-
-
-def _is_rigid_transform(m: Any, tol: float = 1e-3) -> bool:
-    """A row-major 4x4 whose rotation block is orthonormal with determinant +1 and whose last row is 0 0 0 1."""
-    rows = m if isinstance(m, (list, tuple)) else ()
-    if len(rows) != 4 or not all(isinstance(r, (list, tuple)) and len(r) == 4 for r in rows):
-        return False
-    if not all(isinstance(x, (int, float)) and math.isfinite(x) for r in m for x in r):
-        return False
-    if any(abs(float(x) - e) > 1e-9 for x, e in zip(m[3], (0.0, 0.0, 0.0, 1.0))):
-        return False
-    R = [[float(x) for x in r[:3]] for r in m[:3]]
-    for i in range(3):
-        for j in range(3):
-            dot = sum(R[i][k] * R[j][k] for k in range(3))
-            if abs(dot - (1.0 if i == j else 0.0)) > tol:
-                return False
-    det = (
-        R[0][0] * (R[1][1] * R[2][2] - R[1][2] * R[2][1])
-        - R[0][1] * (R[1][0] * R[2][2] - R[1][2] * R[2][0])
-        + R[0][2] * (R[1][0] * R[2][1] - R[1][1] * R[2][0])
-    )
-    return abs(det - 1.0) <= tol
-
-
-#: ``T_a_b`` as a row-major 4x4 list: a rotation (orthonormal to 1e-3, determinant +1), a translation, 0 0 0 1.
-RIGID_TRANSFORM = Rule(
-    _is_rigid_transform, "a 4x4 rigid transform (4 rows of 4 numbers, an orthonormal rotation, last row 0 0 0 1)"
-)
-
-#: A string with something in it (a path, a name).
-NON_EMPTY = Rule(lambda s: bool(str(s).strip()), "a non-empty string")
-
-#: An int >= 1 (particles, frames, epochs, scenes, ...).
-Count = Annotated[int, Range(ge=1)]
-#: A random seed: an int in [0, 2^32) (what numpy, torch and Python's random all take).
-Seed = Annotated[int, Range(ge=0, lt=2**32)]
-#: A finite float > 0 (variances, lengths, learning rates, temperatures).
-Positive = Annotated[float, Range(gt=0)]
-#: A finite float >= 0 (weights, tolerances that may be 0).
-NonNegative = Annotated[float, Range(ge=0)]
-#: A finite float in [0, 1] (probabilities, shares, fractions).
-Fraction = Annotated[float, Range(ge=0, le=1)]
-#: Any finite float (offsets, coordinates).
-Finite = Annotated[float, Range()]
-#: An odd window side in [1, 31] pixels (1: the filter is off; wider windows erase the ~13 px gripper).
-OddKernel = Annotated[int, Range(ge=1, le=31, odd=True)]
 
 
 # --------------------------------------------------------------------------------------------- checking
@@ -516,13 +343,17 @@ def load_config(
     cls: type[T],
     path: str | Path | None = None,
     overrides: Iterable[str] = (),
+    section: str | None = None,
 ) -> T:
     """Load ``cls`` from the YAML file ``path`` (defaults when ``None``) and apply overrides.
 
     Args:
         cls: the config dataclass.
         path: a YAML file whose keys are a subset of ``cls``'s fields.
-        overrides: ``"key.sub=value"`` strings, applied after the file.
+        overrides: ``"key.sub=value"`` strings, applied after the file (keys of ``cls``, not of the file).
+        section: a dotted key of the file whose mapping is ``cls``'s, e.g.
+            ``load_config(KinectV1, default_config_path("pipeline.yaml"), section="camera")``; ``None``: the
+            whole file. A section the file leaves out gives the defaults.
 
     Raises:
         ConfigError: unknown key, wrong type, a value outside its range, an unreadable or malformed file
@@ -547,8 +378,15 @@ def load_config(
         if not isinstance(loaded, dict):
             raise ConfigError(f"config file {str(p)!r}: expected a mapping at the top level")
         data = loaded
+        for i, part in enumerate(section.split(".") if section else ()):
+            data = data.get(part, {})
+            if data is None:
+                data = {}
+            if not isinstance(data, dict):
+                key = ".".join(section.split(".")[: i + 1])
+                raise ConfigError(f"config file {str(p)!r}: {key}: expected a mapping, got {_short(data)}")
         try:
-            base = to_dict(from_dict(cls, data))  # validate the file before overrides
+            base = to_dict(from_dict(cls, data, prefix=section or ""))  # validate the file before overrides
         except ConfigError as e:
             raise ConfigError(f"config file {str(p)!r}: {e}") from None
     else:
@@ -559,8 +397,54 @@ def load_config(
     return from_dict(cls, base)
 
 
-def save_config(obj: Any, path: str | Path) -> None:
-    """Write a config dataclass as YAML."""
+def dump_config(obj: Any, header: str | None = None) -> str:
+    """A config dataclass as YAML text (keys in field order), after ``header`` as ``#`` comment lines.
+
+    :func:`load_config` of the text gives the config back.
+    """
     import yaml
 
-    Path(path).write_text(yaml.safe_dump(to_dict(obj), sort_keys=False))
+    class Dumper(yaml.SafeDumper):
+        pass
+
+    def sequence(dumper: yaml.SafeDumper, items: list) -> Any:  # a list of scalars on one line: [20.0, 25.0, 20.0]
+        flow = not any(isinstance(v, (list, dict)) for v in items)
+        return dumper.represent_sequence("tag:yaml.org,2002:seq", items, flow_style=flow)
+
+    Dumper.add_representer(list, sequence)
+    lines = [f"# {line}".rstrip() for line in header.splitlines()] if header else []
+    body = yaml.dump(to_dict(obj), Dumper=Dumper, sort_keys=False, width=120)
+    return "".join(f"{line}\n" for line in lines) + body
+
+
+def config_header(command: str, inputs: str = "file, then overrides") -> str:
+    """The comment a command puts above the config it prints (``--print-config``) and saves (``config.yaml``)."""
+    return f"The settings `{command}` resolved ({inputs}); `{command} --config FILE` runs them again."
+
+
+def save_config(obj: Any, path: str | Path, header: str | None = None) -> None:
+    """Write a config dataclass as YAML (:func:`dump_config`)."""
+    Path(path).write_text(dump_config(obj, header))
+
+
+def default_config_path(name: str) -> Path:
+    """The shipped ``configs/<name>`` (``"pipeline.yaml"``, ...) that a command reads when given no ``--config``.
+
+    The copy inside the installed package (``dkpos/configs/``, where the wheel puts the folder), else, in a
+    source checkout (an editable install), the one in ``configs/`` beside the package.
+
+    Raises:
+        ValueError: ``name`` is not a plain file name.
+        FileNotFoundError: no such shipped file (a typo, or an install without its package data).
+    """
+    if not name or Path(name).name != name:
+        raise ValueError(f"name: expected a file name in configs/, e.g. 'pipeline.yaml', got {name!r}")
+    package = Path(__file__).resolve().parent
+    folders = [package / "configs"]
+    if (package.parent / "pyproject.toml").is_file():  # a source checkout: configs/ beside the package
+        folders.append(package.parent / "configs")
+    for folder in folders:
+        path = folder / name
+        if path.is_file():
+            return path
+    raise FileNotFoundError(f"{name}: not among the shipped configs (looked in {', '.join(map(str, folders))})")

@@ -1,4 +1,10 @@
-"""``dkpos evaluate``: many random scenes, batched, closed loop (or recordings, open loop)."""
+"""``dkpos evaluate``: many random scenes, batched, closed loop (or recordings, open loop).
+
+The settings are ``configs/evaluate.yaml`` (:class:`~dkpos.pipeline.evaluate.EvaluationConfig`, whose
+``pipeline`` section holds any key of ``configs/pipeline.yaml``), or ``--config``, then the flags and the
+``KEY=VALUE`` overrides. ``--print-config`` prints the resolved settings; a run writes them to
+``config.yaml`` beside its results.
+"""
 
 from __future__ import annotations
 
@@ -9,12 +15,13 @@ import re
 import sys
 from pathlib import Path
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "evaluate.yaml"
+from dkpos.io.cli import add_input_arguments
+
+#: The shipped settings of ``dkpos evaluate`` (:func:`dkpos.config.default_config_path`).
+CONFIG_NAME = "evaluate.yaml"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from dkpos.io.cli import add_input_arguments
-
     parser.add_argument("--config", type=Path, default=None, help="evaluation YAML (default configs/evaluate.yaml)")
     parser.add_argument("--count", type=int, default=None, help="number of random scenes")
     parser.add_argument("--seed", type=int, default=None, help="scene seed")
@@ -22,6 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--devices", type=int, default=None, help="processes (CPU, DDP over gloo) or GPUs")
     parser.add_argument("--output", type=Path, default=Path("outputs/evaluate"), help="report folder")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--print-config", action="store_true", help="print the resolved settings (YAML) and exit")
     add_input_arguments(parser, multiple=True)
     parser.add_argument(
         "--chunk", type=int, default=8, help="with --input: recordings read and evaluated at a time (bounds memory)"
@@ -32,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from dkpos.config import ConfigError, load_config
+    from dkpos.config import ConfigError, config_header, default_config_path, dump_config, load_config
     from dkpos.pipeline.evaluate import EvaluationConfig
 
     overrides = list(args.overrides)
@@ -44,22 +52,28 @@ def main(args: argparse.Namespace) -> int:
     ):
         if value is not None:
             overrides.append(f"{key}={value}")
-    path = args.config if args.config is not None else (DEFAULT_CONFIG if DEFAULT_CONFIG.is_file() else None)
+    path = args.config if args.config is not None else default_config_path(CONFIG_NAME)
     try:
         cfg = load_config(EvaluationConfig, path, overrides)
     except ConfigError as e:
         print(f"dkpos evaluate: {e}", file=sys.stderr)
         return 2
+    text = dump_config(cfg, config_header("dkpos evaluate"))
+    if args.print_config:
+        print(text, end="")
+        return 0
     if args.input:
         try:
-            return run_recordings(cfg.pipeline, args, args.output, quiet=args.quiet)
+            return run_recordings(cfg.pipeline, args, args.output, quiet=args.quiet, config_text=text)
         except ConfigError as e:
             print(f"dkpos evaluate: {e}", file=sys.stderr)
             return 2
-    return run_scenes(cfg, args.output, quiet=args.quiet)
+    return run_scenes(cfg, args.output, quiet=args.quiet, config_text=text)
 
 
-def run_scenes(cfg, out_path: Path, quiet: bool = False) -> int:
+def run_scenes(cfg, out_path: Path, quiet: bool = False, config_text: str | None = None) -> int:
+    """Evaluate ``cfg`` (an :class:`~dkpos.pipeline.evaluate.EvaluationConfig`) into ``out_path``; ``config_text``
+    is written there as ``config.yaml``."""
     from dkpos.outputs import OutputError, output_folder
     from dkpos.pipeline.evaluate import aggregate, evaluate_scenes
 
@@ -72,11 +86,13 @@ def run_scenes(cfg, out_path: Path, quiet: bool = False) -> int:
             agg.update({"seed": cfg.seed, "devices": cfg.devices, "batch_size": cfg.batch_size})
             (out_dir / "results.json").write_text(json.dumps(rows, indent=1))
             (out_dir / "summary.json").write_text(json.dumps(agg, indent=2))
+            if config_text is not None:
+                (out_dir / "config.yaml").write_text(config_text)
     except OutputError as e:
         print(f"dkpos evaluate: {e}", file=sys.stderr)
         return 2
     print(format_aggregate(agg))
-    print(f"\nwrote results.json, summary.json to {out_path}/")
+    print(f"\nwrote results.json, summary.json{', config.yaml' if config_text is not None else ''} to {out_path}/")
     return 0
 
 
@@ -123,7 +139,9 @@ def unique_names(paths) -> list[str]:
     return [re.sub(r"[^\w.+-]", "_", n) for n in out]
 
 
-def run_recordings(pipeline_cfg, args: argparse.Namespace, out_path: Path, quiet: bool = False) -> int:
+def run_recordings(
+    pipeline_cfg, args: argparse.Namespace, out_path: Path, quiet: bool = False, config_text: str | None = None
+) -> int:
     """Open-loop positioning on recordings (``--input``): the arm's positions come from the recording.
 
     Recordings are read and evaluated ``--chunk`` at a time (memory is bounded by the chunk, not by the
@@ -132,13 +150,16 @@ def run_recordings(pipeline_cfg, args: argparse.Namespace, out_path: Path, quiet
     status with the reason; the others are evaluated. Each gets a ``<name>_frames.json`` frame table
     whose rows carry the recording's own frame numbers (skipped frames leave gaps, and the motion
     window restarts after each gap). Ground truth, where the recording carries it, is used for the errors.
+    ``config_text`` (the command's resolved settings) is written as ``config.yaml``, and the reader
+    settings as ``io.yaml``.
 
     Returns:
         The exit code: 0 when at least one recording was evaluated, 2 when none could be.
     """
     import itertools
 
-    from dkpos.io.cli import iter_inputs
+    from dkpos.config import dump_config
+    from dkpos.io.cli import input_config, iter_inputs
     from dkpos.outputs import OutputError, output_folder
 
     paths = args.input if isinstance(args.input, list) else [args.input]
@@ -185,6 +206,9 @@ def run_recordings(pipeline_cfg, args: argparse.Namespace, out_path: Path, quiet
                 reasons = "; ".join(f"{s['recording']}: {s['reason']}" for s in done)
                 raise _NothingEvaluated(f"no recording could be evaluated ({reasons})")
             (out_dir / "summary.json").write_text(json.dumps(done, indent=2))
+            if config_text is not None:
+                (out_dir / "config.yaml").write_text(config_text)
+            (out_dir / "io.yaml").write_text(dump_config(input_config(args), f"The reader settings `{cmd}` used."))
     except OutputError as e:
         print(f"{cmd}: {e}", file=sys.stderr)
         return 2
@@ -193,7 +217,8 @@ def run_recordings(pipeline_cfg, args: argparse.Namespace, out_path: Path, quiet
         return 2
     for s in summaries:
         print(json.dumps(s, indent=2))
-    print(f"\nwrote summary.json and per-recording frame tables to {out_path}/")
+    saved = "config.yaml, io.yaml" if config_text is not None else "io.yaml"
+    print(f"\nwrote summary.json, {saved} and per-recording frame tables to {out_path}/")
     return 0
 
 

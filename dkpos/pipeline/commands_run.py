@@ -2,7 +2,12 @@
 
 By default it renders the embedded default scene (the paper's cylinder, its
 camera, 5-DOF arm) and closes the loop with the simulator; ``--input PATH``
-runs the same chain open loop on a recording instead.
+runs the same chain open loop on a recording instead. The settings are
+``configs/pipeline.yaml`` (:class:`~dkpos.pipeline.config.PipelineConfig`), or
+``--config``, then the ``KEY=VALUE`` overrides; the camera and the arm the scene
+is rendered with are the config's ``camera`` and ``arm``. ``--print-config``
+prints the resolved settings; a run writes them to ``config.yaml`` beside its
+report.
 """
 
 from __future__ import annotations
@@ -12,12 +17,13 @@ import sys
 import time
 from pathlib import Path
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "pipeline.yaml"
+from dkpos.io.cli import add_input_arguments
+
+#: The shipped settings of ``dkpos run`` (:func:`dkpos.config.default_config_path`).
+CONFIG_NAME = "pipeline.yaml"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from dkpos.io.cli import add_input_arguments
-
     parser.add_argument("--config", type=Path, default=None, help="pipeline YAML (default configs/pipeline.yaml)")
     parser.add_argument("--output", type=Path, default=Path("outputs/run"), help="report folder")
     parser.add_argument("--seed", type=int, default=None, help="sensor-noise seed of the simulation (default 0)")
@@ -25,23 +31,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-figures", action="store_true", help="skip the figures and the mesh")
     parser.add_argument("--every", type=int, default=4, help="print every N-th frame of the table")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--print-config", action="store_true", help="print the resolved settings (YAML) and exit")
     add_input_arguments(parser)
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. control.gain=0.4")
 
 
 def load_pipeline_config(path: Path | None, overrides):
-    from dkpos.config import load_config
-    from dkpos.pipeline.positioning import PipelineConfig
+    """The :class:`~dkpos.pipeline.config.PipelineConfig` of ``path`` (default ``configs/pipeline.yaml``) and
+    the ``KEY=VALUE`` overrides."""
+    from dkpos.config import default_config_path, load_config
+    from dkpos.pipeline.config import PipelineConfig
 
-    if path is None and DEFAULT_CONFIG.is_file():
-        path = DEFAULT_CONFIG
-    return load_config(PipelineConfig, path, overrides)
+    return load_config(PipelineConfig, path if path is not None else default_config_path(CONFIG_NAME), overrides)
 
 
 def main(args: argparse.Namespace) -> int:
     import torch
 
-    from dkpos.config import ConfigError
+    from dkpos.config import ConfigError, config_header, dump_config
     from dkpos.outputs import OutputError, output_folder
 
     try:
@@ -49,6 +56,13 @@ def main(args: argparse.Namespace) -> int:
     except ConfigError as e:
         print(f"dkpos run: {e}", file=sys.stderr)
         return 2
+    header = config_header("dkpos run")
+    scene = [f"{flag} {v}" for flag, v in (("--seed", args.seed), ("--scene-seed", args.scene_seed)) if v is not None]
+    if scene and args.input is None:  # the simulated scene's flags are not config keys: record them too
+        header += f"\nThe simulated scene: {' '.join(scene)}."
+    if args.print_config:
+        print(dump_config(cfg, header), end="")
+        return 0
     if args.input is not None:
         given = {"--scene-seed": args.scene_seed, "--seed": args.seed}
         unused = [flag for flag, value in given.items() if value is not None]
@@ -60,8 +74,9 @@ def main(args: argparse.Namespace) -> int:
             return 2
         from dkpos.pipeline.commands_evaluate import run_recordings
 
-        return run_recordings(cfg, args, args.output, quiet=args.quiet)
+        return run_recordings(cfg, args, args.output, quiet=args.quiet, config_text=dump_config(cfg, header))
 
+    from dkpos.kinematics import paper_arm, paper_robot
     from dkpos.pipeline.loop import run_closed_loop
     from dkpos.pipeline.positioning import PositioningPipeline
     from dkpos.pipeline.report import format_summary, format_table, frame_table, summary, write_summary, write_table
@@ -70,10 +85,17 @@ def main(args: argparse.Namespace) -> int:
     torch.set_num_threads(max(1, torch.get_num_threads()))
     try:
         with output_folder(args.output) as out_dir:
-            scene = default_scene() if args.scene_seed is None else sample_scenes(1, seed=args.scene_seed)[0]
+            (out_dir / "config.yaml").write_text(dump_config(cfg, header))
+            # The simulated Kinect and robot are the config's camera and arm, and the pipeline believes the same
+            # (each gets an arm of its own: the pipeline's may be trained in place).
+            robot = paper_robot(cfg.arm)
+            if args.scene_seed is None:
+                scene = default_scene(camera=cfg.camera, chain=robot)
+            else:
+                scene = sample_scenes(1, seed=args.scene_seed, camera=cfg.camera, chain=robot)[0]
             batch = SceneBatch.from_scenes([scene])
-            renderer = Renderer()
-            pipeline = PositioningPipeline(cfg)
+            renderer = Renderer(camera=cfg.camera, arm=robot)
+            pipeline = PositioningPipeline(cfg, arm=paper_arm(cfg.arm))
             gen = torch.Generator().manual_seed(args.seed or 0)
             t0 = time.perf_counter()
             keep = (0, 20, 40, -1)
@@ -97,7 +119,7 @@ def main(args: argparse.Namespace) -> int:
                 written += write_figures(result, cfg, out_dir)
             write_table(rows, out_dir / "table.csv")
             write_summary(s, out_dir / "summary.json")
-            written += ["table.csv", "summary.json"]
+            written += ["table.csv", "summary.json", "config.yaml"]
     except OutputError as e:
         print(f"dkpos run: {e}", file=sys.stderr)
         return 2

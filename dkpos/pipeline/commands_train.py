@@ -1,9 +1,14 @@
-"""``dkpos train-end-to-end``: issue 10's calibration experiment (also ``train/train_end_to_end.py``).
+"""``dkpos train-end-to-end``: the miscalibration experiment (also ``train/train_end_to_end.py``).
 
 Starts from a pipeline whose camera pose is off by 3 cm and 3 degrees and whose thresholds are off
 by 50%, trains the soft chain (:mod:`dkpos.pipeline.end_to_end`) on simulated sequences with
 Lightning, writes the learned values back into the hard pipeline and evaluates the well-calibrated,
 the mis-calibrated and the trained pipeline on held-out scenes, open and closed loop.
+
+The settings are ``configs/end_to_end.yaml`` (:class:`~dkpos.pipeline.e2e_training.ExperimentConfig`; its
+``pipeline_config`` names the pipeline's YAML, ``null``: ``configs/pipeline.yaml``), or ``--config``, then
+``--quick`` and the ``KEY=VALUE`` overrides. ``--print-config`` prints the resolved settings; a run writes
+them to ``config.yaml`` beside its outputs.
 """
 
 from __future__ import annotations
@@ -12,7 +17,8 @@ import argparse
 import sys
 from pathlib import Path
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "end_to_end.yaml"
+#: The shipped settings of ``dkpos train-end-to-end`` (:func:`dkpos.config.default_config_path`).
+CONFIG_NAME = "end_to_end.yaml"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -21,17 +27,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="a tiny run (a few scenes, 2 epochs) to check the setup")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--no-figures", action="store_true", help="skip the loss-curve figure")
+    parser.add_argument("--print-config", action="store_true", help="print the resolved settings (YAML) and exit")
     parser.add_argument(
         "overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. training.max_epochs=20"
     )
 
 
 def load_experiment_config(path: Path | None, overrides, quick: bool = False):
-    from dkpos.config import load_config
+    from dkpos.config import default_config_path, load_config
     from dkpos.pipeline.e2e_training import ExperimentConfig
 
-    if path is None and DEFAULT_CONFIG.is_file():
-        path = DEFAULT_CONFIG
+    if path is None:
+        path = default_config_path(CONFIG_NAME)
     extra = []
     if quick:
         extra = [
@@ -48,7 +55,7 @@ def load_experiment_config(path: Path | None, overrides, quick: bool = False):
 def main(args: argparse.Namespace) -> int:
     import torch
 
-    from dkpos.config import ConfigError
+    from dkpos.config import ConfigError, config_header, dump_config
     from dkpos.pipeline.e2e_training import run_experiment
 
     try:
@@ -56,11 +63,16 @@ def main(args: argparse.Namespace) -> int:
     except ConfigError as e:
         print(f"dkpos train-end-to-end: {e}", file=sys.stderr)
         return 2
+    text = dump_config(cfg, config_header("dkpos train-end-to-end"))
+    if args.print_config:
+        print(text, end="")
+        return 0
     from dkpos.outputs import OutputError, output_folder
 
     torch.set_num_threads(max(1, torch.get_num_threads()))
     try:
         with output_folder(args.output) as out:
+            (out / "config.yaml").write_text(text)
             s = run_experiment(cfg, out_dir=out, progress=not args.quiet)
             print()
             print(format_report(s))
@@ -72,7 +84,7 @@ def main(args: argparse.Namespace) -> int:
     except OutputError as e:
         print(f"dkpos train-end-to-end: {e}", file=sys.stderr)
         return 2
-    print(f"\nwrote summary.json, end_to_end.pt, logs/, checkpoints/ to {args.output}/")
+    print(f"\nwrote summary.json, end_to_end.pt, config.yaml, logs/, checkpoints/ to {args.output}/")
     return 0
 
 

@@ -2,7 +2,10 @@
 
 Writes the sequence in dkpos's native format (:func:`dkpos.io.native.write_sequence`: PNG RGB
 frames, 16-bit PNG raw depth, ground truth JSON/.npy), plus ``contact_sheet.png`` (frames over
-their depth) and ``animation.gif``.
+their depth) and ``animation.gif``. The settings are ``configs/sim.yaml``
+(:class:`~dkpos.sim.config.SimConfig`), or ``--config``, then the ``--set`` overrides, ``--frames``
+and ``--ideal``; ``--print-config`` prints the resolved settings, and a render writes them to
+``config.yaml`` in ``--out``.
 """
 
 from __future__ import annotations
@@ -11,26 +14,32 @@ import argparse
 import sys
 from pathlib import Path
 
+#: The shipped settings of ``dkpos render`` (:func:`dkpos.config.default_config_path`).
+CONFIG_NAME = "sim.yaml"
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", required=True, type=Path, help="output folder")
+    parser.add_argument("--out", type=Path, help="output folder (required unless --print-config)")
     parser.add_argument(
         "--scene", choices=("paper", "random"), default="paper", help="the paper's experiment or random scenes"
     )
     parser.add_argument("--num-scenes", type=int, default=1, help="with --scene random: how many (one folder each)")
     parser.add_argument("--seed", type=int, default=0, help="scene sampling and sensor noise seed")
-    parser.add_argument("--config", type=Path, default=None, help="YAML config (configs/sim.yaml)")
+    parser.add_argument("--config", type=Path, default=None, help="YAML config (default configs/sim.yaml)")
     parser.add_argument("--frames", type=int, default=None, help="frames per sequence (default: the config's 73)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     parser.add_argument("--ideal", action="store_true", help="switch every sensor effect off")
     parser.add_argument("--no-preview", action="store_true", help="skip the contact sheet and the animation")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier render in --out")
+    parser.add_argument("--print-config", action="store_true", help="print the resolved settings (YAML) and exit")
 
 
 def main(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     import torch
 
-    from dkpos.config import ConfigError, load_config
+    from dkpos.config import ConfigError, config_header, default_config_path, dump_config, load_config
     from dkpos.geometry.camera import KinectV1
     from dkpos.io.native import write_sequence
     from dkpos.outputs import OutputError, output_folder
@@ -40,18 +49,28 @@ def main(args: argparse.Namespace) -> int:
     from dkpos.sim.scene import SceneBatch, default_scene, sample_scenes
     from dkpos.sim.sensor import SensorModel
 
+    if args.num_scenes < 1 or (args.frames is not None and args.frames < 1):
+        print("dkpos render: --num-scenes and --frames must be >= 1", file=sys.stderr)
+        return 2
+    overrides = list(args.set) + ([] if args.frames is None else [f"scene.num_frames={args.frames}"])
     try:
-        cfg = load_config(SimConfig, args.config, args.set)
+        cfg = load_config(
+            SimConfig, args.config if args.config is not None else default_config_path(CONFIG_NAME), overrides
+        )
     except ConfigError as e:
         print(f"dkpos render: {e}", file=sys.stderr)
         return 2
-    if args.frames is not None:
-        cfg.scene.num_frames = args.frames
-    if args.num_scenes < 1 or cfg.scene.num_frames < 1:
-        print("dkpos render: --num-scenes and --frames must be >= 1", file=sys.stderr)
+    if args.ideal:
+        cfg = replace(cfg, sensor=SensorModel.ideal())
+    text = dump_config(cfg, config_header("dkpos render", "file, --set, --frames, then --ideal"))
+    if args.print_config:
+        print(text, end="")
+        return 0
+    if args.out is None:
+        print("dkpos render: --out is required (the output folder)", file=sys.stderr)
         return 2
     camera = KinectV1().with_depth_model(cfg.depth_model)
-    sensor = SensorModel.ideal() if args.ideal else cfg.sensor
+    sensor = cfg.sensor
     try:
         render_camera = downscaled_camera(camera, cfg.image_scale)
     except ValueError as e:
@@ -75,6 +94,7 @@ def main(args: argparse.Namespace) -> int:
     lines = []
     try:
         with output_folder(args.out, overwrite=args.overwrite, option="--out") as out:
+            (out / "config.yaml").write_text(text)
             seq = renderer.render_sequence(batch, generator=torch.Generator().manual_seed(args.seed), fps=cfg.fps)
             for i in range(len(scenes)):
                 name = "" if len(scenes) == 1 else f"scene_{i:03d}"
