@@ -1,6 +1,6 @@
 """Simulator: dkpos.sim's batched torch ray caster against Open3D's (Embree) ray caster.
 
-The issue asks that rendering the paper's 73 frames of 640x480 for one scene take well under
+The target: rendering the paper's 73 frames of 640x480 for one scene take well under
 the 2.4 s those frames last at 30 fps, on 2 CPU cores. Rows:
 
 - ``sequence 73 x 640x480``: ``Renderer.render_sequence`` of the paper's scene (RGB shading,
@@ -101,7 +101,7 @@ def row(name: str, ours: float, peer: float | None, extra: str = "") -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="16 frames, fewer repeats, no dataset row")
-    ap.add_argument("--threads", type=int, default=2, help="torch CPU threads (the issue's target: 2 cores)")
+    ap.add_argument("--threads", type=int, default=2, help="torch CPU threads (the target machine: 2 cores)")
     ap.add_argument("--repeat", type=int, default=None)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Train the positioning chain end to end and run issue 10's calibration experiment.
+"""Train the positioning chain end to end and run the miscalibration experiment.
 
     python train/train_end_to_end.py                           # configs/end_to_end.yaml
     python train/train_end_to_end.py --quick                   # a tiny run to check the setup

@@ -1,4 +1,4 @@
-"""Geometry: SE(3) transforms, the Kinect v1 camera model, point clouds, surfaces."""
+"""Geometry: SE(3) transforms, the Kinect v1 camera model, point clouds, primitive and sphere fits, surfaces."""
 
 from dkpos.geometry.camera import (
     DepthModel,
@@ -6,13 +6,14 @@ from dkpos.geometry.camera import (
     backproject,
     depth_step,
     depth_to_raw,
+    lift_pixels,
+    mask_points,
     pixel_to_point,
     project,
     raw_to_depth,
     register_depth,
 )
 from dkpos.geometry.cloud import (
-    average_distance_simplify,
     camera_pose_on_arm,
     cloud_centroid,
     neighbour_mean_distance,
@@ -30,9 +31,11 @@ from dkpos.geometry.fitting import (
     fit_sphere,
     primitive_centroid,
     select_primitive,
-    support_height,
 )
 from dkpos.geometry.neighbors import knn, knn_self, organized_knn_sum
+from dkpos.geometry.simplify import average_distance_simplify
+from dkpos.geometry.spheres import fit_sphere_known_radius, fit_sphere_robust
+from dkpos.geometry.support import support_height
 from dkpos.geometry.surface import (
     cloud_sdf_grid,
     estimate_normals,
@@ -46,14 +49,19 @@ from dkpos.geometry.surface import (
 )
 from dkpos.geometry.transforms import (
     axis_angle_to_matrix,
+    check_rigid,
     compose,
     invert,
     make_transform,
     matrix_to_axis_angle,
+    matrix_to_quaternion,
+    pose_error,
+    quaternion_to_matrix,
     rot_x,
     rot_y,
     rot_z,
     rotation_part,
+    se3_exp,
     skew,
     transform_points,
     translation,
@@ -70,6 +78,13 @@ __all__ = [
     "raw_to_depth",
     "depth_step",
     "pixel_to_point",
+    "lift_pixels",
+    "mask_points",
+    "fit_sphere_known_radius",
+    "fit_sphere_robust",
+    "se3_exp",
+    "pose_error",
+    "check_rigid",
     "register_depth",
     "knn",
     "knn_self",
@@ -105,6 +120,8 @@ __all__ = [
     "invert",
     "make_transform",
     "matrix_to_axis_angle",
+    "matrix_to_quaternion",
+    "quaternion_to_matrix",
     "rot_x",
     "rot_y",
     "rot_z",

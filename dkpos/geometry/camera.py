@@ -24,6 +24,7 @@ from torch import Tensor
 
 from dkpos._checks import check_finite, check_floating, check_same_device, check_shape, check_tensor
 from dkpos.config import Finite, NonNegative, Positive, Range, check_fields, check_rule
+from dkpos.paper import DEPTH_H, DEPTH_K_M, DEPTH_L, DEPTH_O_M
 
 __all__ = [
     "DepthModel",
@@ -35,6 +36,8 @@ __all__ = [
     "pixel_to_point",
     "register_depth",
     "depth_step",
+    "lift_pixels",
+    "mask_points",
 ]
 
 RAW_INVALID = 2047  # the Kinect's "no reading" code
@@ -52,10 +55,10 @@ class DepthModel:
     """
 
     kind: Literal["tan", "inverse"] = "tan"
-    H: Positive = 3.5e-4  # rad per raw step (paper)
-    K: Positive = 0.1236  # m (paper: 12.36 cm)
-    O: Finite = 0.037  # m (paper: 3.7 cm)
-    L: Finite = 1.18  # rad (paper)
+    H: Positive = DEPTH_H  # rad per raw step (paper)
+    K: Positive = DEPTH_K_M  # m (paper: 12.36 cm)
+    O: Finite = DEPTH_O_M  # m (paper: 3.7 cm)
+    L: Finite = DEPTH_L  # rad (paper)
     a: Finite = -0.0030711016  # 1/m per raw step (Burrus), non-zero
     b: Finite = 3.3309495161  # 1/m (Burrus)
     min_depth: NonNegative = 0.4  # m, nearest usable Kinect v1 reading
@@ -388,3 +391,46 @@ def register_depth(
     out = out.scatter_reduce(0, lin[ok], z[ok], "amin", include_self=True)
     out = torch.where(torch.isfinite(out), out, torch.full_like(out, math.nan))
     return out.view(B, 1, h, w)
+
+
+def lift_pixels(uv: Tensor, z: Tensor, camera: KinectV1) -> Tensor:
+    """Camera-frame points ``(N,3)`` of pixels ``uv (N,2)`` (u = column, v = row) at depth ``z (N,)`` (m).
+
+    The pinhole inverse of :func:`project`; differentiable in ``uv`` and ``z``.
+    """
+    return torch.stack([(uv[:, 0] - camera.cx) / camera.fx * z, (uv[:, 1] - camera.cy) / camera.fy * z, z], -1)
+
+
+def mask_points(
+    mask: Tensor, depth: Tensor, camera: KinectV1, offset: tuple[int, int] = (0, 0)
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The camera-frame points of the pixels of small masks, packed: O(pixels selected), no full-frame sort.
+
+    Args:
+        mask: ``(N,1,H,W)`` bool; the masks may cover an image window whose top-left pixel is ``offset`` (u, v).
+        depth: ``(N,1,H,W)`` metric depth of the same window (m).
+        camera: the depth camera's intrinsics.
+        offset: ``(u, v)`` of the window's top-left pixel in the camera image.
+
+    Returns:
+        ``(points (N,P,3) float64, valid (N,P) bool, index (N,P) int64)``: ``P`` the largest pixel count of a
+        mask (at least 1); ``index`` the flat pixel index in the window (0 where not valid), to gather other
+        per-pixel values at the same points.
+    """
+    N, _, H, W = mask.shape
+    n, pix = mask.reshape(N, H * W).nonzero(as_tuple=True)
+    counts = torch.bincount(n, minlength=N)
+    P = max(int(counts.max()) if n.numel() else 0, 1)
+    start = torch.cumsum(counts, 0) - counts
+    slot = torch.arange(n.numel(), device=mask.device) - start[n]
+    z = depth.reshape(N, H * W)[n, pix].to(torch.float64)
+    u = (pix % W).to(torch.float64) + offset[0]
+    v = torch.div(pix, W, rounding_mode="floor").to(torch.float64) + offset[1]
+    xyz = torch.stack([(u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z], -1)
+    pts = torch.zeros(N, P, 3, dtype=torch.float64, device=mask.device)
+    valid = torch.zeros(N, P, dtype=torch.bool, device=mask.device)
+    index = torch.zeros(N, P, dtype=torch.int64, device=mask.device)
+    pts[n, slot] = xyz
+    valid[n, slot] = True
+    index[n, slot] = pix
+    return pts, valid, index

@@ -13,6 +13,7 @@ import torch
 from torch import Tensor
 
 from dkpos._checks import check_shape
+from dkpos.paper import SOR_NEIGHBOURS, SOR_STD_MUL
 
 __all__ = [
     "to_open3d_pointcloud",
@@ -105,7 +106,9 @@ def write_triangle_mesh(path: str | os.PathLike, vertices: Tensor, faces: Tensor
         raise OSError(f"path: Open3D could not write {str(path)!r}")
 
 
-def remove_statistical_outlier_open3d(points: Tensor, valid: Tensor | None = None, k: int = 25, std_mul: float = 4.0):
+def remove_statistical_outlier_open3d(
+    points: Tensor, valid: Tensor | None = None, k: int = SOR_NEIGHBOURS, std_mul: float = SOR_STD_MUL
+):
     """Open3D's statistical outlier removal with the paper's (PCL) ``k``: keep mask ``(N,)`` bool.
 
     Calls ``remove_statistical_outlier(nb_neighbors=k + 1, std_ratio=std_mul)``

@@ -20,6 +20,7 @@ import torch
 from torch import Tensor
 
 from dkpos._checks import check_finite, check_floating, check_same_device, check_same_dtype, check_shape
+from dkpos.config import RIGID_TOLERANCE
 
 __all__ = [
     "make_transform",
@@ -36,6 +37,8 @@ __all__ = [
     "vee",
     "axis_angle_to_matrix",
     "matrix_to_axis_angle",
+    "quaternion_to_matrix",
+    "matrix_to_quaternion",
 ]
 
 
@@ -249,3 +252,121 @@ def matrix_to_axis_angle(R: Tensor) -> Tensor:
 
     out = torch.where(small[..., None], out_small, out_general)
     return torch.where(near_pi[..., None], out_pi, out)
+
+
+# Quaternions are ``(...,4)`` in the order ``(x, y, z, w)``: the scalar part last, as TUM RGB-D's
+# ``groundtruth.txt`` (``qx qy qz qw``), ROS and ``scipy.spatial.transform.Rotation`` store them. A unit
+# quaternion ``q`` rotates ``v`` to ``q v q*`` (Hamilton product); ``q`` and ``-q`` are the same rotation.
+
+
+def quaternion_to_matrix(q: Tensor) -> Tensor:
+    """Quaternions ``(...,4)`` ``(x, y, z, w)`` -> rotation matrices ``(...,3,3)``.
+
+    ``q`` is normalised first, so any non-zero multiple of a unit quaternion
+    gives its rotation (a motion-capture file rounds its quaternions); a zero
+    quaternion, which is no rotation, is refused (``ValueError``).
+    """
+    _check_param("q", q, ["...", 4])
+    x, y, z, w = q.unbind(-1)
+    norm = (x * x + y * y + z * z + w * w).sqrt()
+    if bool((norm == 0).any()):
+        raise ValueError("q: expected non-zero quaternions, got a zero one (it is no rotation)")
+    x, y, z, w = x / norm, y / norm, z / norm, w / norm
+    rows = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ]
+    return torch.stack([torch.stack(r, dim=-1) for r in rows], dim=-2)
+
+
+def matrix_to_quaternion(R: Tensor) -> Tensor:
+    """Rotation matrices ``(...,3,3)`` -> unit quaternions ``(...,4)`` ``(x, y, z, w)`` with ``w >= 0``.
+
+    Shepperd's method: of ``4w^2, 4x^2, 4y^2, 4z^2`` (linear in the diagonal
+    of ``R``) the largest is taken first and the other three components are
+    divided by it, so the result is accurate for every rotation, at 0 and at
+    pi included. The four candidates sum to 4, so the divisor is at least 2.
+    ``R`` should be a rotation; the result is normalised either way. At
+    ``w = 0`` (a half turn) ``q`` and ``-q`` both have ``w >= 0`` and either
+    may come back.
+    """
+    _check_param("R", R, ["...", 3, 3])
+    m00, m01, m02 = R[..., 0, 0], R[..., 0, 1], R[..., 0, 2]
+    m10, m11, m12 = R[..., 1, 0], R[..., 1, 1], R[..., 1, 2]
+    m20, m21, m22 = R[..., 2, 0], R[..., 2, 1], R[..., 2, 2]
+    cand = torch.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
+    k = cand.argmax(-1)
+    s = cand.gather(-1, k[..., None])[..., 0].sqrt() * 2  # 4 |largest component|, >= 2
+    # (w, x, y, z) computed from each candidate; row k is the accurate one
+    wxyz = torch.stack(
+        [
+            torch.stack([s / 4, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s], -1),
+            torch.stack([(m21 - m12) / s, s / 4, (m01 + m10) / s, (m02 + m20) / s], -1),
+            torch.stack([(m02 - m20) / s, (m01 + m10) / s, s / 4, (m12 + m21) / s], -1),
+            torch.stack([(m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, s / 4], -1),
+        ],
+        -2,
+    )
+    w, x, y, z = wxyz.gather(-2, k[..., None, None].expand(*k.shape, 1, 4))[..., 0, :].unbind(-1)
+    norm = (x * x + y * y + z * z + w * w).sqrt()
+    q = torch.stack([x, y, z, w], -1) / norm[..., None]
+    return torch.where(q[..., 3:] < 0, -q, q)
+
+
+def se3_exp(xi: Tensor) -> Tensor:
+    """The SE(3) exponential of twists ``xi (...,6) = (v, w)`` (m, rad) -> ``(...,4,4)``.
+
+    ``R = exp([w]x)`` (Rodrigues), ``t = V v`` with ``V = I + (1 - cos)/th^2 [w]x + (th - sin)/th^3 [w]x^2``;
+    the series below a small angle keep it exact and differentiable at ``xi = 0`` (where it is I).
+    A camera correction ``T_base_cam @ se3_exp(xi)`` moves the camera in its own frame.
+    """
+    check_shape("xi", xi, ["...", 6], expected="(...,6)")
+    check_floating("xi", xi)
+    v, w = xi[..., :3], xi[..., 3:]
+    th2 = (w * w).sum(-1)
+    small = th2 < 1e-6
+    th2s = torch.where(small, torch.ones_like(th2), th2)
+    th = th2s.sqrt()
+    b = torch.where(small, 0.5 - th2 / 24, (1 - torch.cos(th)) / th2s)
+    c = torch.where(small, 1.0 / 6 - th2 / 120, (th - torch.sin(th)) / (th2s * th))
+    K = skew(w)
+    eye = torch.eye(3, dtype=xi.dtype, device=xi.device).expand(K.shape)
+    V = eye + b[..., None, None] * K + c[..., None, None] * (K @ K)
+    R = axis_angle_to_matrix(w)
+    t = (V @ v[..., None])[..., 0]
+    top = torch.cat([R, t[..., None]], -1)
+    bottom = torch.zeros(*xi.shape[:-1], 1, 4, dtype=xi.dtype, device=xi.device)
+    bottom[..., 0, 3] = 1.0
+    return torch.cat([top, bottom], -2)
+
+
+def pose_error(T_a: Tensor, T_b: Tensor) -> tuple[Tensor, Tensor]:
+    """Translation (m) and rotation angle (rad) between poses ``(...,4,4)``: ``(...,)`` each."""
+    check_shape("T_a", T_a, ["...", 4, 4])
+    check_shape("T_b", T_b, ["...", 4, 4])
+    dt = (T_a[..., :3, 3] - T_b[..., :3, 3]).norm(dim=-1)
+    R = T_a[..., :3, :3].transpose(-1, -2) @ T_b[..., :3, :3]
+    cos = ((R.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1, 1)
+    return dt, torch.acos(cos)
+
+
+def check_rigid(name: str, T: Tensor, tol: float = RIGID_TOLERANCE) -> None:
+    """Refuse poses ``(B,4,4)`` that are not finite rigid transforms, naming the first bad one.
+
+    Rigid: an orthonormal rotation (``|R^T R - I| <= tol``, ``det R > 0``) and the last row ``0 0 0 1``; the
+    tolerance is the config's (:data:`dkpos.config.RIGID_TOLERANCE`), so a pose the YAML check accepts passes.
+    """
+    check_shape(name, T, ["B", 4, 4], expected="(B,4,4)")
+    T = T.to(torch.float64)
+    bad_finite = ~torch.isfinite(T).flatten(1).all(1)
+    R = T[:, :3, :3]
+    eye = torch.eye(3, dtype=T.dtype, device=T.device)
+    ortho = (R.transpose(-1, -2) @ R - eye).abs().flatten(1).amax(1) <= tol
+    det = torch.linalg.det(R) > 0
+    last = (T[:, 3] - torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=T.dtype, device=T.device)).abs().amax(1) <= 1e-9
+    bad = bad_finite | ~(ortho & det & last)
+    if bool(bad.any()):
+        b = int(bad.nonzero()[0])
+        what = "NaN or inf" if bool(bad_finite[b]) else "not a rigid transform (orthonormal rotation, last row 0 0 0 1)"
+        raise ValueError(f"{name}: sequence {b}'s camera pose is {what}")

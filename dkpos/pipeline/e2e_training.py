@@ -1,4 +1,4 @@
-"""End-to-end training on Lightning, and the calibration experiment of issue 10.
+"""End-to-end training on Lightning, and the miscalibration experiment.
 
 - :class:`SimulatedSequences`: simulated sequences with ground truth, rendered once (a short, strided
   piece of each scene's approach), each carrying the camera pose the pipeline *believes*;
@@ -28,8 +28,10 @@ from torch import Tensor
 
 from dkpos.config import NON_EMPTY, Count, Fraction, NonNegative, Positive, Range, Seed, check_fields, check_rule
 from dkpos.geometry.camera import KinectV1
-from dkpos.pipeline.end_to_end import EndToEndConfig, EndToEndPositioning, camera_error, se3_exp
+from dkpos.geometry.transforms import pose_error, se3_exp
+from dkpos.pipeline.end_to_end import EndToEndConfig, EndToEndPositioning
 from dkpos.pipeline.positioning import PipelineConfig, PositioningPipeline
+from dkpos.sim import Renderer, SceneBatch, downscaled_camera, sample_scenes
 from dkpos.types import RGBDSequence
 
 __all__ = [
@@ -78,7 +80,7 @@ class DataConfig:
 
 @dataclass
 class MiscalibrationConfig:
-    """How the starting pipeline is wrong (issue 10: 3 cm and 3 degrees, thresholds off by 50%)."""
+    """How the starting pipeline is wrong (the experiment: 3 cm and 3 degrees, thresholds off by 50%)."""
 
     translation_m: Annotated[float, Range(ge=0, le=1)] = 0.03  # camera position error (m)
     rotation_deg: Annotated[float, Range(ge=0, le=180)] = 3.0  # camera rotation error (degrees)
@@ -124,8 +126,6 @@ class ExperimentConfig:
 
 def camera_for(downscale: int) -> KinectV1:
     """The Kinect v1 at ``640x480 / downscale`` (see :func:`dkpos.sim.downscaled_camera`)."""
-    from dkpos.sim import downscaled_camera
-
     return downscaled_camera(KinectV1(), int(downscale))
 
 
@@ -171,8 +171,6 @@ class SimulatedSequences(torch.utils.data.Dataset):
         camera_error: Tensor | None = None,
         sensor_seed: int = 0,
     ):
-        from dkpos.sim import Renderer, SceneBatch, sample_scenes
-
         if n < 1 or num_frames < 3 or stride < 1:
             raise ValueError(f"n, num_frames, stride: expected >= 1, >= 3, >= 1, got {n}, {num_frames}, {stride}")
         if (num_frames - 1) * stride >= 73:
@@ -270,7 +268,7 @@ class E2ELightningModule(pl.LightningModule):
             self.log(
                 f"{prefix}/{k}", v.detach(), on_step=on_step, on_epoch=not on_step, batch_size=bs, prog_bar=k == "total"
             )
-        dt, dr = camera_error(self.model.corrected_camera(batch["T_believed"]), batch["T_base_cam"])
+        dt, dr = pose_error(self.model.corrected_camera(batch["T_believed"]), batch["T_base_cam"])
         self.log(f"{prefix}/camera_error_mm", dt.mean() * 1000, on_step=on_step, on_epoch=not on_step, batch_size=bs)
         self.log(
             f"{prefix}/camera_error_deg", torch.rad2deg(dr.mean()), on_step=on_step, on_epoch=not on_step, batch_size=bs
@@ -289,7 +287,7 @@ class E2ELightningModule(pl.LightningModule):
         lv = self.model.learned_values()
         self.log("learned/motion_threshold", lv["motion_threshold"], on_step=True, batch_size=1)
         self.log("learned/target_threshold", lv["target_threshold"], on_step=True, batch_size=1)
-        dt, dr = camera_error(self.model.corrected_camera(batch["T_believed"]), batch["T_base_cam"])
+        dt, dr = pose_error(self.model.corrected_camera(batch["T_believed"]), batch["T_base_cam"])
         self.history.append(
             {
                 "step": int(self.global_step),
@@ -329,7 +327,6 @@ def _seq_of(ds: SimulatedSequences) -> tuple[RGBDSequence, Tensor]:
 def evaluate_hard(
     pipeline: PositioningPipeline,
     sequences: SimulatedSequences,
-    camera_correction: Tensor | None = None,
     closed_loop: bool = True,
     batch: int = 6,
     sensor_seed: int = 12345,
@@ -337,9 +334,8 @@ def evaluate_hard(
     """The hard pipeline on held-out data: open-loop estimation errors and closed-loop positioning.
 
     Args:
-        pipeline: the (possibly re-calibrated) hard pipeline.
+        pipeline: the pipeline (run in hard mode; its own camera correction applies).
         sequences: held-out :class:`SimulatedSequences` (their ``T_believed`` is the pose given).
-        camera_correction: ``(4,4)`` applied as ``T_believed @ correction`` (default none).
         closed_loop: also run :func:`~dkpos.pipeline.loop.run_closed_loop` on the same scenes.
         batch: scenes per closed-loop batch.
         sensor_seed: closed-loop sensor noise.
@@ -350,10 +346,9 @@ def evaluate_hard(
         target is not found counts with its final error too), ``success_rate``, per-scene lists.
     """
     from dkpos.pipeline.loop import run_closed_loop
-    from dkpos.sim import Renderer, SceneBatch
 
-    seq, T_bel = _seq_of(sequences)
-    T_use = T_bel if camera_correction is None else T_bel @ camera_correction.to(T_bel)
+    pipeline.set_soft(False)
+    seq, T_use = _seq_of(sequences)
     out = pipeline(seq, T_base_cam=T_use)
     gt = seq.ground_truth
     e_eec = (out.eec_base - gt["eec_base"]).norm(dim=-1)
@@ -437,12 +432,12 @@ def train_end_to_end(
 
 
 def run_experiment(cfg: ExperimentConfig, out_dir: Path | None = None, progress: bool = True, log=print) -> dict:
-    """Issue 10's experiment: well-calibrated vs mis-calibrated vs after end-to-end training.
+    """The miscalibration experiment: well-calibrated vs mis-calibrated vs after end-to-end training.
 
     The mis-calibrated pipeline believes every camera at ``T_true @ D`` (``D``: ``miscalibration``)
     and has its thresholds scaled by ``threshold_factor``; the end-to-end model starts from it, is
-    trained on ``data.train_scenes`` sequences, and its values are written back into the hard
-    pipeline, which is then evaluated on ``eval_scenes`` held-out scenes (open and closed loop).
+    trained on ``data.train_scenes`` sequences in soft mode, and the same pipeline, back in hard mode, is
+    evaluated on ``eval_scenes`` held-out scenes (open and closed loop).
 
     Returns:
         ``{"well_calibrated": {...}, "miscalibrated": {...}, "trained": {...}, "learned": {...},
@@ -473,11 +468,10 @@ def run_experiment(cfg: ExperimentConfig, out_dir: Path | None = None, progress:
     t1 = time.perf_counter()
     module = train_end_to_end(model, dm, cfg.training, out_dir=out_dir, progress=progress)
     train_s = time.perf_counter() - t1
-    trained = PositioningPipeline(copy.deepcopy(bad_cfg))
-    corr = model.apply_to(trained)
-    res_trained = evaluate_hard(trained, heldout_bad, camera_correction=corr, batch=cfg.eval_batch)
+    res_trained = evaluate_hard(model.pipeline, heldout_bad, batch=cfg.eval_batch)  # the same modules, hard
     log(f"after training:  {_fmt(res_trained)}  ({train_s:.0f} s of training)")
-    dt, dr = camera_error(heldout_bad.data["T_believed"] @ corr, heldout_true.data["T_base_cam"])
+    corr = model.camera_correction().detach()
+    dt, dr = pose_error(heldout_bad.data["T_believed"] @ corr, heldout_true.data["T_base_cam"])
     summary = {
         "well_calibrated": res_good,
         "miscalibrated": res_bad,
@@ -517,24 +511,29 @@ def _fmt(r: dict) -> str:
     return s
 
 
-def plot_history(history: list[dict], figsize=(11.0, 3.6)):
-    """Training curves of :func:`run_experiment`'s ``history``: the loss, the soft-path errors (mm) and the
-    target threshold per step. Returns a matplotlib ``Figure``."""
+def plot_history(history: list[dict], figsize=(14.0, 3.6)):
+    """Training curves of :func:`run_experiment`'s ``history``: the loss, the soft-path errors (mm), the
+    camera pose error (mm and degrees) and the target threshold per step. Returns a matplotlib ``Figure``."""
     from matplotlib.figure import Figure
 
     if not history:
         raise ValueError("history: expected at least one training step, got none")
     step = [h["step"] for h in history]
     fig = Figure(figsize=figsize, layout="constrained")
-    ax = fig.subplots(1, 3)
+    ax = fig.subplots(1, 4)
     ax[0].semilogy(step, [h["loss"] for h in history], color="k")
     ax[0].set(title="training loss", xlabel="step")
     for key, label in (("observation_mm", "EEC (gripper fit)"), ("eec_mm", "EEC (filtered)"), ("tc_mm", "TC")):
         ax[1].plot(step, [h[key] for h in history], label=label)
     ax[1].set(title="soft-path base-frame error", xlabel="step", ylabel="mm")
     ax[1].legend(fontsize=8)
-    ax[2].plot(step, [h["target_threshold"] for h in history], color="tab:purple")
-    ax[2].set(title="segmentation threshold", xlabel="step", ylabel="grey level")
+    ax[2].plot(step, [h["camera_error_mm"] for h in history], color="tab:blue")
+    ax[2].set(title="camera pose error", xlabel="step", ylabel="translation (mm)")
+    deg = ax[2].twinx()
+    deg.plot(step, [h["camera_error_deg"] for h in history], color="tab:orange")
+    deg.set_ylabel("rotation (deg)", color="tab:orange")
+    ax[3].plot(step, [h["target_threshold"] for h in history], color="tab:purple")
+    ax[3].set(title="segmentation threshold", xlabel="step", ylabel="grey level")
     return fig
 
 

@@ -24,6 +24,9 @@ from torch import Tensor
 
 from dkpos.config import Count, Range, Seed, check_fields
 from dkpos.pipeline.positioning import PipelineConfig, Status
+from dkpos.sim import Renderer, SceneBatch, sample_scenes
+from dkpos.sim.scene import scene_seed
+from dkpos.tracking import ParticleFilterConfig
 
 __all__ = [
     "EvaluationConfig",
@@ -46,15 +49,14 @@ class EvaluationConfig:
     devices: Annotated[int, Range(ge=1, le=1024)] = 1  # processes (CPU, gloo) or GPUs
     accelerator: Literal["cpu", "gpu", "cuda", "mps", "tpu", "hpu", "auto"] = "cpu"  # Lightning's names
     sensor_seed: Seed = 12345
-    pipeline: PipelineConfig = field(default_factory=PipelineConfig)
+    # the filter this evaluation has always run (a constant-velocity state); `dkpos run` runs the paper's
+    # position state
+    pipeline: PipelineConfig = field(
+        default_factory=lambda: PipelineConfig(tracking=ParticleFilterConfig(motion_model="position_velocity"))
+    )
 
     def __post_init__(self) -> None:
         check_fields(self)
-
-
-def scene_seed(seed: int, index: int) -> int:
-    """The seed of scene ``index`` in a run with ``seed`` (a large odd multiplier keeps runs apart)."""
-    return int(seed) * 1_000_003 + int(index)
 
 
 class SceneBatches(torch.utils.data.Dataset):
@@ -76,7 +78,6 @@ class SceneBatches(torch.utils.data.Dataset):
 def evaluate_batch(pipeline, renderer, indices: Tensor, cfg: EvaluationConfig) -> list[dict]:
     """Closed-loop positioning of the scenes ``indices``; one result dict per scene."""
     from dkpos.pipeline.loop import run_closed_loop
-    from dkpos.sim import SceneBatch, sample_scenes
 
     scenes = [sample_scenes(1, seed=scene_seed(cfg.seed, int(i)))[0] for i in indices]
     batch = SceneBatch.from_scenes(scenes)
@@ -117,7 +118,6 @@ class EvaluationModule(pl.LightningModule):
 
     def setup(self, stage: str) -> None:
         from dkpos.pipeline.positioning import PositioningPipeline
-        from dkpos.sim import Renderer
 
         self.pipeline = PositioningPipeline(self.cfg.pipeline)
         self.renderer = Renderer()

@@ -65,7 +65,7 @@ def run_closed_loop(
     """Position the arm on the target in each of B simulated scenes.
 
     Args:
-        pipeline: the perception + control chain.
+        pipeline: the perception + control chain (run in hard mode).
         renderer: a :class:`dkpos.sim.Renderer` (its arm is the true robot).
         scenes: a :class:`dkpos.sim.SceneBatch`.
         q0: ``(B,n)`` start joints; default each scene's trajectory start.
@@ -87,79 +87,115 @@ def run_closed_loop(
     session = pipeline.start(
         B, renderer.camera, true_T if T_base_cam is None else T_base_cam, keep_intermediates=keep_intermediates
     )
-    qs, eecs, eec_px = [], [], []
-    frames, depths = {}, {}
-    true_tc = true_tc_px = true_cls = None
-    out_of_reach = torch.zeros(B, dtype=torch.bool)
-    moved = torch.zeros(B, dtype=torch.int64)
+    rec = _Record(keep_frames)
+    mover = _Mover(pipeline, B)
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=cfg.max_frames, desc="closed loop", unit="frame")
-    last_frame = None
     for t in range(cfg.max_frames):
         frame = renderer.render(scenes, q.to(scenes.dtype), generator=generator)
-        gt = frame.ground_truth
         session.observe(frame.rgb, frame.raw_depth, q)
-        qs.append(q.clone())
-        eecs.append(gt["eec_base"].to(torch.float64))
-        eec_px.append(gt["eec_px"].to(torch.float64))
-        if true_tc is None:
-            true_tc, true_tc_px, true_cls = gt["tc_base"].to(torch.float64), gt["tc_px"], gt["target_class"]
-        if t in keep_frames:
-            frames[t] = frame.rgb.clone()
-            depths[t] = gt["depth"].clone()
-        last_frame = frame
+        rec.add(t, frame, q)
         if bar is not None:
             bar.update(1)
         if not session.target_ready:
             continue
-        target_ok = session.target.ok
         if t == cfg.max_frames - 1:
             break
-        # A target the arm cannot reach at all is reported, not chased.
-        goal = session.current_goal()
-        reach = paper_arm_ik_position(goal, q_ref=q, chain=pipeline.arm).valid  # NaN goal: not valid
-        out_of_reach |= target_ok & ~session.has_measurement & ~reach
-        active = target_ok & ~session.positioned & ~out_of_reach & torch.isfinite(goal).all(-1)
-        step = control_step(pipeline.arm, q, goal, cfg, active)
-        moved += (step.q - q).abs().amax(-1).gt(1e-9).to(torch.int64)
-        q = step.q
-        done = session.positioned | ~target_ok | out_of_reach
-        if bool(done.all()):
+        q = mover.step(session, q)
+        if bool((session.positioned | ~session.target.ok | mover.out_of_reach).all()):
             break
     if bar is not None:
         bar.close()
-    if -1 in keep_frames and last_frame is not None:
-        frames[-1] = last_frame.rgb.clone()
-        depths[-1] = last_frame.ground_truth["depth"].clone()
-    out = session.finish(out_of_reach=out_of_reach)
-    q_all = torch.stack(qs, 1)
-    true_eec = torch.stack(eecs, 1)
-    true_err = true_eec - true_tc[:, None]
-    final_true = true_err[:, -1]
-    final_est = session.estimated_error
-    permissible = pipeline.permissible.to(final_true.dtype)
-    success = (final_true.abs() <= permissible).all(-1)
-    never_moved = moved < cfg.min_motion_frames
+    rec.finish()
+    out = session.finish(out_of_reach=mover.out_of_reach)
+    # an arm that never moved was never seen moving: not "not converged"
+    never_moved = mover.moved < cfg.min_motion_frames
     out.status = torch.where(
         never_moved & (out.status == int(Status.NOT_CONVERGED)),
         torch.full_like(out.status, int(Status.ARM_NOT_SEEN)),
         out.status,
     )
-    return LoopResult(
-        output=out,
-        q=q_all,
-        true_eec_base=true_eec,
-        true_tc_base=true_tc,
-        true_eec_px=torch.stack(eec_px, 1),
-        true_tc_px=true_tc_px,
-        true_error=true_err,
-        final_true_error=final_true,
-        final_estimated_error=final_est,
-        success=success,
-        true_class=true_cls,
-        frames=frames,
-        depth_frames=depths,
-    )
+    return rec.result(out, session.estimated_error, pipeline.permissible)
+
+
+class _Record:
+    """The ground truth and joints of every rendered frame, and the frames kept for figures."""
+
+    def __init__(self, keep_frames: tuple[int, ...]):
+        self.keep = keep_frames
+        self.qs: list[Tensor] = []
+        self.eecs: list[Tensor] = []
+        self.eec_px: list[Tensor] = []
+        self.frames: dict[int, Tensor] = {}
+        self.depths: dict[int, Tensor] = {}
+        self.tc = self.tc_px = self.cls = None
+        self.last = None
+
+    def add(self, t: int, frame, q: Tensor) -> None:
+        gt = frame.ground_truth
+        self.qs.append(q.clone())
+        self.eecs.append(gt["eec_base"].to(torch.float64))
+        self.eec_px.append(gt["eec_px"].to(torch.float64))
+        if self.tc is None:
+            self.tc, self.tc_px, self.cls = gt["tc_base"].to(torch.float64), gt["tc_px"], gt["target_class"]
+        if t in self.keep:
+            self.frames[t] = frame.rgb.clone()
+            self.depths[t] = gt["depth"].clone()
+        self.last = frame
+
+    def finish(self) -> None:
+        if -1 in self.keep and self.last is not None:
+            self.frames[-1] = self.last.rgb.clone()
+            self.depths[-1] = self.last.ground_truth["depth"].clone()
+
+    def result(self, out: PipelineOutput, estimated_error: Tensor, permissible: Tensor) -> LoopResult:
+        true_eec = torch.stack(self.eecs, 1)
+        true_err = true_eec - self.tc[:, None]
+        final_true = true_err[:, -1]
+        success = (final_true.abs() <= permissible.to(final_true.dtype)).all(-1)
+        return LoopResult(
+            output=out,
+            q=torch.stack(self.qs, 1),
+            true_eec_base=true_eec,
+            true_tc_base=self.tc,
+            true_eec_px=torch.stack(self.eec_px, 1),
+            true_tc_px=self.tc_px,
+            true_error=true_err,
+            final_true_error=final_true,
+            final_estimated_error=estimated_error,
+            success=success,
+            true_class=self.cls,
+            frames=self.frames,
+            depth_frames=self.depths,
+        )
+
+
+class _Mover:
+    """The control side of the loop: one IK step towards the current goal per frame."""
+
+    def __init__(self, pipeline: PositioningPipeline, batch: int):
+        self.pipeline = pipeline
+        self.out_of_reach = torch.zeros(batch, dtype=torch.bool)
+        self.moved = torch.zeros(batch, dtype=torch.int64)
+
+    def step(self, session, q: Tensor) -> Tensor:
+        """The next joints ``(B,n)`` from ``q``; a target the arm cannot reach at all is reported, not chased."""
+        p, cfg = self.pipeline, self.pipeline.cfg.control
+        target_ok = session.target.ok
+        goal = session.current_goal()
+        reach = _reachable(p, goal, q)  # NaN goal: not reachable
+        self.out_of_reach |= target_ok & ~session.has_measurement & ~reach
+        active = target_ok & ~session.positioned & ~self.out_of_reach & torch.isfinite(goal).all(-1)
+        step = control_step(p.robot if p.robot is not None else p.arm, q, goal, cfg, active)
+        self.moved += (step.q - q).abs().amax(-1).gt(1e-9).to(torch.int64)
+        return step.q
+
+
+def _reachable(p: PositioningPipeline, goal: Tensor, q: Tensor) -> Tensor:
+    """``(B,)`` bool: the arm's own IK reaches ``goal`` from ``q`` (the paper arm's closed form for a bare chain)."""
+    if p.robot is not None:
+        return p.robot.ik(p.arm, goal, q).converged
+    return paper_arm_ik_position(goal, q_ref=q, chain=p.arm).valid

@@ -24,33 +24,23 @@ Per frame ``t`` the session, for all B sequences at once:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Annotated, Literal
 
 import torch
 from torch import Tensor, nn
 
 from dkpos._checks import check_finite, check_shape
-from dkpos.config import NON_EMPTY, RIGID_TRANSFORM, Range, Seed, check_fields
-from dkpos.geometry.camera import KinectV1, raw_to_depth
-from dkpos.geometry.transforms import invert, transform_points
-from dkpos.kinematics import DHChain, paper_arm
-from dkpos.pipeline.control import ControlConfig
-from dkpos.pipeline.perception import (
-    EndEffectorConfig,
-    TargetConfig,
-    TargetEstimate,
-    check_raw_range,
-    lift_pixel,
-    motion_mask,
-    observe_end_effector,
-    perceive_target,
-    preprocess_gray,
-)
+from dkpos.geometry.camera import KinectV1, lift_pixels, raw_to_depth
+from dkpos.geometry.transforms import check_rigid, invert, se3_exp, transform_points
+from dkpos.kinematics import DHChain, Robot, paper_robot
+from dkpos.pipeline.config import PipelineConfig
+from dkpos.pipeline.end_effector import EndEffectorStage, MotionStage, check_raw_range
+from dkpos.pipeline.target import TargetEstimate, TargetStage
+from dkpos.recognition import Classifier, load_default_classifier
 from dkpos.tracking import ParticleFilter, ParticleFilterConfig
 from dkpos.types import RGBDSequence
-from dkpos.vision.config import SegmentConfig, VisionConfig
+from dkpos.vision import preprocess_gray
 
 __all__ = ["Status", "PipelineConfig", "PositioningPipeline", "PositioningSession", "PipelineOutput"]
 
@@ -65,42 +55,6 @@ class Status(IntEnum):
     ARM_NOT_SEEN = 4  # the end-effector was never observed (no motion, out of view)
 
 
-#: The paper's segmentation chain with our choices for what it leaves open: the target is the dark object
-#: (the simulator's targets are saturated and darker than table and wall), a fixed threshold between the
-#: two, and the Canny edges fused at full weight so object boundaries close the regions.
-_TARGET_SEGMENT = SegmentConfig(threshold="fixed", fixed_threshold=68.0, invert=True, fusion_alpha=1.0, fusion_beta=1.0)
-
-
-@dataclass
-class PipelineConfig:
-    """The whole chain (``configs/pipeline.yaml``)."""
-
-    vision: VisionConfig = field(default_factory=lambda: VisionConfig(segment=replace(_TARGET_SEGMENT)))
-    end_effector: EndEffectorConfig = field(default_factory=EndEffectorConfig)
-    target: TargetConfig = field(default_factory=TargetConfig)
-    # paper: M = 100, process noise covariance 10, measurement noise covariance 1 (pixels^2); ours: a
-    # constant-velocity state, since the arm moves several pixels per frame (see docs).
-    tracking: ParticleFilterConfig = field(
-        default_factory=lambda: ParticleFilterConfig(motion_model="position_velocity")
-    )
-    control: ControlConfig = field(default_factory=ControlConfig)
-    # paper, "Positioning experiment": maximum permissible errors 20, 25, 20 mm along x, y, z (each > 0).
-    permissible_mm: Annotated[tuple[float, float, float], Range(gt=0)] = (20.0, 25.0, 20.0)
-    # Camera pose T_base_cam (row-major 4x4 rigid transform, metres) when the data carries none; None: the data's.
-    T_base_cam: Annotated[list[list[float]] | None, Range(), RIGID_TRANSFORM] = None
-    classifier: Annotated[str | None, NON_EMPTY] = None  # checkpoint path; None: the model shipped with dkpos
-    # What re-aims the control goal: the frame's measured EEC (fresh), or the particle centre (the paper's
-    # EEC estimate, which lags a fast-moving arm). The particle centre is the reported EEC either way.
-    goal_from: Literal["measurement", "particle_centre"] = "measurement"
-    seed: Seed = 0
-    # True: forward() runs the soft, learnable chain (dkpos.pipeline.end_to_end) instead of the hard one, for
-    # end-to-end training; the closed loop and inference stay on the hard path.
-    differentiable: bool = False
-
-    def __post_init__(self) -> None:
-        check_fields(self)
-
-
 @dataclass
 class PipelineOutput:
     """Per-frame results of B sequences of T frames (base frame, metres, pixels).
@@ -112,7 +66,7 @@ class PipelineOutput:
         error_base: ``(B,T,3)`` estimated EEC - TC (NaN where unknown).
         status: ``(B,)`` int64 :class:`Status`.
         positioned_frame: ``(B,)`` int64, first frame counted as positioned (-1: never).
-        target: the :class:`~dkpos.pipeline.perception.TargetEstimate` (masks, clouds).
+        target: the :class:`~dkpos.pipeline.target.TargetEstimate` (masks, clouds).
         extras: intermediate products on request (motion masks, particles).
     """
 
@@ -132,41 +86,83 @@ class PipelineOutput:
 
 
 class PositioningPipeline(nn.Module):
-    """The paper's system: perception -> geometry -> error -> inverse kinematics.
+    """The paper's system as one chain of stage modules: perception -> geometry -> error -> inverse kinematics.
+
+    Stages (each an ``nn.Module`` whose thresholds, noise levels and corrections are frozen parameters):
+    ``motion`` (:class:`~dkpos.pipeline.end_effector.MotionStage`), ``end_effector``
+    (:class:`~dkpos.pipeline.end_effector.EndEffectorStage`), ``tracker``
+    (:class:`~dkpos.tracking.ParticleFilter`), ``target`` (:class:`~dkpos.pipeline.target.TargetStage`:
+    segmentation, recognition, localisation), ``camera_xi`` (the se(3) correction of the camera pose, the
+    lift to the base frame) and ``arm`` (the DH chain the control law inverts).
+
+    Hard mode (the default) is the inference path: bool masks, the arg-max choices, exact. Soft mode
+    (:meth:`set_soft`) makes every thresholding and choice differentiable, for end-to-end training
+    (:mod:`dkpos.pipeline.end_to_end`); unfreezing a parameter and training it changes the hard path too,
+    since both run the same modules.
 
     Args:
         cfg: the settings (defaults: the paper's values).
         classifier: a :class:`dkpos.recognition.Classifier` (default: the shipped model, or
             ``cfg.classifier``'s checkpoint).
-        arm: the arm's kinematic model (default :func:`~dkpos.kinematics.paper_arm`).
+        arm: the arm: a :class:`~dkpos.kinematics.Robot` (its chain, IK solver and size), or a bare
+            :class:`~dkpos.kinematics.DHChain` (solved by the control settings' IK); default the paper's arm of
+            ``cfg.arm`` (:func:`~dkpos.kinematics.paper_robot`).
     """
 
-    def __init__(self, cfg: PipelineConfig | None = None, classifier=None, arm: DHChain | None = None):
+    def __init__(self, cfg: PipelineConfig | None = None, classifier=None, arm: Robot | DHChain | None = None):
         super().__init__()
         self.cfg = cfg or PipelineConfig()
+        for name, sub in (("motion", self.cfg.vision.motion), ("segment", self.cfg.vision.segment)):
+            if sub.temperature is not None:
+                raise ValueError(
+                    f"vision.{name}.temperature: the pipeline's stages are hard or soft as a whole "
+                    f"(set_soft()); expected null, got {sub.temperature}"
+                )
         if classifier is None:
-            from dkpos.recognition import Classifier, load_default_classifier
-
             classifier = Classifier.load(self.cfg.classifier) if self.cfg.classifier else load_default_classifier()
-        self.classifier = classifier
-        self.arm = arm if arm is not None else paper_arm()
+        self.motion = MotionStage(self.cfg.vision.motion)
+        self.end_effector = EndEffectorStage(self.cfg.end_effector)
+        self.target = TargetStage(self.cfg.vision, self.cfg.target, classifier)
         self.tracker = ParticleFilter(self.cfg.tracking)
+        self.camera_xi = nn.Parameter(torch.zeros(6, dtype=torch.float64), requires_grad=False)
+        if arm is None:
+            arm = paper_robot(self.cfg.arm)
+        #: the robot record (None for a bare chain) and its kinematic chain, the DH model the control inverts
+        self.robot: Robot | None = arm if isinstance(arm, Robot) else None
+        self.arm: DHChain = arm.chain if isinstance(arm, Robot) else arm
+        self._hard_tracking: ParticleFilterConfig = self.cfg.tracking
+        self._soft_tracking: ParticleFilterConfig = self.cfg.tracking
+        self.soft = False
 
-    def end_to_end(self, cfg=None):
-        """The soft, learnable chain of this pipeline (:class:`~dkpos.pipeline.end_to_end.EndToEndPositioning`).
+    @property
+    def classifier(self):
+        """The target classifier (:class:`dkpos.recognition.Classifier`)."""
+        return self.target.recognition.classifier
 
-        Built on first use from the current settings (``cfg``: an
-        :class:`~dkpos.pipeline.end_to_end.EndToEndConfig`, default its defaults) and kept; passing a
-        ``cfg`` rebuilds it. Its parameters are its own: :meth:`EndToEndPositioning.apply_to` writes the
-        learned values back into this pipeline.
+    def set_soft(self, soft: bool = True, tracking: ParticleFilterConfig | None = None) -> PositioningPipeline:
+        """Switch every stage to the soft (differentiable) or the hard mode; returns ``self``.
+
+        ``tracking``: the particle filter's settings in soft mode (a differentiable resampling, e.g.
+        ``resampling="ot"``), kept for later ``set_soft(True)`` calls; the hard settings come back with
+        ``set_soft(False)``.
         """
-        from dkpos.pipeline.end_to_end import EndToEndPositioning
+        self.soft = bool(soft)
+        if tracking is not None:
+            self._soft_tracking = tracking
+        for stage in (self.motion, self.end_effector, self.target.segmentation, self.target.recognition):
+            stage.soft = self.soft
+        self.tracker.cfg = self._soft_tracking if self.soft else self._hard_tracking
+        return self
 
-        soft = self.__dict__.get("_soft")
-        if soft is None or cfg is not None:
-            soft = EndToEndPositioning(self, cfg)
-            self.__dict__["_soft"] = soft  # not a registered submodule: its state is not the pipeline's
-        return soft
+    def camera_pose(self, T_base_cam: Tensor) -> Tensor:
+        """``T_base_cam (B,4,4) @ exp(camera_xi)``: the believed camera pose with the learned correction.
+
+        Exactly ``T_base_cam`` while the correction is frozen at zero (the default).
+        """
+        xi = self.camera_xi
+        if not xi.requires_grad and not bool(xi.any()):
+            return T_base_cam
+        return T_base_cam.to(torch.float64) @ se3_exp(xi).to(T_base_cam.device)
 
     @property
     def permissible(self) -> Tensor:
@@ -180,16 +176,20 @@ class PositioningPipeline(nn.Module):
         generator: torch.Generator | None = None,
         keep_intermediates: bool = False,
     ) -> PositioningSession:
-        """A session for ``batch_size`` sequences seen by ``camera`` at ``T_base_cam`` ``(B,4,4)``."""
+        """A hard-mode session for ``batch_size`` sequences seen by ``camera`` at ``T_base_cam`` ``(B,4,4)``."""
+        if self.soft:
+            raise RuntimeError("start: a session runs the hard chain; call set_soft(False) first")
         if T_base_cam is None:
             if self.cfg.T_base_cam is None:
                 raise ValueError("T_base_cam: the data carries no camera pose and cfg.T_base_cam is not set")
             T_base_cam = torch.tensor(self.cfg.T_base_cam, dtype=torch.float64).expand(batch_size, 4, 4)
         check_shape("T_base_cam", T_base_cam, [batch_size, 4, 4], expected=f"({batch_size},4,4)")
-        _check_camera_pose(T_base_cam)
+        check_rigid("T_base_cam", T_base_cam)
         if generator is None:
             generator = torch.Generator().manual_seed(self.cfg.seed)
-        return PositioningSession(self, batch_size, camera, T_base_cam.to(torch.float64), generator, keep_intermediates)
+        with torch.no_grad():
+            T = self.camera_pose(T_base_cam.to(torch.float64))
+        return PositioningSession(self, batch_size, camera, T, generator, keep_intermediates)
 
     def forward(
         self,
@@ -198,24 +198,27 @@ class PositioningPipeline(nn.Module):
         q: Tensor | None = None,
         generator: torch.Generator | None = None,
         keep_intermediates: bool = False,
-    ) -> PipelineOutput:
+    ):
         """Open loop over a recorded or rendered sequence.
 
         Args:
             seq: ``B`` sequences of ``T`` frames.
-            T_base_cam: ``(B,4,4)``; default the sequence's ground truth, else ``cfg.T_base_cam``.
+            T_base_cam: ``(B,4,4)`` the believed camera pose; default the sequence's ground truth, else
+                ``cfg.T_base_cam``.
             q: ``(B,T,n)`` recorded joint angles, if any (enables the vision-corrected estimate).
 
         Returns:
-            :class:`PipelineOutput`; with ``cfg.differentiable`` the soft chain's
-            :class:`~dkpos.pipeline.end_to_end.E2EOutput` (see :meth:`end_to_end`).
+            hard mode: :class:`PipelineOutput`; soft mode: the differentiable
+            :class:`~dkpos.pipeline.soft.SoftOutput` (:func:`~dkpos.pipeline.soft.run_soft`).
         """
-        if self.cfg.differentiable:
-            return self.end_to_end()(
-                seq, T_base_cam=T_base_cam, q=q, generator=generator, keep_intermediates=keep_intermediates
-            )
+        if not isinstance(seq, RGBDSequence):
+            raise TypeError(f"seq: expected an RGBDSequence, got {type(seq).__name__}")
         if T_base_cam is None and "T_base_cam" in seq.ground_truth:
             T_base_cam = seq.ground_truth["T_base_cam"]
+        if self.soft:
+            from dkpos.pipeline.soft import run_soft
+
+            return run_soft(self, seq, T_base_cam=T_base_cam, q=q, generator=generator)
         B, T = seq.batch_size, seq.num_frames
         if q is not None:
             n = self.arm.n
@@ -225,23 +228,6 @@ class PositioningPipeline(nn.Module):
         for t in range(T):
             session.observe(seq.rgb[:, t], seq.raw_depth[:, t], None if q is None else q[:, t], follows=follows[:, t])
         return session.finish()
-
-
-def _check_camera_pose(T: Tensor) -> None:
-    """Refuse a camera pose that is not finite and rigid (it would turn every estimate into NaN or garbage)."""
-    T = T.to(torch.float64)
-    bad_finite = ~torch.isfinite(T).flatten(1).all(1)
-    R = T[:, :3, :3]
-    eye = torch.eye(3, dtype=T.dtype)
-    # float32 poses round-trip through YAML and recordings: 1e-4 accepts their round-off, not a skew.
-    ortho = (R.transpose(-1, -2) @ R - eye).abs().flatten(1).amax(1) <= 1e-4
-    det = torch.linalg.det(R) > 0
-    last = (T[:, 3] - torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=T.dtype)).abs().amax(1) <= 1e-9
-    bad = bad_finite | ~(ortho & det & last)
-    if bool(bad.any()):
-        b = int(bad.nonzero()[0])
-        what = "NaN or inf" if bool(bad_finite[b]) else "not a rigid transform (orthonormal rotation, last row 0 0 0 1)"
-        raise ValueError(f"T_base_cam: sequence {b}'s camera pose is {what}")
 
 
 class PositioningSession:
@@ -328,12 +314,9 @@ class PositioningSession:
         return self.p.arm.forward_kinematics(q.to(torch.float64))[:, :3, 3]
 
     def _run_target(self) -> None:
-        cfg = self.cfg.target
         depth = torch.cat(self._depths, dim=1)  # (B,K,H,W)
         up_cam = self.T_cam_base[:, :3, 2]  # base z axis seen from the camera
-        self.target = perceive_target(
-            self._first_rgb, depth, self.camera, self.p.classifier, self.cfg.vision, cfg, up_cam=up_cam
-        )
+        self.target = self.p.target(self._first_rgb, depth, self.camera, up_cam=up_cam)
         self.tc_cam = torch.where(
             self.target.ok[:, None], self.target.centroid.to(torch.float64), torch.full_like(self.tc_cam, math.nan)
         )
@@ -373,11 +356,9 @@ class PositioningSession:
         nan2 = torch.full((self.B, 2), math.nan, dtype=torch.float64)
         if len(self._gray) == 2 and self._prev is not None:
             prev_rgb, prev_raw, prev_q = self._prev
-            m = motion_mask(self._gray[0], self._gray[1], gray, self.cfg.vision.motion)
+            m = self.p.motion(self._gray[0], self._gray[1], gray)
             m = m & (self._run >= 3).view(-1, 1, 1, 1)  # the window t-2..t spans no gap
-            obs = observe_end_effector(
-                m, prev_rgb, prev_raw, self.camera, self.cfg.end_effector, depth_lut=self._depth_lut
-            )
+            obs = self.p.end_effector(m, prev_rgb, prev_raw, self.camera, depth_lut=self._depth_lut)
             uv = obs.uv.to(torch.float64)
             if self.pf_state is None:
                 self.pf_state = self.p.tracker.initial_state(
@@ -389,7 +370,7 @@ class PositioningSession:
             tracked = self.pf_state.tracked
             # The particle centre is the EEC pixel (paper); its depth is the latest fitted one.
             self._last_depth = torch.where(obs.valid, obs.point[:, 2], self._last_depth)
-            eec_cam = lift_pixel(center, self._last_depth, self.camera)
+            eec_cam = lift_pixels(center, self._last_depth, self.camera)
             eec_base = transform_points(self.T_base_cam, eec_cam)
             known = tracked & torch.isfinite(self._last_depth)
             eec_base = torch.where(known[:, None], eec_base, torch.full_like(eec_base, math.nan))

@@ -33,9 +33,18 @@ def check_mask(name: str, x: object) -> Tensor:
     return x
 
 
-def check_temperature(temperature: float | None) -> float | None:
+def check_temperature(temperature: float | Tensor | None) -> float | Tensor | None:
+    """A positive finite temperature: a float, or a scalar floating tensor (a learnable one stays a tensor)."""
     if temperature is None:
         return None
+    if isinstance(temperature, Tensor):
+        if temperature.dim() != 0 or not temperature.is_floating_point():
+            raise TypeError(
+                f"temperature: expected a scalar floating tensor, got {temperature.dtype} {tuple(temperature.shape)}"
+            )
+        if not bool(torch.isfinite(temperature) & (temperature > 0)):
+            raise ValueError(f"temperature: expected a positive finite value, got {float(temperature)}")
+        return temperature
     if isinstance(temperature, bool) or not isinstance(temperature, (int, float)):
         raise TypeError(f"temperature: expected a positive float or None, got {type(temperature).__name__}")
     if not temperature > 0 or temperature != temperature or temperature == float("inf"):

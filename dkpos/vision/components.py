@@ -20,11 +20,13 @@ labels (and ``cv2.connectedComponents``'s).
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
 from torch import Tensor
 
+from dkpos._checks import check_floating, check_shape
 from dkpos.vision._util import as_hard_mask, check_mask
 
 __all__ = [
@@ -34,6 +36,8 @@ __all__ = [
     "component_runs",
     "paint_runs",
     "sparse_pixel_roots",
+    "component_touching",
+    "soft_component_weights",
     "Runs",
 ]
 
@@ -246,3 +250,61 @@ def sparse_pixel_roots(flat: Tensor, h: int, w: int, connectivity: int = 8) -> T
         us.append(i)
         vs.append(pos[i])
     return _union_find(parent, torch.cat(us), torch.cat(vs))
+
+
+def component_touching(labels: Tensor, touch: Tensor) -> Tensor:
+    """The largest labelled component of each image that intersects ``touch``.
+
+    Args:
+        labels: ``(N,1,H,W)`` int64 component labels (0 = background), e.g. :func:`connected_components`.
+        touch: ``(N,1,H,W)`` bool.
+
+    Returns:
+        ``(N,1,H,W)`` bool, empty where no component meets ``touch`` (ties: the lowest label).
+    """
+    N = labels.shape[0]
+    flat = labels.reshape(N, -1)
+    L = int(flat.max()) + 1 if flat.numel() else 1
+    area = torch.zeros(N, L, dtype=torch.int64, device=labels.device).scatter_add_(1, flat, torch.ones_like(flat))
+    hit = torch.zeros(N, L, dtype=torch.int64, device=labels.device).scatter_add_(
+        1, flat, touch.reshape(N, -1).to(torch.int64)
+    )
+    area[:, 0] = 0
+    score = torch.where(hit > 0, area, torch.zeros_like(area))
+    best = score.argmax(1)
+    has = score.gather(1, best[:, None])[:, 0] > 0
+    return (labels == best[:, None, None, None]) & has[:, None, None, None]
+
+
+def soft_component_weights(labels: Tensor, soft: Tensor, temperature: float) -> Tensor:
+    """Per-pixel weights of a soft choice of the largest labelled component.
+
+    Component ``k`` of image ``b`` gets ``s_k = A_k^(1/t) / sum_j A_j^(1/t)``, ``A_k`` the sum of the
+    soft mask over it, so ``t -> 0`` picks the largest component and the choice is differentiable in
+    the soft mask.
+
+    Args:
+        labels: ``(B,1,H,W)`` int64 component labels (0 = background), e.g. ``connected_components``.
+        soft: ``(B,1,H,W)`` floating soft mask in [0,1].
+        temperature: ``t`` > 0.
+
+    Returns:
+        ``(B,1,H,W)`` ``s_{label(p)}`` (0 on the background).
+    """
+    check_shape("labels", labels, ["B", 1, "H", "W"], expected="(B,1,H,W)")
+    check_shape("soft", soft, [labels.shape[0], 1, labels.shape[2], labels.shape[3]], expected="(B,1,H,W)")
+    check_floating("soft", soft)
+    if not temperature > 0:
+        raise ValueError(f"temperature: expected > 0, got {temperature}")
+    B = labels.shape[0]
+    flat = labels.reshape(B, -1)
+    L = int(flat.max()) + 1 if flat.numel() else 1
+    area = torch.zeros(B, L, dtype=soft.dtype, device=soft.device).scatter_add(1, flat, soft.reshape(B, -1))
+    present = torch.zeros(B, L, dtype=torch.bool, device=soft.device)
+    present.scatter_(1, flat, torch.ones_like(flat, dtype=torch.bool))
+    present[:, 0] = False
+    logit = torch.where(present, area.clamp_min(1e-12).log() / temperature, torch.full_like(area, -math.inf))
+    none = ~present.any(1, keepdim=True)
+    logit = torch.where(none, torch.zeros_like(logit), logit)  # no component: softmax of zeros, masked below
+    s = torch.softmax(logit, dim=1) * present
+    return s.gather(1, flat).reshape(labels.shape)

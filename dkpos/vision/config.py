@@ -1,4 +1,10 @@
-"""Settings of the vision stage (``configs/vision.yaml``); the paper's values are the defaults."""
+"""Settings of the vision stage; the paper's values are the defaults.
+
+These are the stage's own, generic defaults (an Otsu threshold, fusion weights 0.5/0.5, the bright side), which
+:class:`~dkpos.vision.TargetSegmenter` and the vision tests use. The positioning run segments its target with
+the ``vision`` section of ``configs/pipeline.yaml``, which is ``PipelineConfig().vision``
+(:class:`dkpos.pipeline.config.PipelineConfig`: a fixed threshold on the dark side, full-weight edges).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Annotated, Literal
 
 from dkpos.config import NonNegative, OddKernel, Positive, Range, check_fields, check_rule
+from dkpos.paper import MOTION_THRESHOLD
 
 __all__ = ["MotionConfig", "SegmentConfig", "VisionConfig"]
 
@@ -16,7 +23,7 @@ class MotionConfig:
 
     #: binary threshold T on [0,1] grey differences (paper, "Experiments": "The binary threshold T is set to 0.0118");
     #: in (0,1): at 0 every noise flicker is motion, at 1 nothing is
-    threshold: Annotated[float, Range(gt=0, lt=1)] = 0.0118
+    threshold: Annotated[float, Range(gt=0, lt=1)] = MOTION_THRESHOLD
     #: median window before differencing (paper, "Image preprocessing": median filtering; size not stated, 3x3);
     #: odd, 1 = no median
     median_ksize: OddKernel = 3
@@ -58,6 +65,10 @@ class SegmentConfig:
     invert: bool = False
     #: keep the largest 8-connected component (the target region)
     largest: bool = True
+    #: grey levels: pixels next to the region and within this of a fixed threshold rejoin it (0: none; the fused
+    #: edges brighten the region's rim past the threshold)
+    reclaim_edges: Annotated[int, Range(ge=0, le=255)] = 0
+    min_area_px: Annotated[int, Range(ge=0)] = 0  # a smaller region is "target not found"
     temperature: Positive | None = None  # None = hard; else the width of the soft steps (the image's units)
 
     def __post_init__(self) -> None:
@@ -68,7 +79,7 @@ class SegmentConfig:
 
 @dataclass
 class VisionConfig:
-    """All vision settings."""
+    """All vision settings (generic defaults; the run's are ``PipelineConfig().vision``, see the module)."""
 
     motion: MotionConfig = field(default_factory=MotionConfig)
     segment: SegmentConfig = field(default_factory=SegmentConfig)

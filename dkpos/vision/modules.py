@@ -8,6 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from dkpos._checks import check_tensor
+from dkpos.paper import MOTION_THRESHOLD
 from dkpos.vision.color import to_gray
 from dkpos.vision.components import largest_component
 from dkpos.vision.config import MotionConfig, SegmentConfig
@@ -17,7 +18,7 @@ from dkpos.vision.motion import motion_masks
 from dkpos.vision.segment import adaptive_threshold, threshold
 from dkpos.vision.shape import region_properties
 
-__all__ = ["MotionDetector", "TargetSegmenter", "ShapeFeatures"]
+__all__ = ["MotionDetector", "TargetSegmenter", "ShapeFeatures", "target_front_end", "target_region"]
 
 
 def _check_pixels(name: str, x: Tensor) -> None:
@@ -42,6 +43,56 @@ def _as_float_if_soft(x: Tensor, soft: bool) -> Tensor:
     return x
 
 
+def target_front_end(image: Tensor, cfg: SegmentConfig, tau: float | None) -> tuple[Tensor, Tensor, Tensor | None]:
+    """The target chain up to the threshold: gray -> median -> morphology -> Canny -> fusion.
+
+    Args:
+        image: ``(B,3,H,W)`` RGB or ``(B,1,H,W)`` grey, uint8 or floating in [0,1].
+        cfg: the segmentation settings.
+        tau: ``None`` (hard) or the temperature of the soft steps (``image`` is then made floating).
+
+    Returns:
+        ``(gray, fused, missing)``: the filtered grey ``(B,1,H,W)``, the fused image ``(B,1,H,W)`` (grey
+        units of the image), and the ``(B,1,H,W)`` bool NaN pixels of a floating grey (None if there are none).
+    """
+    check_tensor("image", image)
+    if image.dim() != 4:
+        raise ValueError(f"image: expected (B,C,H,W), got {tuple(image.shape)}")
+    _check_pixels("image", image)
+    g = _gray(_as_float_if_soft(image, tau is not None), "image")
+    if cfg.median_ksize > 1:
+        g = median_blur(g, cfg.median_ksize)
+    for op in cfg.morphology:
+        g = morphology(g, op, cfg.morph_ksize, temperature=tau)
+    # a NaN grey pixel (no reading) is never target, also when the mask is inverted
+    missing = torch.isnan(g) if g.is_floating_point() else None
+    if missing is not None and not bool(missing.any()):
+        missing = None
+    scale = 1.0 if g.dtype == torch.uint8 else 1.0 / 255.0
+    edges = canny(g, cfg.canny_low * scale, cfg.canny_high * scale, cfg.l2_gradient, temperature=tau)
+    return g, fuse_edges(g, edges, cfg.fusion_alpha, cfg.fusion_beta), missing
+
+
+def target_region(image: Tensor, cfg: SegmentConfig) -> Tensor:
+    """The paper's target segmentation of ``(B,C,H,W)`` images -> ``(B,1,H,W)`` mask (see :class:`TargetSegmenter`)."""
+    tau = cfg.temperature
+    g, fused, missing = target_front_end(image, cfg, tau)
+    scale = 1.0 if g.dtype == torch.uint8 else 1.0 / 255.0
+    if cfg.threshold == "otsu":
+        m = threshold(fused, "otsu", temperature=tau)
+    elif cfg.threshold == "fixed":
+        m = threshold(fused, cfg.fixed_threshold * scale, temperature=tau)
+    else:
+        m = adaptive_threshold(fused, cfg.adaptive_block, cfg.adaptive_c * scale, temperature=tau)
+    if cfg.invert:
+        m = ~m if m.dtype == torch.bool else 1.0 - m
+    if missing is not None:
+        m = m & ~missing if m.dtype == torch.bool else torch.where(missing, torch.zeros_like(m), m)
+    if cfg.largest:
+        m = largest_component(m)
+    return m
+
+
 class MotionDetector(nn.Module):
     """Three-frame differencing of grey, median-filtered frames, then a morphological clean-up.
 
@@ -53,7 +104,7 @@ class MotionDetector(nn.Module):
 
     def __init__(
         self,
-        threshold: float = 0.0118,
+        threshold: float = MOTION_THRESHOLD,
         median_ksize: int = 3,
         morph_ksize: int = 3,
         morphology: tuple[str, ...] = ("open", "close"),
@@ -117,38 +168,7 @@ class TargetSegmenter(nn.Module):
         self.config = cfg
 
     def forward(self, image: Tensor) -> Tensor:
-        check_tensor("image", image)
-        if image.dim() != 4:
-            raise ValueError(f"image: expected (B,C,H,W), got {tuple(image.shape)}")
-        _check_pixels("image", image)
-        cfg = self.config
-        tau = cfg.temperature
-        soft = tau is not None
-        g = _gray(_as_float_if_soft(image, soft), "image")
-        if cfg.median_ksize > 1:
-            g = median_blur(g, cfg.median_ksize)
-        for op in cfg.morphology:
-            g = morphology(g, op, cfg.morph_ksize, temperature=tau)
-        # a NaN grey pixel (no reading) is never target, also when the mask is inverted
-        missing = torch.isnan(g) if g.is_floating_point() else None
-        if missing is not None and not bool(missing.any()):
-            missing = None
-        scale = 1.0 if g.dtype == torch.uint8 else 1.0 / 255.0
-        edges = canny(g, cfg.canny_low * scale, cfg.canny_high * scale, cfg.l2_gradient, temperature=tau)
-        fused = fuse_edges(g, edges, cfg.fusion_alpha, cfg.fusion_beta)
-        if cfg.threshold == "otsu":
-            m = threshold(fused, "otsu", temperature=tau)
-        elif cfg.threshold == "fixed":
-            m = threshold(fused, cfg.fixed_threshold * scale, temperature=tau)
-        else:
-            m = adaptive_threshold(fused, cfg.adaptive_block, cfg.adaptive_c * scale, temperature=tau)
-        if cfg.invert:
-            m = ~m if m.dtype == torch.bool else 1.0 - m
-        if missing is not None:
-            m = m & ~missing if m.dtype == torch.bool else torch.where(missing, torch.zeros_like(m), m)
-        if cfg.largest:
-            m = largest_component(m)
-        return m
+        return target_region(image, self.config)
 
     def extra_repr(self) -> str:
         return repr(self.config)

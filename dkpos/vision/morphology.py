@@ -16,6 +16,7 @@ on constant windows, and tends to the hard min/max as ``tau -> 0``.
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 from dkpos.vision._util import check_image, check_temperature, dtype_max, dtype_min, pad_constant
@@ -92,6 +93,12 @@ def _shift_reduce_1d(x: Tensor, k: int, dim: int, op: str) -> Tensor:
 
 
 def _hard(x: Tensor, kernel: Tensor | None, kh: int, kw: int, op: str) -> Tensor:
+    if kernel is None and x.requires_grad and kh % 2 == 1 and kw % 2 == 1:
+        # A floating mask that carries a gradient (the soft chain's masks with min/max morphology): max
+        # pooling is the same operation (outside ignored: -inf padding) and routes the sub-gradient.
+        pool = lambda t: F.max_pool2d(t.flatten(0, -3)[:, None], (kh, kw), 1, (kh // 2, kw // 2))[:, 0]  # noqa: E731
+        out = pool(x) if op == "max" else -pool(-x)
+        return out.reshape(x.shape)
     if kernel is None:
         return _shift_reduce_1d(_shift_reduce_1d(x, kh, -2, op), kw, -1, op)
     ay, ax = kh // 2, kw // 2

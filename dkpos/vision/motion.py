@@ -14,6 +14,7 @@ import torch
 from torch import Tensor
 
 from dkpos._checks import check_number, check_same_device, check_same_shape, check_shape
+from dkpos.paper import MOTION_THRESHOLD
 from dkpos.vision._util import check_image, check_temperature
 
 __all__ = ["three_frame_difference", "motion_masks", "frame_difference_mask"]
@@ -25,8 +26,15 @@ _BLOCK_FRAMES = 32
 _BLOCK_PIXELS = 1 << 20
 
 
-def _check_threshold(threshold: object) -> float:
+def _check_threshold(threshold: object) -> float | Tensor:
     # a threshold <= 0 marks every pixel as moving and one >= 1 none: both are configuration errors
+    if isinstance(threshold, Tensor):  # a learnable threshold: a scalar floating tensor, kept differentiable
+        if threshold.dim() != 0 or not threshold.is_floating_point():
+            raise TypeError(f"threshold: expected a float or a scalar floating tensor, got {tuple(threshold.shape)}")
+        value = float(threshold.detach())
+        if not 0.0 < value < 1.0:
+            raise ValueError(f"threshold: expected a value in (0, 1), got {value}")
+        return threshold
     return check_number("threshold", threshold, low=0.0, high=1.0, low_open=True, high_open=True)
 
 
@@ -57,7 +65,9 @@ def _soft_difference(a: Tensor, b: Tensor, t: float, tau: float) -> Tensor:
     return torch.where(missing, torch.zeros_like(out), out)
 
 
-def frame_difference_mask(a: Tensor, b: Tensor, threshold: float = 0.0118, temperature: float | None = None) -> Tensor:
+def frame_difference_mask(
+    a: Tensor, b: Tensor, threshold: float = MOTION_THRESHOLD, temperature: float | None = None
+) -> Tensor:
     """``|a - b| > threshold`` (hard, bool) or ``sigmoid((|a - b| - threshold) / temperature)`` (soft).
 
     Args:
@@ -94,7 +104,7 @@ def three_frame_difference(
     prev: Tensor,
     cur: Tensor,
     next: Tensor,
-    threshold: float = 0.0118,
+    threshold: float = MOTION_THRESHOLD,
     temperature: float | None = None,
 ) -> Tensor:
     """Motion mask of frame ``cur`` from its two neighbours (paper, three-frame differencing).
@@ -162,7 +172,7 @@ def _motion_masks_u8(seq: Tensor, c: int) -> Tensor:
     return out
 
 
-def motion_masks(gray_seq: Tensor, threshold: float = 0.0118, temperature: float | None = None) -> Tensor:
+def motion_masks(gray_seq: Tensor, threshold: float = MOTION_THRESHOLD, temperature: float | None = None) -> Tensor:
     """Three-frame difference masks of a whole sequence batch, frames ``1 .. T-2``.
 
     Each consecutive difference is computed once and shared by the two masks that use it.

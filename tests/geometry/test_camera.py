@@ -195,5 +195,74 @@ def test_register_depth_of_a_frontal_plane():
 
 
 def test_camera_yaml_mirrors_the_defaults():
-    assert load_config(KinectV1, "configs/camera.yaml") == KinectV1()
-    assert load_config(KinectV1, "configs/camera.yaml", ["depth.kind=inverse"]).depth.kind == "inverse"
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "configs" / "pipeline.yaml"  # its camera section
+    assert load_config(KinectV1, path, section="camera") == KinectV1()
+    assert load_config(KinectV1, path, ["depth.kind=inverse"], section="camera").depth.kind == "inverse"
+
+
+# --------------------------------------------------------------------------- lift_pixels and mask_points
+
+from dkpos.geometry.camera import lift_pixels, mask_points  # noqa: E402
+
+SMALL = KinectV1(fx=37.1, fy=36.9, cx=20.3, cy=14.8, width=41, height=30)
+
+
+def test_lift_pixels_inverts_project_and_is_differentiable():
+    g = torch.Generator().manual_seed(0)
+    pts = torch.rand(50, 3, generator=g, dtype=torch.float64) * torch.tensor([1.0, 1.0, 2.0], dtype=torch.float64)
+    pts = pts - torch.tensor([0.5, 0.5, -0.5], dtype=torch.float64)  # z in [0.5, 2.5]
+    for cam in (KinectV1(), SMALL):
+        back = lift_pixels(project(pts, cam), pts[:, 2], cam)
+        torch.testing.assert_close(back, pts, rtol=1e-12, atol=1e-12)
+    uv = project(pts, SMALL)[:5].clone().requires_grad_()
+    z = pts[:5, 2].clone().requires_grad_()
+    assert torch.autograd.gradcheck(lambda a, b: lift_pixels(a, b, SMALL), (uv, z))
+
+
+def test_lift_pixels_of_a_pixel_grid_is_the_dense_backprojection():
+    depth = 0.5 + torch.rand(1, 1, SMALL.height, SMALL.width, dtype=torch.float64)
+    v, u = torch.meshgrid(torch.arange(SMALL.height), torch.arange(SMALL.width), indexing="ij")
+    uv = torch.stack([u.reshape(-1), v.reshape(-1)], -1).to(torch.float64)
+    ours = lift_pixels(uv, depth.reshape(-1), SMALL)
+    torch.testing.assert_close(ours, backproject(depth, SMALL).reshape(-1, 3), rtol=1e-15, atol=0)
+
+
+@pytest.mark.parametrize("window", [None, (3, 25, 5, 33)])  # None: the whole image; else rows y0:y1, cols x0:x1
+def test_mask_points_are_the_dense_backprojection_of_the_masked_pixels(window):
+    g = torch.Generator().manual_seed(1)
+    N, H, W = 3, SMALL.height, SMALL.width
+    depth = 0.5 + 2 * torch.rand(N, 1, H, W, generator=g, dtype=torch.float64)
+    depth[0, 0, 7, 9] = float("nan")  # a pixel without a reading stays a NaN point
+    dense = backproject(depth, SMALL)  # (N,H,W,3)
+    y0, y1, x0, x1 = window or (0, H, 0, W)
+    mask = torch.rand(N, 1, y1 - y0, x1 - x0, generator=g) < torch.tensor([0.3, 0.05, 0.0])[:, None, None, None]
+    if window is None:
+        mask[0, 0, 7, 9] = True
+    pts, valid, index = mask_points(mask, depth[..., y0:y1, x0:x1], SMALL, offset=(x0, y0))
+    counts = mask.flatten(1).sum(1)
+    P = max(int(counts.max()), 1)
+    assert pts.shape == (N, P, 3) and pts.dtype == torch.float64
+    assert valid.shape == index.shape == (N, P) and index.dtype == torch.int64
+    assert valid.sum(1).tolist() == counts.tolist()
+    win = dense[:, y0:y1, x0:x1]
+    for n in range(N):
+        k = int(counts[n])
+        assert bool(valid[n, :k].all()) and not bool(valid[n, k:].any())  # packed at the front
+        ref = win[n][mask[n, 0]]  # raster order
+        torch.testing.assert_close(pts[n, :k], ref, rtol=1e-15, atol=0, equal_nan=True)
+        assert torch.equal(index[n, :k], mask[n, 0].reshape(-1).nonzero()[:, 0])  # the flat index in the window
+        assert bool((pts[n, k:] == 0).all()) and bool((index[n, k:] == 0).all())  # zeros elsewhere
+    # the index gathers any other per-pixel value at the same points
+    other = torch.rand(N, 1, y1 - y0, x1 - x0, generator=g)
+    gathered = other.reshape(N, -1).gather(1, index)
+    assert torch.equal(gathered[valid], other[mask])
+
+
+def test_mask_points_of_empty_masks():
+    mask = torch.zeros(2, 1, 4, 5, dtype=torch.bool)
+    pts, valid, index = mask_points(mask, torch.ones(2, 1, 4, 5), SMALL)
+    assert pts.shape == (2, 1, 3) and not bool(valid.any()) and bool((pts == 0).all()) and bool((index == 0).all())
+    pts, valid, _ = mask_points(torch.zeros(0, 1, 4, 5, dtype=torch.bool), torch.ones(0, 1, 4, 5), SMALL)
+    assert pts.shape == (0, 1, 3) and valid.shape == (0, 1)

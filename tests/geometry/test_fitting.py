@@ -244,7 +244,7 @@ def test_fitting_options_are_checked():
 def test_support_exclusion_dilation_matches_scipy(r):
     from scipy import ndimage
 
-    from dkpos.geometry.fitting import _grow
+    from dkpos.geometry.support import _grow
 
     m = torch.rand(3, 40, 50, generator=torch.Generator().manual_seed(r)) > 0.97
     ref = np.stack([ndimage.binary_dilation(x, np.ones((2 * r + 1,) * 2)) if r else x for x in m.numpy()])

@@ -140,3 +140,61 @@ def test_rotation_vector_round_trip_property(v):
     assert abs(torch.linalg.det(R).item() - 1) < 1e-12
     back = tf.matrix_to_axis_angle(R)
     np.testing.assert_allclose(tf.axis_angle_to_matrix(back).numpy(), R.numpy(), atol=1e-9)
+
+
+# ---- quaternions (x, y, z, w) ----------------------------------------------------------------------------------
+
+
+def _rotations_with_half_turns(n=200, seed=3):
+    """Random rotations plus the identity and the half turns (w = 0), where the method's branches switch."""
+    axes = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [0, -1, 1]], dtype=np.float64)
+    half = Rotation.from_rotvec(math.pi * axes / np.linalg.norm(axes, axis=1, keepdims=True))
+    return Rotation.concatenate([Rotation.random(n, random_state=seed), Rotation.identity(1), half])
+
+
+def test_quaternions_match_scipy():
+    R = _rotations_with_half_turns()
+    ref = R.as_quat()  # scipy's order is (x, y, z, w) too
+    ref = np.where(ref[:, 3:] < 0, -ref, ref)
+    q = tf.matrix_to_quaternion(torch.from_numpy(R.as_matrix()))
+    assert q.shape == (len(R), 4) and q.dtype == torch.float64
+    assert bool((q[:, 3] >= 0).all())
+    # the sign of a w = 0 quaternion is free: compare the rotations and the quaternions up to sign
+    np.testing.assert_allclose(np.abs((q.numpy() * ref).sum(-1)), 1.0, atol=1e-12)
+    generic = np.abs(ref[:, 3]) > 1e-6
+    np.testing.assert_allclose(q.numpy()[generic], ref[generic], atol=1e-12)
+    np.testing.assert_allclose(tf.quaternion_to_matrix(q).numpy(), R.as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(tf.quaternion_to_matrix(torch.from_numpy(ref * 3.0)).numpy(), R.as_matrix(), atol=1e-12)
+
+
+def test_quaternions_batch_dtype_and_round_trip():
+    R = torch.from_numpy(Rotation.random(24, random_state=5).as_matrix()).reshape(2, 3, 4, 3, 3)
+    q = tf.matrix_to_quaternion(R)
+    assert q.shape == (2, 3, 4, 4)
+    torch.testing.assert_close(tf.quaternion_to_matrix(q), R, atol=1e-12, rtol=0)
+    torch.testing.assert_close(tf.matrix_to_quaternion(tf.quaternion_to_matrix(q)), q, atol=1e-12, rtol=0)
+    q32 = tf.matrix_to_quaternion(R.float())
+    assert q32.dtype == torch.float32
+    torch.testing.assert_close(q32, q.float(), atol=1e-6, rtol=0)
+    assert tf.quaternion_to_matrix(torch.tensor([0.0, 0.0, 0.0, 1.0])).equal(torch.eye(3))
+
+
+def test_quaternion_gradcheck_float64():
+    g = torch.Generator().manual_seed(1)
+    q = torch.randn(6, 4, generator=g, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(tf.quaternion_to_matrix, (q,))
+    # generic rotations (away from the method's branch switches and from w = 0), one per largest component
+    R = torch.from_numpy(Rotation.from_quat([[0.9, 0.3, 0.2, 0.4], [0.2, 0.9, 0.3, 0.1], [0.1, 0.3, 0.9, 0.2],
+                                             [0.2, 0.1, 0.3, 0.9]]).as_matrix())  # fmt: skip
+    assert torch.autograd.gradcheck(tf.matrix_to_quaternion, (R.requires_grad_(),))
+
+
+def test_quaternions_refuse_bad_input():
+    with pytest.raises(ValueError, match="non-zero"):
+        tf.quaternion_to_matrix(torch.zeros(2, 4, dtype=torch.float64))
+    with pytest.raises(ValueError, match=r"q: expected \(\.\.\.,4\)"):
+        tf.quaternion_to_matrix(torch.zeros(3))
+    with pytest.raises(ValueError, match="R"):
+        tf.matrix_to_quaternion(torch.full((3, 3), float("nan")))
+    with pytest.raises(TypeError, match="R"):
+        tf.matrix_to_quaternion(torch.eye(3, dtype=torch.int64))

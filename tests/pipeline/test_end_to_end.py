@@ -1,6 +1,13 @@
-"""The differentiable chain (dkpos.pipeline.end_to_end) and its training (dkpos.pipeline.e2e_training)."""
+"""The end-to-end objective on the pipeline's own stage modules (dkpos.pipeline.end_to_end) and its training
+(dkpos.pipeline.e2e_training).
+
+The pieces it is built of are tested where they live: se3_exp and pose_error in tests/geometry/test_se3.py,
+the sphere fit in tests/geometry/test_spheres.py, the soft threshold, the soft component choice and the soft
+target region in tests/vision/test_target.py, the stages in tests/pipeline/test_stages.py.
+"""
 
 import copy
+import dataclasses
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -8,14 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.linalg
-import scipy.ndimage
 import torch
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from dkpos.config import load_config, to_dict
 from dkpos.geometry.camera import raw_to_depth
-from dkpos.geometry.transforms import skew
+from dkpos.geometry.transforms import pose_error, skew, transform_points
+from dkpos.pipeline.config import PipelineConfig
 from dkpos.pipeline.e2e_training import (
     DataConfig,
     E2EDataModule,
@@ -29,21 +34,13 @@ from dkpos.pipeline.e2e_training import (
     miscalibration,
     train_end_to_end,
 )
-from dkpos.pipeline.end_to_end import (
-    EndToEndConfig,
-    EndToEndPositioning,
-    camera_error,
-    se3_exp,
-    soft_component_weights,
-    soft_threshold,
-    weighted_sphere_fit,
-)
-from dkpos.pipeline.positioning import PipelineConfig, PositioningPipeline
+from dkpos.pipeline.end_to_end import EndToEndConfig, EndToEndPositioning
+from dkpos.pipeline.positioning import PipelineOutput, PositioningPipeline
+from dkpos.pipeline.soft import SoftOutput
+from dkpos.tracking import ParticleFilterConfig
+from dkpos.vision import TargetSegmenter, morphology, preprocess_gray, three_frame_difference
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-# --------------------------------------------------------------------------- small pieces
 
 
 def _twist_matrix(xi: np.ndarray) -> np.ndarray:
@@ -52,144 +49,6 @@ def _twist_matrix(xi: np.ndarray) -> np.ndarray:
     M[:3, :3] = skew(torch.from_numpy(w)).numpy()
     M[:3, 3] = v
     return M
-
-
-@pytest.mark.parametrize("scale", [0.0, 1e-5, 0.3, 2.5])
-def test_se3_exp_matches_scipy_expm(rng, scale):
-    xi = rng.normal(size=(4, 6)) * scale
-    ours = se3_exp(torch.from_numpy(xi)).numpy()
-    ref = np.stack([scipy.linalg.expm(_twist_matrix(x)) for x in xi])
-    np.testing.assert_allclose(ours, ref, atol=1e-12)
-
-
-def test_se3_exp_gradcheck_at_and_away_from_zero():
-    for xi in (torch.zeros(2, 6, dtype=torch.float64), torch.randn(2, 6, dtype=torch.float64) * 0.4):
-        assert torch.autograd.gradcheck(se3_exp, (xi.requires_grad_(),))
-
-
-@settings(max_examples=40, deadline=None)
-@given(st.lists(st.floats(-4, 4), min_size=6, max_size=6))
-def test_se3_exp_is_a_rigid_motion(values):
-    T = se3_exp(torch.tensor(values, dtype=torch.float64))
-    R = T[:3, :3]
-    np.testing.assert_allclose((R.T @ R).numpy(), np.eye(3), atol=1e-10)
-    assert abs(float(torch.linalg.det(R)) - 1) < 1e-10
-    np.testing.assert_array_equal(T[3].numpy(), [0, 0, 0, 1])
-
-
-def test_se3_exp_rejects_bad_input():
-    with pytest.raises(ValueError, match="xi"):
-        se3_exp(torch.zeros(5, dtype=torch.float64))
-    with pytest.raises(TypeError, match="xi"):
-        se3_exp(torch.zeros(6, dtype=torch.int64))
-
-
-def test_camera_error_closed_form():
-    T = torch.eye(4, dtype=torch.float64).expand(3, 4, 4)
-    angle = torch.tensor([0.0, 0.1, 1.0], dtype=torch.float64)
-    xi = torch.zeros(3, 6, dtype=torch.float64)
-    xi[:, 5] = angle
-    D = se3_exp(xi)
-    D[:, :3, 3] = torch.tensor([0.03, 0.0, 0.04], dtype=torch.float64)
-    dt, dr = camera_error(T, D)
-    np.testing.assert_allclose(dt.numpy(), [0.05] * 3, atol=1e-12)
-    np.testing.assert_allclose(dr.numpy(), angle.numpy(), atol=1e-7)
-
-
-def test_soft_threshold_tends_to_the_step():
-    x = torch.linspace(0, 255, 511, dtype=torch.float64)
-    level = torch.tensor(68.3, dtype=torch.float64)
-    soft = soft_threshold(x, level, torch.tensor(1e-3, dtype=torch.float64), below=True)
-    np.testing.assert_array_equal(soft.numpy() > 0.5, x.numpy() < 68.3)
-    far = (x - 68.3).abs() > 0.1
-    np.testing.assert_allclose(soft[far].numpy(), (x[far] < 68.3).double().numpy(), atol=1e-12)
-
-
-def test_soft_threshold_gradcheck():
-    x = torch.rand(3, 4, dtype=torch.float64) * 100
-    lv = torch.tensor(50.0, dtype=torch.float64, requires_grad=True)
-    tau = torch.tensor(7.0, dtype=torch.float64, requires_grad=True)
-    assert torch.autograd.gradcheck(lambda a, b: soft_threshold(x, a, b, below=True), (lv, tau))
-
-
-def test_soft_component_weights_tend_to_the_largest_component(rng):
-    mask = rng.random((3, 1, 20, 24)) > 0.55
-    labels = np.stack([scipy.ndimage.label(m[0], structure=np.ones((3, 3)))[0] for m in mask])[:, None]
-    soft = torch.from_numpy(mask.astype(np.float64))
-    w = soft_component_weights(torch.from_numpy(labels).long(), soft, temperature=1e-3).numpy()
-    for b in range(3):
-        areas = np.bincount(labels[b].ravel())[1:]
-        best = np.argmax(areas) + 1
-        if np.sort(areas)[-2] < areas.max():  # a unique largest component
-            np.testing.assert_allclose(w[b], (labels[b] == best).astype(float), atol=1e-9)
-
-
-def test_soft_component_weights_gradcheck_and_empty():
-    labels = torch.tensor([[[[1, 1, 0, 2], [0, 0, 0, 2], [3, 0, 0, 2]]]])
-    soft = torch.rand(1, 1, 3, 4, dtype=torch.float64).clamp_min(0.05).requires_grad_()
-    assert torch.autograd.gradcheck(lambda s: soft_component_weights(labels, s, 0.5), (soft,))
-    empty = soft_component_weights(torch.zeros(2, 1, 3, 4, dtype=torch.long), torch.rand(2, 1, 3, 4), 0.1)
-    assert float(empty.abs().sum()) == 0.0
-
-
-@settings(max_examples=30, deadline=None)
-@given(st.integers(0, 2**31 - 1), st.floats(0.05, 3.0))
-def test_soft_component_weights_are_a_distribution(seed, t):
-    g = np.random.default_rng(seed)
-    mask = g.random((1, 1, 9, 11)) > 0.5
-    labels = scipy.ndimage.label(mask[0, 0], structure=np.ones((3, 3)))[0][None, None]
-    soft = torch.from_numpy(g.random((1, 1, 9, 11)) * mask)
-    w = soft_component_weights(torch.from_numpy(labels).long(), soft, t)
-    per = [float(w[0, 0][torch.from_numpy(labels[0, 0] == k)][0]) for k in range(1, labels.max() + 1)]
-    assert all(0 <= p <= 1 for p in per)
-    if per:
-        assert abs(sum(per) - 1) < 1e-9
-    assert float(w[0, 0][torch.from_numpy(labels[0, 0] == 0)].abs().sum()) == 0.0
-
-
-def test_soft_component_weights_rejects_bad_input():
-    with pytest.raises(ValueError, match="labels"):
-        soft_component_weights(torch.zeros(3, 4, dtype=torch.long), torch.zeros(3, 4), 0.1)
-    with pytest.raises(ValueError, match="temperature"):
-        soft_component_weights(torch.zeros(1, 1, 3, 4, dtype=torch.long), torch.zeros(1, 1, 3, 4), 0.0)
-
-
-def _cap(g, centre, r, n, noise):
-    dirs = torch.randn(centre.shape[0], n, 3, generator=g, dtype=torch.float64)
-    dirs = dirs / dirs.norm(dim=-1, keepdim=True)
-    to_cam = -centre / centre.norm(dim=-1, keepdim=True)
-    dirs = torch.where(((dirs * to_cam[:, None]).sum(-1) > 0.3)[..., None], dirs, -dirs)  # the visible half
-    return centre[:, None] + r * dirs + noise * torch.randn(centre.shape[0], n, 3, generator=g, dtype=torch.float64)
-
-
-def test_weighted_sphere_fit_recovers_the_centre_and_ignores_zero_weights():
-    g = torch.Generator().manual_seed(0)
-    centre = torch.tensor([[0.05, -0.02, 1.0], [-0.1, 0.05, 1.4]], dtype=torch.float64)
-    pts = _cap(g, centre, 0.03, 400, 0.0005)
-    junk = torch.rand(2, 100, 3, generator=g, dtype=torch.float64) + 0.5  # far outliers, weight 0
-    allp = torch.cat([pts, junk], 1)
-    w = torch.cat([torch.ones(2, 400), torch.zeros(2, 100)], 1).double()
-    init = pts.mean(1) + torch.tensor([0, 0, 0.02], dtype=torch.float64)
-    c = weighted_sphere_fit(allp, w, 0.03, init, iterations=8)
-    np.testing.assert_allclose(c.numpy(), centre.numpy(), atol=1e-3)
-
-
-def test_weighted_sphere_fit_gradcheck():
-    g = torch.Generator().manual_seed(1)
-    centre = torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64)
-    pts = _cap(g, centre, 0.03, 12, 0.001).requires_grad_()
-    w = torch.rand(1, 12, generator=g, dtype=torch.float64).add(0.5).requires_grad_()
-    init = centre + 0.004
-
-    def f(p, ww):
-        return weighted_sphere_fit(p, ww, 0.03, init, iterations=3)
-
-    assert torch.autograd.gradcheck(f, (pts, w))
-
-
-def test_weighted_sphere_fit_rejects_bad_shapes():
-    with pytest.raises(ValueError, match="weights"):
-        weighted_sphere_fit(torch.zeros(2, 5, 3), torch.zeros(2, 4), 0.03, torch.zeros(2, 3))
 
 
 # --------------------------------------------------------------------------- configs
@@ -202,8 +61,17 @@ def test_config_rejects_bad_values():
         EndToEndConfig(resampling="systematic")
     with pytest.raises(ValueError, match="dh_offset_joints"):
         EndToEndConfig(dh_offset_joints=(0, 7))
-    with pytest.raises(ValueError, match="class_offset_init"):
-        EndToEndConfig(class_offset_init=(1.0, 1.0))
+    with pytest.raises(ValueError, match="sphere_iterations"):
+        EndToEndConfig(sphere_iterations=0)
+    with pytest.raises(ValueError, match="num_particles"):
+        EndToEndConfig(num_particles=0)
+
+
+def test_the_per_class_offset_rule_is_gone():
+    names = {f.name for f in dataclasses.fields(EndToEndConfig)}
+    assert not {n for n in names if "class_offset" in n}
+    with pytest.raises(TypeError, match="learn_class_offsets"):
+        EndToEndConfig(learn_class_offsets=False)
 
 
 def test_yaml_mirrors_the_dataclass_defaults():
@@ -214,7 +82,7 @@ def test_yaml_mirrors_the_dataclass_defaults():
 def test_miscalibration_has_the_asked_size():
     m = MiscalibrationConfig(translation_m=0.03, rotation_deg=3.0, threshold_factor=1.5)
     D = miscalibration(m)
-    dt, dr = camera_error(torch.eye(4, dtype=torch.float64), D)
+    dt, dr = pose_error(torch.eye(4, dtype=torch.float64), D)
     # exp of (v, w): |t| = |V v|, and V is a rotation-like near-identity map for a small angle
     assert abs(float(dt) - 0.03) < 0.03 * 0.01
     assert abs(math.degrees(float(dr)) - 3.0) < 1e-9
@@ -223,6 +91,10 @@ def test_miscalibration_has_the_asked_size():
     assert bad.vision.segment.fixed_threshold == pytest.approx(1.5 * base.vision.segment.fixed_threshold)
     assert bad.vision.motion.threshold == pytest.approx(1.5 * base.vision.motion.threshold)
     assert base.vision.segment.fixed_threshold == 68.0  # the original is untouched
+    # a pipeline built from it starts from the scaled thresholds
+    p = PositioningPipeline(bad, classifier=_classifier())
+    assert float(p.target.segmentation.level) == pytest.approx(1.5 * 68.0)
+    assert float(p.motion.threshold) == pytest.approx(1.5 * base.vision.motion.threshold)
 
 
 # --------------------------------------------------------------------------- the chain on rendered data
@@ -235,9 +107,26 @@ def small_data():
     return SimulatedSequences(2, seed=5, camera=cam, num_frames=5, stride=6, sensor_seed=0)
 
 
-@pytest.fixture(scope="module")
+_CLASSIFIER = []
+
+
+def _classifier():
+    """The shipped classifier, loaded once; each pipeline gets its own copy (training changes it in place)."""
+    if not _CLASSIFIER:
+        from dkpos.recognition import load_default_classifier
+
+        _CLASSIFIER.append(load_default_classifier())
+    return copy.deepcopy(_CLASSIFIER[0])
+
+
+def _pipeline(cfg: PipelineConfig | None = None) -> PositioningPipeline:
+    return PositioningPipeline(cfg or PipelineConfig(), classifier=_classifier())
+
+
+@pytest.fixture
 def pipeline():
-    return PositioningPipeline(PipelineConfig())
+    """A fresh pipeline per test: EndToEndPositioning changes the one it is given (soft mode, unfrozen values)."""
+    return _pipeline()
 
 
 def _all_learnable():
@@ -251,35 +140,43 @@ def _all_learnable():
     )
 
 
-def test_every_learnable_parameter_gets_a_finite_nonzero_gradient(small_data, pipeline):
-    e2e = EndToEndPositioning(pipeline, _all_learnable())
+def _ids(params) -> set[int]:
+    return {id(q) for q in params}
+
+
+def test_every_learnable_parameter_gets_a_finite_nonzero_gradient(small_data):
+    # a constant-velocity state, so that the velocity noise takes part too
+    p = _pipeline(PipelineConfig(tracking=ParticleFilterConfig(motion_model="position_velocity")))
+    e2e = EndToEndPositioning(p, _all_learnable())
     seq, T_bel = batch_to_sequence(dict(small_data.data), small_data.camera)
     out = e2e(seq, T_base_cam=T_bel @ miscalibration(MiscalibrationConfig()))
+    assert isinstance(out, SoftOutput)
     assert bool(out.eec_obs_valid.any()) and bool(out.tc_valid.all())
     terms = e2e.loss(out, seq.ground_truth)
     terms["total"].backward()
     names = []
-    for name, p in e2e.named_parameters():
-        assert p.requires_grad
-        assert p.grad is not None, name
-        assert bool(torch.isfinite(p.grad).all()), name
-        g = p.grad
+    for name, q in e2e.named_parameters():
+        assert name.startswith("pipeline."), name  # the objective holds nothing of its own
+        name = name.removeprefix("pipeline.")
+        assert q.requires_grad, name
+        assert q.grad is not None, name
+        assert bool(torch.isfinite(q.grad).all()), name
+        g = q.grad
         if name.startswith("arm."):  # only the learnable DH entries (the others are frozen by a mask)
             mask = e2e._dh_masks[name.split(".")[1]].bool()
             assert bool((g[~mask] == 0).all()), name
             g = g[mask]
-        if name.startswith("classifier."):
+        if ".classifier." in name:
             assert float(g.abs().sum()) > 0, name  # a weight matrix: some entries, not necessarily all
         else:
             assert bool((g != 0).all()), (name, g)
         names.append(name)
     expected = {
-        "motion_threshold",
-        "log_motion_temperature",
-        "target_threshold",
-        "log_target_temperature",
+        "motion.threshold",
+        "motion.log_temperature",
+        "target.segmentation.level",
+        "target.segmentation.log_temperature",
         "camera_xi",
-        "class_offsets",
         "arm.offset",
         "arm.a",
         "arm.d",
@@ -288,7 +185,16 @@ def test_every_learnable_parameter_gets_a_finite_nonzero_gradient(small_data, pi
         "tracker.log_velocity_noise_var",
     }
     assert expected <= set(names)
-    assert any(n.startswith("classifier.") for n in names)
+    assert any(n.startswith("target.recognition.classifier.") for n in names)
+    # every one of them is the pipeline's own parameter: nothing was copied
+    assert e2e.pipeline is p
+    assert _ids(e2e.parameters()) == _ids(p.parameters())
+    assert p.camera_xi.grad is not None and p.target.segmentation.level.grad is not None
+    groups = e2e.parameter_groups()
+    assert _ids(q for g in groups for q in g["params"]) == _ids(q for q in p.parameters() if q.requires_grad)
+    assert {g["name"] for g in groups} == {
+        "motion_threshold", "target_threshold", "temperatures", "camera", "dh", "noise", "classifier",
+    }  # fmt: skip
 
 
 def test_soft_path_matches_the_truth_with_the_true_camera(small_data, pipeline):
@@ -306,7 +212,20 @@ def test_soft_path_matches_the_truth_with_the_true_camera(small_data, pipeline):
     assert float(bad["observation_mm"]) > 20.0
 
 
-def test_frozen_groups_are_buffers(pipeline):
+def test_soft_target_centroid_is_the_hard_pipelines(small_data, pipeline):
+    """The soft TC's value is the hard chain's fitted-primitive centre (no per-class offset rule)."""
+    seq, T_true = batch_to_sequence(dict(small_data.data), small_data.camera)
+    hard = pipeline(seq, T_base_cam=T_true)
+    e2e = EndToEndPositioning(pipeline, EndToEndConfig())
+    with torch.no_grad():
+        out = e2e(seq, T_base_cam=T_true)
+    assert out.tc_valid.tolist() == hard.target.ok.tolist() == [True, True]
+    torch.testing.assert_close(out.tc_cam, hard.target.centroid.to(torch.float64), rtol=0, atol=1e-12)
+    torch.testing.assert_close(out.tc_base, hard.tc_base, rtol=0, atol=1e-12)
+    assert out.class_logits.argmax(-1).tolist() == hard.target_label.tolist()
+
+
+def test_frozen_groups_stay_frozen(pipeline):
     cfg = EndToEndConfig(
         learn_motion_temperature=False,
         learn_target_threshold=False,
@@ -314,43 +233,71 @@ def test_frozen_groups_are_buffers(pipeline):
         learn_camera=False,
         learn_noise=False,
         learn_classifier=False,
-        learn_class_offsets=False,
     )
     e2e = EndToEndPositioning(pipeline, cfg)
-    assert [n for n, p in e2e.named_parameters() if p.requires_grad] == []
+    assert [n for n, q in e2e.named_parameters() if q.requires_grad] == []
     assert e2e.parameter_groups() == []
+    assert e2e.pipeline is pipeline and pipeline.soft
 
 
-def test_apply_to_writes_the_learned_values(pipeline):
-    p = PositioningPipeline(copy.deepcopy(pipeline.cfg), classifier=copy.deepcopy(pipeline.classifier))
-    p.cfg.T_base_cam = torch.eye(4).tolist()
-    e2e = EndToEndPositioning(p, _all_learnable())
-    with torch.no_grad():
-        e2e.motion_threshold.fill_(5.1)
-        e2e.target_threshold.fill_(61.5)
-        e2e.camera_xi.copy_(torch.tensor([0.01, 0, 0, 0, 0, 0.02], dtype=torch.float64))
-        e2e.tracker.log_process_noise_var.fill_(math.log(20.0))
-        e2e.arm.offset.add_(0.01)
-        for q in e2e.classifier.parameters():
-            q.mul_(0.5)
-    corr = e2e.apply_to(p)
-    assert p.cfg.vision.motion.threshold == pytest.approx(5.1 / 255)
-    assert p.cfg.vision.segment.fixed_threshold == pytest.approx(61.5)
-    assert float(p.tracker.process_noise_var) == pytest.approx(20.0)
-    assert p.cfg.tracking.process_noise_var == pytest.approx(20.0)
-    np.testing.assert_allclose(p.arm.offset.numpy(), e2e.arm.offset.detach().numpy())
-    for a, b in zip(p.classifier.parameters(), e2e.classifier.parameters()):
-        torch.testing.assert_close(a, b.detach())
-    np.testing.assert_allclose(np.array(p.cfg.T_base_cam), corr.numpy(), atol=1e-12)
-    ref = scipy.linalg.expm(_twist_matrix(np.array([0.01, 0, 0, 0, 0, 0.02])))
-    np.testing.assert_allclose(corr.numpy(), ref, atol=1e-12)
+def test_training_changes_the_pipelines_own_parameters(small_data, pipeline):
+    """An optimiser step moves the pipeline's camera correction, and the hard pipeline then uses it."""
+    seq, T_bel = batch_to_sequence(dict(small_data.data), small_data.camera)
+    T_bel = T_bel @ miscalibration(MiscalibrationConfig())
+    before_hard = pipeline(seq, T_base_cam=T_bel)
+    cfg = EndToEndConfig(
+        learn_motion_temperature=False,
+        learn_target_temperature=False,
+        learn_noise=False,
+        learn_classifier=False,
+        num_particles=16,
+    )
+    e2e = EndToEndPositioning(pipeline, cfg)
+    assert e2e.pipeline is pipeline
+    assert not hasattr(e2e, "apply_to")  # nothing to write back: the objective holds no copy
+    assert _ids(e2e.modules()) == _ids(pipeline.modules()) | {id(e2e)}
+    assert _ids(e2e.parameters()) == _ids(pipeline.parameters())
+    level0 = float(pipeline.target.segmentation.level)
+    opt = torch.optim.Adam(e2e.parameter_groups())
+    terms = e2e.loss(e2e(seq, T_base_cam=T_bel), seq.ground_truth)
+    terms["total"].backward()
+    opt.step()
+    xi = pipeline.camera_xi.detach().clone()
+    assert bool((xi != 0).any())
+    assert float(pipeline.target.segmentation.level) != level0  # the threshold group moved too
+    # the objective reports the pipeline's values
+    lv = e2e.learned_values()
+    assert lv["camera_xi"] == xi.tolist() and lv["target_threshold"] == float(pipeline.target.segmentation.level)
+    ref = scipy.linalg.expm(_twist_matrix(xi.numpy()))
+    np.testing.assert_allclose(e2e.camera_correction().detach().numpy(), ref, atol=1e-12)
+    # back in hard mode: the same modules, the learned correction applied
+    pipeline.set_soft(False)
+    T_used = pipeline.camera_pose(T_bel)
+    assert not torch.equal(T_used, T_bel)
+    np.testing.assert_allclose(T_used.detach().numpy(), T_bel.numpy() @ ref, atol=1e-12)
+    torch.testing.assert_close(e2e.corrected_camera(T_bel), T_used.detach())
+    assert pipeline.target.segmentation.settings().fixed_threshold == float(pipeline.target.segmentation.level)
+    after_hard = pipeline(seq, T_base_cam=T_bel)
+    assert isinstance(after_hard, PipelineOutput)
+    np.testing.assert_allclose(after_hard.extras["T_base_cam"].numpy(), T_bel.numpy() @ ref, atol=1e-12)
+    assert not torch.equal(after_hard.extras["T_base_cam"], before_hard.extras["T_base_cam"])
+    # the hard path lifts its camera-frame TC to the base frame through the corrected pose
+    T_ref = torch.from_numpy(T_bel.numpy() @ ref)
+    tc_cam = after_hard.target.centroid.to(torch.float64)
+    torch.testing.assert_close(after_hard.tc_base, transform_points(T_ref, tc_cam), rtol=0, atol=1e-9)
+    assert not torch.allclose(after_hard.tc_base, before_hard.tc_base)
+
+
+def test_forward_rejects_what_is_not_a_sequence(small_data, pipeline):
+    e2e = EndToEndPositioning(pipeline, EndToEndConfig())
+    seq, _ = batch_to_sequence(dict(small_data.data), small_data.camera)
+    with pytest.raises(TypeError, match="seq"):
+        e2e(seq.rgb)
 
 
 def test_forward_rejects_bad_input(small_data, pipeline):
     e2e = EndToEndPositioning(pipeline, EndToEndConfig())
     seq, T = batch_to_sequence(dict(small_data.data), small_data.camera)
-    with pytest.raises(TypeError, match="seq"):
-        e2e(seq.rgb)
     with pytest.raises(ValueError, match="T_base_cam"):
         e2e(seq, T_base_cam=T[:1])
     short = type(seq)(rgb=seq.rgb[:, :2], raw_depth=seq.raw_depth[:, :2], camera=seq.camera)
@@ -363,6 +310,7 @@ def test_forward_rejects_bad_input(small_data, pipeline):
     otsu = PositioningPipeline(cfg, classifier=pipeline.classifier)
     with pytest.raises(ValueError, match="fixed"):
         EndToEndPositioning(otsu, EndToEndConfig())
+    assert not otsu.soft  # refused before it changed anything
 
 
 def test_lightning_training_moves_the_camera_towards_the_truth(tmp_path, pipeline, small_data):
@@ -378,7 +326,6 @@ def test_lightning_training_moves_the_camera_towards_the_truth(tmp_path, pipelin
         learn_target_temperature=False,
         learn_noise=False,
         learn_classifier=False,
-        learn_class_offsets=False,
         lr_camera=0.01,
         num_particles=16,
     )
@@ -387,15 +334,21 @@ def test_lightning_training_moves_the_camera_towards_the_truth(tmp_path, pipelin
     hist = module.history
     assert len(hist) == 3
     assert hist[-1]["observation_mm"] < hist[0]["observation_mm"]
+    assert hist[-1]["camera_error_mm"] < hist[0]["camera_error_mm"]
     assert (tmp_path / "checkpoints" / "last.ckpt").is_file()
     assert any((tmp_path / "logs").rglob("metrics.csv"))
+    # what was learned is the pipeline's: its hard mode now corrects the believed pose
+    assert module.model.pipeline is pipeline
+    assert bool((pipeline.camera_xi.detach() != 0).any())
+    T_bel = dm.train_set.data["T_believed"]
+    pipeline.set_soft(False)
+    dt0, _ = pose_error(T_bel, small_data.data["T_base_cam"])
+    dt1, _ = pose_error(pipeline.camera_pose(T_bel).detach(), small_data.data["T_base_cam"])
+    assert float(dt1.mean()) < float(dt0.mean())
 
 
 def test_cold_soft_path_equals_the_hard_masks(small_data):
     """At vanishing temperatures the soft motion mask and the soft target region are the hard pipeline's."""
-    from dkpos.pipeline.perception import motion_mask, preprocess_gray
-    from dkpos.vision import TargetSegmenter
-
     cfg = PipelineConfig()
     # a level between integers: the hard test on uint8 (x > T) and the sigmoid agree exactly there
     cfg.vision = replace(
@@ -403,23 +356,28 @@ def test_cold_soft_path_equals_the_hard_masks(small_data):
         motion=replace(cfg.vision.motion, threshold=3.5 / 255),
         segment=replace(cfg.vision.segment, fixed_threshold=68.5),
     )
-    p = PositioningPipeline(cfg)
+    p = _pipeline(cfg)
     cold = EndToEndConfig(
         motion_temperature=1e-4,
         target_temperature=1e-4,
         min_temperature=1e-5,
         candidate_margin=0.0,
         selection_temperature=1e-4,
+        selection_temperature_start=None,
         num_particles=8,
     )
     e2e = EndToEndPositioning(p, cold)
     seq, T = batch_to_sequence(dict(small_data.data), small_data.camera)
     with torch.no_grad():
-        out = e2e(seq, T_base_cam=T, keep_intermediates=True)
+        out = e2e(seq, T_base_cam=T)
     B, Tn = seq.rgb.shape[:2]
     gray = preprocess_gray(seq.rgb.flatten(0, 1), 3).unflatten(0, (B, Tn))
+    mc = cfg.vision.motion
     for t in range(1, Tn - 1):
-        hard = motion_mask(gray[:, t - 1], gray[:, t], gray[:, t + 1], cfg.vision.motion)
+        hard = three_frame_difference(gray[:, t - 1], gray[:, t], gray[:, t + 1], threshold=mc.threshold)
+        for op in mc.morphology:
+            hard = morphology(hard, op, mc.morph_ksize)
+        assert bool(hard.any())
         soft = out.extras["motion"][:, t - 1]
         np.testing.assert_array_equal(soft.numpy() > 0.5, hard.numpy())
         assert float(((soft - hard.float()).abs()).max()) < 1e-6
@@ -467,25 +425,27 @@ def test_format_report_lists_the_three_pipelines():
     assert "30.0" in text and "1.07" in text
 
 
-def test_the_config_flag_selects_the_soft_path(small_data):
-    """``PipelineConfig.differentiable`` makes ``pipeline(seq)`` the soft chain; the hard path is unchanged."""
+def test_soft_mode_is_selected_by_set_soft(small_data):
+    """``set_soft(True)`` makes ``pipeline(seq)`` the soft chain; ``set_soft(False)`` gives the hard path back."""
     from torch.utils.data import default_collate
 
-    from dkpos.pipeline.end_to_end import E2EOutput
-    from dkpos.pipeline.positioning import PipelineOutput
-
     seq, believed = batch_to_sequence(default_collate([small_data[0], small_data[1]]), small_data.camera)
-    soft_pipe = PositioningPipeline(PipelineConfig(differentiable=True))
-    out = soft_pipe(seq, T_base_cam=believed)
-    assert isinstance(out, E2EOutput)
-    soft = soft_pipe.end_to_end()
-    assert soft is soft_pipe.end_to_end()  # built once and kept
-    assert not any(n.startswith("_soft") for n, _ in soft_pipe.named_parameters())  # not the pipeline's state
+    p = _pipeline()
+    soft = EndToEndPositioning(p, EndToEndConfig(num_particles=16))
+    assert p.soft and p.tracker.cfg.resampling == "ot" and p.tracker.cfg.num_particles == 16
+    out = p(seq, T_base_cam=believed)
+    assert isinstance(out, SoftOutput)
     terms = soft.loss(out, seq.ground_truth)
     terms["total"].backward()
-    assert soft.camera_xi.grad is not None and torch.isfinite(soft.camera_xi.grad).all()
-    hard = PositioningPipeline(PipelineConfig())(seq, T_base_cam=believed)
+    assert p.camera_xi.grad is not None and torch.isfinite(p.camera_xi.grad).all()
+    hard = p.set_soft(False)(seq, T_base_cam=believed)
     assert isinstance(hard, PipelineOutput)
+    assert p.tracker.cfg is p.cfg.tracking  # the hard tracking settings are back
+    assert isinstance(_pipeline()(seq, T_base_cam=believed), PipelineOutput)  # a new pipeline is hard
+    # the objective switches its pipeline back to soft mode, with its own (differentiable) tracking settings
+    out = soft(seq, T_base_cam=believed)
+    assert isinstance(out, SoftOutput) and p.soft
+    assert (p.tracker.cfg.resampling, p.tracker.cfg.num_particles) == ("ot", 16)
 
 
 def test_pipeline_configs_do_not_share_the_segmentation_settings():

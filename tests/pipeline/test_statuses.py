@@ -6,8 +6,9 @@ import pytest
 import torch
 
 from dkpos.geometry.transforms import make_transform, rot_x
+from dkpos.pipeline.config import PipelineConfig
 from dkpos.pipeline.loop import run_closed_loop
-from dkpos.pipeline.positioning import PipelineConfig, PositioningPipeline, Status
+from dkpos.pipeline.positioning import PositioningPipeline, Status
 from dkpos.sim import Renderer, SceneBatch, default_scene
 
 

@@ -19,7 +19,7 @@ def _load(cls_path: str, *overrides: str):
     return load_config(getattr(importlib.import_module(module), name), None, list(overrides))
 
 
-PIPELINE = "dkpos.pipeline.positioning.PipelineConfig"
+PIPELINE = "dkpos.pipeline.config.PipelineConfig"
 EVALUATION = "dkpos.pipeline.evaluate.EvaluationConfig"
 EXPERIMENT = "dkpos.pipeline.e2e_training.ExperimentConfig"
 SIM = "dkpos.sim.config.SimConfig"
@@ -27,7 +27,7 @@ CLASSIFIER = "dkpos.recognition.config.ClassifierTrainConfig"
 RECORDING = "dkpos.io.config.RecordingConfig"
 CAMERA = "dkpos.geometry.camera.KinectV1"
 ARM = "dkpos.kinematics.robots.ArmConfig"
-DISTAL = "dkpos.tracking.association.DistalTrackerConfig"
+DISTAL = "dkpos.studies.distal.DistalTrackerConfig"
 
 #: (config, override, the key the error must name); each value is outside the key's domain.
 LOAD_CASES = [
@@ -70,7 +70,13 @@ LOAD_CASES = [
     (PIPELINE, "target.simplify_keep_ratio=0", "target.simplify_keep_ratio"),
     (PIPELINE, "target.simplify_cell_m=.inf", "target.simplify_cell_m"),
     (PIPELINE, "target.sor_std_mul=.nan", "target.sor_std_mul"),
-    (PIPELINE, "target.min_area_px=0", "target.min_area_px"),
+    # the segmentation's rim reclaim and minimum area (moved from target to vision.segment)
+    (PIPELINE, "vision.segment.min_area_px=-1", "vision.segment.min_area_px"),
+    (PIPELINE, "vision.segment.reclaim_edges=256", "vision.segment.reclaim_edges"),
+    (PIPELINE, "vision.segment.reclaim_edges=-1", "vision.segment.reclaim_edges"),
+    # keys that moved or went: refused as unknown, not silently dropped
+    (PIPELINE, "target.min_area_px=40", "target.min_area_px"),
+    (PIPELINE, "target.reclaim_edges=40", "target.reclaim_edges"),
     # tracking
     (PIPELINE, "tracking.num_particles=0", "tracking.num_particles"),
     (PIPELINE, "tracking.measurement_noise_var=0", "tracking.measurement_noise_var"),
@@ -104,6 +110,8 @@ LOAD_CASES = [
     (EXPERIMENT, "e2e.w_tc=-1", "e2e.w_tc"),
     (EXPERIMENT, "e2e.num_particles=0", "e2e.num_particles"),
     (EXPERIMENT, "e2e.dh_offset_joints=[0, 7]", "e2e.dh_offset_joints"),
+    (EXPERIMENT, "e2e.sphere_iterations=0", "e2e.sphere_iterations"),
+    (EXPERIMENT, "e2e.learn_class_offsets=false", "e2e.learn_class_offsets"),  # the per-class offset rule is gone
     (EXPERIMENT, "miscalibration.rotation_deg=.inf", "miscalibration.rotation_deg"),
     (EXPERIMENT, "training.max_epochs=0", "training.max_epochs"),
     (EXPERIMENT, "training.final_lr_fraction=2", "training.final_lr_fraction"),
@@ -213,21 +221,35 @@ def _control_ik():
 
 @register("config", "TargetConfig(sor_k=0)", names="sor_k")
 def _target_k():
-    from dkpos.pipeline.perception import TargetConfig
+    from dkpos.pipeline.config import TargetConfig
 
     return TargetConfig(sor_k=0)
 
 
+@register("config", "SegmentConfig(min_area_px=-1)", names="min_area_px")
+def _segment_area():
+    from dkpos.vision.config import SegmentConfig
+
+    return SegmentConfig(min_area_px=-1)
+
+
+@register("config", "SegmentConfig(reclaim_edges=300)", names="reclaim_edges")
+def _segment_reclaim():
+    from dkpos.vision.config import SegmentConfig
+
+    return SegmentConfig(reclaim_edges=300)
+
+
 @register("config", "PipelineConfig(T_base_cam=2x2)", names="T_base_cam")
 def _pipeline_pose():
-    from dkpos.pipeline.positioning import PipelineConfig
+    from dkpos.pipeline.config import PipelineConfig
 
     return PipelineConfig(T_base_cam=[[1.0, 0.0], [0.0, 1.0]])
 
 
 @register("config", "PipelineConfig(permissible_mm=(nan, nan, nan))", names="permissible_mm")
 def _pipeline_permissible():
-    from dkpos.pipeline.positioning import PipelineConfig
+    from dkpos.pipeline.config import PipelineConfig
 
     return PipelineConfig(permissible_mm=(float("nan"),) * 3)
 
@@ -243,7 +265,7 @@ def _evaluation_devices():
 def _replace_checks():
     from dataclasses import replace
 
-    from dkpos.pipeline.perception import EndEffectorConfig
+    from dkpos.pipeline.config import EndEffectorConfig
 
     return replace(EndEffectorConfig(), radius_m=-1.0)
 

@@ -144,6 +144,110 @@ def _():
     return out
 
 
+# ---------------------------------------------------------------------------------------------- the stages
+
+
+def _stage_frames():
+    """The small sequence's frame 1 as the stages take it: rgb, metric depth, an all-moving mask, the camera."""
+    from dkpos.geometry.camera import raw_to_depth
+
+    s = small_sequence()
+    depth = raw_to_depth(s.raw_depth[:, 1].clamp(0, 2047), s.camera).to(torch.float32)
+    motion = torch.ones_like(depth, dtype=torch.bool)
+    return s.rgb[:, 1], depth, motion, s.camera
+
+
+@register("pipeline", "end effector: metric depth passed with a raw-depth table", names="depth")
+def _():
+    from dkpos.geometry.camera import raw_to_depth
+
+    rgb, depth, motion, cam = _stage_frames()
+    lut = raw_to_depth(torch.arange(2048), cam).to(torch.float32)
+    return _pipeline().end_effector(motion, rgb, depth, cam, depth_lut=lut)
+
+
+@register("pipeline", "end effector: soft mode with the plain motion observation", names="observation")
+def _():
+    from dkpos.pipeline.config import EndEffectorConfig
+    from dkpos.pipeline.end_effector import EndEffectorStage
+
+    rgb, depth, motion, cam = _stage_frames()
+    stage = EndEffectorStage(EndEffectorConfig(observation="motion"))
+    stage.soft = True
+    return stage(motion.float(), rgb, depth, cam)
+
+
+@register(
+    "pipeline",
+    "end effector: no marker in view",
+    ok=lambda obs: obs.valid.tolist() == [False] and not bool(obs.blob.any()),
+)
+def _():
+    rgb, depth, motion, cam = _stage_frames()
+    return _pipeline().end_effector(motion, torch.full_like(rgb, 128), depth, cam)
+
+
+@register("pipeline", "target stage: depth of another image size", names="depth")
+def _():
+    rgb, depth, _, cam = _stage_frames()
+    return _pipeline().target(rgb, depth[..., :-1], cam)
+
+
+@register("pipeline", "target stage: grey frames instead of RGB", names="rgb")
+def _():
+    rgb, depth, _, cam = _stage_frames()
+    return _pipeline().target(rgb[:, :1], depth, cam)
+
+
+@register(
+    "pipeline",
+    "target stage: an all-white frame",
+    ok=lambda est: est.ok.tolist() == [False] and est.found.tolist() == [False],
+)
+def _():
+    rgb, depth, _, cam = _stage_frames()
+    return _pipeline().target(torch.full_like(rgb, 255), depth, cam)
+
+
+@functools.cache
+def _soft_pipeline():
+    """A pipeline of its own in soft mode (the end-to-end objective switches it; the shared one stays hard)."""
+    import copy
+
+    from dkpos.pipeline.end_to_end import EndToEndConfig, EndToEndPositioning
+    from dkpos.pipeline.positioning import PositioningPipeline
+
+    p = PositioningPipeline(classifier=copy.deepcopy(_pipeline().classifier))
+    EndToEndPositioning(p, EndToEndConfig(num_particles=8))
+    return p
+
+
+@register("pipeline", "soft mode: a sequence without a camera pose", names="T_base_cam")
+def _():
+    return _soft_pipeline()(_seq(ground_truth={}))
+
+
+@register("pipeline", "soft mode: a 2-frame sequence", names="at least 3 frames")
+def _():
+    s = small_sequence()
+    return _soft_pipeline()(
+        _seq(rgb=s.rgb[:, :2], raw_depth=s.raw_depth[:, :2], ground_truth={}), T_base_cam=s.ground_truth["T_base_cam"]
+    )
+
+
+@register("pipeline", "end-to-end objective on an Otsu-threshold pipeline", names="fixed")
+def _():
+    from dataclasses import replace
+
+    from dkpos.pipeline.config import PipelineConfig
+    from dkpos.pipeline.end_to_end import EndToEndPositioning
+    from dkpos.pipeline.positioning import PositioningPipeline
+
+    cfg = PipelineConfig()
+    cfg.vision = replace(cfg.vision, segment=replace(cfg.vision.segment, threshold="otsu"))
+    return EndToEndPositioning(PositioningPipeline(cfg, classifier=_pipeline().classifier))
+
+
 # ---------------------------------------------------------------------------------------------- CLI options
 
 

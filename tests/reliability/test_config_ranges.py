@@ -1,8 +1,8 @@
 """Every config key has a declared domain, the defaults and the shipped YAML files lie in it, and a value outside
 it is refused, at load and in Python, with the key named.
 
-The walk starts at the top-level config of every command (and of every file in ``configs/``) and follows the
-nested dataclasses, so a config added later is covered without editing this file.
+The walk starts at the top-level config of every command (every file in ``configs/``) and of the studies, and
+follows the nested dataclasses, so a config added later is covered without editing this file.
 """
 
 from __future__ import annotations
@@ -23,18 +23,14 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _top_level() -> dict[str, type]:
-    """``configs/<name>.yaml`` -> the dataclass it maps onto (the commands' configs among them)."""
-    from dkpos.geometry.camera import KinectV1
+    """``configs/<name>.yaml`` -> the dataclass it maps onto: the commands' configs (the camera, the arm, the
+    vision stage and the particle filter are sections of ``pipeline``)."""
     from dkpos.io.config import RecordingConfig
-    from dkpos.kinematics.robots import ArmConfig
+    from dkpos.pipeline.config import PipelineConfig
     from dkpos.pipeline.e2e_training import ExperimentConfig
     from dkpos.pipeline.evaluate import EvaluationConfig
-    from dkpos.pipeline.positioning import PipelineConfig
     from dkpos.recognition.config import ClassifierTrainConfig
     from dkpos.sim.config import SimConfig
-    from dkpos.tracking import ParticleFilterConfig
-    from dkpos.tracking.association import DistalTrackerConfig
-    from dkpos.vision.config import VisionConfig
 
     return {
         "pipeline": PipelineConfig,  # dkpos run
@@ -43,12 +39,14 @@ def _top_level() -> dict[str, type]:
         "classifier": ClassifierTrainConfig,  # dkpos train-classifier
         "end_to_end": ExperimentConfig,  # dkpos train-end-to-end
         "io": RecordingConfig,  # --input of run and evaluate
-        "camera": KinectV1,
-        "arm": ArmConfig,
-        "tracking": ParticleFilterConfig,
-        "tracking_distal": DistalTrackerConfig,
-        "vision": VisionConfig,
     }
+
+
+def _roots() -> list[type]:
+    """Where the walk starts: the commands' configs and the configs of the studies (which have no YAML file)."""
+    from dkpos.studies.distal import DistalTrackerConfig
+
+    return [*_top_level().values(), DistalTrackerConfig]
 
 
 def _strip(tp: Any) -> tuple[Any, list]:
@@ -79,7 +77,7 @@ def _leaves(tp: Any) -> tuple[set, list]:
 def _walk() -> dict[type, dict[str, Any]]:
     """Every config dataclass reachable from the top-level ones -> its field hints (with the Annotated marks)."""
     seen: dict[type, dict[str, Any]] = {}
-    todo = list(_top_level().values())
+    todo = _roots()
     while todo:
         cls = todo.pop()
         if cls in seen:
@@ -238,7 +236,7 @@ def test_every_key_of_a_command_is_checked_at_load(name):
 
 
 def test_a_rigid_pose_passes_and_others_do_not():
-    from dkpos.pipeline.positioning import PipelineConfig
+    from dkpos.pipeline.config import PipelineConfig
 
     c, s = round(math.cos(0.5), 6), round(math.sin(0.5), 6)  # a rotation written to 6 digits
     ok = [[c, -s, 0.0, 0.1], [s, c, 0.0, -0.2], [0.0, 0.0, 1.0, 1.5], [0.0, 0.0, 0.0, 1.0]]
@@ -255,7 +253,7 @@ def test_a_rigid_pose_passes_and_others_do_not():
 
 
 def test_cross_field_rules_name_every_key():
-    from dkpos.pipeline.positioning import PipelineConfig
+    from dkpos.pipeline.config import PipelineConfig
 
     with pytest.raises(ConfigError) as e:
         load_config(PipelineConfig, None, ["vision.segment.canny_low=200"])

@@ -116,13 +116,16 @@ def test_target_segmenter_other_modes(rng):
 
 
 def test_config_yaml_mirrors_the_dataclass():
-    cfg = load_config(VisionConfig, ROOT / "configs" / "vision.yaml")
-    assert cfg == VisionConfig()
-    cfg = load_config(VisionConfig, ROOT / "configs" / "vision.yaml", ["motion.threshold=0.02"])
+    # configs/pipeline.yaml's vision section: the paper's motion masks (VisionConfig's defaults) and the run's
+    # segmentation (PipelineConfig().vision.segment, checked in tests/test_config.py), not the generic one
+    path = ROOT / "configs" / "pipeline.yaml"
+    cfg = load_config(VisionConfig, path, section="vision")
+    assert cfg.motion == VisionConfig().motion and cfg.centroid_polarity == VisionConfig().centroid_polarity
+    cfg = load_config(VisionConfig, path, ["motion.threshold=0.02"], section="vision")
     assert cfg.motion.threshold == 0.02
     assert MotionDetector.from_config(cfg.motion).threshold == 0.02
     with pytest.raises(ConfigError):
-        load_config(VisionConfig, ROOT / "configs" / "vision.yaml", ["segment.threshold=mean"])
+        load_config(VisionConfig, path, ["segment.threshold=mean"], section="vision")
 
 
 def test_module_errors():

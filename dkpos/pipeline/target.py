@@ -1,0 +1,295 @@
+"""The target stages: segmentation, recognition and localisation of the static target (hard and soft).
+
+Paper, "Image preprocessing", "Object recognition", "Point cloud
+acquisition/processing": gray -> median -> morphology -> Canny fusion ->
+threshold -> largest component -> 7 shape features -> BP classification; the
+grey-weighted TC in pixels; the target cloud cleaned by statistical outlier
+removal and average-distance simplification, and its centroid (class-aware:
+the fitted primitive's centre, since the camera sees only the front surface).
+
+- :class:`TargetSegmentation` holds the segmentation threshold (a frozen
+  parameter) and, for the soft mode, its temperature;
+- :class:`Recognition` wraps the classifier; soft, it also gives the class
+  logits ``-d^2 / t`` (``d`` the distance of the net's output to each code);
+- :class:`TargetLocalisation` turns the region into the cleaned cloud and the
+  target centroid;
+- :class:`TargetStage` composes them into a :class:`TargetEstimate`.
+
+Soft mode runs the hard chain at the current threshold (the same region, cloud
+and fitted-primitive centroid) and adds the soft region (a soft threshold and
+a soft choice of the largest component): the centroid's value is the hard
+rule's, its gradient that of the soft region's weighted surface centroid (a
+straight-through estimate), so the threshold learns from the centroid error.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import torch
+from torch import Tensor, nn
+
+from dkpos._checks import check_shape
+from dkpos.geometry import (
+    average_distance_simplify,
+    backproject,
+    cloud_centroid,
+    primitive_centroid,
+    statistical_outlier_removal,
+    target_cloud,
+)
+from dkpos.geometry.camera import KinectV1
+from dkpos.geometry.support import support_height
+from dkpos.pipeline.config import TargetConfig
+from dkpos.pipeline.end_effector import frozen
+from dkpos.vision import erode, segment_target, shape_features, soft_target_weights, target_centroid
+from dkpos.vision.config import SegmentConfig, VisionConfig
+from dkpos.vision.target import batch_box
+
+__all__ = ["TargetEstimate", "TargetSegmentation", "Recognition", "TargetLocalisation", "TargetStage"]
+
+
+@dataclass
+class TargetEstimate:
+    """What the target chain found, per sequence.
+
+    Attributes:
+        mask: ``(B,1,H,W)`` bool target region.
+        found: ``(B,)`` bool, a region was segmented.
+        features: ``(B,7)`` shape features (paper order).
+        label: ``(B,)`` int64 class index (TARGET_CLASSES), ``score`` ``(B,)``, ``recognised`` ``(B,)``.
+        tc_px: ``(B,2)`` grey-weighted target centroid (u, v).
+        points: ``(B,N,3)`` camera-frame target cloud (m) and ``valid`` ``(B,N)`` (raw TPC),
+        kept: ``(B,N)`` bool after outlier removal and simplification.
+        surface_centroid: ``(B,3)`` centroid of the kept points (front surface).
+        centroid: ``(B,3)`` the TC used downstream (class-aware or surface), camera frame.
+        ok: ``(B,)`` bool, everything above succeeded.
+        shape: ``(B,)`` the primitive whose fit gave ``centroid`` (index into TARGET_CLASSES; -1: the
+            surface centroid).
+        support: ``(B,)`` height of the table plane along ``up_cam`` (m, camera frame; NaN: not found).
+        extras: soft mode: ``logits`` ``(B,K)``, ``weights`` ``(B,1,H,W)`` (the soft region),
+            ``soft_surface`` ``(B,3)`` (its weighted surface centroid, m).
+    """
+
+    mask: Tensor
+    found: Tensor
+    features: Tensor
+    label: Tensor
+    score: Tensor
+    recognised: Tensor
+    tc_px: Tensor
+    points: Tensor
+    valid: Tensor
+    kept: Tensor
+    surface_centroid: Tensor
+    centroid: Tensor
+    ok: Tensor
+    shape: Tensor | None = None
+    support: Tensor | None = None
+    extras: dict = field(default_factory=dict)
+
+
+class TargetSegmentation(nn.Module):
+    """The target region of ``(B,3,H,W)`` frames (:func:`~dkpos.vision.segment_target`, and its soft form).
+
+    Attributes:
+        level: the fixed threshold, 8-bit grey levels (frozen parameter; used when ``threshold="fixed"``).
+        log_temperature: log of the soft threshold's width, grey levels (soft mode).
+        selection_temperature: the soft component choice's ``t`` (training anneals it).
+    """
+
+    def __init__(self, cfg: SegmentConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.level = frozen(cfg.fixed_threshold)
+        self.log_temperature = frozen(math.log(4.0))
+        self.min_temperature = 0.25
+        self.selection_temperature = 0.2
+        self.candidate_margin = 2.0
+        self.soft = False
+
+    @property
+    def temperature(self) -> Tensor:
+        return self.log_temperature.exp().clamp_min(self.min_temperature)
+
+    def settings(self) -> SegmentConfig:
+        """The segmentation settings at the current level."""
+        level = float(self.level)
+        return self.cfg if level == self.cfg.fixed_threshold else replace(self.cfg, fixed_threshold=level)
+
+    def forward(self, rgb: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
+        """``(mask (B,1,H,W) bool, found (B,), gray (B,1,H,W) uint8, weights (B,1,H,W) float32 | None)``.
+
+        ``weights`` is the soft region (soft mode only), differentiable in ``level`` and ``log_temperature``.
+        """
+        with torch.no_grad():
+            mask, found, gray = segment_target(rgb, self.settings())
+        if not self.soft:
+            return mask, found, gray, None
+        weights, _ = soft_target_weights(
+            rgb, self.cfg, self.level, self.temperature, self.selection_temperature, self.candidate_margin
+        )
+        return mask, found, gray, weights
+
+
+class Recognition(nn.Module):
+    """The BP classifier on the 7 shape features: ``forward(features (B,7), valid (B,)) -> (Decision, logits)``.
+
+    ``logits`` ``(B,K)`` (soft mode; None when hard) are ``-d^2 / class_temperature``, ``d`` the distance of
+    the net's output to each class code: differentiable in the net's weights.
+    """
+
+    def __init__(self, classifier):
+        super().__init__()
+        self.classifier = classifier
+        self.class_temperature = 0.01
+        self.soft = False
+
+    def forward(self, features: Tensor, valid: Tensor):
+        decision = self.classifier.classify(features.to(torch.float64), valid=valid)
+        if not self.soft:
+            return decision, None
+        f = torch.where(valid[:, None], features.to(torch.float64), torch.zeros_like(features, dtype=torch.float64))
+        outputs = self.classifier(f).to(torch.float64)
+        return decision, -(self.classifier.coding.distances(outputs) ** 2) / self.class_temperature
+
+
+class TargetLocalisation(nn.Module):
+    """The target region -> its cleaned camera-frame cloud and centroid (``cfg``: :class:`TargetConfig`)."""
+
+    def __init__(self, cfg: TargetConfig):
+        super().__init__()
+        self.cfg = cfg
+
+    def forward(
+        self, mask: Tensor, depth: Tensor, camera: KinectV1, label: Tensor, up_cam: Tensor | None
+    ) -> dict[str, Tensor]:
+        """Cloud and centroid of the regions ``mask (B,1,H,W)`` in the depth ``(B,K,H,W)`` (m) of K frames.
+
+        Returns a dict: ``points (B,N,3)``, ``valid``, ``kept`` ``(B,N)``, ``surface (B,3)``, ``surface_ok``,
+        ``centroid (B,3)``, ``centroid_ok (B,)``, ``shape (B,)``, ``support (B,)`` (camera frame, m).
+        """
+        cfg = self.cfg
+        z = _target_depth(depth, mask, margin=cfg.mask_erode_px + 1)
+        cloud = backproject(z, camera)
+        inner = erode(mask, 2 * cfg.mask_erode_px + 1) if cfg.mask_erode_px > 0 else mask
+        points, valid = target_cloud(cloud, inner)
+        keep = statistical_outlier_removal(points, valid, k=cfg.sor_k, std_mul=cfg.sor_std_mul) & valid
+        kept = average_distance_simplify(
+            points, keep, cell_size=cfg.simplify_cell_m, keep_ratio=cfg.simplify_keep_ratio
+        )
+        kept = kept & keep
+        surface, surf_ok = cloud_centroid(points, kept)
+        B = points.shape[0]
+        shape = torch.full((B,), -1, dtype=torch.int64, device=points.device)
+        support = torch.full((B,), math.nan, dtype=points.dtype, device=points.device)
+        centroid, cent_ok = surface, surf_ok
+        if cfg.centroid == "class_aware":
+            if cfg.support_plane and up_cam is not None:
+                support = support_height(cloud, mask, up_cam.to(cloud.dtype)).to(points.dtype)
+            fit = primitive_centroid(
+                points,
+                keep,
+                label,
+                up=up_cam,
+                support=support if cfg.support_plane else None,
+                select=cfg.primitive,
+                label_margin=cfg.label_margin,
+                max_offset_m=cfg.max_fit_offset_m,
+            )
+            centroid, cent_ok, shape = fit["centroid"], fit["ok"], fit["shape"]
+        return dict(
+            points=points,
+            valid=valid,
+            kept=kept,
+            surface=surface,
+            surface_ok=surf_ok,
+            centroid=centroid,
+            centroid_ok=cent_ok,
+            shape=shape,
+            support=support,
+        )
+
+
+class TargetStage(nn.Module):
+    """Segment, recognise and locate the static target: ``forward(rgb, depth, camera, up_cam) -> TargetEstimate``.
+
+    Args of forward:
+        rgb: ``(B,3,H,W)`` one frame per sequence (before the arm covers the target).
+        depth: ``(B,K,H,W)`` metric depth of K frames (m, NaN invalid), median-combined over the target.
+        camera: depth intrinsics.
+        up_cam: ``(B,3)`` the base frame's up axis in the camera frame (for the class-aware fit of upright
+            cylinders and boxes).
+    """
+
+    def __init__(self, vision: VisionConfig, cfg: TargetConfig, classifier):
+        super().__init__()
+        self.centroid_polarity = vision.centroid_polarity
+        self.segmentation = TargetSegmentation(vision.segment)
+        self.recognition = Recognition(classifier)
+        self.localisation = TargetLocalisation(cfg)
+
+    @property
+    def soft(self) -> bool:
+        return self.segmentation.soft
+
+    def forward(self, rgb: Tensor, depth: Tensor, camera: KinectV1, up_cam: Tensor | None = None) -> TargetEstimate:
+        check_shape("rgb", rgb, ["B", 3, "H", "W"], expected="(B,3,H,W)")
+        B = rgb.shape[0]
+        check_shape("depth", depth, [B, None, rgb.shape[-2], rgb.shape[-1]], expected="(B,K,H,W)")
+        mask, found, gray, weights = self.segmentation(rgb)
+        features, feat_ok = shape_features(mask)
+        out, logits = self.recognition(features, feat_ok & found)
+        recognised = out.recognised & feat_ok & found
+        tc_px, tc_ok = target_centroid(gray, mask, polarity=self.centroid_polarity)
+        with torch.no_grad():
+            loc = self.localisation(mask, depth, camera, out.label, up_cam)
+        # An unrecognised target is still positioned on (its label is -1, so its centroid is the surface one).
+        ok = found & tc_ok & loc["surface_ok"] & loc["centroid_ok"]
+        est = TargetEstimate(
+            mask=mask,
+            found=found,
+            features=features,
+            label=out.label,
+            score=out.score,
+            recognised=recognised,
+            tc_px=tc_px,
+            points=loc["points"],
+            valid=loc["valid"],
+            kept=loc["kept"],
+            surface_centroid=loc["surface"],
+            centroid=loc["centroid"],
+            ok=ok,
+            shape=loc["shape"],
+            support=loc["support"],
+        )
+        if weights is not None:
+            self._soft_centroid(est, weights, depth, camera, logits)
+        return est
+
+    def _soft_centroid(self, est: TargetEstimate, weights: Tensor, depth: Tensor, camera: KinectV1, logits) -> None:
+        """The straight-through centroid: the hard rule's value, the soft region's surface-centroid gradient."""
+        z = torch.nanmedian(depth, dim=1, keepdim=True).values if depth.shape[1] > 1 else depth
+        pts = backproject(torch.nan_to_num(z, nan=0.0).to(torch.float64), camera)  # (B,H,W,3)
+        w = weights[:, 0].to(torch.float64) * torch.isfinite(z[:, 0])
+        wsum = w.sum((1, 2))
+        surf = (pts * w[..., None]).sum((1, 2)) / wsum.clamp_min(1e-6)[:, None]
+        valid = est.ok & (wsum > self.segmentation.cfg.min_area_px / 2) & (surf[:, 2] > 0.05)
+        hard = torch.where(valid[:, None], est.centroid.to(torch.float64), torch.zeros_like(surf))
+        est.centroid = hard + (surf - surf.detach())
+        est.ok = valid
+        est.extras.update(logits=logits, weights=w[:, None], soft_surface=surf)
+
+
+def _target_depth(depth: Tensor, mask: Tensor, margin: int) -> Tensor:
+    """``(B,1,H,W)`` depth for the target chain: the per-pixel median of the K frames ``(B,K,H,W)`` inside
+    the box around every target mask (its cloud), the first frame elsewhere (the table around it)."""
+    if depth.shape[1] == 1:
+        return depth
+    z = depth[:, :1].clone()
+    box = batch_box(mask, margin)
+    if box is not None:
+        y0, y1, x0, x1 = box
+        z[..., y0:y1, x0:x1] = torch.nanmedian(depth[..., y0:y1, x0:x1], dim=1, keepdim=True).values
+    return z
