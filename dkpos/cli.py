@@ -64,7 +64,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.print_help()
         return 0
     name, rest = argv[0], argv[1:]
-    from dkpos.outputs import stop_on_signals
+    from dkpos.outputs import acknowledge_stop, stop_on_signals, stop_requested
 
     # SIGTERM and SIGHUP stop a command the way Ctrl-C does: its temporary outputs are removed, and it
     # ends with one line and status 130 instead of a traceback.
@@ -72,11 +72,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             return _run(name, rest)
         except KeyboardInterrupt as e:
+            acknowledge_stop()
             print(f"dkpos {name}: interrupted{f' ({e})' if str(e) else ''}", file=sys.stderr)
             return 130
         except SystemExit as e:
+            acknowledge_stop()
             # Lightning ends an interrupted fit or predict with exit(1) from inside its KeyboardInterrupt handler
             if isinstance(e.__context__, KeyboardInterrupt):
+                print(f"dkpos {name}: interrupted", file=sys.stderr)
+                return 130
+            raise
+        except Exception:
+            acknowledge_stop()
+            # a stop request raised inside a C extension's callback can come out as that library's error
+            if stop_requested():
                 print(f"dkpos {name}: interrupted", file=sys.stderr)
                 return 130
             raise

@@ -24,6 +24,7 @@ import ctypes
 import os
 import shutil
 import signal
+import sys
 import threading
 import uuid
 from collections.abc import Iterator
@@ -135,6 +136,7 @@ def output_folder(path: str | Path, *, overwrite: bool = True, option: str = "--
     try:
         yield tmp
     except BaseException:
+        acknowledge_stop()  # the stop (if this is one) is being handled: no re-delivery into the cleanup
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     else:
@@ -146,32 +148,82 @@ def output_folder(path: str | Path, *, overwrite: bool = True, option: str = "--
             os.environ[TOKEN_ENV] = previous
 
 
+class _StopState:
+    """Whether a stop was requested during :func:`stop_on_signals`, and whether a handler has taken it."""
+
+    requested = False
+    acknowledged = False
+
+
+_STOP = _StopState()
+#: Seconds after a stop request at which it is raised again if nothing has handled it yet.
+_REDELIVER_S = 0.25
+
+
 def _raise_interrupt(signum, frame):  # noqa: ARG001 - the signal module's signature
+    _STOP.requested = True
+    if not _STOP.acknowledged and hasattr(signal, "setitimer"):
+        # A KeyboardInterrupt raised inside a garbage-collection callback (a weakref's) or a C extension's
+        # callback is swallowed ("Exception ignored in ...") or turned into another error, and the command
+        # would run on: raise it again shortly unless a handler acknowledges it first.
+        signal.setitimer(signal.ITIMER_REAL, _REDELIVER_S)
     raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+def _redeliver(signum, frame):  # noqa: ARG001
+    if _STOP.requested and not _STOP.acknowledged:
+        signal.setitimer(signal.ITIMER_REAL, _REDELIVER_S)
+        raise KeyboardInterrupt("stop request")
+
+
+def acknowledge_stop() -> None:
+    """A handler has taken the stop request (it cleans up and ends): stop re-delivering it."""
+    _STOP.acknowledged = True
+    if _STOP.requested and hasattr(signal, "setitimer"):
+        with contextlib.suppress(ValueError):  # outside the main thread: no timer was set there
+            signal.setitimer(signal.ITIMER_REAL, 0)
+
+
+def stop_requested() -> bool:
+    """Whether a stop was requested (SIGINT, SIGTERM, SIGHUP) during :func:`stop_on_signals`."""
+    return _STOP.requested
 
 
 @contextlib.contextmanager
 def stop_on_signals() -> Iterator[None]:
-    """Turn SIGTERM (and SIGHUP) into ``KeyboardInterrupt`` in the main thread, as SIGINT already is.
+    """Turn SIGINT, SIGTERM and SIGHUP into ``KeyboardInterrupt`` in the main thread, delivered for sure.
 
     Cleanup code then runs the same way for every stop request: ``finally`` blocks and
-    :func:`output_folder` remove temporary files before the process ends. Outside the main thread
-    (where Python cannot install handlers) this does nothing.
+    :func:`output_folder` remove temporary files before the process ends. A stop request that the
+    interpreter swallowed (raised inside a garbage-collection callback) is raised again every
+    0.25 s until a handler calls :func:`acknowledge_stop` (:func:`output_folder` and the ``dkpos``
+    command do). Outside the main thread (where Python cannot install handlers) this does nothing.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    names = ("SIGTERM", "SIGHUP")
+    handlers = {"SIGINT": _raise_interrupt, "SIGTERM": _raise_interrupt, "SIGHUP": _raise_interrupt}
+    handlers["SIGALRM"] = _redeliver
     previous = {}
-    for name in names:
+    _STOP.requested = _STOP.acknowledged = False
+    unraisable = sys.unraisablehook
+
+    def quiet_swallowed_stop(u):  # a stop request lost in a callback is raised again: no report of it
+        if not (isinstance(u.exc_value, KeyboardInterrupt) and _STOP.requested):
+            unraisable(u)
+
+    sys.unraisablehook = quiet_swallowed_stop
+    for name, handler in handlers.items():
         sig = getattr(signal, name, None)
         if sig is None:
             continue
         with contextlib.suppress(ValueError, OSError):
-            previous[sig] = signal.signal(sig, _raise_interrupt)
+            previous[sig] = signal.signal(sig, handler)
     try:
         yield
     finally:
+        acknowledge_stop()
+        sys.unraisablehook = unraisable
         for sig, handler in previous.items():
             with contextlib.suppress(ValueError, OSError):
                 signal.signal(sig, handler)

@@ -273,6 +273,7 @@ COMMAND_FILES = {
     "train-end-to-end": "end_to_end.yaml",
 }
 
+
 def _differences(a, b, key: str = "") -> list[str]:
     """The dotted keys where the nested dicts ``a`` and ``b`` differ, with both values."""
     if isinstance(a, dict) and isinstance(b, dict):
@@ -288,9 +289,7 @@ def test_every_shipped_yaml_is_a_commands_and_has_its_dataclass():
     assert set(COMMAND_FILES.values()) <= set(_shipped())
 
 
-@pytest.mark.parametrize(
-    "name", sorted(_shipped())
-)
+@pytest.mark.parametrize("name", sorted(_shipped()))
 def test_the_dataclass_defaults_are_the_yaml_key_by_key(name):
     cls = _shipped()[name]
     diffs = _differences(to_dict(cls()), to_dict(load_config(cls, CONFIGS / name)))

@@ -152,3 +152,33 @@ def test_a_stop_request_at_any_time_never_leaves_a_mixed_folder(tmp_path, kind):
             assert not same, f"trial {trial}: files of the previous run survived beside new ones: {same}"
         leftovers = [p.name for p in tmp_path.iterdir() if p.name != "out"]
         assert not leftovers, f"trial {trial}: left {leftovers} beside the output"
+
+
+def test_a_stop_request_swallowed_by_a_callback_is_raised_again():
+    """A KeyboardInterrupt raised inside a weakref callback (as during garbage collection) is swallowed by the
+    interpreter; stop_on_signals raises it again within a second, and without an "Exception ignored" report."""
+    import weakref
+
+    from dkpos.outputs import stop_on_signals, stop_requested
+
+    class Obj:
+        pass
+
+    reports = []
+    hook = sys.unraisablehook
+    sys.unraisablehook = reports.append
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with stop_on_signals():
+                obj = Obj()
+                ref = weakref.ref(obj, lambda _: os.kill(os.getpid(), signal.SIGINT))  # noqa: F841
+                del obj  # the callback runs here; the handler's KeyboardInterrupt is raised inside it
+                assert stop_requested()
+                t0 = time.perf_counter()
+                while time.perf_counter() - t0 < 2.0:
+                    time.sleep(0.01)
+                pytest.fail("the swallowed stop request was never raised again")
+        assert time.perf_counter() - t0 < 1.0
+    finally:
+        sys.unraisablehook = hook
+    assert not reports
