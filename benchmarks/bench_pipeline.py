@@ -1,4 +1,4 @@
-"""Throughput of the whole perception + geometry chain (issue: the positioning pipeline).
+"""Throughput of the whole perception + geometry chain (the positioning pipeline, hard mode).
 
 Renders 73-frame sequences of random scenes (not timed), then times
 ``PositioningPipeline(seq)`` -- gray, median, three-frame differencing,
