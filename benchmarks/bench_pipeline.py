@@ -51,8 +51,10 @@ def main() -> None:
     frames = 24 if args.quick else 73
     batches = (1, 2) if args.quick else (1, 8)
     pipeline = PositioningPipeline()
-    print(f"perception + geometry chain, {frames} frames of 640x480, torch {torch.__version__}, "
-          f"{torch.get_num_threads()} threads")
+    print(
+        f"perception + geometry chain, {frames} frames of 640x480, torch {torch.__version__}, "
+        f"{torch.get_num_threads()} threads"
+    )
     print(f"{'batch':>5} {'time (s)':>9} {'frames/s/stream':>16} {'total frames/s':>15} {'vs Kinect 30 fps':>17}")
     for b in batches:
         seq = render(b, frames)
