@@ -8,8 +8,8 @@ producing the same result both ways: ``(1,T,3,H,W)`` uint8 RGB and
 - native: RGB PNG + 16-bit PNG raw depth (dkpos's format, what ``dkpos render`` writes);
 - freenect: libfreenect ``record`` folder (P6 PPM + little-endian P5 PGM, INDEX.txt,
   pairing by time); the peer reads the files listed, pairs them in order and byte-swaps;
-- tum: TUM RGB-D folder (16-bit PNG metres x 5000), depth converted to raw with the
-  paper's model; the peer converts with the closed-form inverse in NumPy;
+- tum: TUM RGB-D folder (16-bit PNG metres x 5000), depth kept metric (float32 m, NaN
+  where 0); the peer divides in NumPy;
 - stream: ``iter_frames`` one frame at a time (native files);
 - write native: PNG encoding of the whole sequence (zlib level 1 both ways).
 
@@ -107,21 +107,20 @@ def peer_freenect(cv2, folder: Path):
     ]
 
 
-def peer_tum(cv2, folder: Path, cam: KinectV1):
-    m = cam.depth
+def peer_tum(cv2, folder: Path):
     rgb = np.stack(
         [
             cv2.cvtColor(cv2.imread(str(folder / n), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
             for n in listed(folder, "rgb.txt")
         ]
     )
-    raws = []
+    depths = []
     for n in listed(folder, "depth.txt"):
-        d = cv2.imread(str(folder / n), cv2.IMREAD_UNCHANGED) / 5000.0
-        ok = (d >= m.min_depth) & (d <= m.max_depth)
-        r = np.round((np.arctan((d + m.O) / m.K) - m.L) / m.H)
-        raws.append(np.where(ok & (r >= 0) & (r < 1117), r, 2047).astype(np.int64))
-    return torch.from_numpy(rgb).permute(0, 3, 1, 2)[None].contiguous(), torch.from_numpy(np.stack(raws))[None, :, None]
+        d = cv2.imread(str(folder / n), cv2.IMREAD_UNCHANGED).astype(np.float32) / np.float32(5000.0)
+        depths.append(np.where(d > 0, d, np.nan).astype(np.float32))
+    return torch.from_numpy(rgb).permute(0, 3, 1, 2)[None].contiguous(), torch.from_numpy(np.stack(depths))[
+        None, :, None
+    ]
 
 
 def peer_imageio_native(folder: Path):
@@ -160,7 +159,6 @@ def main(argv=None) -> int:
         seq = RGBDSequence(seq.rgb, seq.raw_depth, seq.camera, seq.fps)  # frames only, as a real recording
     else:
         seq = scene(T)
-    cam = seq.camera
     print(
         f"dkpos.io vs OpenCV {cv2.__version__}: {T} frames 640x480, best of {R}, "
         f"{len(os.sched_getaffinity(0))} usable CPU(s), torch {torch.__version__}"
@@ -177,8 +175,9 @@ def main(argv=None) -> int:
         ref_f = peer_freenect(cv2, folders["freenect"])
         assert torch.equal(ours_f.rgb, ref_f[0]) and torch.equal(ours_f.raw_depth, ref_f[1])
         ours_t = read_recording(folders["tum"])
-        ref_t = peer_tum(cv2, folders["tum"], cam)
-        assert torch.equal(ours_t.rgb, ref_t[0]) and torch.equal(ours_t.raw_depth, ref_t[1])
+        ref_t = peer_tum(cv2, folders["tum"])
+        assert torch.equal(ours_t.rgb, ref_t[0])
+        assert torch.allclose(ours_t.depth, ref_t[1], rtol=1e-6, atol=0, equal_nan=True)
 
         t_ours, _ = best_of(lambda: read_recording(folders["native"]), R)
         t_peer, _ = best_of(lambda: peer_native(cv2, folders["native"]), R)
@@ -194,8 +193,8 @@ def main(argv=None) -> int:
         t_peer, _ = best_of(lambda: peer_freenect(cv2, folders["freenect"]), R)
         rows.append(("read libfreenect (PPM + PGM)", "cv2.imread loop", t_ours, t_peer))
         t_ours, _ = best_of(lambda: read_recording(folders["tum"]), R)
-        t_peer, _ = best_of(lambda: peer_tum(cv2, folders["tum"], cam), R)
-        rows.append(("read TUM (metric -> raw)", "cv2.imread + numpy", t_ours, t_peer))
+        t_peer, _ = best_of(lambda: peer_tum(cv2, folders["tum"]), R)
+        rows.append(("read TUM (metric)", "cv2.imread + numpy", t_ours, t_peer))
 
         def stream():
             n = 0

@@ -1,7 +1,7 @@
 # Recording readers (dkpos.io.config.RecordingConfig). Used by `dkpos run --input` and
 # `dkpos evaluate --input`.
 
-# auto | native | freenect | tum ("auto" looks for sequence.json, INDEX.txt, rgb.txt)
+# auto | native | freenect | tum | pcd ("auto" looks for sequence.json, INDEX.txt, rgb.txt, *.pcd)
 format: auto
 # Hz; null = from the folder (dkpos.json, else 1 / median frame interval). Kinect v1: 30 Hz.
 fps: null
@@ -15,7 +15,10 @@ byteorder: auto
 depth_scale: 5000.0
 # decoding threads; null = usable CPUs, at most 4
 num_workers: null
-# null = the recording's camera, else the format default. Example override:
+# null = camera_name's, else the recording's camera, else the format default. Example override:
 # camera: {fx: 594.21, fy: 591.04, cx: 339.31, cy: 242.74, width: 640, height: 480,
 #          depth: {kind: tan, H: 0.00035, K: 0.1236, O: 0.037, L: 1.18}}
 camera: null
+# the camera by name: a preset (kinect_v1, primesense, tum, tum_fr1, tum_fr2, tum_fr3, nyu_v2:
+# dkpos.geometry.cameras) or a camera file (YAML/JSON); null = none
+camera_name: null

@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from dkpos._checks import check_shape
-from dkpos.geometry.camera import KinectV1
+from dkpos.geometry.camera import KinectV1, check_metric_depth, raw_depth_table
 
 __all__ = ["TARGET_CLASSES", "RGBDSequence", "BATCH_META_KEYS", "check_ground_truth", "select_meta"]
 
@@ -137,7 +137,14 @@ def _check_batch_meta(meta: dict, B: int, T: int) -> None:
 
 @dataclass
 class RGBDSequence:
-    """A batch of Kinect v1 RGB + raw depth sequences.
+    """A batch of RGB-D sequences: Kinect v1 RGB + raw depth, or RGB + metric depth.
+
+    The depth is carried in one of two forms, exactly one of them given:
+    ``raw_depth`` (the Kinect's 11-bit readings, what the simulator and the
+    libfreenect and native recordings hold) or ``depth`` (metres, what TUM
+    RGB-D folders and point clouds hold; converting them to raw would round
+    to the raw steps and drop what the raw model cannot express).
+    :meth:`metric_depth` gives metres either way.
 
     Every field is checked on construction (``ValueError``/``TypeError``
     naming it); a field assigned later is not rechecked.
@@ -149,7 +156,8 @@ class RGBDSequence:
             are not.
         raw_depth: ``(B,T,1,H,W)`` integer (int64 from the readers and the
             simulator), raw 11-bit readings in [0, 2047], 2047 = none; on
-            ``rgb``'s device.
+            ``rgb``'s device; ``None`` when ``depth`` is given. Needs a camera
+            whose depth model converts raw readings (``camera.depth.is_raw``).
         camera: the depth camera model (intrinsics and depth model); its
             ``width x height`` is the frames' ``W x H``.
         fps: frame rate, a finite number > 0 (the Kinect v1 streams at 30 Hz).
@@ -193,32 +201,51 @@ class RGBDSequence:
               (``{"frame", "file", "reason"}``), ``"source"``, ``"format"``.
 
             :meth:`select` indexes the per-sequence keys with the batch.
+        depth: ``(B,T,1,H,W)`` float metric depth (m; float32 from the
+            readers), NaN = no reading, every reading in ``(0, 100]`` m
+            (:func:`~dkpos.geometry.camera.check_metric_depth`); on ``rgb``'s
+            device; ``None`` when ``raw_depth`` is given.
     """
 
     rgb: Tensor
-    raw_depth: Tensor
+    raw_depth: Tensor | None = None
     camera: KinectV1 = field(default_factory=KinectV1)
     fps: float = 30.0
     timestamps: Tensor | None = None
     ground_truth: dict[str, Tensor] = field(default_factory=dict)
     meta: dict = field(default_factory=dict)
+    depth: Tensor | None = None
 
     def __post_init__(self) -> None:
         check_shape("rgb", self.rgb, ["B", "T", 3, "H", "W"], expected="(B,T,3,H,W)")
-        check_shape("raw_depth", self.raw_depth, ["B", "T", 1, "H", "W"], expected="(B,T,1,H,W)")
+        if (self.raw_depth is None) == (self.depth is None):
+            got = "neither" if self.raw_depth is None else "both"
+            raise ValueError(
+                f"raw_depth, depth: expected exactly one of them (raw 11-bit readings or metric depth in m), got {got}"
+            )
+        name, frames = ("raw_depth", self.raw_depth) if self.raw_depth is not None else ("depth", self.depth)
+        if not isinstance(frames, Tensor):
+            raise TypeError(f"{name}: expected a tensor, got {type(frames).__name__}")
+        check_shape(name, frames, ["B", "T", 1, "H", "W"], expected="(B,T,1,H,W)")
         B, T, _, H, W = self.rgb.shape
-        if self.raw_depth.shape != (B, T, 1, H, W):
-            raise ValueError(f"raw_depth: expected {(B, T, 1, H, W)} to match rgb, got {tuple(self.raw_depth.shape)}")
+        if frames.shape != (B, T, 1, H, W):
+            raise ValueError(f"{name}: expected {(B, T, 1, H, W)} to match rgb, got {tuple(frames.shape)}")
         if T == 0:
             raise ValueError("rgb: expected at least one frame, got an empty sequence")
         if H == 0 or W == 0:
             raise ValueError(f"rgb: expected images of at least 1x1 pixels, got {W}x{H}")
         if self.rgb.dtype != torch.uint8 and not self.rgb.is_floating_point():
             raise TypeError(f"rgb: expected uint8 in [0,255] or float in [0,1], got {self.rgb.dtype}")
-        if not _is_int_dtype(self.raw_depth.dtype):
-            raise TypeError(f"raw_depth: expected integer raw readings, got {self.raw_depth.dtype}")
-        if self.raw_depth.device != self.rgb.device:
-            raise ValueError(f"raw_depth: expected rgb's device {self.rgb.device}, got {self.raw_depth.device}")
+        if self.raw_depth is not None and not _is_int_dtype(self.raw_depth.dtype):
+            hint = " (metric depth in m goes in as depth=)" if self.raw_depth.is_floating_point() else ""
+            raise TypeError(f"raw_depth: expected integer raw readings, got {self.raw_depth.dtype}{hint}")
+        if self.depth is not None and not self.depth.is_floating_point():
+            raise TypeError(
+                f"depth: expected float metric depth (m, NaN = no reading), got {self.depth.dtype} "
+                "(integer raw Kinect readings go in as raw_depth=)"
+            )
+        if frames.device != self.rgb.device:
+            raise ValueError(f"{name}: expected rgb's device {self.rgb.device}, got {frames.device}")
         if self.rgb.numel() and self.rgb.device.type != "meta":
             if self.rgb.is_floating_point():
                 lo, hi = torch.aminmax(self.rgb.detach())
@@ -227,17 +254,25 @@ class RGBDSequence:
                         f"rgb: expected float values in [0,1] (uint8 for 0..255), got values in "
                         f"[{float(lo):.4g}, {float(hi):.4g}]{' or NaN' if bool(self.rgb.isnan().any()) else ''}"
                     )
-            raw = self.raw_depth
-            if raw.dtype not in (torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64):
-                raw = raw.to(torch.int64)  # torch has no aminmax for uint16/32/64
-            lo, hi = torch.aminmax(raw)
-            if int(lo) < 0 or int(hi) > RAW_DEPTH_MAX:
-                raise ValueError(
-                    f"raw_depth: expected 11-bit raw readings in [0, {RAW_DEPTH_MAX}], "
-                    f"got values in [{int(lo)}, {int(hi)}]"
-                )
+            if self.raw_depth is not None:
+                raw = self.raw_depth
+                if raw.dtype not in (torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64):
+                    raw = raw.to(torch.int64)  # torch has no aminmax for uint16/32/64
+                lo, hi = torch.aminmax(raw)
+                if int(lo) < 0 or int(hi) > RAW_DEPTH_MAX:
+                    raise ValueError(
+                        f"raw_depth: expected 11-bit raw readings in [0, {RAW_DEPTH_MAX}], "
+                        f"got values in [{int(lo)}, {int(hi)}]"
+                    )
+        if self.depth is not None:
+            check_metric_depth("depth", self.depth)
         if not isinstance(self.camera, KinectV1):
             raise TypeError(f"camera: expected a KinectV1, got {type(self.camera).__name__}")
+        if self.raw_depth is not None and not self.camera.depth.is_raw:
+            raise ValueError(
+                f"camera: its depth model is {self.camera.depth.kind!r} (a metric depth image's units), which "
+                "does not convert 11-bit raw_depth; give metric depth as depth=, or a raw (tan/inverse) depth model"
+            )
         if (self.camera.height, self.camera.width) != (H, W):
             raise ValueError(
                 f"camera: expected a camera of the frame size {W}x{H}, got {self.camera.width}x{self.camera.height} "
@@ -304,10 +339,39 @@ class RGBDSequence:
             return self.rgb.to(dtype)
         return self.rgb.to(dtype) / 255.0
 
+    @property
+    def is_metric(self) -> bool:
+        """The depth is carried in metres (``depth``), not as raw readings (``raw_depth``)."""
+        return self.depth is not None
+
+    def metric_depth(self, dtype: torch.dtype = torch.float32) -> Tensor:
+        """``(B,T,1,H,W)`` depth in metres, NaN = no reading, as ``dtype``.
+
+        ``depth`` itself when the sequence carries metres (no copy when it has ``dtype``); raw readings
+        converted with ``camera``'s depth model (through a 2048-entry table computed in float64, so
+        each reading gives the correctly rounded metres of the model).
+        """
+        if self.depth is not None:
+            return self.depth.to(dtype)
+        table = raw_depth_table(self.camera, dtype).to(self.raw_depth.device)
+        return table[self.raw_depth.to(torch.int64).clamp(0, RAW_DEPTH_MAX)]
+
+    def to(self, device) -> RGBDSequence:
+        """The sequence on ``device``: frames, timestamps and ground-truth tensors moved (meta as it is)."""
+
+        def move(x: Tensor | None) -> Tensor | None:
+            return None if x is None else x.to(device)
+
+        gt = {k: v.to(device) for k, v in self.ground_truth.items()}
+        raw, depth, ts = move(self.raw_depth), move(self.depth), move(self.timestamps)
+        return RGBDSequence(move(self.rgb), raw, self.camera, self.fps, ts, gt, dict(self.meta), depth)
+
     def select(self, index) -> RGBDSequence:
         """A sub-batch (``index`` a slice, list or bool/int tensor over B); per-sequence meta
         (``(B,T)`` frame numbers, ``frame_valid``, ``sequences``) is indexed with it."""
         gt = {k: v[index] for k, v in self.ground_truth.items()}
         ts = None if self.timestamps is None else self.timestamps[index]
         meta = select_meta(self.meta, self.batch_size, index)
-        return RGBDSequence(self.rgb[index], self.raw_depth[index], self.camera, self.fps, ts, gt, meta)
+        raw = None if self.raw_depth is None else self.raw_depth[index]
+        depth = None if self.depth is None else self.depth[index]
+        return RGBDSequence(self.rgb[index], raw, self.camera, self.fps, ts, gt, meta, depth)

@@ -3,10 +3,14 @@
 The paper ("Point cloud acquisition") converts the 11-bit raw reading to
 depth with ``d = K tan(H d_raw + L) - O``, H = 3.5e-4 rad, K = 12.36 cm,
 O = 3.7 cm, L = 1.18 rad. Those are rounded forms of Magnenat's fit; Burrus's
-``1 / (a d_raw + b)`` is the other common calibration. All three are presets
-of :class:`DepthModel`. Raw 2047 means "no reading"; readings at or past the
+``1 / (a d_raw + b)`` is the other common calibration, and NYU Depth v2's
+``351.3 / (1092.5 - d_raw)`` is the same inverse form. All are presets of
+:class:`DepthModel`. Raw 2047 means "no reading"; readings at or past the
 tangent's pole (about raw 1117 with the paper's constants) or outside the
-configured range are invalid and come back as NaN.
+configured range are invalid and come back as NaN. Depth images that store
+metres as integers (TUM RGB-D: 5000 units per metre, 0 = no reading) are the
+``"linear"`` kind. Named cameras (TUM freiburg 1-3, NYU v2, ...) and camera
+files are in :mod:`dkpos.geometry.cameras`.
 
 Pixel convention: ``u`` is the column, ``v`` the row, pixel centres at
 integer coordinates (OpenCV's convention), camera frame x right, y down,
@@ -38,9 +42,19 @@ __all__ = [
     "depth_step",
     "lift_pixels",
     "mask_points",
+    "raw_depth_table",
+    "check_metric_depth",
+    "METRIC_DEPTH_LIMIT",
 ]
 
 RAW_INVALID = 2047  # the Kinect's "no reading" code
+LINEAR_INVALID = 0  # "no reading" in integer depth images (TUM, OpenNI millimetres)
+LINEAR_MAX = 65535  # the largest code of a 16-bit depth image
+
+#: Largest metric depth (m) accepted as a reading: far past any RGB-D camera's range (Kinect v1 and
+#: PrimeSense about 10 m; NYU's toolbox clamps at 10 m), so larger values are raw readings or
+#: millimetres in a float tensor, not metres.
+METRIC_DEPTH_LIMIT = 100.0
 
 
 @dataclass(frozen=True)
@@ -48,19 +62,23 @@ class DepthModel:
     """Raw 11-bit disparity <-> metric depth.
 
     ``kind="tan"``: ``d = K tan(H raw + L) - O`` (metres, radians).
-    ``kind="inverse"``: ``d = 1 / (a raw + b)`` (Burrus).
+    ``kind="inverse"``: ``d = 1 / (a raw + b)`` (Burrus; NYU v2 with
+    ``a = -1/351.3``, ``b = 1092.5/351.3``).
+    ``kind="linear"``: ``d = a raw + b``, a depth image of integer units
+    (TUM RGB-D: ``a = 1/5000`` m per unit, ``b = 0``; :meth:`metric`), where
+    ``raw = 0`` is "no reading" and codes run to 65535 (16 bits).
     Every constant must be finite, ``H, K > 0``, ``a != 0`` and
     ``0 <= min_depth < max_depth`` (``max_depth`` may be ``inf``: no limit;
     ``ValueError`` naming the field otherwise).
     """
 
-    kind: Literal["tan", "inverse"] = "tan"
+    kind: Literal["tan", "inverse", "linear"] = "tan"
     H: Positive = DEPTH_H  # rad per raw step (paper)
     K: Positive = DEPTH_K_M  # m (paper: 12.36 cm)
     O: Finite = DEPTH_O_M  # m (paper: 3.7 cm)
     L: Finite = DEPTH_L  # rad (paper)
-    a: Finite = -0.0030711016  # 1/m per raw step (Burrus), non-zero
-    b: Finite = 3.3309495161  # 1/m (Burrus)
+    a: Finite = -0.0030711016  # 1/m per raw step (Burrus), non-zero; linear kind: m per unit
+    b: Finite = 3.3309495161  # 1/m (Burrus); linear kind: m
     min_depth: NonNegative = 0.4  # m, nearest usable Kinect v1 reading
     max_depth: Annotated[float, Range(gt=0, finite=False)] = 5.0  # m, farthest usable reading (inf: no limit)
 
@@ -71,22 +89,44 @@ class DepthModel:
         check_rule(self, self.a != 0, "a", "a non-zero slope (1/m per raw step)")
 
     @staticmethod
-    def preset(name: Literal["paper", "magnenat", "burrus"]) -> DepthModel:
-        """The paper's rounded constants, Magnenat's unrounded fit, or Burrus's inverse model."""
+    def preset(name: Literal["paper", "magnenat", "burrus", "nyu", "tum"]) -> DepthModel:
+        """The paper's rounded constants, Magnenat's unrounded fit, Burrus's inverse model, NYU Depth v2's
+        calibration, or TUM RGB-D's metric depth images (5000 units per metre)."""
         if name == "paper":
             return DepthModel()
         if name == "magnenat":
             return DepthModel(kind="tan", H=1 / 2842.5, L=1.1863)
         if name == "burrus":
             return DepthModel(kind="inverse")
-        raise ValueError(f"preset: expected 'paper', 'magnenat' or 'burrus', got {name!r}")
+        if name == "nyu":
+            # NYU's toolbox (depth_rel2depth_abs): 351.3 / (1092.5 - raw) m, clamped at 10 m; that clamp is
+            # the range here. Open3D's create_from_nyu_format applies the same formula.
+            return DepthModel(kind="inverse", a=-1 / 351.3, b=1092.5 / 351.3, min_depth=0.0, max_depth=10.0)
+        if name == "tum":
+            return DepthModel.metric(5000.0)
+        raise ValueError(f"preset: expected 'paper', 'magnenat', 'burrus', 'nyu' or 'tum', got {name!r}")
+
+    @staticmethod
+    def metric(units_per_m: float) -> DepthModel:
+        """The depth model of a metric depth image of ``units_per_m`` integer units per metre (TUM: 5000,
+        millimetre images: 1000): the ``"linear"`` kind, no range limit."""
+        if isinstance(units_per_m, bool) or not isinstance(units_per_m, (int, float)) or not units_per_m > 0:
+            raise ValueError(f"units_per_m: expected a positive number, got {units_per_m!r}")
+        return DepthModel(kind="linear", a=1.0 / float(units_per_m), b=0.0, min_depth=0.0, max_depth=math.inf)
 
     @property
     def pole(self) -> float:
-        """The first raw value with no finite depth (tan pole, or 1/0 for the inverse model)."""
+        """The first raw value with no finite depth (tan pole, 1/0 for the inverse model; ``inf`` for linear)."""
         if self.kind == "tan":
             return (math.pi / 2 - self.L) / self.H
+        if self.kind == "linear":
+            return math.inf
         return -self.b / self.a
+
+    @property
+    def is_raw(self) -> bool:
+        """The model converts 11-bit Kinect readings (tan or inverse), not units of a metric depth image."""
+        return self.kind != "linear"
 
 
 @dataclass(frozen=True)
@@ -124,7 +164,7 @@ class KinectV1:
         """The common 525/525/319.5/239.5 intrinsics."""
         return KinectV1(fx=525.0, fy=525.0, cx=319.5, cy=239.5)
 
-    def with_depth_model(self, name: Literal["paper", "magnenat", "burrus"]) -> KinectV1:
+    def with_depth_model(self, name: Literal["paper", "magnenat", "burrus", "nyu", "tum"]) -> KinectV1:
         return replace(self, depth=DepthModel.preset(name))
 
     def intrinsic_matrix(self, dtype: torch.dtype = torch.float64, device=None) -> Tensor:
@@ -169,7 +209,8 @@ def raw_to_depth(raw: Tensor, model: DepthModel | KinectV1 = DepthModel()) -> Te
     Returns:
         depth in metres, same shape, float (the input's float dtype, else the
         default dtype). NaN for raw 2047, negative raw, raw at or past the
-        pole, and depth outside ``[min_depth, max_depth]``.
+        pole, and depth outside ``[min_depth, max_depth]``; for the linear
+        kind, NaN for ``raw <= 0`` (0 is "no reading") instead of 2047.
     """
     check_tensor("raw", raw)
     if raw.dtype == torch.bool or raw.is_complex():
@@ -178,14 +219,53 @@ def raw_to_depth(raw: Tensor, model: DepthModel | KinectV1 = DepthModel()) -> Te
     x = raw if raw.is_floating_point() else raw.to(torch.get_default_dtype())
     if m.kind == "tan":
         arg = m.H * x + m.L
-        ok = (arg < math.pi / 2) & (x >= 0)
+        ok = (arg < math.pi / 2) & (x >= 0) & (x != RAW_INVALID)
         d = m.K * torch.tan(torch.where(ok, arg, torch.zeros_like(arg))) - m.O
+    elif m.kind == "linear":
+        ok = x > LINEAR_INVALID
+        d = m.a * x + m.b
     else:
         den = m.a * x + m.b
-        ok = (den > 0) & (x >= 0)
+        ok = (den > 0) & (x >= 0) & (x != RAW_INVALID)
         d = 1.0 / torch.where(ok, den, torch.ones_like(den))
-    ok = ok & (x != RAW_INVALID) & (d >= m.min_depth) & (d <= m.max_depth) & torch.isfinite(x)
+    ok = ok & (d >= m.min_depth) & (d <= m.max_depth) & torch.isfinite(x)
     return torch.where(ok, d, torch.full_like(d, float("nan")))
+
+
+def raw_depth_table(model: DepthModel | KinectV1 = DepthModel(), dtype: torch.dtype = torch.float64) -> Tensor:
+    """``(2048,)`` metres of every 11-bit raw reading (NaN where invalid), computed in float64 and cast
+    to ``dtype``: indexing it converts a raw frame exactly, without a ``tan`` per pixel."""
+    return raw_to_depth(torch.arange(RAW_INVALID + 1, dtype=torch.float64), model).to(dtype)
+
+
+def check_metric_depth(name: str, depth: Tensor, limit: float = METRIC_DEPTH_LIMIT) -> None:
+    """Refuse a metric depth tensor that is not floating or holds values that are no depth in metres.
+
+    A reading is a finite depth in ``(0, limit]`` m; NaN is "no reading". Zero, negative and infinite
+    values, and values above ``limit`` (raw readings or millimetres in a float tensor), raise.
+
+    Raises:
+        TypeError: ``depth`` is not floating.
+        ValueError: naming ``name`` and the range of its values.
+    """
+    if not depth.is_floating_point():
+        raise TypeError(
+            f"{name}: expected float metric depth (m, NaN = no reading), got {depth.dtype} "
+            "(raw Kinect readings go in as an integer tensor, raw_depth)"
+        )
+    if not depth.numel() or depth.device.type == "meta":
+        return
+    # NaN -> a valid 1 m, +-inf -> the dtype's extremes (refused below): one pass, one temporary
+    lo, hi = torch.aminmax(torch.nan_to_num(depth.detach(), nan=1.0))
+    if not (float(lo) > 0.0 and float(hi) <= limit):
+        d = depth.detach()
+        known = d[~torch.isnan(d)]
+        lo, hi = torch.aminmax(known)
+        raise ValueError(
+            f"{name}: expected metric depth in metres, > 0 and at most {limit:g} m, NaN for no reading; "
+            f"got values in [{float(lo):.6g}, {float(hi):.6g}] (raw Kinect readings go in as an integer "
+            "tensor (raw_depth); a depth image's 0 is no reading: NaN; millimetres: divide by 1000)"
+        )
 
 
 def depth_to_raw(depth: Tensor, model: DepthModel | KinectV1 = DepthModel()) -> Tensor:
@@ -193,7 +273,8 @@ def depth_to_raw(depth: Tensor, model: DepthModel | KinectV1 = DepthModel()) -> 
 
     Rounds to the nearest raw step, so ``raw_to_depth(depth_to_raw(d))`` is
     within one raw step of ``d``. NaN, non-positive or out-of-range depth, and
-    depth the 11-bit code cannot represent, give 2047.
+    depth the 11-bit code cannot represent, give 2047 (the linear kind: 0, and
+    codes run to 65535).
     """
     check_tensor("depth", depth)
     if not depth.is_floating_point():
@@ -203,9 +284,14 @@ def depth_to_raw(depth: Tensor, model: DepthModel | KinectV1 = DepthModel()) -> 
     d = torch.where(valid, depth, torch.ones_like(depth))
     if m.kind == "tan":
         raw = (torch.atan((d + m.O) / m.K) - m.L) / m.H
+    elif m.kind == "linear":
+        raw = (d - m.b) / m.a
     else:
         raw = (1.0 / d - m.b) / m.a
     raw = torch.round(raw)
+    if m.kind == "linear":
+        valid = valid & (raw > LINEAR_INVALID) & (raw <= LINEAR_MAX)
+        return torch.where(valid, raw, torch.full_like(raw, LINEAR_INVALID)).to(torch.int64)
     valid = valid & (raw >= 0) & (raw < min(RAW_INVALID, math.ceil(m.pole)))
     return torch.where(valid, raw, torch.full_like(raw, RAW_INVALID)).to(torch.int64)
 
@@ -255,7 +341,8 @@ def depth_step(depth: Tensor, model: DepthModel | KinectV1 = DepthModel()) -> Te
     """Depth change (m) for one raw step at ``depth`` (m): ``|d depth / d raw|``.
 
     For the tan model ``H (K^2 + (d + O)^2) / K``; for the inverse model
-    ``|a| d^2``. About 0.0031 z^2 with Burrus's constants (REFERENCE.md).
+    ``|a| d^2``; for the linear kind ``|a|`` (one unit). About 0.0031 z^2 with
+    Burrus's constants (REFERENCE.md).
     """
     check_tensor("depth", depth)
     if not depth.is_floating_point():
@@ -263,6 +350,8 @@ def depth_step(depth: Tensor, model: DepthModel | KinectV1 = DepthModel()) -> Te
     m = _model(model)
     if m.kind == "tan":
         return m.H * (m.K**2 + (depth + m.O) ** 2) / m.K
+    if m.kind == "linear":
+        return torch.full_like(depth, abs(m.a))
     return abs(m.a) * depth.square()
 
 

@@ -1,4 +1,5 @@
-"""Open3D interop: clouds and meshes to and from ``open3d.geometry``, PLY/PCD files, Open3D meshing.
+"""Open3D interop: clouds (unorganized and organized) and meshes to and from ``open3d.geometry``, PLY/PCD files,
+Open3D meshing.
 
 Open3D is imported inside each function, so ``import dkpos.geometry`` never
 loads it. Tensors cross as float64 numpy arrays (Open3D's own precision) and
@@ -18,6 +19,8 @@ from dkpos.paper import SOR_NEIGHBOURS, SOR_STD_MUL
 __all__ = [
     "to_open3d_pointcloud",
     "from_open3d_pointcloud",
+    "organized_to_open3d",
+    "organized_from_open3d",
     "to_open3d_mesh",
     "from_open3d_mesh",
     "write_point_cloud",
@@ -66,6 +69,47 @@ def from_open3d_pointcloud(pc, dtype: torch.dtype = torch.float32, device=None) 
     if pc.has_normals():
         out["normals"] = torch.from_numpy(np.asarray(pc.normals)).to(dtype=dtype, device=device)
     return out
+
+
+def organized_to_open3d(points: Tensor, colors: Tensor | None = None):
+    """``open3d.geometry.PointCloud`` of an organized cloud ``(H,W,3)`` (m): all ``H*W`` points in row-major
+    order, NaN points kept, as Open3D's ``read_point_cloud(path, remove_nan_points=False)`` gives a PCD.
+
+    ``colors`` ``(H,W,3)`` uint8 (as :func:`dkpos.io.pcd.read_pcd` gives them) or float in [0,1].
+    """
+    import open3d as o3d
+
+    check_shape("points", points, [None, None, 3], expected="(H,W,3)")
+    H, W, _ = points.shape
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(_np(points.reshape(H * W, 3))))
+    if colors is not None:
+        check_shape("colors", colors, [H, W, 3], expected=f"({H},{W},3)")
+        c = colors.reshape(H * W, 3)
+        c = c.to(torch.float64) / 255.0 if not c.is_floating_point() else c
+        pc.colors = o3d.utility.Vector3dVector(_np(c))
+    return pc
+
+
+def organized_from_open3d(
+    pc, height: int, width: int, dtype: torch.dtype = torch.float32, device=None
+) -> tuple[Tensor, Tensor | None, Tensor]:
+    """An Open3D cloud of ``height * width`` points in row-major order (NaN points kept) as an organized cloud.
+
+    Returns:
+        ``(points (H,W,3) dtype, colors (H,W,3) uint8 or None, valid (H,W) bool)``: colours rounded from
+        Open3D's [0,1] to 0..255 (exact for colours that came from 8 bits), ``valid`` the finite points.
+    """
+    import numpy as np
+
+    n = len(pc.points)
+    if n != height * width:
+        raise ValueError(f"pc: expected {height} x {width} = {height * width} points, got {n}")
+    pts = torch.from_numpy(np.asarray(pc.points)).reshape(height, width, 3).to(dtype=dtype, device=device)
+    colors = None
+    if pc.has_colors():
+        c = np.rint(np.asarray(pc.colors) * 255.0).clip(0, 255).astype(np.uint8)
+        colors = torch.from_numpy(c.reshape(height, width, 3)).to(device)
+    return pts, colors, torch.isfinite(pts).all(-1)
 
 
 def to_open3d_mesh(vertices: Tensor, faces: Tensor):

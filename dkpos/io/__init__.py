@@ -1,6 +1,6 @@
 """dkpos.io: Kinect v1 recordings in and out.
 
-Three folder formats, each a module with a lazy reader and a writer, registered
+Four folder formats, each a module with a lazy reader and a writer, registered
 in :mod:`dkpos.io.formats`:
 
 - ``"native"``: dkpos's own (what ``dkpos render`` writes), :mod:`dkpos.io.native`.
@@ -8,6 +8,12 @@ in :mod:`dkpos.io.formats`:
   ``d-*.pgm``), :mod:`dkpos.io.freenect`.
 - ``"tum"``: TUM RGB-D benchmark folders (``rgb/``, ``depth/`` in metres x 5000,
   ``rgb.txt``/``depth.txt``), :mod:`dkpos.io.tum`.
+- ``"pcd"``: folders of PCL's organized ``.pcd`` clouds, :mod:`dkpos.io.pcd`
+  (which also reads and writes single PCD files: :func:`read_pcd`, :func:`write_pcd`).
+
+Raw Kinect readings stay raw (``RGBDSequence.raw_depth``: native, freenect);
+metric depth stays metric (``RGBDSequence.depth``: TUM, PCD), so nothing is
+rounded to a raw step; ``RGBDSequence.metric_depth()`` gives metres either way.
 
 Entry points: :func:`read_recording` (one folder -> ``RGBDSequence`` with
 ``B = 1``), :func:`open_recording` (lazy :class:`Recording`: random access,
@@ -71,6 +77,7 @@ from dkpos.io.errors import FrameError, RecordingError, RecordingWarning
 from dkpos.io.formats import RecordingFormat, format_names, registry
 from dkpos.io.freenect import open_freenect, read_freenect, write_freenect
 from dkpos.io.native import open_native, read_sequence, write_sequence
+from dkpos.io.pcd import PCDCloud, open_pcd, pcd_sequence, read_pcd, read_pcd_recording, write_pcd, write_pcd_recording
 from dkpos.io.recording import Frame, Recording
 from dkpos.io.tum import open_tum, read_tum, write_tum
 
@@ -78,6 +85,7 @@ __all__ = [
     "FORMATS",
     "Frame",
     "FrameError",
+    "PCDCloud",
     "Recording",
     "RecordingConfig",
     "RecordingError",
@@ -91,16 +99,22 @@ __all__ = [
     "iter_recordings",
     "open_freenect",
     "open_native",
+    "open_pcd",
     "open_recording",
+    "pcd_sequence",
     "open_tum",
     "read_batch",
     "read_freenect",
+    "read_pcd",
+    "read_pcd_recording",
     "read_recording",
     "read_sequence",
     "read_tum",
     "registry",
     "stack_sequences",
     "write_freenect",
+    "write_pcd",
+    "write_pcd_recording",
     "write_recording",
     "write_sequence",
     "write_tum",

@@ -11,6 +11,8 @@ tools ignore. Its schema (version 1)::
      "timestamps": [T floats] | null,          # null: arange(T) / fps
      "timestamps_dtype": "float64" | "float32",
      "camera": {fx, fy, cx, cy, width, height, rgb_offset, depth: {kind, H, K, O, L, a, b, min_depth, max_depth}},
+                                               # max_depth "inf": no upper limit
+     "depth": "raw" | "metric",                # what the sequence carried (absent: "raw")
      "frames": [[rgb file, depth file], ...],  # relative to the folder, in time order
      "ground_truth": {name: {"dtype", "shape" (without B), "data": [...] | "file": "ground_truth/<name>.npy",
                              "per_frame": bool}},
@@ -34,7 +36,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from dkpos.geometry.camera import KinectV1
+from dkpos.geometry.camera import KinectV1, check_metric_depth, raw_depth_table
 from dkpos.io._files import check_entry
 from dkpos.io._serialize import (
     PER_FRAME_KEYS,
@@ -103,10 +105,12 @@ def check_index(seq: RGBDSequence, index: int) -> int:
 
 
 def sequence_arrays(seq: RGBDSequence, index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Sequence ``index`` of ``seq`` as ``(T,H,W,3)`` uint8 RGB, ``(T,H,W)`` uint16 raw depth and ``(T,)`` times.
+    """Sequence ``index`` of ``seq`` as ``(T,H,W,3)`` uint8 RGB, ``(T,H,W)`` depth and ``(T,)`` times.
 
-    Float RGB in [0,1] is quantised to uint8 (``round(255 x)``); raw depth must
-    be 11-bit (0..2047). Times are ``None`` when ``seq.timestamps`` is.
+    The depth is uint16 raw readings for a sequence of raw depth, float32
+    metres (NaN = no reading) for one of metric depth. Float RGB in [0,1] is
+    quantised to uint8 (``round(255 x)``); raw depth must be 11-bit
+    (0..2047). Times are ``None`` when ``seq.timestamps`` is.
     """
     b = check_index(seq, index)
     rgb = seq.rgb[b].detach().cpu()
@@ -116,20 +120,33 @@ def sequence_arrays(seq: RGBDSequence, index: int) -> tuple[np.ndarray, np.ndarr
         rgb = (rgb.clamp(0, 1) * 255).round().to(torch.uint8)
     elif rgb.dtype != torch.uint8:
         raise TypeError(f"seq.rgb: expected uint8 or float in [0,1], got {rgb.dtype}")
-    raw = seq.raw_depth[b, :, 0].detach().cpu()
-    if raw.numel() and (int(raw.min()) < 0 or int(raw.max()) > RAW_DEPTH_MAX):
-        raise ValueError(
-            f"seq.raw_depth: expected 11-bit raw readings in [0, {RAW_DEPTH_MAX}], "
-            f"got values in [{int(raw.min())}, {int(raw.max())}]"
-        )
     rgb_np = rgb.permute(0, 2, 3, 1).contiguous().numpy()
-    raw_np = raw.to(torch.int32).numpy().astype(np.uint16)
+    if seq.raw_depth is None:
+        depth = seq.depth[b, :, 0].detach().cpu().to(torch.float32)
+        check_metric_depth("seq.depth", depth)
+        depth_np = depth.numpy()
+    else:
+        raw = seq.raw_depth[b, :, 0].detach().cpu()
+        if raw.numel() and (int(raw.min()) < 0 or int(raw.max()) > RAW_DEPTH_MAX):
+            raise ValueError(
+                f"seq.raw_depth: expected 11-bit raw readings in [0, {RAW_DEPTH_MAX}], "
+                f"got values in [{int(raw.min())}, {int(raw.max())}]"
+            )
+        depth_np = raw.to(torch.int32).numpy().astype(np.uint16)
     if seq.timestamps is not None and seq.timestamps.dtype not in (torch.float16, torch.float32, torch.float64):
         raise TypeError(f"seq.timestamps: expected float16/32/64 seconds, got {seq.timestamps.dtype}")
     ts = None if seq.timestamps is None else seq.timestamps[b].detach().cpu().to(torch.float64).numpy()
     if ts is not None and not np.isfinite(ts).all():
         raise ValueError("seq.timestamps: expected finite times")
-    return rgb_np, raw_np, ts
+    return rgb_np, depth_np, ts
+
+
+def metric_frames(seq: RGBDSequence, depth: np.ndarray) -> np.ndarray:
+    """``(T,H,W)`` float64 metres (NaN = no reading) of :func:`sequence_arrays`' depth: metric depth as it
+    is, raw readings through ``seq.camera``'s depth model (a 2048-entry table computed in float64)."""
+    if depth.dtype.kind == "f":
+        return depth.astype(np.float64)
+    return raw_depth_table(seq.camera).numpy()[depth]
 
 
 def frame_times(seq: RGBDSequence, index: int) -> np.ndarray:
@@ -181,6 +198,7 @@ def build_manifest(seq: RGBDSequence, index: int, folder: Path, layout: str, fra
         "timestamps": ts,
         "timestamps_dtype": "float64" if seq.timestamps is None else str(seq.timestamps.dtype).removeprefix("torch."),
         "camera": camera_to_dict(seq.camera),
+        "depth": "metric" if seq.is_metric else "raw",
         "frames": [list(f) for f in frames],
         "ground_truth": gt,
         "meta": meta,
@@ -205,6 +223,7 @@ class Manifest:
     ground_truth: dict[str, Tensor] = field(default_factory=dict)
     per_frame: set[str] = field(default_factory=set)
     meta: dict = field(default_factory=dict)
+    depth: str = "raw"  # "raw" readings or "metric" depth, as the written sequence carried it
 
 
 def _need(d: dict, key: str, types, where: Path):
@@ -300,7 +319,12 @@ def load_manifest(path: Path) -> Manifest:
     for key in BATCH_META_KEYS:  # rows of the batch it was written from, not of this recording
         meta.pop(key, None)
     layout = d.get("layout", "")
-    return Manifest(path, str(layout), T, H, W, fps, ts, ts_dtype, camera, pairs, gt, per_frame, meta)
+    depth = d.get("depth", "raw")
+    if depth not in ("raw", "metric"):
+        raise RecordingError(f"{path}: 'depth' must be 'raw' or 'metric', got {depth!r:.80}")
+    if depth == "raw" and not camera.depth.is_raw:
+        raise RecordingError(f"{path}: raw depth with a camera whose depth model is {camera.depth.kind!r}")
+    return Manifest(path, str(layout), T, H, W, fps, ts, ts_dtype, camera, pairs, gt, per_frame, meta, depth)
 
 
 def save_manifest(path: Path, manifest: dict) -> None:

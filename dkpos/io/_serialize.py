@@ -199,18 +199,29 @@ def _check_camera(d: dict, depth: dict, where: str) -> None:
     for key in ("width", "height"):
         if key in d:
             _finite(d[key], key, where, positive=True, integer=True)
-    if "kind" in depth and depth["kind"] not in ("tan", "inverse"):
-        raise RecordingError(f"{where}: camera depth kind must be 'tan' or 'inverse', got {depth['kind']!r:.80}")
+    if "kind" in depth and depth["kind"] not in ("tan", "inverse", "linear"):
+        raise RecordingError(
+            f"{where}: camera depth kind must be 'tan', 'inverse' or 'linear', got {depth['kind']!r:.80}"
+        )
+    if depth.get("max_depth") == _NO_LIMIT:
+        depth["max_depth"] = math.inf
     for key in ("H", "K", "O", "L", "a", "b", "min_depth", "max_depth"):
-        if key in depth:
+        if key in depth and not (key == "max_depth" and depth[key] == math.inf):
             _finite(depth[key], f"depth {key}", where)
     lo, hi = depth.get("min_depth", DepthModel.min_depth), depth.get("max_depth", DepthModel.max_depth)
     if not 0 <= lo < hi:
         raise RecordingError(f"{where}: camera depth range must be 0 <= min_depth < max_depth, got {lo}, {hi}")
 
 
+#: How a manifest writes a depth range without an upper limit (JSON has no infinity).
+_NO_LIMIT = "inf"
+
+
 def camera_to_dict(camera: KinectV1) -> dict:
-    return dataclasses.asdict(camera)
+    d = dataclasses.asdict(camera)
+    if math.isinf(d["depth"]["max_depth"]):
+        d["depth"]["max_depth"] = _NO_LIMIT
+    return d
 
 
 def camera_from_dict(d: Any, where: str) -> KinectV1:
@@ -221,6 +232,7 @@ def camera_from_dict(d: Any, where: str) -> KinectV1:
     depth = d.pop("depth", {})
     if not isinstance(depth, dict):
         raise RecordingError(f"{where}: expected a mapping for camera.depth, got {depth!r:.80}")
+    depth = dict(depth)
     _check_camera(d, depth, where)
     try:
         return KinectV1(**d, depth=DepthModel(**depth))

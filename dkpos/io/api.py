@@ -94,9 +94,9 @@ def open_recording(
             (:data:`FORMATS`).
         camera: camera model (intrinsics, depth model) overriding what the
             folder says (or the format's default when it says nothing).
-        config: a :class:`~dkpos.io.config.RecordingConfig`; its format,
-            camera and the settings that apply to the format are the defaults
-            of ``format``, ``camera`` and ``options``.
+        config: a :class:`~dkpos.io.config.RecordingConfig`; its format, camera
+            (``camera``, or the one ``camera_name`` names) and the settings that apply to
+            the format are the defaults of ``format``, ``camera`` and ``options``.
         **options: passed to the format's opener (``RecordingFormat.open``); those
             of dkpos's formats: ``on_error`` ("skip" or "raise"), ``num_workers``,
             ``fps`` (Hz; freenect/tum), ``max_time_difference`` (s; freenect/tum),
@@ -114,7 +114,7 @@ def open_recording(
         # the config's settings that apply to this format; explicit options override them
         opts = {k: v for k, v in config.options().items() if k in fmt.options}
         if camera is None:
-            camera = config.camera
+            camera = config.resolved_camera()
     opts.update(options)
     return fmt.open(path, camera, **opts)
 
@@ -198,8 +198,9 @@ def stack_sequences(seqs: Sequence[RGBDSequence], length: Length = "equal") -> R
             timestamps continue at ``1/fps`` steps.
 
     Returns:
-        The batch. ``meta["frame_valid"]`` ``(B,T)`` bool is ``False`` on padded
-        frames; ``meta["frame_indices"]`` ``(B,T)`` int64 holds each frame's
+        The batch, of raw depth when every input carries raw readings, else of metric depth (float32 m,
+        :meth:`~dkpos.types.RGBDSequence.metric_depth` of each). ``meta["frame_valid"]`` ``(B,T)`` bool
+        is ``False`` on padded frames; ``meta["frame_indices"]`` ``(B,T)`` int64 holds each frame's
         number in its recording (``-1`` on padding) and
         ``meta["follows_previous"]`` ``(B,T)`` bool whether it directly follows
         the frame before it (see :class:`~dkpos.types.RGBDSequence`);
@@ -243,7 +244,10 @@ def stack_sequences(seqs: Sequence[RGBDSequence], length: Length = "equal") -> R
         raise ValueError(f"length: expected 'equal', 'min', 'max' or an int, got {length!r}")
 
     rgb = torch.cat([_fit_time(s.rgb, T) for s in seqs])
-    raw = torch.cat([_fit_time(s.raw_depth, T) for s in seqs])
+    if all(s.raw_depth is not None for s in seqs):
+        raw, depth = torch.cat([_fit_time(s.raw_depth, T) for s in seqs]), None
+    else:  # one of them carries metres: all do (raw readings converted with the common camera's model)
+        raw, depth = None, torch.cat([_fit_time(s.metric_depth(), T) for s in seqs])
     valid = torch.cat([(torch.arange(T) < s.num_frames).expand(s.batch_size, T) for s in seqs])
     frame_indices = torch.full((len(valid), T), -1, dtype=torch.int64)
     follows = torch.zeros((len(valid), T), dtype=torch.bool)
@@ -294,7 +298,7 @@ def stack_sequences(seqs: Sequence[RGBDSequence], length: Length = "equal") -> R
     }
     if dropped:
         meta["dropped_ground_truth"] = dropped
-    return RGBDSequence(rgb, raw, first.camera, first.fps, ts, gt, meta)
+    return RGBDSequence(rgb, raw, first.camera, first.fps, ts, gt, meta, depth)
 
 
 def _row_meta(seq: RGBDSequence, b: int) -> dict:

@@ -10,8 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Annotated, Literal
 
-from dkpos.config import NonNegative, Range, check_fields
+from dkpos.config import ConfigError, NonNegative, Range, check_fields, check_rule
 from dkpos.geometry.camera import KinectV1
+from dkpos.geometry.cameras import resolve_camera
 from dkpos.io.formats import format_names
 
 __all__ = ["RecordingConfig", "FormatChoice"]
@@ -41,14 +42,34 @@ class RecordingConfig:
     depth_scale: Annotated[float, Range(gt=0, le=1e6)] = 5000.0
     # decoding threads; None: the usable CPUs, at most 4
     num_workers: Annotated[int, Range(ge=1, le=256)] | None = None
-    # camera model (intrinsics + raw-depth model); None: the folder's, else the format's default
+    # camera model (intrinsics + depth model); None: camera_name's, else the folder's, else the format's default
     camera: KinectV1 | None = None
+    # the camera by name: a preset of dkpos.geometry.cameras (kinect_v1, primesense, tum, tum_fr1, tum_fr2,
+    # tum_fr3, nyu_v2) or a camera file (YAML/JSON); None: none (camera, else the folder's)
+    camera_name: str | None = None
 
     def __post_init__(self) -> None:
         check_fields(self)
+        check_rule(
+            self,
+            self.camera is None or self.camera_name is None,
+            ("camera", "camera_name"),
+            "camera or camera_name, not both",
+        )
+        if self.camera_name is not None:
+            self.resolved_camera()  # an unknown name or a bad file fails here, naming the key
+
+    def resolved_camera(self) -> KinectV1 | None:
+        """The camera these settings give: ``camera``, else the one ``camera_name`` names, else ``None``."""
+        if self.camera is not None or self.camera_name is None:
+            return self.camera
+        try:
+            return resolve_camera(self.camera_name)
+        except ValueError as e:
+            raise ConfigError(f"camera_name: {e}") from None
 
     def options(self) -> dict:
-        """The reader keyword options (everything but ``format`` and ``camera``); a format's opener gets
+        """The reader keyword options (everything but ``format`` and the camera); a format's opener gets
         those it takes (``RecordingFormat.options``)."""
         return {
             "fps": self.fps,

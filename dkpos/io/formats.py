@@ -41,7 +41,7 @@ __all__ = ["FORMAT_MODULES", "RecordingFormat", "registry", "format_names", "rea
 #: Each defines ``FORMAT``, its :class:`RecordingFormat`. Read once, by the first :func:`registry` call
 #: (importing :mod:`dkpos.io` makes it), so :data:`dkpos.io.FORMATS`, ``RecordingConfig.format`` and
 #: the ``--format`` choices hold the formats listed here.
-FORMAT_MODULES = ("dkpos.io.native", "dkpos.io.freenect", "dkpos.io.tum")
+FORMAT_MODULES = ("dkpos.io.native", "dkpos.io.freenect", "dkpos.io.tum", "dkpos.io.pcd")
 
 
 @dataclass(frozen=True)
@@ -109,7 +109,7 @@ def registry() -> Mapping[str, RecordingFormat]:
 
 
 def format_names() -> tuple[str, ...]:
-    """The registered format names, in detection order (``("native", "freenect", "tum")``)."""
+    """The registered format names, in detection order (``("native", "freenect", "tum", "pcd")``)."""
     return tuple(registry())
 
 

@@ -20,7 +20,7 @@ __all__ = ["FrameRef", "Frame", "DecodeRGB", "DecodeDepth"]
 
 @dataclass(frozen=True)
 class FrameRef:
-    """Where one frame lives: its RGB and raw-depth files and its time.
+    """Where one frame lives: its RGB and depth files and its time.
 
     ``timestamp`` is in seconds. ``source_index`` is the frame's row in the
     recording's stored per-frame ground truth (``-1`` when it has none).
@@ -42,23 +42,28 @@ class Frame:
         index: position in the recording (its frame number: skipping other
             frames does not change it).
         rgb: ``(3,H,W)`` uint8.
-        raw_depth: ``(1,H,W)`` int64 raw 11-bit readings, 2047 = none.
+        raw_depth: ``(1,H,W)`` int64 raw 11-bit readings, 2047 = none; ``None`` for a recording of metric
+            depth (TUM, point clouds).
         timestamp: seconds.
         ground_truth: this frame's rows of the per-frame ground truth
             (``"q"`` ``(n,)``, ``"eec_px"`` ``(2,)``, ...).
         rgb_file, depth_file: the files it came from.
+        depth: ``(1,H,W)`` float32 metric depth (m), NaN = no reading, for a recording of metric depth;
+            else ``None``.
     """
 
     index: int
     rgb: Tensor
-    raw_depth: Tensor
+    raw_depth: Tensor | None
     timestamp: float
     ground_truth: dict[str, Tensor] = field(default_factory=dict)
     rgb_file: Path | None = None
     depth_file: Path | None = None
+    depth: Tensor | None = None
 
 
 #: ``(path[, size=(H, W) | None]) -> (H,W,3)`` uint8; raises :class:`~dkpos.io.errors.FrameError` for a bad file.
 DecodeRGB = Callable[..., np.ndarray]
-#: ``(path[, size=(H, W) | None]) -> (H,W)`` integer raw readings; raises :class:`~dkpos.io.errors.FrameError`.
+#: ``(path[, size=(H, W) | None]) -> (H,W)`` integer raw readings, or float32 metres (NaN = no reading) for a
+#: recording of metric depth; raises :class:`~dkpos.io.errors.FrameError`.
 DecodeDepth = Callable[..., np.ndarray]

@@ -33,8 +33,9 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+import torch
 
-from dkpos.geometry.camera import KinectV1
+from dkpos.geometry.camera import KinectV1, depth_to_raw
 from dkpos.io._common import (
     GT_DIR,
     SIDECAR_NAME,
@@ -76,6 +77,10 @@ def write_freenect(
 
     Frame ``t`` becomes ``d-<time>-<t>.pgm`` then ``r-<time>-<t>.ppm`` with
     ``<time>`` its timestamp (``seq.times()``, printed ``%f`` like ``record``).
+    libfreenect records raw readings: a sequence of metric depth is converted
+    with ``seq.camera``'s depth model (:func:`~dkpos.geometry.camera.depth_to_raw`:
+    the nearest raw step, 2047 where the model cannot express the depth), which
+    needs a raw (tan or inverse) model.
 
     Args:
         byteorder: of the 16-bit depth samples. ``"little"`` is what ``record``
@@ -92,9 +97,17 @@ def write_freenect(
 
     Raises:
         RecordingError: the folder holds a recording already.
-        ValueError: negative times (they cannot be printed in a file name), bad ``seq``.
+        ValueError: negative times (they cannot be printed in a file name), bad ``seq``, metric depth
+            with a camera that has no raw depth model.
     """
     rgb, raw, _ = sequence_arrays(seq, index)
+    if raw.dtype.kind == "f":
+        if not seq.camera.depth.is_raw:
+            raise ValueError(
+                f"seq.camera: libfreenect records raw readings, and the depth model {seq.camera.depth.kind!r} "
+                "converts none; give the sequence a raw (tan/inverse) depth model, or write 'tum' or 'native'"
+            )
+        raw = depth_to_raw(torch.from_numpy(raw), seq.camera).numpy().astype(np.uint16)
     if byteorder not in ("little", "big"):
         raise ValueError(f"byteorder: expected 'little' or 'big', got {byteorder!r}")
     times = frame_times(seq, index)

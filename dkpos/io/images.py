@@ -1,4 +1,4 @@
-"""Image files of a recording, as NumPy arrays: binary netpbm (PPM/PGM) and PNG.
+"""Image files of a recording, as NumPy arrays: binary netpbm (PPM/PGM), PNG, and float32 ``.npy`` depth.
 
 The netpbm codec is written here (exact and small); PNG goes through Pillow,
 which ships with matplotlib, so reading recordings needs no OpenCV. Every
@@ -6,9 +6,9 @@ reader raises :class:`~dkpos.io.errors.FrameError` naming the file for
 anything it cannot decode exactly: a truncated or over-long file, a bad
 header, an unexpected bit depth or channel count.
 
-Arrays are ``(H,W,3)`` uint8 for colour and ``(H,W)`` uint16 for depth, the
-layout the files hold; the recording readers turn them into ``(3,H,W)`` /
-``(1,H,W)`` tensors.
+Arrays are ``(H,W,3)`` uint8 for colour and ``(H,W)`` uint16 for depth
+(float32 metres for ``.npy`` depth), the layout the files hold; the recording
+readers turn them into ``(3,H,W)`` / ``(1,H,W)`` tensors.
 
 Files are untrusted: only regular files are opened (a FIFO or device is a
 :class:`FrameError`, never waited on; see :mod:`dkpos.io._files`), and the
@@ -44,6 +44,8 @@ __all__ = [
     "RAW_DEPTH_MAX",
     "MAX_FRAME_PIXELS",
     "read_png_size",
+    "read_npy_depth",
+    "write_npy_depth",
 ]
 
 #: Largest valid Kinect v1 raw reading (11 bits; 2047 itself means "no reading").
@@ -427,3 +429,48 @@ def write_png_u16(path: str | os.PathLike, image: np.ndarray, compress_level: in
     if image.dtype != np.uint16:
         raise TypeError(f"image: expected uint16, got {image.dtype}")
     Image.fromarray(np.ascontiguousarray(image)).save(Path(path), format="PNG", compress_level=compress_level)
+
+
+def read_npy_depth(path: str | os.PathLike, *, size: Size = None, root=None) -> np.ndarray:
+    """A metric depth frame stored as a ``.npy`` file: ``(H,W)`` float32 metres, NaN = no reading.
+
+    The header is read first: the dtype must be little-endian float32, the
+    array 2-D in C order, its size ``size`` (and within :data:`MAX_FRAME_PIXELS`),
+    and the file exactly as long as the data it declares, before any data is read.
+
+    Raises:
+        FrameError: missing/unreadable file, not a regular file, not a ``.npy`` of float32 ``(H,W)``,
+            truncated or over-long, the wrong size or too large.
+    """
+    try:
+        with _open_frame(path, root) as f:
+            total = os.fstat(f.fileno()).st_size
+            try:
+                version = np.lib.format.read_magic(f)
+                read_header = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}
+                if version not in read_header:
+                    raise ValueError(f"unsupported .npy version {version}")
+                shape, fortran, dtype = read_header[version](f)
+            except ValueError as e:
+                raise FrameError(path, f"not a .npy depth frame ({e})") from None
+            if dtype != np.dtype("<f4") or fortran or len(shape) != 2:
+                raise FrameError(path, f"expected a (H,W) float32 .npy depth frame, got {dtype} {shape}")
+            height, width = shape
+            _check_size(path, width, height, size)
+            need, have = width * height * 4, total - f.tell()
+            if have != need:
+                raise FrameError(path, f"{'truncated' if have < need else 'over-long'}: {have} bytes, expected {need}")
+            data = f.read(need)
+    except OSError as e:
+        raise FrameError(path, f"cannot be read ({e.strerror or e})") from None
+    return np.frombuffer(data, dtype="<f4").reshape(height, width).copy()
+
+
+def write_npy_depth(path: str | os.PathLike, image: np.ndarray) -> None:
+    """Write ``(H,W)`` float32 metres as a ``.npy`` depth frame (exact: no quantisation)."""
+    image = np.asarray(image)
+    if image.ndim != 2:
+        raise ValueError(f"image: expected (H,W), got {image.shape}")
+    if image.dtype != np.float32:
+        raise TypeError(f"image: expected float32, got {image.dtype}")
+    np.save(Path(path), np.ascontiguousarray(image, dtype="<f4"), allow_pickle=False)

@@ -7,11 +7,12 @@ One sequence per folder::
                              (schema in dkpos/io/_common.py)
       rgb/000000.png ...     8-bit RGB PNG, one per frame
       depth/000000.png ...   16-bit grey PNG holding the raw 11-bit Kinect readings (2047 = none)
+      depth/000000.npy ...   or, for a sequence of metric depth, float32 metres (NaN = none), exact
       ground_truth/*.npy     ground-truth arrays too big (or non-finite) for the JSON, e.g. "depth", "instance"
 
 Everything round-trips exactly: ``read_sequence(write_sequence(seq, f, i))``
 gives sequence ``i`` of ``seq`` with identical ``rgb`` (uint8; float RGB is
-quantised to uint8 on writing), ``raw_depth``, ``timestamps`` (``None`` stays
+quantised to uint8 on writing), ``raw_depth`` or metric ``depth`` (float32), ``timestamps`` (``None`` stays
 ``None``), camera, fps and ground-truth tensors (dtype and values); meta
 values that are JSON-able or tensors come back, others are listed in the
 manifest's ``meta_dropped``. The manifest is written last, so an interrupted
@@ -27,8 +28,9 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+import torch
 
-from dkpos.geometry.camera import KinectV1
+from dkpos.geometry.camera import KinectV1, check_metric_depth
 from dkpos.io._common import (
     GT_DIR,
     build_manifest,
@@ -44,14 +46,22 @@ from dkpos.io._threads import default_workers, run_parallel
 from dkpos.io.errors import FrameError, RecordingError, RecordingWarning
 from dkpos.io.formats import RecordingFormat, reader
 from dkpos.io.frames import FrameRef
-from dkpos.io.images import RAW_DEPTH_MAX, read_png_rgb, read_png_u16, write_png_rgb, write_png_u16
+from dkpos.io.images import (
+    RAW_DEPTH_MAX,
+    read_npy_depth,
+    read_png_rgb,
+    read_png_u16,
+    write_npy_depth,
+    write_png_rgb,
+    write_png_u16,
+)
 from dkpos.io.recording import OnError, Recording
 from dkpos.types import RGBDSequence
 
 __all__ = ["write_sequence", "read_sequence", "open_native", "is_native", "MANIFEST_NAME", "FORMAT"]
 
 MANIFEST_NAME = "sequence.json"
-_FRAME_RE = re.compile(r"^\d{6,}\.png$")
+_FRAME_RE = re.compile(r"^\d{6,}\.(png|npy)$")
 
 
 def write_sequence(
@@ -67,7 +77,7 @@ def write_sequence(
 
     Args:
         seq: the batch ``(B,T,...)``; rgb uint8 (or float in [0,1], quantised),
-            raw depth 11-bit.
+            raw depth 11-bit (16-bit PNGs) or metric depth (float32 ``.npy``).
         folder: created if missing (parents too).
         index: which sequence of the batch.
         overwrite: replace a native recording already in ``folder`` (its frame
@@ -84,7 +94,8 @@ def write_sequence(
         RecordingError: ``folder`` is a file, or already holds a recording.
         TypeError, ValueError: bad ``seq`` / ``index`` / raw depth outside 11 bits.
     """
-    rgb, raw, _ = sequence_arrays(seq, index)
+    rgb, depth, _ = sequence_arrays(seq, index)
+    metric = depth.dtype.kind == "f"
     if not isinstance(compress_level, int) or not 0 <= compress_level <= 9:
         raise ValueError(f"compress_level: expected an int in 0..9, got {compress_level!r}")
     out = ensure_writable_folder(folder, (MANIFEST_NAME,), overwrite)
@@ -102,11 +113,15 @@ def write_sequence(
             f.unlink()
     T = rgb.shape[0]
     width = max(6, len(str(T - 1)))
-    names = [(f"rgb/{t:0{width}d}.png", f"depth/{t:0{width}d}.png") for t in range(T)]
+    ext = "npy" if metric else "png"
+    names = [(f"rgb/{t:0{width}d}.png", f"depth/{t:0{width}d}.{ext}") for t in range(T)]
 
     def write(t: int) -> None:
         write_png_rgb(out / names[t][0], rgb[t], compress_level)
-        write_png_u16(out / names[t][1], raw[t], compress_level)
+        if metric:
+            write_npy_depth(out / names[t][1], depth[t])
+        else:
+            write_png_u16(out / names[t][1], depth[t], compress_level)
 
     run_parallel(write, range(T), default_workers() if num_workers is None else num_workers)
     save_manifest(out / MANIFEST_NAME, build_manifest(seq, index, out, "native", names))
@@ -117,6 +132,15 @@ def _read_raw_png(path: Path, *, size=None, root=None) -> np.ndarray:
     arr = read_png_u16(path, size=size, root=root)
     if arr.size and int(arr.max()) > RAW_DEPTH_MAX:
         raise FrameError(path, f"wrong bit depth: values up to {int(arr.max())} exceed 11-bit raw depth")
+    return arr
+
+
+def _read_metric_npy(path: Path, *, size=None, root=None) -> np.ndarray:
+    arr = read_npy_depth(path, size=size, root=root)
+    try:
+        check_metric_depth("depth", torch.from_numpy(arr))
+    except ValueError as e:
+        raise FrameError(path, str(e)) from None
     return arr
 
 
@@ -181,7 +205,7 @@ def open_native(
         "native",
         refs,
         functools.partial(read_png_rgb, root=path),
-        functools.partial(_read_raw_png, root=path),
+        functools.partial(_read_metric_npy if m.depth == "metric" else _read_raw_png, root=path),
         camera if camera is not None else m.camera,
         m.fps,
         size=(m.height, m.width),
@@ -194,6 +218,7 @@ def open_native(
         num_workers=num_workers,
         timestamps_file=mpath,
         files=True,
+        metric=m.depth == "metric",
     )
 
 

@@ -107,7 +107,8 @@ class Recording:
     """A recording on disk, read lazily. Build one with :func:`dkpos.io.open_recording`.
 
     Args (besides the attributes): ``decode_rgb(path)`` / ``decode_depth(path)``
-    give a frame's ``(H,W,3)`` uint8 / ``(H,W)`` integer arrays and raise
+    give a frame's ``(H,W,3)`` uint8 / ``(H,W)`` integer raw readings (float32
+    metres, NaN = no reading, with ``metric``) and raise
     :class:`~dkpos.io.errors.FrameError` for a bad file; a decoder that
     accepts a ``size`` keyword is passed the expected ``(H, W)`` (``None``
     while unknown). ``camera_follows_size``: ``camera`` is a default to be
@@ -130,6 +131,8 @@ class Recording:
             (``"unmatched"`` frames, ``"extra_files"``, ``"non_increasing_times"``,
             notes).
         skipped: frames found corrupt so far (``{"frame", "file", "reason"}``).
+        metric: the frames' depth is metric (the sequences carry ``depth``, the frames ``Frame.depth``),
+            not raw readings.
     """
 
     def __init__(
@@ -153,6 +156,7 @@ class Recording:
         camera_follows_size: bool = False,
         timestamps_file: Path | None = None,
         files: bool = False,
+        metric: bool = False,
     ):
         if on_error not in ("skip", "raise"):
             raise ValueError(f"on_error: expected 'skip' or 'raise', got {on_error!r}")
@@ -160,6 +164,8 @@ class Recording:
             raise RecordingError(f"{path}: frame rate must be a positive finite number, got {fps!r}")
         if not isinstance(camera, KinectV1):
             raise TypeError(f"camera: expected a KinectV1, got {type(camera).__name__}")
+        if not metric and not camera.depth.is_raw:
+            raise RecordingError(f"camera: a {camera.depth.kind!r} depth model for the raw readings of {path}")
         self.path = Path(path)
         self.format = format
         self.refs = list(refs)
@@ -183,6 +189,7 @@ class Recording:
         self._skipped_seen: set[int] = set()
         self._camera_follows_size = camera_follows_size
         self._files = bool(files)
+        self.metric = bool(metric)
         self._parents: dict[str, bool] = {}
         self._rgb_size = _takes_size(decode_rgb)
         self._depth_size = _takes_size(decode_depth)
@@ -249,6 +256,9 @@ class Recording:
             depth = self._decode_depth(ref.depth)
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise FrameError(ref.rgb, f"expected an 8-bit RGB image, got {rgb.dtype} {rgb.shape}")
+        if (depth.dtype.kind == "f") != self.metric:  # the format's decoder, not the file, is wrong
+            want = "float metres" if self.metric else "integer raw readings"
+            raise TypeError(f"decode_depth: expected {want} for {ref.depth}, got {depth.dtype}")
         if self.size is not None:
             for file, shape in ((ref.rgb, rgb.shape[:2]), (ref.depth, depth.shape[:2])):
                 if shape != tuple(self.size):
@@ -379,14 +389,16 @@ class Recording:
 
     def _make_frame(self, i: int, rgb: np.ndarray, depth: np.ndarray) -> Frame:
         ref = self.refs[i]
+        d = torch.from_numpy(depth.astype(np.float32 if self.metric else np.int64, copy=False))[None]
         return Frame(
             index=i,
             rgb=torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))),
-            raw_depth=torch.from_numpy(depth.astype(np.int64, copy=False))[None],
+            raw_depth=None if self.metric else d,
             timestamp=ref.timestamp,
             ground_truth=self._frame_truth(i),
             rgb_file=ref.rgb,
             depth_file=ref.depth,
+            depth=d if self.metric else None,
         )
 
     def frames(self, start: int = 0, stop: int | None = None) -> Iterator[Frame]:
@@ -425,9 +437,9 @@ class Recording:
         them before writing into them. ``timestamps`` is ``None`` only when the
         recording stored none and the frames read are ``0..T-1`` with none
         skipped. Memory: about 3.4 MB per 640x480 frame (uint8 RGB + int64 raw
-        depth), allocated for the frames whose files exist, not for the count
-        an index claims; stream long recordings with :meth:`frames` or
-        :meth:`chunks`, or read them ``start:stop`` piece by piece.
+        depth; 2.2 MB with float32 metres), allocated for the frames whose files
+        exist, not for the count an index claims; stream long recordings with
+        :meth:`frames` or :meth:`chunks`, or read them ``start:stop`` piece by piece.
         """
         indices = self._indices(start, stop)
         if len(indices) == 0:
@@ -454,7 +466,8 @@ class Recording:
         rgb = raw = None
         if todo:
             H, W = self.size
-            rgb, raw = np.empty((len(todo), 3, H, W), np.uint8), np.empty((len(todo), 1, H, W), np.int64)
+            depth_dtype = np.float32 if self.metric else np.int64
+            rgb, raw = np.empty((len(todo), 3, H, W), np.uint8), np.empty((len(todo), 1, H, W), depth_dtype)
 
         def job(i: int) -> FrameError | None:
             res = first[1] if first is not None and i == first[0] else self._try(i)  # checks the size too
@@ -484,6 +497,11 @@ class Recording:
                 rgb[pos], raw[pos] = rgb[slot[i]], raw[slot[i]]
         T = len(kept)
         return self._assemble(kept, torch.from_numpy(rgb[:T]), torch.from_numpy(raw[:T]), new)
+
+    def _sequence(self, rgb: Tensor, depth: Tensor, ts, gt: dict, meta: dict) -> RGBDSequence:
+        """The ``(1,T,...)`` sequence of these frames: ``depth`` ``(1,T,1,H,W)`` raw or metric as the recording."""
+        raw, metric = (None, depth) if self.metric else (depth, None)
+        return RGBDSequence(rgb, raw, self.camera, self.fps, ts, gt, meta, metric)
 
     def _assemble(self, kept: list[int], rgb: Tensor, raw: Tensor, skipped: list[dict]) -> RGBDSequence:
         T = len(kept)
@@ -518,7 +536,7 @@ class Recording:
         )
         if self.per_frame and not have_rows and self.ground_truth:
             meta["notes"] = [*meta.get("notes", []), "per-frame ground truth dropped: some frames have no stored row"]
-        return RGBDSequence(rgb[None], raw[None], self.camera, self.fps, ts, gt, meta)
+        return self._sequence(rgb[None], raw[None], ts, gt, meta)
 
     def chunks(self, length: int, step: int | None = None, start: int = 0, stop: int | None = None):
         """Stream windows of ``length`` consecutive readable frames as ``(1,length,...)`` sequences.
@@ -557,7 +575,7 @@ class Recording:
 
     def _window(self, frames: list[Frame]) -> RGBDSequence:
         rgb = torch.stack([f.rgb for f in frames])[None]
-        raw = torch.stack([f.raw_depth for f in frames])[None]
+        raw = torch.stack([f.depth if self.metric else f.raw_depth for f in frames])[None]
         ts = torch.tensor([f.timestamp for f in frames], dtype=torch.float64)[None].to(self.timestamp_dtype)
         gt: dict[str, Tensor] = {}
         for name, value in self.ground_truth.items():
@@ -574,7 +592,7 @@ class Recording:
             frame_indices=torch.tensor(kept, dtype=torch.int64),
             follows_previous=_follows(kept),
         )
-        return RGBDSequence(rgb, raw, self.camera, self.fps, ts, gt, meta)
+        return self._sequence(rgb, raw, ts, gt, meta)
 
 
 def _follows(kept: list[int]) -> Tensor:

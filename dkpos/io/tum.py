@@ -12,16 +12,21 @@ Colour and depth are associated like the benchmark's ``associate.py``
 (:func:`~dkpos.io.associate.associate`, ``max_time_difference`` 0.02 s by
 default); the sequence's timestamps are the depth frames'.
 
-TUM depth is metric, dkpos's is raw: the reader converts with the camera's
-depth model, ``raw = depth_to_raw(png / depth_scale)`` (a 65536-entry lookup
-table, so exact and fast). What is lost: (1) metric depth between raw steps is
-rounded to the nearest step (half a step: about 1.5 mm at 1 m, 14 mm at 3 m);
-(2) depth outside the model's ``[min_depth, max_depth]`` or past its pole
-becomes 2047 ("no reading"). A dkpos-written TUM folder reads back to the
-identical raw readings for every raw value whose depth the model maps inside
-``[min_depth, max_depth]`` (the writer's 0.2 mm quantisation is far below half a
-raw step there); readings outside come back as 2047. Reading it with another
-depth model than it was written with changes the raw values.
+TUM depth is metric and stays metric: the reader gives sequences of metric
+``depth`` (float32 metres, ``png / depth_scale``, NaN where the PNG holds 0),
+through a 65536-entry table (exact and fast). Nothing is rounded to a Kinect
+raw step and no range is cut: every TUM reading (the benchmark's reach 9-10 m)
+is kept. Without a ``dkpos.json`` the camera is the ``"tum"`` preset
+(:mod:`dkpos.geometry.cameras`: the intrinsics TUM documents for its registered
+depth, 525/525/319.5/239.5, rescaled if the frames are not 640x480, and the
+metric depth model of ``depth_scale``); the freiburg calibrations are the
+presets ``tum_fr1`` .. ``tum_fr3``.
+
+The writer writes metric PNGs (``round(depth x depth_scale)``, 0 for no
+reading) from either kind of sequence: metric depth as it is, raw readings
+converted with ``seq.camera``'s depth model. A dkpos-written TUM folder reads
+back to within half the PNG's unit (0.1 mm at 5000 units per metre); depth
+beyond ``65535 / depth_scale`` (13.1 m) cannot be written and is refused.
 
 dkpos's writer also writes ``dkpos.json`` (manifest: exact times, camera,
 fps, ground truth) and, when the ground truth has ``"T_base_cam"``, a
@@ -33,6 +38,7 @@ NaN where there is none.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import warnings
@@ -43,7 +49,8 @@ import torch
 from torch import Tensor
 
 from dkpos.geometry import transforms
-from dkpos.geometry.camera import RAW_INVALID, DepthModel, KinectV1, depth_to_raw, raw_to_depth
+from dkpos.geometry.camera import DepthModel, KinectV1, raw_depth_table
+from dkpos.geometry.cameras import camera_preset
 from dkpos.io._common import (
     GT_DIR,
     SIDECAR_NAME,
@@ -75,7 +82,8 @@ __all__ = [
     "is_tum",
     "parse_list",
     "depth_to_tum_lut",
-    "tum_to_raw_lut",
+    "tum_to_metric_lut",
+    "metric_to_tum",
     "matrix_to_quaternion",
     "quaternion_to_matrix",
     "TUM_DEPTH_SCALE",
@@ -92,26 +100,39 @@ _LISTS = ("rgb.txt", "depth.txt")
 
 def depth_to_tum_lut(camera: KinectV1, depth_scale: float = TUM_DEPTH_SCALE) -> np.ndarray:
     """``(2048,)`` uint16: TUM PNG value of each raw reading (0 where the model gives no depth)."""
-    d = raw_to_depth(torch.arange(RAW_INVALID + 1, dtype=torch.float64), camera).numpy()
+    d = raw_depth_table(camera).numpy()
     v = np.round(np.where(np.isfinite(d), d, 0.0) * depth_scale)
     if v.max() > 65535:
         raise ValueError(f"depth_scale: {depth_scale} puts depth up to {d[np.isfinite(d)].max():.3f} m past 16 bits")
     return v.astype(np.uint16)
 
 
-def tum_to_raw_lut(camera: KinectV1, depth_scale: float = TUM_DEPTH_SCALE) -> np.ndarray:
-    """``(65536,)`` int64: raw reading of each TUM PNG value (2047 for 0 and out-of-range depth).
+def metric_to_tum(depth: np.ndarray, depth_scale: float = TUM_DEPTH_SCALE) -> np.ndarray:
+    """TUM PNG values (uint16, same shape) of metric depth (m): ``round(depth x depth_scale)``, 0 for NaN.
 
-    Cached per depth model and scale (the array is read-only; copy it to modify).
+    Raises:
+        ValueError: depth past the 16-bit range (``65535 / depth_scale`` m).
     """
-    return _tum_to_raw_lut(camera.depth, float(depth_scale))
+    d = np.asarray(depth, dtype=np.float64)
+    v = np.round(np.where(np.isnan(d), 0.0, d) * depth_scale)
+    if v.size and v.max() > 65535:
+        raise ValueError(
+            f"depth_scale: {depth_scale} puts depth up to {np.nanmax(d):.3f} m past 16 bits "
+            f"(at most {65535 / depth_scale:.3f} m)"
+        )
+    return v.astype(np.uint16)
+
+
+def tum_to_metric_lut(depth_scale: float = TUM_DEPTH_SCALE) -> np.ndarray:
+    """``(65536,)`` float32: metres of each TUM PNG value (``value / depth_scale`` rounded once to float32),
+    NaN for 0 (no reading). Cached per scale (the array is read-only; copy it to modify)."""
+    return _tum_to_metric_lut(float(depth_scale))
 
 
 @functools.lru_cache(maxsize=16)
-def _tum_to_raw_lut(model: DepthModel, depth_scale: float) -> np.ndarray:
-    depth = torch.arange(65536, dtype=torch.float64) / depth_scale
-    depth[0] = float("nan")
-    lut = depth_to_raw(depth, model).numpy()
+def _tum_to_metric_lut(depth_scale: float) -> np.ndarray:
+    lut = (np.arange(65536, dtype=np.float64) / depth_scale).astype(np.float32)
+    lut[0] = np.nan
     lut.setflags(write=False)
     return lut
 
@@ -174,9 +195,9 @@ def write_tum(
     """Write sequence ``index`` of ``seq`` as a TUM RGB-D folder.
 
     Frame ``t`` becomes ``rgb/<time>.png`` and ``depth/<time>.png`` (``%.6f``
-    of its timestamp, as TUM names files); raw depth is converted to metres
-    with ``seq.camera``'s depth model, times ``depth_scale``, rounded (0 for
-    no reading). See the module doc for what this loses.
+    of its timestamp, as TUM names files): metric depth (``seq.depth``, or raw
+    readings converted with ``seq.camera``'s depth model) times ``depth_scale``,
+    rounded (0 for no reading).
 
     Args:
         depth_scale: PNG units per metre (TUM: 5000).
@@ -189,9 +210,9 @@ def write_tum(
 
     Raises:
         RecordingError: the folder holds a recording already.
-        ValueError: two frames closer than 1 us (same file name), bad ``seq``.
+        ValueError: two frames closer than 1 us (same file name), depth past the PNG's 16 bits, bad ``seq``.
     """
-    rgb, raw, _ = sequence_arrays(seq, index)
+    rgb, depth, _ = sequence_arrays(seq, index)
     if not isinstance(depth_scale, (int, float)) or not depth_scale > 0:
         raise ValueError(f"depth_scale: expected a positive number, got {depth_scale!r}")
     if not isinstance(compress_level, int) or not 0 <= compress_level <= 9:
@@ -200,7 +221,10 @@ def write_tum(
     stamps = [f"{t:.6f}" for t in times]
     if len(set(stamps)) != len(stamps):
         raise ValueError("seq.timestamps: two frames print the same %.6f time (TUM names files by time)")
-    lut = depth_to_tum_lut(seq.camera, depth_scale)
+    if depth.dtype.kind == "f":
+        pngs = metric_to_tum(depth, depth_scale)
+    else:
+        pngs = depth_to_tum_lut(seq.camera, depth_scale)[depth]
     out = ensure_writable_folder(folder, _LISTS, overwrite)
     if overwrite:
         for name in _LISTS:
@@ -222,7 +246,7 @@ def write_tum(
 
     def write(t: int) -> None:
         write_png_rgb(out / names[t][0], rgb[t], compress_level)
-        write_png_u16(out / names[t][1], lut[raw[t]], compress_level)
+        write_png_u16(out / names[t][1], pngs[t], compress_level)
 
     run_parallel(write, range(len(names)), default_workers() if num_workers is None else num_workers)
     pose = seq.ground_truth.get("T_base_cam")
@@ -398,10 +422,11 @@ def open_tum(
 
     Args:
         folder: the recording folder.
-        camera: overrides the camera (else ``dkpos.json``'s, else the PrimeSense
-            default 525/525/319.5/239.5 that TUM documents for its raw data,
-            rescaled if the frames are not 640x480). Its depth model converts
-            metric depth to raw.
+        camera: overrides the camera (else ``dkpos.json``'s, else the ``"tum"``
+            preset: 525/525/319.5/239.5, which TUM documents for its registered
+            depth, rescaled if the frames are not 640x480, with the metric
+            depth model of ``depth_scale``). The depth stays metric whatever
+            its depth model.
         fps: overrides the frame rate (Hz; else ``dkpos.json``'s, else ``1 / median``
             depth interval).
         max_time_difference: largest RGB-depth time gap paired (s); also for
@@ -433,7 +458,8 @@ def open_tum(
     meta = _scan_meta(path, unmatched, extra, bad, notes)
     peek = functools.partial(read_png_size, root=path)
     times_file = path / "depth.txt" if (path / "depth.txt").is_file() else path / "depth"
-    scan = scan_result(path, matched, camera, fps, KinectV1.primesense_default(), peek, meta, times_file)
+    default = dataclasses.replace(camera_preset("tum"), depth=DepthModel.metric(depth_scale))
+    scan = scan_result(path, matched, camera, fps, default, peek, meta, times_file)
     gt_file = path / "groundtruth.txt"
     if not (path / SIDECAR_NAME).is_file() and gt_file.is_file():  # the sidecar's ground truth comes first
         frame_t = np.array([t for *_, t in matched])
@@ -443,10 +469,10 @@ def open_tum(
         scan["ground_truth"] = {"T_world_cam": torch.from_numpy(T_world_cam)}
         scan["per_frame"] = {"T_world_cam"}
         scan["refs"] = [FrameRef(r.rgb, r.depth, r.timestamp, i) for i, r in enumerate(scan["refs"])]
-    lut = tum_to_raw_lut(scan["camera"], depth_scale)
+    lut = tum_to_metric_lut(depth_scale)
 
     def read_depth(p: Path, *, size=None) -> np.ndarray:
-        return lut[read_png_u16(p, size=size, root=path)]  # metric PNG units -> raw readings, by table
+        return lut[read_png_u16(p, size=size, root=path)]  # PNG units -> float32 metres, by table
 
     read_rgb = functools.partial(read_png_rgb, root=path)
     return Recording(
@@ -457,6 +483,7 @@ def open_tum(
         on_error=on_error,
         num_workers=num_workers,
         files=True,
+        metric=True,
         **scan,
     )
 

@@ -9,7 +9,8 @@ every line of perception.
 
 Per frame ``t`` the session, for all B sequences at once:
 
-1. converts the raw depth with the Kinect model and the RGB to median-filtered gray;
+1. converts the raw depth with the Kinect model (metric depth is taken as it is) and the RGB to
+   median-filtered gray;
 2. during the first ``target.depth_frames`` frames, gathers depth, then runs
    the target chain once (the target is static): segmentation, 7 features,
    BP recognition, grey-weighted TC, cleaned target cloud, its centroid;
@@ -31,7 +32,7 @@ import torch
 from torch import Tensor, nn
 
 from dkpos._checks import check_finite, check_shape
-from dkpos.geometry.camera import KinectV1, lift_pixels, raw_to_depth
+from dkpos.geometry.camera import KinectV1, check_metric_depth, lift_pixels, raw_to_depth
 from dkpos.geometry.transforms import check_rigid, invert, se3_exp, transform_points
 from dkpos.kinematics import DHChain, Robot, paper_robot
 from dkpos.pipeline.config import PipelineConfig
@@ -225,8 +226,9 @@ class PositioningPipeline(nn.Module):
             check_shape("q", q, [B, T, n], expected=f"({B},{T},{n}) joints for every frame of the sequence")
         follows = seq.follows_previous()  # the three-frame window restarts after a skipped frame
         session = self.start(B, seq.camera, T_base_cam, generator, keep_intermediates)
+        depth = seq.raw_depth if seq.raw_depth is not None else seq.depth
         for t in range(T):
-            session.observe(seq.rgb[:, t], seq.raw_depth[:, t], None if q is None else q[:, t], follows=follows[:, t])
+            session.observe(seq.rgb[:, t], depth[:, t], None if q is None else q[:, t], follows=follows[:, t])
         return session.finish()
 
 
@@ -246,7 +248,7 @@ class PositioningSession:
         self.keep = keep_intermediates
         self.t = 0
         self._gray: list[Tensor] = []  # the last two frames' gray
-        self._prev: tuple[Tensor, Tensor, Tensor | None] | None = None  # rgb, raw depth, q of frame t-1
+        self._prev: tuple[Tensor, Tensor, Tensor | None] | None = None  # rgb, depth (raw or m), q of frame t-1
         self._depths: list[Tensor] = []
         self._first_rgb: Tensor | None = None
         self.target: TargetEstimate | None = None
@@ -273,7 +275,7 @@ class PositioningSession:
         self._run = torch.zeros(batch_size, dtype=torch.int64)  # consecutive frames ending at the latest
 
     # ------------------------------------------------------------------ helpers
-    def _check_frame(self, rgb: Tensor, raw_depth: Tensor, q: Tensor | None) -> None:
+    def _check_frame(self, rgb: Tensor, depth: Tensor, q: Tensor | None) -> None:
         B = self.B
         H, W = self.camera.height, self.camera.width
         check_shape("rgb", rgb, [B, 3, None, None], expected=f"({B},3,H,W)")
@@ -282,7 +284,8 @@ class PositioningSession:
                 f"rgb: frames of {rgb.shape[-1]}x{rgb.shape[-2]} px do not match the camera's {W}x{H} "
                 "(a downscaled stream needs a camera scaled with it)"
             )
-        check_shape("raw_depth", raw_depth, [B, 1, H, W], expected=f"({B},1,{H},{W})")
+        metric = depth.is_floating_point()
+        check_shape("depth" if metric else "raw_depth", depth, [B, 1, H, W], expected=f"({B},1,{H},{W})")
         if rgb.is_floating_point():
             if rgb.numel() and not (
                 bool(torch.isfinite(rgb).all()) and 0.0 <= float(rgb.min()) <= float(rgb.max()) <= 1.0
@@ -290,12 +293,15 @@ class PositioningSession:
                 raise ValueError("rgb: expected float values in [0,1] (or uint8 in [0,255]), got values outside or NaN")
         elif rgb.dtype != torch.uint8:
             raise TypeError(f"rgb: expected uint8 or a floating dtype, got {rgb.dtype}")
-        if raw_depth.is_floating_point() or raw_depth.dtype == torch.bool:
-            raise TypeError(f"raw_depth: expected integer raw 11-bit readings, got {raw_depth.dtype}")
+        if depth.dtype == torch.bool or depth.is_complex():
+            raise TypeError(f"raw_depth: expected integer raw 11-bit readings or float metres, got {depth.dtype}")
         if self.target is None:
             # Whole frames are converted while the target is located; later frames are read at the few
             # end-effector pixels, and checked there (a whole-frame scan per frame would cost ~10%).
-            check_raw_range("raw_depth", raw_depth)
+            if metric:
+                check_metric_depth("depth", depth)
+            else:
+                check_raw_range("raw_depth", depth)
         if q is not None:
             n = self.p.arm.n
             check_shape("q", q, [B, n], expected=f"({B},{n})")
@@ -325,18 +331,21 @@ class PositioningSession:
 
     # ------------------------------------------------------------------ main step
     @torch.no_grad()
-    def observe(self, rgb: Tensor, raw_depth: Tensor, q: Tensor | None = None, follows: Tensor | None = None) -> None:
+    def observe(self, rgb: Tensor, depth: Tensor, q: Tensor | None = None, follows: Tensor | None = None) -> None:
         """Feed frame ``t`` of every sequence.
 
         Args:
             rgb: ``(B,3,H,W)`` uint8, or float in [0,1]; ``H,W`` the camera's image size.
-            raw_depth: ``(B,1,H,W)`` integer raw 11-bit readings in [0, 2047] (2047: none).
+            depth: ``(B,1,H,W)`` integer raw 11-bit readings in [0, 2047] (2047: none), converted with the
+                camera's depth model, or float metric depth (m, NaN: none; used as float32).
             q: ``(B,n)`` joints of this frame (rad), if known.
             follows: ``(B,)`` bool, this frame directly follows the previous one fed (default: all
                 do). Where it does not (a frame was skipped or dropped in between), the three-frame
                 window restarts there: no motion is measured across the gap.
         """
-        self._check_frame(rgb, raw_depth, q)
+        self._check_frame(rgb, depth, q)
+        if depth.is_floating_point():
+            depth = depth.to(torch.float32)  # the precision the raw table gives
         if self.B == 0:  # an empty batch has nothing to perceive, but it keeps count of the frames
             self.t += 1
             return
@@ -349,16 +358,17 @@ class PositioningSession:
         if self.t == 0:
             self._first_rgb = rgb
         if self.target is None:
-            self._depths.append(torch.take(self._depth_lut, raw_depth))
+            self._depths.append(depth if depth.is_floating_point() else torch.take(self._depth_lut, depth))
             if len(self._depths) >= self.cfg.target.depth_frames:
                 self._run_target()
 
         nan2 = torch.full((self.B, 2), math.nan, dtype=torch.float64)
         if len(self._gray) == 2 and self._prev is not None:
-            prev_rgb, prev_raw, prev_q = self._prev
+            prev_rgb, prev_depth, prev_q = self._prev
             m = self.p.motion(self._gray[0], self._gray[1], gray)
             m = m & (self._run >= 3).view(-1, 1, 1, 1)  # the window t-2..t spans no gap
-            obs = self.p.end_effector(m, prev_rgb, prev_raw, self.camera, depth_lut=self._depth_lut)
+            lut = None if prev_depth.is_floating_point() else self._depth_lut
+            obs = self.p.end_effector(m, prev_rgb, prev_depth, self.camera, depth_lut=lut)
             uv = obs.uv.to(torch.float64)
             if self.pf_state is None:
                 self.pf_state = self.p.tracker.initial_state(
@@ -395,7 +405,7 @@ class PositioningSession:
             )
 
         self._gray = (self._gray + [gray])[-2:]
-        self._prev = (rgb, raw_depth, q)
+        self._prev = (rgb, depth, q)
         self.q_hist.append(None if q is None else q.to(torch.float64))
         self._update_estimate(q)
         self.t += 1

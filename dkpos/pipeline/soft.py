@@ -95,7 +95,7 @@ def run_soft(
 
     Args:
         p: a :class:`~dkpos.pipeline.positioning.PositioningPipeline` after ``set_soft(True)``.
-        seq: ``B`` sequences of ``T >= 3`` frames (uint8 RGB, raw depth).
+        seq: ``B`` sequences of ``T >= 3`` frames (uint8 RGB, raw or metric depth).
         T_base_cam: ``(B,4,4)`` the believed camera pose before the learned correction.
         q: ``(B,T,n)`` joints (for the kinematic term); default ``seq.ground_truth["q"]`` if present.
         generator: the particle filter's random source (default seeded by ``p.cfg.seed``).
@@ -105,8 +105,11 @@ def run_soft(
     cam, dt, dev = seq.camera, torch.float64, seq.rgb.device
     T_bc = p.camera_pose(T_base_cam.to(dt))
     rgb = seq.rgb if not seq.rgb.is_floating_point() else (seq.rgb.clamp(0, 1) * 255).round().to(torch.uint8)
-    lut = raw_to_depth(torch.arange(2048, device=dev), cam).to(torch.float32)
-    depth = lut[seq.raw_depth.clamp(0, 2047)]  # (B,T,1,H,W)
+    if seq.raw_depth is None:
+        depth = seq.depth.to(torch.float32)  # (B,T,1,H,W) m
+    else:
+        lut = raw_to_depth(torch.arange(2048, device=dev), cam).to(torch.float32)
+        depth = lut[seq.raw_depth.clamp(0, 2047)]  # (B,T,1,H,W)
     gray = preprocess_gray(rgb.flatten(0, 1), p.cfg.vision.motion.median_ksize).unflatten(0, (B, T))
     motion = p.motion(gray[:, :-2].flatten(0, 1), gray[:, 1:-1].flatten(0, 1), gray[:, 2:].flatten(0, 1))
     obs = p.end_effector(motion, rgb[:, 1:-1].flatten(0, 1), depth[:, 1:-1].flatten(0, 1), cam)

@@ -37,7 +37,8 @@ def contact_sheet(seq: RGBDSequence, index: int = 0, frames: int = 6) -> np.ndar
     tops, bottoms = [], []
     for t in ts:
         im = rgb[t].permute(1, 2, 0).cpu().numpy()[::2, ::2]
-        dp = depth_to_color(raw_to_depth(seq.raw_depth[index, t, 0], seq.camera))[::2, ::2]
+        d = seq.depth[index, t, 0] if seq.raw_depth is None else raw_to_depth(seq.raw_depth[index, t, 0], seq.camera)
+        dp = depth_to_color(d)[::2, ::2]
         tops.append(im)
         bottoms.append(dp)
     return np.concatenate([np.concatenate(tops, 1), np.concatenate(bottoms, 1)], 0)

@@ -43,3 +43,22 @@ def assert_same_truth(a: dict, b: dict):
         if a[k].is_floating_point():
             m = ~torch.isnan(a[k])
             assert torch.equal(a[k][m], b[k][m]), k
+
+
+#: How closely each format keeps a sequence's metric depth (m): TUM's PNG unit is 0.2 mm (half of it, plus
+#: float32's rounding of metres up to 8 m); the native and PCD formats store float32 metres as they are.
+METRIC_ATOL = {"tum": 1e-4 + 1e-6, "pcd": 0.0, "native": 0.0}
+
+
+def assert_same_depth(back, ref, fmt: str):
+    """``back`` holds ``ref``'s depth: its raw readings where the format keeps raw readings, else its metres
+    (:meth:`~dkpos.types.RGBDSequence.metric_depth`) to the format's :data:`METRIC_ATOL`."""
+    if back.raw_depth is not None and ref.raw_depth is not None:
+        assert torch.equal(back.raw_depth, ref.raw_depth)
+        return
+    # float32 metres, as the readers give them
+    a, b = back.metric_depth(torch.float32).double(), ref.metric_depth(torch.float32).double()
+    assert torch.equal(torch.isnan(a), torch.isnan(b))
+    ok = ~torch.isnan(b)
+    if bool(ok.any()):
+        assert float((a[ok] - b[ok]).abs().max()) <= METRIC_ATOL[fmt]

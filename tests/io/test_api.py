@@ -35,7 +35,7 @@ from dkpos.io.config import RecordingConfig
 from dkpos.io.formats import RecordingFormat, registry
 from dkpos.io.recording import FrameRef
 from dkpos.types import RGBDSequence
-from tests.io.helpers import make_sequence
+from tests.io.helpers import assert_same_depth, make_sequence
 
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "io.yaml"
 
@@ -47,7 +47,7 @@ WRITABLE = [f for f in REGISTERED if f.write is not None]
 
 
 def test_the_registry_is_every_format_module():
-    assert FORMATS == tuple(f.name for f in REGISTERED) and FORMATS[:3] == ("native", "freenect", "tum")
+    assert FORMATS == tuple(f.name for f in REGISTERED) and FORMATS[:4] == ("native", "freenect", "tum", "pcd")
     declared = {}
     for m in pkgutil.iter_modules(dkpos.io.__path__):
         module = importlib.import_module(f"dkpos.io.{m.name}")
@@ -65,7 +65,8 @@ def test_write_then_read_any_format(tmp_path, fmt):
     assert fmt.detect(tmp_path)
     assert detect_format(tmp_path) == fmt.name, "an earlier format of the registry claims this format's folders"
     for back in (read_recording(tmp_path), read_recording(tmp_path, fmt.name)):
-        assert torch.equal(back.rgb, seq.rgb) and torch.equal(back.raw_depth, seq.raw_depth)
+        assert torch.equal(back.rgb, seq.rgb)
+        assert_same_depth(back, seq, fmt.name)
         assert back.meta["format"] == fmt.name
     rec = fmt.open(tmp_path)
     assert isinstance(rec, Recording) and rec.format == fmt.name and len(rec) == seq.num_frames

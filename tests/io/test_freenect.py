@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from dkpos.geometry.camera import KinectV1
-from dkpos.io import RecordingError, RecordingWarning, detect_format, read_recording
+from dkpos.geometry.camera import DepthModel, KinectV1, depth_to_raw
+from dkpos.io import RecordingError, RecordingWarning, detect_format, read_recording, write_recording
 from dkpos.io.errors import FrameError
 from dkpos.io.freenect import open_freenect, read_freenect, write_freenect
+from dkpos.types import RGBDSequence
 from tests.io.helpers import assert_same_truth, make_sequence
 from tests.io.test_associate import tum_associate
 
@@ -236,3 +237,16 @@ def test_writer_rejects_negative_times(tmp_path):
         write_freenect(seq, tmp_path)
     with pytest.raises(ValueError, match="byteorder"):
         write_freenect(make_sequence(), tmp_path, byteorder="pdp")
+
+
+def test_metric_depth_is_recorded_as_the_nearest_raw_step(tmp_path):
+    g = torch.Generator().manual_seed(2)
+    depth = torch.rand(1, 3, 1, 12, 16, generator=g, dtype=torch.float64) * 6 + 0.3  # beyond the model's 5 m too
+    rgb = torch.randint(0, 256, (1, 3, 3, 12, 16), generator=g, dtype=torch.uint8)
+    cam = KinectV1(width=16, height=12)
+    write_recording(RGBDSequence(rgb, None, cam, depth=depth), tmp_path / "rec", "freenect")
+    back = read_recording(tmp_path / "rec")
+    assert torch.equal(back.raw_depth, depth_to_raw(depth.float(), cam))  # 2047 where the model has no step
+    tum = KinectV1(width=16, height=12, depth=DepthModel.metric(5000.0))
+    with pytest.raises(ValueError, match="libfreenect records raw readings"):
+        write_recording(RGBDSequence(rgb, None, tum, depth=depth), tmp_path / "tum", "freenect")

@@ -1,5 +1,5 @@
 """Damage one file of a recording at random: the reader either returns frames that are exactly the
-original ones (and reports the others) or raises RecordingError; nothing else escapes."""
+ones the undamaged recording gives (and reports the others) or raises RecordingError; nothing else escapes."""
 
 import shutil
 import warnings
@@ -19,7 +19,8 @@ SEQ.raw_depth = SEQ.raw_depth.clamp(400, 1000)  # expressible in TUM's metric de
 @pytest.fixture(scope="module")
 def originals(tmp_path_factory):
     root = tmp_path_factory.mktemp("orig")
-    return {fmt: write_recording(SEQ, root / fmt, fmt) for fmt in FORMATS}
+    folders = {fmt: write_recording(SEQ, root / fmt, fmt) for fmt in FORMATS}
+    return {fmt: (folder, read_recording(folder)) for fmt, folder in folders.items()}
 
 
 damage = st.sampled_from(["truncate", "delete", "append", "garbage", "empty"])
@@ -29,7 +30,8 @@ damage = st.sampled_from(["truncate", "delete", "append", "garbage", "empty"])
 @given(fmt=st.sampled_from(FORMATS), pick=st.integers(0, 10**6), how=damage, where=st.floats(0, 1))
 def test_damaged_recordings_fail_cleanly(tmp_path_factory, originals, fmt, pick, how, where):
     folder = tmp_path_factory.mktemp("fuzz") / fmt
-    shutil.copytree(originals[fmt], folder)
+    original, whole = originals[fmt]
+    shutil.copytree(original, folder)
     files = sorted(p for p in folder.rglob("*") if p.is_file())
     victim = files[pick % len(files)]
     data = victim.read_bytes()
@@ -50,10 +52,12 @@ def test_damaged_recordings_fail_cleanly(tmp_path_factory, originals, fmt, pick,
         except RecordingError as e:
             assert str(folder) in str(e) or victim.name in str(e)
             return
-    # every frame returned is one of the originals, bit for bit
+    # every frame returned is one of the undamaged recording's, bit for bit
     t = torch.round(seq.times()[0] * 30).long()
     assert torch.equal(seq.rgb[0], SEQ.rgb[0, t])
-    assert torch.equal(seq.raw_depth[0], SEQ.raw_depth[0, t])
+    ref = whole.metric_depth()[0, t] if seq.raw_depth is None else SEQ.raw_depth[0, t]
+    got = seq.metric_depth()[0] if seq.raw_depth is None else seq.raw_depth[0]
+    assert torch.equal(got.nan_to_num(-1.0), ref.nan_to_num(-1.0))
     if "q" in seq.ground_truth:
         assert torch.equal(seq.ground_truth["q"][0], SEQ.ground_truth["q"][0, t])
     assert seq.num_frames + len(seq.meta["skipped_frames"]) <= SEQ.num_frames

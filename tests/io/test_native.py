@@ -242,3 +242,24 @@ def test_timestamp_dtype_survives(tmp_path, fmt):
     bad.timestamps = torch.arange(5)[None]
     with pytest.raises(TypeError, match="seq.timestamps: expected float"):
         write_recording(bad, tmp_path / "bad", fmt)
+
+
+def test_metric_depth_round_trips_exactly(tmp_path):
+    g = torch.Generator().manual_seed(3)
+    depth = torch.rand(1, 4, 1, 12, 16, generator=g) * 9 + 0.3
+    depth[:, :, :, 2, :5] = float("nan")
+    rgb = torch.randint(0, 256, (1, 4, 3, 12, 16), generator=g, dtype=torch.uint8)
+    seq = RGBDSequence(rgb, None, KinectV1(width=16, height=12), depth=depth)
+    write_sequence(seq, tmp_path / "rec")
+    assert sorted(p.name for p in (tmp_path / "rec/depth").iterdir())[0] == "000000.npy"
+    back = read_sequence(tmp_path / "rec")
+    assert back.raw_depth is None and back.depth.dtype == torch.float32
+    assert torch.equal(back.depth.nan_to_num(-1), depth.nan_to_num(-1)) and torch.equal(back.rgb, rgb)
+    np.save(tmp_path / "rec/depth/000001.npy", np.full((12, 16), -2.0, np.float32))  # no depth in metres
+    np.save(tmp_path / "rec/depth/000002.npy", np.zeros((12, 16), np.float64))  # not float32
+    (tmp_path / "rec/depth/000003.npy").write_bytes((tmp_path / "rec/depth/000000.npy").read_bytes()[:-8])
+    with pytest.warns(RecordingWarning):
+        part = read_sequence(tmp_path / "rec")
+    reasons = {s["frame"]: s["reason"] for s in part.meta["skipped_frames"]}
+    assert part.meta["frame_indices"].tolist() == [0] and sorted(reasons) == [1, 2, 3]
+    assert "depth: expected metric depth" in reasons[1] and "float32" in reasons[2] and "truncated" in reasons[3]

@@ -1,4 +1,5 @@
-"""The issue's round trip: simulator -> write as native, libfreenect and TUM -> read back -> identical tensors."""
+"""The round trip simulator -> write in every format -> read back: identical tensors (raw readings where the format
+keeps them, the metres to the format's precision where it stores metric depth)."""
 
 import pytest
 import torch
@@ -6,7 +7,7 @@ import torch
 from dkpos.geometry.camera import KinectV1, raw_to_depth
 from dkpos.io import FORMATS, read_batch, read_recording, write_recording
 from dkpos.sim import Renderer, SceneBatch, default_scene
-from tests.io.helpers import assert_same_truth
+from tests.io.helpers import assert_same_depth, assert_same_truth
 
 
 def small_camera(factor: int = 8) -> KinectV1:
@@ -34,10 +35,10 @@ def test_simulator_round_trip(tmp_path, rendered, fmt):
     back = read_recording(tmp_path)
     ref = rendered.select(slice(1, 2))
     assert torch.equal(back.rgb, ref.rgb)
-    # the simulator's raw readings all have a depth inside the model's range (or are 2047),
-    # so even TUM's metric depth converts back to the identical raw values
+    # the simulator's raw readings all have a depth inside the model's range (or are 2047)
     assert bool(((raw_to_depth(ref.raw_depth, ref.camera).isnan()) == (ref.raw_depth == 2047)).all())
-    assert torch.equal(back.raw_depth, ref.raw_depth)
+    assert (back.raw_depth is None) == (fmt in ("tum", "pcd"))  # the metric formats read metres
+    assert_same_depth(back, ref, fmt)
     assert back.camera == rendered.camera and back.fps == rendered.fps and back.timestamps is None
     assert_same_truth(back.ground_truth, ref.ground_truth)
     assert back.meta["source"] == str(tmp_path) and back.meta["scenes"] == rendered.meta["scenes"]

@@ -15,9 +15,9 @@ from dkpos.io.tum import (
     matrix_to_quaternion,
     quaternion_to_matrix,
     read_tum,
-    tum_to_raw_lut,
     write_tum,
 )
+from dkpos.types import RGBDSequence
 from tests.io.helpers import assert_same_truth, make_sequence
 from tests.io.test_associate import tum_associate
 
@@ -30,7 +30,7 @@ def paper_depth(raw):
     return np.where((raw != 2047) & (d >= 0.4) & (d <= 5.0), d, np.nan)
 
 
-def test_metric_round_trip_keeps_every_raw_the_model_can_express():
+def test_raw_readings_are_written_as_the_models_metres():
     cam = KinectV1()
     raw = np.arange(2048)
     png = depth_to_tum_lut(cam)[raw]
@@ -40,33 +40,42 @@ def test_metric_round_trip_keeps_every_raw_the_model_can_express():
     frac = np.nan_to_num(d) * 5000 % 1
     assert np.abs(frac - 0.5).min() > 1e-4
     np.testing.assert_array_equal(png, np.where(np.isnan(d), 0, np.round(np.nan_to_num(d) * 5000)).astype(np.uint16))
-    back = tum_to_raw_lut(cam)[png]
-    valid = ~np.isnan(d)
-    np.testing.assert_array_equal(back[valid], raw[valid])  # lossless where the model gives a depth
-    np.testing.assert_array_equal(back[~valid], 2047)  # the rest: "no reading"
-    assert valid.sum() > 600  # raw ~ 330 .. 1080 with the paper's constants
 
 
-@pytest.mark.parametrize("preset", ["paper", "magnenat", "burrus"])
-def test_metric_to_raw_error_is_half_a_raw_step(preset):
-    model = DepthModel.preset(preset)
-    cam = KinectV1(depth=model)
-    png = np.arange(2000, 25001, 7)  # 0.4 m .. 5 m in TUM units
-    raw = tum_to_raw_lut(cam)[png]
-    ok = raw != 2047
-    assert ok.mean() > 0.99
-    d_true = png[ok] / 5000.0
-    from dkpos.geometry.camera import raw_to_depth
+def _png_folder(folder, pngs, rng):
+    """A TUM folder written with OpenCV (not our writer): one colour and one depth PNG per frame."""
+    (folder / "rgb").mkdir(parents=True)
+    (folder / "depth").mkdir()
+    h, w = pngs[0].shape
+    lines = {"rgb": [], "depth": []}
+    for t, d in enumerate(pngs):
+        stamp = f"{1305031102.175304 + t / 30:.6f}"
+        cv2.imwrite(str(folder / f"rgb/{stamp}.png"), rng.integers(0, 256, (h, w, 3), dtype=np.uint8))
+        cv2.imwrite(str(folder / f"depth/{stamp}.png"), d)
+        for k in lines:
+            lines[k].append(f"{stamp} {k}/{stamp}.png")
+    for k, v in lines.items():
+        (folder / f"{k}.txt").write_text("# list\n" + "\n".join(v) + "\n")
 
-    d_back = raw_to_depth(torch.from_numpy(raw[ok]).double(), model).numpy()
-    d_next = raw_to_depth(torch.from_numpy(raw[ok] + 1).double(), model).numpy()
-    d_prev = raw_to_depth(torch.from_numpy(raw[ok] - 1).double(), model).numpy()
-    steps = np.abs(np.stack([d_next - d_back, d_back - d_prev]))
-    half_step = np.where(np.isnan(steps), -np.inf, steps).max(0) / 2  # NaN: the neighbour step is off the range
-    inside = np.isfinite(d_back)
-    # the nearest raw step of a depth within half a step of the range ends may lie just outside the range
-    assert np.all((d_true[~inside] < 0.4 + 1e-3) | (d_true[~inside] > 5.0 - 0.05))
-    assert np.all(np.abs(d_back - d_true)[inside] <= half_step[inside] + 1e-12)
+
+def test_the_reader_keeps_tum_depth_metric(tmp_path, rng):
+    # every 16-bit value, beyond the Kinect raw model's 5 m too, in two frames
+    values = np.arange(65536, dtype=np.uint16)
+    rng.shuffle(values)
+    pngs = list(values.reshape(2, 128, 256))
+    _png_folder(tmp_path, pngs, rng)
+    seq = read_tum(tmp_path)
+    assert seq.raw_depth is None and seq.depth.dtype == torch.float32 and seq.depth.shape == (1, 2, 1, 128, 256)
+    for t, png in enumerate(pngs):
+        ref = np.where(png == 0, np.nan, png / 5000.0).astype(np.float32)  # metres, rounded once to float32
+        np.testing.assert_array_equal(seq.depth[0, t, 0].numpy(), ref)
+    assert float(np.nanmax(seq.depth.numpy())) == np.float32(65535 / 5000)
+    assert seq.camera.depth == DepthModel.metric(5000.0) and seq.metric_depth() is seq.depth
+    back = read_tum(tmp_path, depth_scale=1000.0)  # a millimetre depth image
+    np.testing.assert_array_equal(
+        back.depth[0, 0, 0].numpy(), np.where(pngs[0] == 0, np.nan, pngs[0] / 1000.0).astype(np.float32)
+    )
+    assert back.camera.depth == DepthModel.metric(1000.0)
 
 
 def test_round_trip(tmp_path):
@@ -75,20 +84,39 @@ def test_round_trip(tmp_path):
     assert detect_format(tmp_path) == "tum"
     back = read_recording(tmp_path)
     ref = seq.select(slice(1, 2))
-    assert torch.equal(back.rgb, ref.rgb)
-    valid = ~torch.isnan(torch.from_numpy(paper_depth(ref.raw_depth.numpy())))
-    assert torch.equal(back.raw_depth[valid], ref.raw_depth[valid])
-    assert bool((back.raw_depth[~valid] == 2047).all())
+    assert torch.equal(back.rgb, ref.rgb) and back.raw_depth is None
+    d = paper_depth(ref.raw_depth.numpy())
+    got = back.depth.numpy()
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(d))
+    # the PNG's unit is 0.2 mm: half of it, plus float32's rounding of metres up to 5 m (2.4e-7 m)
+    np.testing.assert_allclose(got[~np.isnan(d)], d[~np.isnan(d)], rtol=0, atol=1e-4 + 5e-7)
     assert torch.equal(back.timestamps, ref.timestamps) and back.camera == seq.camera
     assert_same_truth(back.ground_truth, ref.ground_truth)
 
 
-def test_round_trip_is_exact_for_expressible_raw(tmp_path):
-    seq = make_sequence(B=1)
-    seq.raw_depth = seq.raw_depth.clamp(400, 1000)
-    write_tum(seq, tmp_path)
+def test_metric_round_trip_within_the_png_unit_and_past_5_m(tmp_path, rng):
+    H, W = 12, 16
+    depth = rng.uniform(0.3, 13.0, (1, 3, 1, H, W)).astype(np.float32)
+    depth[..., 0, :] = np.nan
+    depth[0, 0, 0, 5, 5] = 13.107  # the largest depth the 16-bit PNG holds at 5000 units per metre
+    rgb = torch.from_numpy(rng.integers(0, 256, (1, 3, 3, H, W), dtype=np.uint8))
+    cam = KinectV1(width=W, height=H, depth=DepthModel.metric(5000.0))
+    seq = RGBDSequence(rgb, None, cam, depth=torch.from_numpy(depth))
+    write_tum(seq, tmp_path, sidecar=False)
     back = read_recording(tmp_path)
-    assert torch.equal(back.raw_depth, seq.raw_depth) and back.timestamps is None
+    got = back.depth.numpy()
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(depth))
+    ok = ~np.isnan(depth)
+    # half the 0.2 mm unit, plus float32 rounding at 13 m (4.8e-7 m) of both the input and the result
+    assert np.abs(got[ok] - depth[ok]).max() <= 1e-4 + 2e-6
+    assert (depth[ok] > 5.0).mean() > 0.5 and np.isfinite(got[depth > 5.0]).all()  # nothing past 5 m is lost
+    # with dkpos.json: the camera's unbounded metric range (max_depth inf) survives the JSON manifest too
+    side = read_recording(write_tum(seq, tmp_path / "side"))
+    assert side.camera == cam and side.camera.depth.max_depth == math.inf
+    assert torch.equal(side.depth.nan_to_num(-1), back.depth.nan_to_num(-1))
+    too_far = RGBDSequence(rgb, None, cam, depth=torch.from_numpy(np.full_like(depth, 13.2)))
+    with pytest.raises(ValueError, match="past 16 bits"):
+        write_tum(too_far, tmp_path / "far")
 
 
 def test_written_files_are_tum_pngs(tmp_path, seq):
@@ -163,27 +191,28 @@ def test_reads_a_tum_benchmark_folder(tmp_path, rng):
     expected = tum_associate(r_vals, d_vals, 0.0, 0.02)  # associate.py rgb.txt depth.txt
     expected = sorted((d, r) for r, d in expected)
     assert seq.num_frames == len(expected) == 11
-    assert seq.camera == KinectV1.primesense_default().__class__(
-        fx=525 * 8 / 640, fy=525 * 6 / 480, cx=8 / 2 - 0.5, cy=6 / 2 - 0.5, width=8, height=6
+    # TUM's documented 525/525/319.5/239.5, scaled to the 8x6 frames, with its metric depth
+    assert seq.camera == KinectV1(
+        fx=525 * 8 / 640,
+        fy=525 * 6 / 480,
+        cx=8 / 2 - 0.5,
+        cy=6 / 2 - 0.5,
+        width=8,
+        height=6,
+        depth=DepthModel.metric(5000.0),
     )
-    cam = seq.camera
     for t, (d, r) in enumerate(expected):
         np.testing.assert_array_equal(seq.rgb[0, t].permute(1, 2, 0).numpy(), frames[f"{r:.6f}"])
         png = frames[f"{d:.6f}"]
         assert seq.timestamps[0, t].item() == d
-        raw = seq.raw_depth[0, t, 0].numpy()
-        assert (raw[png == 0] == 2047).all()
-        metric = paper_depth(raw)
-        ok = (png > 0) & (png <= 25000)
-        assert np.isfinite(metric[ok]).all()
-        # nearest raw step: within half a step (0.00307 z^2 m per step, generous bound)
-        assert np.all(np.abs(metric[ok] - png[ok] / 5000) <= 0.5 * 0.0035 * (png[ok] / 5000) ** 2 + 1e-4)
+        np.testing.assert_array_equal(
+            seq.depth[0, t, 0].numpy(), np.where(png == 0, np.nan, png / 5000).astype(np.float32)
+        )
         # the motion-capture pose nearest in time
         k = int(np.argmin(np.abs(gt_t - d)))
         T = seq.ground_truth["T_world_cam"][0, t].numpy()
         np.testing.assert_allclose(T[:3, 3], pos[k], atol=1e-12)
         np.testing.assert_allclose(T[:3, :3], Rotation.from_quat(quats[k]).as_matrix(), atol=1e-12)
-    assert cam.depth == DepthModel()
 
 
 def test_tum_folder_without_lists_uses_file_names(tmp_path, rng):

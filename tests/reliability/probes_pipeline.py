@@ -84,7 +84,7 @@ def _():
     return _session().observe(s.rgb[:, 0], raw)
 
 
-@register("pipeline", "session: float raw depth", names="raw_depth")
+@register("pipeline", "session: raw readings passed as float (read as metres, far out of range)", names="raw_depth")
 def _():
     s = small_sequence()
     return _session().observe(s.rgb[:, 0], s.raw_depth[:, 0].float())
