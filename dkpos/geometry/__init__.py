@@ -33,6 +33,7 @@ from dkpos.geometry.fitting import (
     select_primitive,
 )
 from dkpos.geometry.neighbors import knn, knn_self, organized_knn_sum
+from dkpos.geometry.plane import PlaneFit, plane_basis, plane_height, segment_plane
 from dkpos.geometry.simplify import average_distance_simplify
 from dkpos.geometry.spheres import fit_sphere_known_radius, fit_sphere_robust
 from dkpos.geometry.support import support_height
@@ -47,6 +48,8 @@ from dkpos.geometry.surface import (
     sdf_sphere,
     write_ply,
 )
+from dkpos.geometry.tabletop import TabletopConfig, TabletopResult, TabletopStatus, segment_tabletop
+from dkpos.geometry.tabletop_clusters import organized_clusters
 from dkpos.geometry.transforms import (
     axis_angle_to_matrix,
     check_rigid,
@@ -106,6 +109,15 @@ __all__ = [
     "primitive_centroid",
     "select_primitive",
     "support_height",
+    "PlaneFit",
+    "segment_plane",
+    "plane_height",
+    "plane_basis",
+    "TabletopConfig",
+    "TabletopResult",
+    "TabletopStatus",
+    "segment_tabletop",
+    "organized_clusters",
     "marching_tetrahedra",
     "estimate_normals",
     "cloud_sdf_grid",
