@@ -12,7 +12,8 @@ inlier mask cover every pixel.
 A prior can restrict the hypotheses: the normal within ``max_angle`` of an expected ``up`` direction
 (the robot's up axis in the camera frame); and the choice: the dominant plane (most inliers) or the
 lowest one (sequential RANSAC: while the points beyond the current plane, away from the camera, hold
-a plane with enough support, move to it: the floor under a table that is also seen).
+a plane with enough support, move to it: the floor under a table that is also seen), or the highest
+one (the same search toward the camera: the table top over a floor that fills more of the frame).
 
 Conventions: a plane is ``(n, d)`` with a unit normal ``n`` and ``n . x + d = 0``, oriented toward the
 camera (the origin of the cloud's frame): ``d > 0`` and ``n . x + d`` is the height of ``x`` above the
@@ -31,7 +32,7 @@ from dkpos._checks import check_floating, check_int, check_number, check_same_de
 
 __all__ = ["PlaneFit", "segment_plane", "plane_height", "plane_basis"]
 
-Select = Literal["dominant", "lowest"]
+Select = Literal["dominant", "lowest", "highest"]
 
 
 class PlaneFit(NamedTuple):
@@ -137,7 +138,7 @@ def segment_plane(
         select: ``"dominant"``: the hypothesis with most inliers; ``"lowest"``: from the dominant plane,
             move on to the best plane among the points beyond it (farther from the camera) as long as
             that plane holds at least ``min_fraction`` of the subsample's valid points (three moves
-            at most).
+            at most); ``"highest"``: the same toward the camera (a table top over the floor).
         min_fraction: see ``select``.
         min_inliers: fewer inliers than this on the refit subsample (``refine_stride``): no plane (``ok``
             False).
@@ -201,8 +202,8 @@ def _segment_plane(
     stride = check_int("stride", stride, low=1)
     refine_stride = check_int("refine_stride", refine_stride, low=1)
     max_angle = check_number("max_angle", max_angle, low=0.0, high=math.pi)
-    if select not in ("dominant", "lowest"):
-        raise ValueError(f"select: expected 'dominant' or 'lowest', got {select!r}")
+    if select not in ("dominant", "lowest", "highest"):
+        raise ValueError(f"select: expected 'dominant', 'lowest' or 'highest', got {select!r}")
     min_fraction = check_number("min_fraction", min_fraction, low=0.0, high=1.0)
     min_inliers = check_int("min_inliers", min_inliers, low=3)
     refine_iterations = check_int("refine_iterations", refine_iterations, low=0)
@@ -219,14 +220,16 @@ def _segment_plane(
     cos_max = math.cos(max_angle) if u is not None else None
     plane, count = _ransac(sub, sub_valid, draws, thr, u, cos_max)
     found = count >= 3
-    if select == "lowest":
-        # sequential RANSAC: while the points beyond the current plane (away from the camera) hold a plane
-        # with enough support, move to it; the plane is refitted first, so its own noise is not "beyond"
+    if select != "dominant":
+        # sequential RANSAC: while the points beyond the current plane (away from the camera; toward it for
+        # "highest") hold a plane with enough support, move to it; the plane is refitted first, so its own
+        # noise is not "beyond"
+        side = -1.0 if select == "lowest" else 1.0
         need = torch.clamp_min(min_fraction * n_sub, 3)
         live = found.clone()
         for _ in range(_LOWEST_ROUNDS):
             plane = torch.where(live[:, None], _refit(sub, sub_valid, plane, thr, 2)[0], plane)
-            beyond = sub_valid & (_heights(plane, sub) < -2 * thr)
+            beyond = sub_valid & (side * _heights(plane, sub) > 2 * thr)
             deeper, c2 = _ransac(sub, beyond, draws, thr, u, cos_max)
             live &= c2 >= need
             if not bool(live.any()):
@@ -256,7 +259,7 @@ def _segment_plane(
     return _Fit(plane, inliers, ok, h, ref, ref_valid, w, -(-H // refine_stride), -(-W // refine_stride))
 
 
-#: rounds of the sequential search of ``select="lowest"`` (a table, the floor, seldom a third level)
+#: rounds of the sequential search of ``select="lowest"``/``"highest"`` (a table, the floor, seldom a third level)
 _LOWEST_ROUNDS = 3
 
 

@@ -70,9 +70,10 @@ class TabletopConfig:
     refine_iterations: Annotated[int, Range(ge=0, le=50)] = 3
     #: deg, with an ``up`` prior: the plane's normal within this of it
     max_tilt_deg: Annotated[float, Range(ge=0, le=90)] = 30.0
-    #: "dominant": the plane with most inliers; "lowest": the farthest from the camera among planes holding
-    #: at least ``min_plane_fraction`` of the sampled points
-    plane_select: Literal["dominant", "lowest"] = "dominant"
+    #: "dominant": the plane with most inliers; "lowest" / "highest": the farthest from / nearest to the
+    #: camera among planes holding at least ``min_plane_fraction`` of the sampled points (the floor under a
+    #: table / the table over a floor)
+    plane_select: Literal["dominant", "lowest", "highest"] = "dominant"
     min_plane_fraction: Fraction = 0.1
     #: fewer inliers on the refit grid: no plane
     min_plane_inliers: Annotated[int, Range(ge=3)] = 50

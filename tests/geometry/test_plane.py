@@ -232,6 +232,21 @@ def test_lowest_select_moves_from_the_table_to_the_floor():
     assert ok.all() and dd < 0.003  # the floor holds less than half of the points: the table stays
 
 
+def test_highest_select_moves_from_the_floor_to_the_table():
+    # a small table (about a fifth of the view) over a floor that fills the rest: the floor dominates
+    sc = render(table=(0.25, 0.2, 1.1), alpha_deg=35.0, seed=5, holes=0.0)
+    g = torch.Generator().manual_seed(0)
+    plane, _, ok = segment_plane(sc.cloud, up=sc.up, generator=g)
+    dd, ang = plane_errors(plane[0], sc.up, sc.height + 0.7)
+    assert ok.all() and dd < 0.003 and ang < 0.3  # dominant: the floor
+    plane, _, ok = segment_plane(sc.cloud, up=sc.up, select="highest", min_fraction=0.05, generator=g)
+    dd, ang = plane_errors(plane[0], sc.up, sc.height)
+    assert ok.all() and dd < 0.003 and ang < 0.3  # highest with support: the table top
+    plane, _, ok = segment_plane(sc.cloud, up=sc.up, select="highest", min_fraction=0.9, generator=g)
+    dd, _ = plane_errors(plane[0], sc.up, sc.height + 0.7)
+    assert ok.all() and dd < 0.003  # the table holds far less than 90% of the points: the floor stays
+
+
 def test_batch_equals_each_frame_alone_and_seed_repeats():
     scenes = [render([Obj("box", 0.0, 1.0, (0.1, 0.1, 0.1))], alpha_deg=a, seed=i) for i, a in enumerate((30, 45))]
     cloud = torch.cat([s.cloud for s in scenes])

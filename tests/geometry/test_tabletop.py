@@ -376,7 +376,7 @@ def test_empty_batch():
         dict(height_range_m=(0.02,)),
         dict(jump_rel=1.5),
         dict(max_candidates=0),
-        dict(plane_select="highest"),
+        dict(plane_select="middle"),
         dict(distance_threshold_m=float("nan")),
         dict(expected_radius_m=-1.0),
     ],
