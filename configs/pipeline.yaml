@@ -99,6 +99,29 @@ target:
   label_margin: 1.5          # the classifier's class wins unless another fits 1.5x better
   support_plane: true        # the table plane found around the target is its bottom
   max_fit_offset_m: 0.06     # a fitted centre farther than this from the surface centroid is rejected
+  segmentation: paper        # paper (vision.segment, the grey-level chain) | rgbd (support plane + clusters on it)
+  tabletop:                  # rgbd segmentation (dkpos.geometry.TabletopConfig); m, deg
+    distance_threshold_m: 0.01   # a point this close to the plane is its inlier (Open3D segment_plane)
+    num_iterations: 100          # RANSAC hypotheses per frame
+    sample_stride: 16            # every n-th row and column draw and score the hypotheses
+    refine_stride: 4             # every n-th row and column carry the least-squares refits
+    refine_iterations: 3
+    max_tilt_deg: 30.0           # the plane's normal within this of the robot's up axis (when known)
+    plane_select: highest        # dominant | lowest | highest: the table over a floor that fills more of the view
+    min_plane_fraction: 0.05     # a plane must hold this share of the sampled points
+    min_plane_inliers: 50
+    min_height_m: 0.01           # heights above the plane of the points that may belong to an object
+    max_height_m: 1.0
+    footprint: true              # leave out what stands beyond the plane's footprint (a wall, the arm's base)
+    footprint_margin_m: 0.03
+    jump_abs_m: 0.01             # neighbours join if |dz| < max(jump_abs_m, jump_rel * z)
+    jump_rel: 0.02
+    min_pixels: 30               # smaller clusters are speckle
+    max_candidates: 16
+    width_range_m: [0.02, 0.35]  # plausible footprint width
+    height_range_m: [0.02, 0.35] # plausible height above the plane
+    max_gap_m: 0.03              # it stands on the plane if its lowest point is at most this high
+    expected_radius_m: null
 
 # The end-effector particle filter (dkpos.tracking.ParticleFilterConfig); pixels, one frame per step.
 tracking:

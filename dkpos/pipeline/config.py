@@ -14,6 +14,7 @@ from typing import Annotated, Literal
 
 from dkpos.config import NON_EMPTY, RIGID_TRANSFORM, Count, Fraction, NonNegative, Positive, Range, Seed, check_fields
 from dkpos.geometry.camera import KinectV1
+from dkpos.geometry.tabletop import TabletopConfig
 from dkpos.kinematics import ArmConfig
 from dkpos.paper import PERMISSIBLE_MM, SOR_NEIGHBOURS, SOR_STD_MUL
 from dkpos.pipeline.control import ControlConfig
@@ -51,6 +52,11 @@ class EndEffectorConfig:
         check_fields(self)
 
 
+#: The robot's table seen over a floor that fills more of the view: the support is the highest plane
+#: (along the robot's up axis) that holds 5% of the sampled points.
+_TARGET_TABLETOP = TabletopConfig(plane_select="highest", min_plane_fraction=0.05)
+
+
 @dataclass
 class TargetConfig:
     """Target region clean-up and its point cloud (paper, "Point cloud acquisition" to "TPC data compression").
@@ -77,6 +83,11 @@ class TargetConfig:
     #: often hidden by the arm or lost at the depth edge); points under it are dropped from the fit
     support_plane: bool = True
     max_fit_offset_m: Positive = 0.06  # a fitted centre farther than this from the surface centroid is rejected
+    #: how the target region is found: "paper" (``vision.segment``, the paper's grey-level chain) or "rgbd"
+    #: (colour-agnostic: the support plane of the depth, the clusters standing on it, the most plausible
+    #: one; :func:`dkpos.geometry.segment_tabletop` with ``tabletop``)
+    segmentation: Literal["paper", "rgbd"] = "paper"
+    tabletop: TabletopConfig = field(default_factory=lambda: replace(_TARGET_TABLETOP))
 
     def __post_init__(self) -> None:
         check_fields(self)

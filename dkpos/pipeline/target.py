@@ -9,6 +9,9 @@ the fitted primitive's centre, since the camera sees only the front surface).
 
 - :class:`TargetSegmentation` holds the segmentation threshold (a frozen
   parameter) and, for the soft mode, its temperature;
+- :class:`TabletopSegmentation` is the colour-agnostic alternative
+  (``target.segmentation = "rgbd"``): the support plane of the depth, the
+  clusters standing on it, the most plausible one (hard only);
 - :class:`Recognition` wraps the classifier; soft, it also gives the class
   logits ``-d^2 / t`` (``d`` the distance of the net's output to each code);
 - :class:`TargetLocalisation` turns the region into the cleaned cloud and the
@@ -41,13 +44,21 @@ from dkpos.geometry import (
 )
 from dkpos.geometry.camera import KinectV1
 from dkpos.geometry.support import support_height
+from dkpos.geometry.tabletop import TabletopResult, TabletopStatus, segment_tabletop
 from dkpos.pipeline.config import TargetConfig
 from dkpos.pipeline.end_effector import frozen
 from dkpos.vision import erode, segment_target, shape_features, soft_target_weights, target_centroid
 from dkpos.vision.config import SegmentConfig, VisionConfig
-from dkpos.vision.target import batch_box
+from dkpos.vision.target import batch_box, preprocess_gray
 
-__all__ = ["TargetEstimate", "TargetSegmentation", "Recognition", "TargetLocalisation", "TargetStage"]
+__all__ = [
+    "TargetEstimate",
+    "TargetSegmentation",
+    "TabletopSegmentation",
+    "Recognition",
+    "TargetLocalisation",
+    "TargetStage",
+]
 
 
 @dataclass
@@ -68,6 +79,8 @@ class TargetEstimate:
         shape: ``(B,)`` the primitive whose fit gave ``centroid`` (index into TARGET_CLASSES; -1: the
             surface centroid).
         support: ``(B,)`` height of the table plane along ``up_cam`` (m, camera frame; NaN: not found).
+        candidates: the RGB-D segmentation's :class:`~dkpos.geometry.TabletopResult` (plane, candidate
+            clusters, the chosen one, its status; ``segmentation="rgbd"`` only, else None).
         extras: soft mode: ``logits`` ``(B,K)``, ``weights`` ``(B,1,H,W)`` (the soft region),
             ``soft_surface`` ``(B,3)`` (its weighted surface centroid, m).
     """
@@ -87,6 +100,7 @@ class TargetEstimate:
     ok: Tensor
     shape: Tensor | None = None
     support: Tensor | None = None
+    candidates: TabletopResult | None = None
     extras: dict = field(default_factory=dict)
 
 
@@ -131,6 +145,36 @@ class TargetSegmentation(nn.Module):
             rgb, self.cfg, self.level, self.temperature, self.selection_temperature, self.candidate_margin
         )
         return mask, found, gray, weights
+
+
+class TabletopSegmentation(nn.Module):
+    """The target region of RGB-D frames without colour: :func:`~dkpos.geometry.segment_tabletop` (the support
+    plane, the clusters standing on it, the most plausible one).
+
+    ``forward(rgb (B,3,H,W), depth (B,1,H,W) m, camera, up_cam (B,3) | None)`` returns ``(mask (B,1,H,W)
+    bool, found (B,), gray (B,1,H,W) uint8, result)``: the chosen cluster, whether there is one, the
+    median-filtered gray the target centroid weighs, and the whole :class:`~dkpos.geometry.TabletopResult`.
+    Hard only: nothing in it is a threshold of the end-to-end objective.
+    """
+
+    def __init__(self, cfg, median_ksize: int, seed: int = 0):
+        super().__init__()
+        self.cfg = cfg
+        self.median_ksize = median_ksize
+        self.seed = seed
+        self.soft = False
+
+    def forward(self, rgb: Tensor, depth: Tensor, camera: KinectV1, up_cam: Tensor | None):
+        if self.soft:
+            raise ValueError("target.segmentation: the soft (end-to-end) mode needs 'paper', got 'rgbd'")
+        cloud = backproject(depth, camera)
+        cloud = cloud[:, 0] if cloud.dim() == 5 else cloud  # (B,H,W,3)
+        up = None if up_cam is None else up_cam.to(cloud.dtype)
+        g = torch.Generator(device=cloud.device).manual_seed(self.seed)  # the same planes on every run
+        res = segment_tabletop(cloud, config=self.cfg, up=up, generator=g)
+        found = res.status == int(TabletopStatus.FOUND)
+        mask = res.target_mask()[:, None] & found[:, None, None, None]
+        return mask, found, preprocess_gray(rgb, self.median_ksize), res
 
 
 class Recognition(nn.Module):
@@ -227,6 +271,9 @@ class TargetStage(nn.Module):
         super().__init__()
         self.centroid_polarity = vision.centroid_polarity
         self.segmentation = TargetSegmentation(vision.segment)
+        self.tabletop = (
+            TabletopSegmentation(cfg.tabletop, vision.segment.median_ksize) if cfg.segmentation == "rgbd" else None
+        )
         self.recognition = Recognition(classifier)
         self.localisation = TargetLocalisation(cfg)
 
@@ -238,7 +285,13 @@ class TargetStage(nn.Module):
         check_shape("rgb", rgb, ["B", 3, "H", "W"], expected="(B,3,H,W)")
         B = rgb.shape[0]
         check_shape("depth", depth, [B, None, rgb.shape[-2], rgb.shape[-1]], expected="(B,K,H,W)")
-        mask, found, gray, weights = self.segmentation(rgb)
+        candidates = None
+        if self.tabletop is not None:
+            self.tabletop.soft = self.soft
+            mask, found, gray, candidates = self.tabletop(rgb, depth[:, :1], camera, up_cam)
+            weights = None
+        else:
+            mask, found, gray, weights = self.segmentation(rgb)
         features, feat_ok = shape_features(mask)
         out, logits = self.recognition(features, feat_ok & found)
         recognised = out.recognised & feat_ok & found
@@ -263,6 +316,7 @@ class TargetStage(nn.Module):
             ok=ok,
             shape=loc["shape"],
             support=loc["support"],
+            candidates=candidates,
         )
         if weights is not None:
             self._soft_centroid(est, weights, depth, camera, logits)

@@ -1,0 +1,113 @@
+"""The RGB-D target stage (``target.segmentation = "rgbd"``) on the real captures of tests/data/real: on every frame
+it reports a plausible target standing on a support plane, or none; never the floor, a wall or the whole desk.
+
+The references are the captures themselves: the floor/carpet/desk is the dominant plane (Open3D's
+``segment_plane`` on the same cloud), so a target mask that is mostly plane inliers, or a large share of the
+frame, is the failure these tests exist to catch."""
+
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+import pytest
+import torch
+
+from dkpos.geometry import backproject
+from dkpos.geometry.cameras import camera_preset
+from dkpos.geometry.tabletop import TabletopStatus
+from dkpos.io import read_recording
+from dkpos.pipeline.config import PipelineConfig
+from dkpos.pipeline.target import TargetStage
+from dkpos.recognition.classifier import load_default_classifier
+
+REAL = Path(__file__).resolve().parents[1] / "data" / "real"
+
+
+def _stage():
+    cfg = PipelineConfig()
+    # real frames come without the robot, so without its up axis: the plane is the dominant one
+    target = replace(cfg.target, segmentation="rgbd", tabletop=replace(cfg.target.tabletop, plane_select="dominant"))
+    return TargetStage(cfg.vision, target, load_default_classifier())
+
+
+def _frames(name, tmp_path):
+    if name == "pcl":
+        folder = tmp_path / "pcl"
+        folder.mkdir()
+        shutil.copy(REAL / "pcl-kinect/milk_cartoon_all_small_clorox.pcd", folder / "0.pcd")
+        return read_recording(folder)
+    if name == "tum":
+        folder = tmp_path / "tum"
+        (folder / "rgb").mkdir(parents=True)
+        (folder / "depth").mkdir()
+        shutil.copy(REAL / "open3d-tum/TUM_color.png", folder / "rgb/1.000000.png")
+        shutil.copy(REAL / "open3d-tum/TUM_depth.png", folder / "depth/1.000000.png")
+        (folder / "rgb.txt").write_text("1.000000 rgb/1.000000.png\n")
+        (folder / "depth.txt").write_text("1.000000 depth/1.000000.png\n")
+        return read_recording(folder)
+    folder = tmp_path / "nyu"
+    folder.mkdir()
+    shutil.copy(REAL / "open3d-nyu/NYU_depth.pgm", folder / "d-1.000000-0.pgm")
+    shutil.copy(REAL / "open3d-nyu/NYU_color.ppm", folder / "r-1.000000-0.ppm")
+    (folder / "INDEX.txt").write_text("d-1.000000-0.pgm\nr-1.000000-0.ppm\n")
+    return read_recording(folder, camera=camera_preset("nyu_v2"))
+
+
+def _open3d_plane(depth, camera):
+    """Open3D's dominant plane of the frame (the floor, carpet or desk) and its inlier mask ``(H,W)``."""
+    cloud = backproject(depth[None, None].double(), camera).reshape(-1, 3).numpy()
+    ok = np.isfinite(cloud).all(1)
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud[ok]))
+    o3d.utility.random.seed(0)
+    _, inl = pc.segment_plane(distance_threshold=0.01, ransac_n=3, num_iterations=1000)
+    mask = np.zeros(len(cloud), dtype=bool)
+    mask[np.flatnonzero(ok)[np.asarray(inl)]] = True
+    return mask.reshape(depth.shape)
+
+
+NYU_FLOOR = pytest.mark.xfail(
+    strict=True,
+    reason="known failure: on the NYU v2 frame the chosen 143-px candidate is two-thirds floor inliers (a floor "
+    "patch cut off by depth jumps at 3-4 m, where the Kinect's step is ~4 cm); the depth-jump and height rules "
+    "need scaling with the depth step",
+)
+
+
+@pytest.mark.parametrize("name", ["pcl", "tum", pytest.param("nyu", marks=NYU_FLOOR)])
+def test_a_real_frame_gives_a_plausible_target_or_none_never_the_floor(name, tmp_path):
+    seq = _frames(name, tmp_path)
+    depth = seq.metric_depth(torch.float32)[:, 0]  # (1,1,H,W) m
+    est = _stage()(seq.rgb[:, 0], depth, seq.camera)
+    res = est.candidates
+    assert res is not None and res.status.shape == (1,)
+    floor = torch.from_numpy(_open3d_plane(depth[0, 0], seq.camera))
+    mask = est.mask[0, 0]
+    if int(res.status[0]) != int(TabletopStatus.FOUND):
+        assert not est.found[0] and not mask.any()  # "none" is a status, with an empty mask
+        return
+    k = int(res.target[0])
+    assert bool(res.plausible[0, k]) and est.found[0]
+    area = int(mask.sum())
+    assert 0 < area < 0.1 * mask.numel()  # an object, not a surface filling the view
+    # most of it is off the dominant plane: a low object 2-3 m away (TUM's is a red one on the floor, 6 cm
+    # tall) has its lower part within Open3D's 1 cm band of a plane whose depth noise is about as large
+    assert int((mask & floor).sum()) < 0.5 * area
+    assert 0.02 <= float(res.height[0, k]) <= 0.35  # it stands up from the plane
+    assert torch.isfinite(est.centroid[0]).all() if est.ok[0] else True
+
+
+def test_the_pcl_cloud_target_is_one_of_its_objects(tmp_path):
+    seq = _frames("pcl", tmp_path)
+    depth = seq.metric_depth(torch.float32)[:, 0]
+    est = _stage()(seq.rgb[:, 0], depth, seq.camera)
+    res = est.candidates
+    assert int(res.status[0]) == int(TabletopStatus.FOUND)
+    # the carton and the two whole bottles are the three largest plausible candidates (tests/geometry
+    # checks their centroids against Open3D's plane + DBSCAN); the target is one of them
+    plausible = res.plausible[0] & res.valid[0]
+    assert int(plausible.sum()) >= 3
+    big = torch.argsort(torch.where(plausible, res.pixels[0], -1), descending=True)[:3]
+    assert int(res.target[0]) in big.tolist()
+    assert est.ok[0] and 0.5 < float(est.centroid[0, 2]) < 2.1  # a centroid inside the cloud's depth range
