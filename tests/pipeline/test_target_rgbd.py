@@ -69,9 +69,8 @@ def _open3d_plane(depth, camera):
 
 NYU_FLOOR = pytest.mark.xfail(
     strict=True,
-    reason="known failure: on the NYU v2 frame the chosen 143-px candidate is two-thirds floor inliers (a floor "
-    "patch cut off by depth jumps at 3-4 m, where the Kinect's step is ~4 cm); the depth-jump and height rules "
-    "need scaling with the depth step",
+    reason="known failure: on the NYU v2 frame the chosen 143-px candidate has 94 px among Open3D's dominant-plane "
+    "inliers (a piece of the floor); why the plausibility rules pass it is not yet analysed",
 )
 
 
