@@ -102,7 +102,7 @@ target:
   segmentation: paper        # paper (vision.segment, the grey-level chain) | rgbd (support plane + clusters on it)
   tabletop:                  # rgbd segmentation (dkpos.geometry.TabletopConfig); m, deg
     distance_threshold_m: 0.01   # a point this close to the plane is its inlier (Open3D segment_plane)
-    num_iterations: 100          # RANSAC hypotheses per frame
+    num_iterations: 500          # RANSAC hypotheses per frame (the table holds few of the points)
     sample_stride: 16            # every n-th row and column draw and score the hypotheses
     refine_stride: 4             # every n-th row and column carry the least-squares refits
     refine_iterations: 3

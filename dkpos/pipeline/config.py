@@ -53,8 +53,10 @@ class EndEffectorConfig:
 
 
 #: The robot's table seen over a floor that fills more of the view: the support is the highest plane
-#: (along the robot's up axis) that holds 5% of the sampled points.
-_TARGET_TABLETOP = TabletopConfig(plane_select="highest", min_plane_fraction=0.05)
+#: (along the robot's up axis) that holds 5% of the sampled points. The table holds few of them, so the
+#: RANSAC draws 500 hypotheses (100 missed the table top in 5-10 of 64 evaluation scenes, 500 in 1 of
+#: 64, under two sensor-noise draws; about 1 ms per frame more).
+_TARGET_TABLETOP = TabletopConfig(plane_select="highest", min_plane_fraction=0.05, num_iterations=500)
 
 
 @dataclass
