@@ -7,6 +7,10 @@ batch size. Rows, each the median of ``--repeat`` runs, ours and the peer taking
 - ours: :func:`dkpos.geometry.segment_tabletop` (support plane by RANSAC + refits, points above it inside
   its footprint, depth-jump clusters on the image grid, sizes, plausibility, target) at batch 1 and 8,
   per frame; also the plane alone (:func:`dkpos.geometry.segment_plane`);
+- ours, the whole target stage (:class:`dkpos.pipeline.target.TargetStage` with ``segmentation="rgbd"``:
+  the segmentation above, the 7 shape features and the classifier, the grey-weighted centroid, the
+  target's cloud with its outlier removal and simplification, the fitted-primitive centroid) on the
+  frame's colour and depth (one depth frame, no robot: the dominant plane), at the same batch sizes;
 - Open3D, one frame: ``segment_plane(0.01, 3, N)`` on the valid points, ``cluster_dbscan(0.02, 10)`` on the
   points off the plane, and ``remove_statistical_outlier(26, 4.0)`` (the paper's m = 25, n = 4) on them,
   each step timed too.
@@ -69,6 +73,25 @@ def open3d_stage(points: np.ndarray, iterations: int) -> dict[str, float]:
     return {"load": t1 - t0, "plane": t2 - t1, "dbscan": t3 - t2, "sor": t4 - t3, "total": t4 - t0}
 
 
+def _target_stage(path: str | None, iterations: int, dev: torch.device):
+    """The pipeline's target stage in RGB-D mode and the frame as its inputs: ``(stage, (rgb (1,3,H,W) uint8,
+    depth (1,1,H,W) m, camera))``."""
+    from dataclasses import replace
+
+    from dkpos.io.pcd import pcd_sequence
+    from dkpos.pipeline.config import PipelineConfig
+    from dkpos.pipeline.target import TargetStage
+    from dkpos.recognition.classifier import load_default_classifier
+
+    p = Path(path) if path else next(q for q in PLACES if q.exists())
+    seq = pcd_sequence(p)
+    cfg = PipelineConfig()
+    tabletop = replace(cfg.target.tabletop, plane_select="dominant", num_iterations=iterations)
+    target = replace(cfg.target, segmentation="rgbd", tabletop=tabletop)
+    stage = TargetStage(cfg.vision, target, load_default_classifier()).to(dev)
+    return stage, (seq.rgb[:, 0].to(dev), seq.metric_depth(torch.float32)[:, 0].to(dev), seq.camera)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=7, help="rounds (median); Open3D runs once per round")
@@ -88,6 +111,17 @@ def main() -> None:
     clouds = {B: one.expand(B, -1, -1, -1).contiguous() for B in batches}
     sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
 
+    stage, rgbd = _target_stage(args.pcd, args.iterations, dev)
+    rgbs = {B: rgbd[0].expand(B, -1, -1, -1).contiguous() for B in batches}
+    depths = {B: rgbd[1].expand(B, -1, -1, -1).contiguous() for B in batches}
+
+    def whole(B: int) -> tuple[float, float]:
+        sync()
+        t, c = time.perf_counter(), time.process_time()
+        stage(rgbs[B], depths[B], rgbd[2])
+        sync()
+        return time.perf_counter() - t, time.process_time() - c
+
     def ours(B: int, plane_only: bool = False) -> tuple[float, float]:
         """Wall and process CPU seconds of one call."""
         g = torch.Generator().manual_seed(0)
@@ -102,6 +136,7 @@ def main() -> None:
 
     for B in batches:  # warm-up (allocator, first-call dispatch)
         ours(B)
+        whole(B)
     times: dict[str, list[float]] = {}
     for _ in range(args.repeat):
         for B in batches:
@@ -109,6 +144,9 @@ def main() -> None:
                 wall, cpu = ours(B, plane_only)
                 times.setdefault(f"ours {name} b{B}", []).append(wall / B)
                 times.setdefault(f"ours {name} b{B} (cpu)", []).append(cpu / B)
+            wall, cpu = whole(B)
+            times.setdefault(f"ours target stage b{B}", []).append(wall / B)
+            times.setdefault(f"ours target stage b{B} (cpu)", []).append(cpu / B)
         if not args.no_open3d:
             for k, v in open3d_stage(frame, args.iterations).items():
                 times.setdefault(f"open3d {k}", []).append(v)
@@ -129,7 +167,11 @@ def main() -> None:
         peer = med["open3d total"]
         for B in batches:
             ms = med[f"ours tabletop b{B}"]
-            print(f"open3d / ours at batch {B}: {peer / ms:.1f}x  ({'under' if ms < 33 else 'over'} 33 ms per frame)")
+            whole_ms = med[f"ours target stage b{B}"]
+            print(
+                f"open3d / ours at batch {B}: {peer / ms:.1f}x; the whole target stage {whole_ms:.1f} ms per frame "
+                f"({'under' if whole_ms < 33 else 'over'} 33 ms)"
+            )
 
 
 if __name__ == "__main__":

@@ -99,6 +99,7 @@ target:
   label_margin: 1.5          # the classifier's class wins unless another fits 1.5x better
   support_plane: true        # the table plane found around the target is its bottom
   max_fit_offset_m: 0.06     # a fitted centre farther than this from the surface centroid is rejected
+  fit_max_points: 4096       # the primitives are fitted to every n-th cleaned point beyond this many (null: all)
   segmentation: paper        # paper (vision.segment, the grey-level chain) | rgbd (support plane + clusters on it)
   tabletop:                  # rgbd segmentation (dkpos.geometry.TabletopConfig); m, deg
     distance_threshold_m: 0.01   # a point this close to the plane is its inlier (Open3D segment_plane)

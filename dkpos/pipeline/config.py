@@ -85,6 +85,10 @@ class TargetConfig:
     #: often hidden by the arm or lost at the depth edge); points under it are dropped from the fit
     support_plane: bool = True
     max_fit_offset_m: Positive = 0.06  # a fitted centre farther than this from the surface centroid is rejected
+    #: the primitives are fitted to at most this many of the cleaned points, every n-th in raster order (a
+    #: near object of 13k points costs the box fit's yaw search 0.1 s; 4096 leave its error far below the
+    #: depth noise); null: all
+    fit_max_points: Annotated[int, Range(ge=16)] | None = 4096
     #: how the target region is found: "paper" (``vision.segment``, the paper's grey-level chain) or "rgbd"
     #: (colour-agnostic: the support plane of the depth, the clusters standing on it, the most plausible
     #: one; :func:`dkpos.geometry.segment_tabletop` with ``tabletop``)

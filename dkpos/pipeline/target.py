@@ -200,11 +200,17 @@ class Recognition(nn.Module):
 
 
 class TargetLocalisation(nn.Module):
-    """The target region -> its cleaned camera-frame cloud and centroid (``cfg``: :class:`TargetConfig`)."""
+    """The target region -> its cleaned camera-frame cloud and centroid (``cfg``: :class:`TargetConfig`).
+
+    The paper's statistical outlier removal runs on the regions of the paper segmentation; a region of the
+    RGB-D segmentation is one depth-continuous cluster, whose flying pixels already fell into clusters of
+    their own (``cfg.segmentation == "rgbd"``: no removal, which would cost ~0.2 s on a 13k-point object).
+    """
 
     def __init__(self, cfg: TargetConfig):
         super().__init__()
         self.cfg = cfg
+        self.outlier_removal = cfg.segmentation == "paper"
 
     def forward(
         self, mask: Tensor, depth: Tensor, camera: KinectV1, label: Tensor, up_cam: Tensor | None
@@ -219,7 +225,10 @@ class TargetLocalisation(nn.Module):
         cloud = backproject(z, camera)
         inner = erode(mask, 2 * cfg.mask_erode_px + 1) if cfg.mask_erode_px > 0 else mask
         points, valid = target_cloud(cloud, inner)
-        keep = statistical_outlier_removal(points, valid, k=cfg.sor_k, std_mul=cfg.sor_std_mul) & valid
+        if self.outlier_removal:
+            keep = statistical_outlier_removal(points, valid, k=cfg.sor_k, std_mul=cfg.sor_std_mul) & valid
+        else:
+            keep = valid
         kept = average_distance_simplify(
             points, keep, cell_size=cfg.simplify_cell_m, keep_ratio=cfg.simplify_keep_ratio
         )
@@ -232,9 +241,10 @@ class TargetLocalisation(nn.Module):
         if cfg.centroid == "class_aware":
             if cfg.support_plane and up_cam is not None:
                 support = support_height(cloud, mask, up_cam.to(cloud.dtype)).to(points.dtype)
+            fit_points, fit_keep = _every_nth(points, keep, cfg.fit_max_points)
             fit = primitive_centroid(
-                points,
-                keep,
+                fit_points,
+                fit_keep,
                 label,
                 up=up_cam,
                 support=support if cfg.support_plane else None,
@@ -334,6 +344,20 @@ class TargetStage(nn.Module):
         est.centroid = hard + (surf - surf.detach())
         est.ok = valid
         est.extras.update(logits=logits, weights=w[:, None], soft_surface=surf)
+
+
+def _every_nth(points: Tensor, keep: Tensor, cap: int | None) -> tuple[Tensor, Tensor]:
+    """``points (B,N,3)`` and ``keep (B,N)`` thinned to at most ``cap`` kept points per row, packed: every n-th
+    kept point in order, n = ceil(count / cap)."""
+    count = keep.sum(1)
+    if cap is None or keep.numel() == 0 or int(count.max()) <= cap:
+        return points, keep
+    n = (count + cap - 1) // cap  # (B,) >= 1
+    rank = keep.long().cumsum(1) - 1
+    sel = keep & (rank % n[:, None] == 0)
+    m = int(sel.sum(1).max())
+    order = torch.sort((~sel).to(torch.uint8), dim=1, stable=True).indices[:, :m]
+    return torch.gather(points, 1, order[..., None].expand(-1, -1, 3)), torch.gather(sel, 1, order)
 
 
 def _target_depth(depth: Tensor, mask: Tensor, margin: int) -> Tensor:
