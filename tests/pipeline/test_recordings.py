@@ -24,7 +24,7 @@ def _same(a, b):
         torch.testing.assert_close(getattr(a, name), getattr(b, name), equal_nan=True, rtol=0, atol=0)
 
 
-@pytest.mark.parametrize("fmt", ["native", "freenect", "tum"])
+@pytest.mark.parametrize("fmt", ["native", "freenect"])
 def test_results_on_a_written_recording_equal_the_in_memory_ones(sequence, tmp_path, fmt):
     pipeline = PositioningPipeline()
     ref = pipeline(sequence, q=sequence.ground_truth["q"])
@@ -33,6 +33,24 @@ def test_results_on_a_written_recording_equal_the_in_memory_ones(sequence, tmp_p
     out = pipeline(back, q=back.ground_truth["q"])
     _same(ref, out)
     assert bool(out.eec_observed.any()), "the end-effector should be observed while the arm moves"
+
+
+def test_results_on_a_tum_recording_match_to_its_depth_quantisation(sequence, tmp_path):
+    # TUM stores metric depth in 0.2 mm units, so the raw readings come back as metres within 0.1 mm: the
+    # pixels and statuses stay, the end-effector's depth-based observation moves by a fraction of a pixel
+    pipeline = PositioningPipeline()
+    ref = pipeline(sequence, q=sequence.ground_truth["q"])
+    write_recording(sequence, tmp_path / "tum", format="tum")
+    back = read_recording(tmp_path / "tum")
+    assert back.raw_depth is None
+    z_ref, z_back = sequence.metric_depth(torch.float64), back.metric_depth(torch.float64)
+    assert torch.equal(torch.isnan(z_ref), torch.isnan(z_back))
+    assert float((z_ref - z_back).abs().nan_to_num(0).max()) <= 1e-4 + 1e-6
+    out = pipeline(back, q=back.ground_truth["q"])
+    for name in ("status", "target_label"):
+        assert torch.equal(getattr(ref, name), getattr(out, name))
+    for name, atol in (("tc_px", 1e-3), ("eec_px", 1.0), ("tc_base", 2e-3), ("eec_base", 2e-3)):
+        torch.testing.assert_close(getattr(out, name), getattr(ref, name), equal_nan=True, rtol=0, atol=atol)
 
 
 def test_dkpos_run_on_a_recording(sequence, tmp_path):
