@@ -113,6 +113,7 @@ target:
     min_plane_inliers: 50
     min_height_m: 0.01           # heights above the plane of the points that may belong to an object
     max_height_m: 1.0
+    depth_step_m2: 0.00285       # and above the Kinect's depth step at their depth, 2.85e-3 z^2 m
     footprint: true              # leave out what stands beyond the plane's footprint (a wall, the arm's base)
     footprint_margin_m: 0.03
     jump_abs_m: 0.01             # neighbours join if |dz| < max(jump_abs_m, jump_rel * z)

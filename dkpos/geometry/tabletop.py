@@ -5,7 +5,8 @@ their sizes and plausibility, and the target.
 
 1. the support plane (:func:`~dkpos.geometry.plane.segment_plane`: RANSAC on a subsample, least-squares
    refits), optionally with the robot's up axis as a prior;
-2. the points above it: height along the normal in ``(min_height_m, max_height_m)``;
+2. the points above it: height along the normal in ``(min_height_m, max_height_m)``, and above the depth
+   step at their depth (``depth_step_m2``);
 3. clusters on the image grid (:mod:`~dkpos.geometry.tabletop_clusters`): 4-connected components of those
    pixels in which two neighbours join only if their depths differ by less than
    ``max(jump_abs_m, jump_rel * z)`` (the depth-jump comparator of PCL's
@@ -81,6 +82,10 @@ class TabletopConfig:
     #: plane's noise out); a point higher than ``max_height_m`` (a shelf, the arm) is not considered
     min_height_m: Positive = 0.01
     max_height_m: Positive = 1.0
+    #: m per m^2: a point at depth z counts as above the plane only if higher than ``depth_step_m2 * z^2``
+    #: too, the Kinect v1's depth step there (2.85e-3 z^2 m per disparity code: 2.9 mm at 1 m, 2.6 cm at
+    #: 3 m), so a far floor's quantisation and the plane's small error there raise no patch of it; 0: off
+    depth_step_m2: NonNegative = 2.85e-3
     #: leave out the runs of pixels whose ends' feet on the plane lie outside its footprint grown by
     #: ``footprint_margin_m`` (m)
     footprint: bool = True
@@ -342,7 +347,10 @@ def segment_tabletop(
 
     # ---- the points above the plane, compacted (in frame order: each frame's points are one slice)
     h = fit.height.view(-1)
-    idx = (h > cfg.min_height_m).nonzero().squeeze(1)
+    above = h > cfg.min_height_m
+    if cfg.depth_step_m2 > 0:
+        above &= h > cfg.depth_step_m2 * cloud[..., 2].reshape(-1).square()
+    idx = above.nonzero().squeeze(1)
     hi = h[idx]
     low = (hi < cfg.max_height_m).nonzero().squeeze(1)  # few points are higher: tested on the compacted ones
     idx = idx[low]

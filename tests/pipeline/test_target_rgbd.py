@@ -67,18 +67,16 @@ def _open3d_plane(depth, camera):
     return mask.reshape(depth.shape)
 
 
-NYU_FLOOR = pytest.mark.xfail(
-    strict=True,
-    reason="known failure: on the NYU v2 frame the chosen 143-px candidate has 94 px among Open3D's dominant-plane "
-    "inliers (a piece of the floor); why the plausibility rules pass it is not yet analysed",
-)
-
-
-@pytest.mark.parametrize("name", ["pcl", "tum", pytest.param("nyu", marks=NYU_FLOOR)])
-def test_a_real_frame_gives_a_plausible_target_or_none_never_the_floor(name, tmp_path):
+# the RANSAC seed too: with the 100 hypotheses of Open3D's default the NYU frame's floor plane came out
+# 1-7 cm off and a patch of floor "stood" on it; the pipeline's 500 gave the same plane for seeds 0-2
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("name", ["pcl", "tum", "nyu"])
+def test_a_real_frame_gives_a_plausible_target_or_none_never_the_floor(name, seed, tmp_path):
     seq = _frames(name, tmp_path)
     depth = seq.metric_depth(torch.float32)[:, 0]  # (1,1,H,W) m
-    est = _stage()(seq.rgb[:, 0], depth, seq.camera)
+    stage = _stage()
+    stage.tabletop.seed = seed
+    est = stage(seq.rgb[:, 0], depth, seq.camera)
     res = est.candidates
     assert res is not None and res.status.shape == (1,)
     floor = torch.from_numpy(_open3d_plane(depth[0, 0], seq.camera))
