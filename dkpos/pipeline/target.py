@@ -167,8 +167,7 @@ class TabletopSegmentation(nn.Module):
     def forward(self, rgb: Tensor, depth: Tensor, camera: KinectV1, up_cam: Tensor | None):
         if self.soft:
             raise ValueError("target.segmentation: the soft (end-to-end) mode needs 'paper', got 'rgbd'")
-        cloud = backproject(depth, camera)
-        cloud = cloud[:, 0] if cloud.dim() == 5 else cloud  # (B,H,W,3)
+        cloud = backproject(depth, camera)  # (B,H,W,3)
         up = None if up_cam is None else up_cam.to(cloud.dtype)
         g = torch.Generator(device=cloud.device).manual_seed(self.seed)  # the same planes on every run
         res = segment_tabletop(cloud, config=self.cfg, up=up, generator=g)

@@ -19,23 +19,16 @@ from dkpos.geometry import KinectV1, plane_basis, plane_height, segment_plane
 
 from ._synth import hit_box, hit_cylinder, hit_plane, hit_sphere, quantise, rays, tilt
 
-REPO = Path(__file__).resolve().parents[2]
-PCD_NAME = "pcl-kinect/milk_cartoon_all_small_clorox.pcd"
-PCD_PLACES = (REPO / "tests/data/real" / PCD_NAME, REPO.parent / "shared/data/real" / PCD_NAME)
-
-
-def real_cloud_path() -> Path:
-    """PCL's organized Kinect cloud (BSD-3-Clause, PointCloudLibrary/pcl test/milk_cartoon_all_small_clorox.pcd)."""
-    for p in PCD_PLACES:
-        if p.exists():
-            return p
-    pytest.skip(f"the PCL Kinect cloud is in none of {[str(p) for p in PCD_PLACES]}")
+#: PCL's organized Kinect cloud (BSD-3-Clause, PointCloudLibrary/pcl test/milk_cartoon_all_small_clorox.pcd),
+#: shipped with the tests (tests/data/real/README.md)
+REAL_CLOUD = Path(__file__).resolve().parents[1] / "data/real/pcl-kinect/milk_cartoon_all_small_clorox.pcd"
 
 
 def read_real_cloud() -> np.ndarray:
     """``(480,640,3)`` float64 points of the PCL cloud, NaN where the Kinect gave no reading (read by Open3D)."""
-    o3d = pytest.importorskip("open3d")
-    pc = o3d.io.read_point_cloud(str(real_cloud_path()), remove_nan_points=False, remove_infinite_points=False)
+    import open3d as o3d
+
+    pc = o3d.io.read_point_cloud(str(REAL_CLOUD), remove_nan_points=False, remove_infinite_points=False)
     return np.asarray(pc.points).reshape(480, 640, 3)
 
 

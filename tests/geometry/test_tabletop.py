@@ -86,11 +86,12 @@ def test_real_cloud_cut_off_bottle_has_no_depth(real):
     # the fourth object, a white bottle cut off by the bottom border of the colour image, is nearer than
     # the Kinect's minimum range: its pixels carry no depth, so no depth-based method can find it
     pts, _, res = real
-    o3d = pytest.importorskip("open3d")
-    from .test_plane import real_cloud_path
+    import open3d as o3d
+
+    from .test_plane import REAL_CLOUD
 
     rgb = np.asarray(
-        o3d.io.read_point_cloud(str(real_cloud_path()), remove_nan_points=False, remove_infinite_points=False).colors
+        o3d.io.read_point_cloud(str(REAL_CLOUD), remove_nan_points=False, remove_infinite_points=False).colors
     ).reshape(480, 640, 3)
     cap = (slice(430, 480), slice(60, 170))
     assert rgb[cap].mean() > 0.6  # the white cap is there in colour
