@@ -6,18 +6,33 @@
 # L = 1.18 (paper; dkpos.paper.DEPTH_H, ...). Alternatives: magnenat (unrounded fit), burrus (1 / (a raw + b)).
 depth_model: paper
 
-sensor:
+sensor:                           # the Kinect v1 as measured on real captures (dkpos sim-realism; docs/DESIGN.md)
   depth_noise: true
   depth_noise_coeff: 0.001425     # sigma = k z^2 (1/m): Khoshelham & Elberink, Sensors 2012
-  edge_dropout: true              # lost readings on the far side of depth jumps
-  edge_jump: 0.04                 # relative jump (fraction of z) that counts as an edge
-  edge_dropout_prob: 0.6          # ragged Kinect edges: each edge pixel lost with this probability
+  noise_correlation_px: 1.5       # the disparity comes from correlating pattern windows: neighbours share errors
+  range_dropout: true
+  min_range_m: 0.5                # nearest reading of real captures
+  max_range_m: 8.0                # farthest: 6.7-9.3 m in TUM and NYU v2
+  speckle_dropout: true           # holes where the pattern is not recovered (IR-dark material, speckle)
+  speckle_rate: 0.05              # share of a surface seen head-on (real: 2-12% away from edges)
+  speckle_scale_m: 0.04           # blob size on the surface (5-20 px holes at 1-3 m)
   grazing_dropout: true
-  grazing_angle_deg: 80.0         # incidence past which the IR pattern is not seen
-  range_dropout: true             # outside [min_depth, max_depth] of the depth model (0.4-5 m)
+  grazing_start_deg: 60.0         # the loss rises past this incidence ...
+  grazing_exponent: 3.5           # ... as ((theta - 60) / 30)^3.5: ~5% at 60-70 deg, 10-15% at 70-80 deg
+  projector_shadow: true          # background the IR projector cannot light is lost
+  projector_baseline_m: 0.075     # projector 7.5 cm along the IR camera's +x: shadows on the image-left
+  shadow_margin_px: 1.0           # the lost band reaches past the geometric shadow (window overlap)
+  edge_effects: true              # foreground silhouettes widened, ragged, mixed or lost
+  edge_jump: 0.04                 # relative jump (fraction of z) that counts as a silhouette
+  edge_widening_px: 1.5           # foreground 1-3 px wider in depth than in colour
+  edge_jitter_px: 0.5             # raggedness of the edge
+  mixed_pixel_prob: 0.15          # the next background pixel reads a depth between the two ...
+  edge_dropout_prob: 0.25         # ... or is lost
   rgb_noise: true
-  rgb_noise_std: 0.00392156862745098  # one gray level (1/255); the paper's threshold T = 0.0118 is 3
-  rgb_offset: false               # true: RGB from the RGB camera 2.5 cm beside the IR camera
+  rgb_noise_std: [0.002352941176470588, 0.00392156862745098, 0.00411764705882353]  # R, G, B: 0.6, 1, 1.05 levels
+  rgb_noise_correlation_px: 0.7   # demosaicing smooths the noise
+  rgb_gain: 1.0                   # exposure; real captures are 0.45-0.8x as bright as these scenes
+  rgb_offset: false               # true: RGB from the RGB camera 2.5 cm beside the IR camera (raw streams)
   fast_noise: true                # Gaussian noise from a fixed bank at random offsets (5-10x cheaper)
 
 scene:

@@ -37,8 +37,8 @@ from dkpos.kinematics import DHChain, Robot, paper_robot
 from dkpos.sim.arm import ArmStyle, arm_segments
 from dkpos.sim.primitives import capsule_normal, capsule_t_camera
 from dkpos.sim.scene import Instance, SceneBatch
-from dkpos.sim.sensor import SensorModel
-from dkpos.sim.static_layer import Layers, render_static
+from dkpos.sim.sensor import REFERENCE_WIDTH, SensorModel
+from dkpos.sim.static_layer import SPECKLE_SEED, Layers, render_static
 from dkpos.types import RGBDSequence
 
 __all__ = ["RenderedFrame", "Renderer", "camera_rays", "downscaled_camera"]
@@ -226,16 +226,17 @@ class Renderer:
         self,
         z: Tensor,
         instance: Tensor | None,
-        edge: Tensor | None,
         T_base_cam: Tensor,
         q: Tensor,
         light_base: Tensor,
         ambient: Tensor,
         diffuse: Tensor,
+        seed: Tensor,
     ) -> _ArmHits | None:
-        """Cast the arm of every view ``n`` at joints ``q (N,n)`` over the per-view copies ``z``,
-        ``instance`` and ``edge`` ``(N,H*W)`` of the static layer (updated in place) and return what
-        the arm contributes at the pixels it covers (``None`` when it covers none)."""
+        """Cast the arm of every view ``n`` at joints ``q (N,n)`` over the per-view copies ``z`` and
+        ``instance`` ``(N,H*W)`` of the static layer (updated in place) and return what the arm
+        contributes at the pixels it covers (``None`` when it covers none); ``seed (N,)`` seeds the
+        surface dropouts."""
         cam = self.camera
         H, W, ts = cam.height, cam.width, self.tile
         N = q.shape[0]
@@ -317,19 +318,9 @@ class Renderer:
         z_flat[lin_hit] = t_hit
         if instance is not None:
             instance.reshape(-1)[lin_hit] = torch.where(is_grip, int(Instance.GRIPPER), int(Instance.ARM))
-        raw_c, sigma, ok = self.sensor.raw_parameters(t_hit, self.camera.depth, (nrm * view).sum(-1))
+        speckle = self.sensor.speckle_field(transform_points(T_base_cam[n_idx], p), seed[n_idx])
+        raw_c, sigma, ok = self.sensor.raw_parameters(t_hit, self.camera.depth, (nrm * view).sum(-1), speckle)
         hits = _ArmHits(frame=n_idx, pixel=pix[kk, jj], lin=lin_hit, color=col, raw_c=raw_c, sigma_raw=sigma, ok=ok)
-        if edge is not None:
-            # depth jumps can only have changed within the arm's tiles (their bounds carry a 1-pixel
-            # margin): recompute the edge candidates there, from 3x3 windows of the new depth
-            wy = (tty[:, None] * ts - 1 + torch.arange(ts + 2, device=dev)).clamp(0, H - 1)  # (K,ts+2)
-            wx = (ttx[:, None] * ts - 1 + torch.arange(ts + 2, device=dev)).clamp(0, W - 1)
-            win = tn[:, None, None] * (H * W) + wy[:, :, None] * W + wx[:, None, :]  # (K,ts+2,ts+2)
-            zw = z_flat[win]
-            near = -torch.nn.functional.max_pool2d(-zw[:, None], 3, stride=1)[:, 0]  # (K,ts,ts)
-            zc = zw[:, 1:-1, 1:-1]
-            edge_t = ((zc - near) > self.sensor.edge_jump * zc).reshape(K, -1)
-            edge.reshape(-1)[lin[valid]] = edge_t[valid]
         return hits
 
     # ------------------------------------------------------------------ frames
@@ -348,9 +339,10 @@ class Renderer:
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Render ``reps`` views of every scene (scene-major, ``q (B*reps,n)``).
 
-        Only the per-frame outputs are materialised (depth, instances, edges, and the noisy raw and
-        RGB values); the static layer's colour and sensor parameters are read through broadcast
-        views, and the arm's pixels are written over them.
+        Only the per-frame outputs are materialised (depth, instances, and the noisy raw and RGB
+        values); the static layer's colour and sensor parameters are read through broadcast views,
+        the arm's pixels are written over them, and the frame-wide sensor effects (silhouettes,
+        projector shadow) run on the composited frames.
 
         Returns rgb ``(N,3,H,W)`` uint8, raw ``(N,1,H,W)`` int64, depth ``(N,1,H,W)`` (NaN = none)
         and instance ``(N,1,H,W)`` int64, ``N = B * reps``.
@@ -364,16 +356,15 @@ class Renderer:
         idx = torch.arange(B, device=batch.device).repeat_interleave(reps)
         z = st.z.index_select(0, idx)
         instance = st.instance.index_select(0, idx)
-        use_edges = sensor.edge_dropout and sensor.edge_dropout_prob > 0
-        edge = st.edge.index_select(0, idx) if use_edges else None
         T = batch.T_base_cam.index_select(0, idx)
         light, amb, dif = (v.index_select(0, idx) for v in (batch.light_direction, batch.ambient, batch.diffuse))
-        hits = self._cast_arm(z, instance, edge, T, q, light, amb, dif)
+        seed = batch.texture_seed.index_select(0, idx) + SPECKLE_SEED
+        hits = self._cast_arm(z, instance, T, q, light, amb, dif, seed)
         # raw depth: static parameters broadcast over the frames, the arm's pixels written over them
         model = cam.depth
         noisy = sensor.depth_noise and sensor.depth_noise_coeff > 0
         if noisy:
-            n = sensor.standard_normal((N, P), generator, z.dtype, z.device)
+            n = sensor.depth_noise_field((N, H, W), generator, z.dtype, z.device, cam).view(N, P)
             n_arm = n.reshape(-1)[hits.lin] if hits is not None else None
             x = n.view(B, reps, P).mul_(st.sigma_raw.view(B, 1, P)).add_(st.raw_c.view(B, 1, P))
         else:
@@ -382,30 +373,34 @@ class Renderer:
         if hits is not None:
             x.view(-1)[hits.lin] = hits.raw_c + hits.sigma_raw * n_arm if noisy else hits.raw_c
             ok.view(-1)[hits.lin] = hits.ok
-        if use_edges:
-            ok &= ~sensor.thin_edges(edge, generator).view(B, reps, P)
+        x, ok = sensor.frame_effects(x.view(N, H, W), ok.view(N, H, W), z.view(N, H, W), cam, generator)
         raw = sensor.to_raw(x, ok, model).view(N, 1, H, W)
         # RGB
         if sensor.rgb_offset:
             T_rgb = self._rgb_offset_transform(batch)
             st_rgb = self.static_layers(batch, T_rgb)
             hits_rgb = self._cast_arm(
-                st_rgb.z.index_select(0, idx), None, None, T_rgb.index_select(0, idx), q, light, amb, dif
+                st_rgb.z.index_select(0, idx), None, T_rgb.index_select(0, idx), q, light, amb, dif, seed
             )
             color_s = st_rgb.color
         else:
             hits_rgb, color_s = hits, st.color
-        scale = 255.0 * sensor.rgb_noise_std if sensor.rgb_noise else 0.0
-        if scale > 0:
-            n3 = sensor.standard_normal((N, 3, P), generator, z.dtype, z.device)
+        arm_color = hits_rgb.color if hits_rgb is not None else None
+        if sensor.rgb_gain != 1.0:  # the exposure scales the signal, before the sensor's noise
+            color_s = (color_s - 0.5) * sensor.rgb_gain + 0.5
+            arm_color = (arm_color - 0.5) * sensor.rgb_gain + 0.5 if arm_color is not None else None
+        scale = sensor.rgb_scale(z.dtype, z.device)
+        if sensor.rgb_noise and bool((scale > 0).any()):
+            px = sensor.rgb_noise_correlation_px * W / REFERENCE_WIDTH
+            n3 = sensor.standard_normal((N, 3, H, W), generator, z.dtype, z.device, px).view(N, 3, P)
+            n3.mul_(scale[:, None])
             n3_arm = n3[hits_rgb.frame, :, hits_rgb.pixel] if hits_rgb is not None else None
-            c = n3.view(B, reps, 3, P).mul_(scale).add_(color_s.view(B, 1, 3, P))
+            c = n3.view(B, reps, 3, P).add_(color_s.view(B, 1, 3, P))
         else:
+            n3_arm = None
             c = color_s.view(B, 1, 3, P).expand(B, reps, 3, P).clone()
         if hits_rgb is not None:
-            c.view(N, 3, P)[hits_rgb.frame, :, hits_rgb.pixel] = (
-                hits_rgb.color + scale * n3_arm if scale > 0 else hits_rgb.color
-            )
+            c.view(N, 3, P)[hits_rgb.frame, :, hits_rgb.pixel] = arm_color + n3_arm if n3_arm is not None else arm_color
         rgb = c.clamp_(0.0, 255.0).to(torch.uint8).view(N, 3, H, W)
         depth = torch.where(torch.isfinite(z), z, torch.full_like(z, float("nan"))).view(N, 1, H, W)
         return rgb, raw, depth, instance.view(N, 1, H, W)

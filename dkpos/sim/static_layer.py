@@ -22,7 +22,10 @@ from dkpos.sim.scene import Instance, SceneBatch
 from dkpos.sim.sensor import SensorModel
 from dkpos.sim.texture import checker, value_noise
 
-__all__ = ["Layers", "render_static"]
+__all__ = ["SPECKLE_SEED", "Layers", "render_static"]
+
+#: Added to a scene's texture seed for its surface-dropout field (distinct from the texture's own seeds).
+SPECKLE_SEED = 97
 
 
 @dataclass
@@ -34,8 +37,7 @@ class Layers:
     instance: Tensor  # (B,H*W) int64
     raw_c: Tensor  # (B,H*W) continuous raw disparity of z
     sigma_raw: Tensor  # (B,H*W) its noise standard deviation (raw steps)
-    ok: Tensor  # (B,H*W) bool, a reading exists (surface, range, incidence)
-    edge: Tensor  # (B,H*W) bool, on the far side of a depth jump (before the random thinning)
+    ok: Tensor  # (B,H*W) bool, a reading exists (surface, range, not lost to a surface dropout)
 
 
 def render_static(
@@ -45,20 +47,21 @@ def render_static(
 
     Args:
         camera: the camera (intrinsics, image size, depth model).
-        sensor: the sensor model (raw disparity, noise, dropout, edge candidates).
+        sensor: the sensor model (raw disparity, noise, surface dropouts).
         style: the arm mount's size and colour.
         rays: ``(H,W,3)`` pixel ray directions (:func:`~dkpos.sim.renderer.camera_rays`) in the
             batch's dtype and device.
     """
     z, normal, instance = _cast(batch, T_base_cam, camera, style, rays)
     d = rays.reshape(1, -1, 3)
-    B = len(batch)
-    color = _shade(batch, T_base_cam, style, d, z, normal, instance)
+    p_cam = d * torch.where(torch.isfinite(z), z, torch.zeros_like(z))[..., None]
+    p_base = transform_points(T_base_cam[:, None], p_cam)
+    color = _shade(batch, T_base_cam, style, p_base, normal, instance)
     dn = d / d.norm(dim=-1, keepdim=True)
     cos = (normal * dn).sum(-1).abs()
-    raw_c, sigma, ok = sensor.raw_parameters(z, camera.depth, cos)
-    H, W = camera.height, camera.width
-    edge = sensor.edge_candidates(z.reshape(B, 1, H, W)).reshape(B, -1)
+    # the surface dropouts are a property of the surface: a field at its base-frame points
+    speckle = sensor.speckle_field(p_base, batch.texture_seed[:, None] + SPECKLE_SEED)
+    raw_c, sigma, ok = sensor.raw_parameters(z, camera.depth, cos, speckle)
     return Layers(
         z=z,
         color=color.transpose(1, 2).contiguous(),
@@ -66,7 +69,6 @@ def render_static(
         raw_c=raw_c,
         sigma_raw=sigma,
         ok=ok,
-        edge=edge,
     )
 
 
@@ -181,17 +183,14 @@ def _cast(
 
 
 def _shade(
-    batch: SceneBatch, T_base_cam: Tensor, style: ArmStyle, d: Tensor, z: Tensor, normal: Tensor, instance: Tensor
+    batch: SceneBatch, T_base_cam: Tensor, style: ArmStyle, p_base: Tensor, normal: Tensor, instance: Tensor
 ) -> Tensor:
-    """Shaded colour ``(B,P,3)`` of the static surfaces, as ``255 * rgb + 0.5``: albedo (object colour
-    times its texture at the base-frame hit point) times ambient plus diffuse light."""
-    dt, dev = z.dtype, z.device
+    """Shaded colour ``(B,P,3)`` of the static surfaces at their base-frame points ``p_base (B,P,3)``, as
+    ``255 * rgb + 0.5``: albedo (object colour times its texture at the point) times ambient plus diffuse light."""
+    dt, dev = p_base.dtype, p_base.device
     B = len(batch)
     R_cb = invert(T_base_cam)[:, :3, :3]
-    # albedo from the object and its texture, at the base-frame hit point
-    p_cam = d * torch.where(torch.isfinite(z), z, torch.zeros_like(z))[..., None]
-    p_base = transform_points(T_base_cam[:, None], p_cam)
-    albedo = torch.zeros(B, d.shape[1], 3, dtype=dt, device=dev)
+    albedo = torch.zeros(B, p_base.shape[1], 3, dtype=dt, device=dev)
     T_target_base = invert(batch.T_base_target)
     wood = torch.tensor([1.0, 12.0, 1.0], dtype=dt, device=dev)  # grain stretched along x
 

@@ -1,6 +1,8 @@
 """The renderer: exact geometry against an independent sphere tracer, projections against the
 pinhole formula, ground truth against forward kinematics, the sensor path, batching, caching."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -170,19 +172,26 @@ def test_raw_is_the_depth_model_inverse(paper_scene):
     assert bool(((back[ok] - depth[ok]).abs() <= step).all())
 
 
-def test_edges_recomputed_in_arm_tiles_equal_full_image(paper_scene):
-    """The arm pass recomputes edge candidates only in its tiles; the result equals computing them
-    on the whole final depth image."""
+def test_frame_effects_run_on_the_composited_frame(paper_scene):
+    """The shadow and the silhouettes see the arm over the static layer: the rendered raw depth equals
+    the sensor's frame effects applied to the frame's true depth (the arm shadows the table)."""
     cam = scaled_camera(2)
-    sensor = SensorModel(depth_noise=False, grazing_dropout=False, edge_dropout_prob=1.0, rgb_noise=False)
+    sensor = replace(SensorModel.ideal(), projector_shadow=True, edge_effects=True, edge_jitter_px=0.0)
     batch = SceneBatch.from_scenes([paper_scene] * 2)
     f = Renderer(camera=cam, sensor=sensor).render(batch, paper_scene.trajectory[[10, 60]])
     depth = f.ground_truth["depth"]
-    z = torch.where(torch.isfinite(depth), depth, torch.full_like(depth, float("inf")))
-    edge = sensor.edge_candidates(z)
-    ref = torch.where(edge, torch.full_like(f.raw_depth, RAW_INVALID), depth_to_raw(depth, cam.depth))
-    assert int(edge.sum()) > 50
-    torch.testing.assert_close(f.raw_depth, ref, rtol=0, atol=0)
+    z = torch.where(torch.isfinite(depth), depth, torch.full_like(depth, float("inf")))[:, 0]
+    raw_c, sigma, ok = sensor.raw_parameters(depth, cam.depth)
+    x, ok = sensor.frame_effects(raw_c[:, 0], ok[:, 0], z, cam, torch.Generator().manual_seed(0))
+    ref = sensor.to_raw(x, ok, cam.depth)[:, None]
+    arm = f.ground_truth["instance"] >= Instance.ARM
+    shadow = sensor.shadow_mask(z, cam)[:, None]
+    assert int((shadow & ~arm).sum()) > 20  # the arm's shadow on what is behind it
+    lost, ref_lost = f.raw_depth == RAW_INVALID, ref == RAW_INVALID
+    assert torch.equal(lost & shadow, ref_lost & shadow)
+    # the silhouettes' random ring (mixed or lost) differs with the draw; everything else is equal
+    same = (f.raw_depth == ref) | (lost & ref_lost)
+    assert float(same.double().mean()) > 0.99
 
 
 def test_sequence_equals_per_frame_renders_and_batches_are_independent(small_camera):
@@ -243,14 +252,7 @@ def test_rgb_offset_shifts_rgb_only(paper_scene, small_camera):
     batch = SceneBatch.from_scenes([paper_scene])
     q = paper_scene.trajectory[:1]
     a = Renderer(camera=small_camera, sensor=SensorModel.ideal()).render(batch, q)
-    s = SensorModel(
-        depth_noise=False,
-        edge_dropout=False,
-        grazing_dropout=False,
-        range_dropout=False,
-        rgb_noise=False,
-        rgb_offset=True,
-    )
+    s = replace(SensorModel.ideal(), rgb_offset=True)
     b = Renderer(camera=small_camera, sensor=s).render(batch, q)
     assert torch.equal(a.raw_depth, b.raw_depth)
     assert not torch.equal(a.rgb, b.rgb)
