@@ -14,23 +14,25 @@ sensor:                           # the Kinect v1 as measured on real captures (
   min_range_m: 0.5                # nearest reading of real captures
   max_range_m: 8.0                # farthest: 6.7-9.3 m in TUM and NYU v2
   speckle_dropout: true           # holes where the pattern is not recovered (IR-dark material, speckle)
-  speckle_rate: 0.05              # share of a surface seen head-on (real: 2-12% away from edges)
+  speckle_rate: 0.01              # share of a surface seen head-on (real: 0.2-1.3% away from edges and borders)
   speckle_scale_m: 0.04           # blob size on the surface (5-20 px holes at 1-3 m)
   grazing_dropout: true
-  grazing_start_deg: 60.0         # the loss rises past this incidence ...
-  grazing_exponent: 3.5           # ... as ((theta - 60) / 30)^3.5: ~5% at 60-70 deg, 10-15% at 70-80 deg
+  grazing_start_deg: 70.0         # the loss rises past this incidence ...
+  grazing_exponent: 4.0           # ... as ((theta - 70) / 20)^4: real frames lose 0-2% at 70-80 deg
   projector_shadow: true          # background the IR projector cannot light is lost
   projector_baseline_m: 0.075     # projector 7.5 cm along the IR camera's +x: shadows on the image-left
-  shadow_margin_px: 1.0           # the lost band reaches past the geometric shadow (window overlap)
+  shadow_margin_px: 2.0           # the lost band reaches past the geometric shadow (window overlap; NYU: 1.12x)
   edge_effects: true              # foreground silhouettes widened, ragged, mixed or lost
   edge_jump: 0.04                 # relative jump (fraction of z) that counts as a silhouette
-  edge_widening_px: 1.5           # foreground 1-3 px wider in depth than in colour
+  edge_widening_px: 1.0           # foreground wider in depth than in colour (real: 0.8 px off the shadow side)
   edge_jitter_px: 0.5             # raggedness of the edge
-  mixed_pixel_prob: 0.15          # the next background pixel reads a depth between the two ...
+  mixed_pixel_prob: 0.1           # the next background pixel reads a depth between the two ...
   edge_dropout_prob: 0.25         # ... or is lost
+  registered_border_px: [14, 33, 14, 13]  # left, right, top, bottom: no depth there in registered streams (TUM, PCL)
+  raw_border_px: [0, 8, 0, 0]     # raw streams: the IR image's last 8 columns (NYU v2 raw)
   rgb_noise: true
-  rgb_noise_std: [0.002352941176470588, 0.00392156862745098, 0.00411764705882353]  # R, G, B: 0.6, 1, 1.05 levels
-  rgb_noise_correlation_px: 0.7   # demosaicing smooths the noise
+  rgb_noise_std: [0.0027450980392156863, 0.00392156862745098, 0.00411764705882353]  # R, G, B: 0.7, 1, 1.05 levels
+  rgb_noise_correlation_px: 0.8   # demosaicing smooths the noise (real lag-1 correlation 0.36-0.39)
   rgb_gain: 1.0                   # exposure; real captures are 0.45-0.8x as bright as these scenes
   rgb_offset: false               # true: RGB from the RGB camera 2.5 cm beside the IR camera (raw streams)
   fast_noise: true                # Gaussian noise from a fixed bank at random offsets (5-10x cheaper)

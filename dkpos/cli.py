@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("dkpos.pipeline.commands_run", "run the paper's positioning experiment and write its report"),
     "evaluate": ("dkpos.pipeline.commands_evaluate", "evaluate the pipeline on many random scenes or recordings"),
     "render": ("dkpos.sim.commands", "render a simulated Kinect sequence to disk"),
+    "sim-realism": ("dkpos.sim.commands_realism", "measure the simulator's Kinect artefacts beside real captures"),
     "train-classifier": ("dkpos.pipeline.commands_classifier", "train the 7-20-3-3 BP shape classifier"),
     "train-end-to-end": ("dkpos.pipeline.commands_train", "train the whole chain end to end"),
     "bench": ("dkpos.bench", "run the benchmarks in benchmarks/ (ours vs the peer libraries)"),

@@ -23,6 +23,9 @@ Depth, in the order the sensor applies it:
    overlaps it.
 5. **Range** (``min_range_m`` to ``max_range_m``) and quantisation to 11-bit raw disparity through
    the inverse of the camera's depth model (the paper's constants by default).
+6. **Image border**: a registered stream (depth warped into the colour camera, the default) has no
+   depth along the border of the colour camera's wider view (``registered_border_px``); a raw stream
+   lacks the IR image's last columns (``raw_border_px``).
 
 RGB: per-channel Gaussian noise, smoothed over ``rgb_noise_correlation_px`` (demosaicing), an
 optional exposure gain, then rounding to 8 bits.
@@ -176,6 +179,11 @@ class SensorModel:
         mixed_pixel_prob: probability that the first background pixel past the spread reads a
             depth halfway between the two surfaces.
         edge_dropout_prob: probability that it is lost instead.
+        registered_border_px: readings lost along the (left, right, top, bottom) image border of a
+            registered stream (``rgb_offset`` off), where the depth warped into the colour camera's
+            wider view has nothing (TUM and PCL captures: 14-26 / 33 / 14-20 / 13-17 px).
+        raw_border_px: the same for a raw, unregistered stream (``rgb_offset`` on): the IR image's
+            last 8 columns carry no disparity (NYU v2 raw, libfreenect).
         rgb_noise: add RGB noise.
         rgb_noise_std: per-channel (R, G, B) standard deviation, in [0,1] intensity units (1/255 =
             one gray level).
@@ -197,27 +205,29 @@ class SensorModel:
     min_range_m: NonNegative = 0.5
     max_range_m: Annotated[float, Range(gt=0)] = 8.0
     speckle_dropout: bool = True
-    speckle_rate: Fraction = 0.05
+    speckle_rate: Fraction = 0.01
     speckle_scale_m: Annotated[float, Range(gt=0)] = 0.04
     grazing_dropout: bool = True
-    grazing_start_deg: Annotated[float, Range(ge=0, lt=90)] = 60.0
-    grazing_exponent: Annotated[float, Range(gt=0)] = 3.5
+    grazing_start_deg: Annotated[float, Range(ge=0, lt=90)] = 70.0
+    grazing_exponent: Annotated[float, Range(gt=0)] = 4.0
     projector_shadow: bool = True
     projector_baseline_m: Annotated[float, Range(ge=-1, le=1)] = 0.075
-    shadow_margin_px: NonNegative = 1.0
+    shadow_margin_px: NonNegative = 2.0
     edge_effects: bool = True
     edge_jump: NonNegative = 0.04
-    edge_widening_px: NonNegative = 1.5
+    edge_widening_px: NonNegative = 1.0
     edge_jitter_px: NonNegative = 0.5
-    mixed_pixel_prob: Fraction = 0.15
+    mixed_pixel_prob: Fraction = 0.1
     edge_dropout_prob: Fraction = 0.25
+    registered_border_px: Annotated[tuple[int, int, int, int], Range(ge=0, le=320), Length(4)] = (14, 33, 14, 13)
+    raw_border_px: Annotated[tuple[int, int, int, int], Range(ge=0, le=320), Length(4)] = (0, 8, 0, 0)
     rgb_noise: bool = True
     rgb_noise_std: Annotated[tuple[float, float, float], Range(ge=0, le=1), Length(3)] = (
-        0.6 / 255.0,
+        0.7 / 255.0,
         1.0 / 255.0,
         1.05 / 255.0,
     )
-    rgb_noise_correlation_px: NonNegative = 0.7
+    rgb_noise_correlation_px: NonNegative = 0.8
     rgb_gain: Annotated[float, Range(gt=0, le=4)] = 1.0
     rgb_offset: bool = False
     fast_noise: bool = True
@@ -242,6 +252,8 @@ class SensorModel:
             grazing_dropout=False,
             projector_shadow=False,
             edge_effects=False,
+            registered_border_px=(0, 0, 0, 0),
+            raw_border_px=(0, 0, 0, 0),
             rgb_noise=False,
         )
 
@@ -348,9 +360,7 @@ class SensorModel:
             a reading exists: surface present, in range when ``range_dropout``, not lost to a
             surface dropout), all of ``depth``'s shape.
         """
-        ok = torch.isfinite(depth)
-        if self.range_dropout:
-            ok = ok & (depth >= self.min_range_m) & (depth <= self.max_range_m)
+        ok = self._in_range(depth)
         d = torch.where(ok, depth, torch.ones_like(depth))
         raw_c, dz_draw = self._continuous_raw(d, model)
         if self.depth_noise and self.depth_noise_coeff > 0:
@@ -360,6 +370,13 @@ class SensorModel:
         if speckle is not None and (self.speckle_dropout or self.grazing_dropout):
             ok = ok & (speckle >= self.surface_dropout_probability(cos_incidence, d))
         return raw_c, sigma, ok
+
+    def _in_range(self, depth: Tensor) -> Tensor:
+        """bool: a surface is there and, with ``range_dropout``, within the sensor's range."""
+        ok = torch.isfinite(depth)
+        if self.range_dropout:
+            ok = ok & (depth >= self.min_range_m) & (depth <= self.max_range_m)
+        return ok
 
     @staticmethod
     def _continuous_raw(d: Tensor, model: DepthModel) -> tuple[Tensor, Tensor]:
@@ -463,7 +480,23 @@ class SensorModel:
             x, ok = self._silhouettes(x, ok, z, camera, generator)
         if self.projector_shadow:
             ok = ok & ~self.shadow_mask(z, camera)
-        return x, ok
+        return x, self._clear_border(ok, camera)
+
+    def _clear_border(self, ok: Tensor, camera: KinectV1) -> Tensor:
+        left, right, top, bottom = (
+            min(n, round(px * self._scale(camera)))
+            for px, n in zip(
+                self.raw_border_px if self.rgb_offset else self.registered_border_px,
+                (ok.shape[-1], ok.shape[-1], ok.shape[-2], ok.shape[-2]),
+            )
+        )
+        if left or right or top or bottom:
+            ok = ok.clone()
+            ok[..., :, :left] = False
+            ok[..., :, ok.shape[-1] - right :] = False
+            ok[..., :top, :] = False
+            ok[..., ok.shape[-2] - bottom :, :] = False
+        return ok
 
     def _silhouettes(
         self, x: Tensor, ok: Tensor, z: Tensor, camera: KinectV1, generator: torch.Generator | None
@@ -499,10 +532,10 @@ class SensorModel:
         xf, okf = x.reshape(-1), ok.reshape(-1)
         x_pix, ok_pix = xf[pix], okf[pix]
         model = camera.depth
-        own = self._continuous_raw(torch.where(ok_pix, zc, torch.ones_like(zc)), model)[0]
-        ok_fg = torch.isfinite(z_fg)
-        if self.range_dropout:
-            ok_fg = ok_fg & (z_fg >= self.min_range_m) & (z_fg <= self.max_range_m)
+        # x holds raw_c of the true depth where a surface is in range, of 1 m elsewhere (raw_parameters)
+        in_range = self._in_range(zc)
+        own = self._continuous_raw(torch.where(in_range, zc, torch.ones_like(zc)), model)[0]
+        ok_fg = self._in_range(z_fg)
         fg_raw = self._continuous_raw(torch.where(ok_fg, z_fg, torch.ones_like(z_fg)), model)[0]
         roll = torch.rand(pix.shape, generator=generator, dtype=torch.float32).to(z.device)
         mixed = edge & ok_pix & ok_fg & (roll < self.mixed_pixel_prob)

@@ -119,13 +119,12 @@ def test_range_dropout():
 
 
 def test_grazing_probability_closed_form():
-    s = SensorModel(speckle_rate=0.05, grazing_start_deg=60.0, grazing_exponent=3.5)
+    s = SensorModel(speckle_rate=0.05, grazing_start_deg=60.0, grazing_exponent=3.5)  # not the defaults
     theta = torch.tensor([0.0, 30.0, 60.0, 65.0, 75.0, 85.0, 90.0], dtype=torch.float64)
     p = s.surface_dropout_probability(torch.cos(torch.deg2rad(theta)), theta).numpy()
     ramp = np.clip((theta.numpy() - 60.0) / 30.0, 0, 1) ** 3.5
     np.testing.assert_allclose(p, 0.05 + 0.95 * ramp, atol=1e-12)
     assert p[2] == pytest.approx(0.05) and p[-1] == pytest.approx(1.0)
-    assert 0.04 <= p[3] <= 0.07 and 0.10 <= p[4] <= 0.16  # the measured Kinect: ~5% / 10-15%
     assert np.all(np.diff(p) >= 0)
     assert torch.equal(replace(s, grazing_dropout=False).surface_dropout_probability(None, theta), theta * 0 + 0.05)
 
@@ -263,8 +262,9 @@ def test_mean_widening_with_jitter_follows_the_normal_law():
 
 
 def test_default_sensor_on_a_box_scene():
-    """All effects on: holes in the shadow band left of the plate, readings around, frames seeded."""
-    s = SensorModel()
+    """All effects on (the border band off: the frame is 40 rows): holes in the shadow band left of the
+    plate, readings around, frames seeded."""
+    s = SensorModel(registered_border_px=(0, 0, 0, 0))
     cam = CAM
     depth = _plate_scene(cam, 1.0, 2.0, 300, 380, 10, 30)
     a = s.raw_depth(depth, cam, torch.ones_like(depth), torch.Generator().manual_seed(0))
@@ -274,6 +274,19 @@ def test_default_sensor_on_a_box_scene():
     band = (a == RAW_INVALID)[0, 0, 12:28, 280:298].double().mean()
     assert float(band) > 0.9
     assert 0.0 < float((a == RAW_INVALID).double().mean()) < 0.25
+
+
+def test_border_bands():
+    """Registered streams lose the colour camera's border, raw ones the IR image's last columns."""
+    depth = torch.full((1, 1, 40, 640), 1.5, dtype=torch.float64)
+    s = replace(OFF, registered_border_px=(14, 33, 4, 3), raw_border_px=(0, 8, 0, 0))
+    lost = (s.raw_depth(depth, CAM) == RAW_INVALID)[0, 0]
+    assert lost[:, :14].all() and lost[:, -33:].all() and lost[:4].all() and lost[-3:].all()
+    assert not lost[4:-3, 14:-33].any()
+    raw = (replace(s, rgb_offset=True).raw_depth(depth, CAM) == RAW_INVALID)[0, 0]
+    assert raw[:, -8:].all() and not raw[:, :-8].any()
+    half = (s.raw_depth(depth[..., ::2], replace(CAM, width=320, fx=CAM.fx / 2)) == RAW_INVALID)[0, 0]
+    assert half[20, :7].all() and not half[20, 7] and half[20, -16:].all()  # pixel sizes scale with the width
 
 
 # ---------------------------------------------------------------------------------------------- RGB
