@@ -353,3 +353,14 @@ def test_empty_and_farless_frames():
     assert not bool(s.shadow_mask(flat[:, 0], cam).any())
     out = s.raw_depth(flat, cam, generator=torch.Generator().manual_seed(0))
     assert out.shape == flat.shape
+
+
+def test_silhouettes_beside_holes_read_only_the_scenes_depths():
+    """A widened or mixed pixel next to a surface hole reads a depth between the two surfaces, never a
+    value of its own (a hole's raw value is not a depth)."""
+    s = replace(OFF, speckle_dropout=True, speckle_rate=0.4, edge_effects=True, speckle_scale_m=0.01)
+    depth = _plate_scene(KinectV1(), 1.5, 2.5, 200, 440, 100, 380)
+    got = raw_to_depth(s.raw_depth(depth, KinectV1(), seed=3), replace(MODEL, max_depth=100.0))
+    ok = torch.isfinite(got)
+    assert float(ok.double().mean()) > 0.4
+    assert float(got[ok].min()) > 1.49 and float(got[ok].max()) < 2.52
