@@ -421,6 +421,11 @@ class SensorModel:
             z: ``(N,H,W)`` true depth (m), ``inf`` where there is no surface.
         """
         check_shape("z", z, ["N", "H", "W"], expected="(N,H,W)")
+        return self._shadow(z, camera) & (z < math.inf)
+
+    def _shadow(self, z: Tensor, camera: KinectV1) -> Tensor:
+        """:meth:`shadow_mask`, possibly also ``True`` where there is no surface (cheaper, for callers
+        whose readings are already lost there)."""
         if not self.projector_shadow or self.projector_baseline_m == 0:
             return torch.zeros(z.shape, dtype=torch.bool, device=z.device)
         flip = self.projector_baseline_m < 0
@@ -431,11 +436,13 @@ class SensorModel:
         # the running minimum over u' in (u, u + L] is enough: log2(L) doubling steps, ping-ponging
         # between two buffers (a full cummin scan along the row is 5x slower on CPU)
         z_min = float(zz.min()) if zz.numel() else math.inf  # inf = no surface, never the minimum of one
-        if not math.isfinite(z_min):
+        if not math.isfinite(z_min) or W < 2:
             return torch.zeros(z.shape, dtype=torch.bool, device=z.device)
         reach = min(fb / max(z_min, 1e-3), W)
-        up = torch.reciprocal(zz).mul_(-fb).add_(torch.arange(W, dtype=z.dtype, device=z.device))
-        right = _shift(up, -1, -1, math.inf)  # min over (u, u + 1]
+        up = ((-fb) / zz).add_(torch.arange(W, dtype=z.dtype, device=z.device))
+        right = torch.empty_like(up)  # min over (u, u + 1]
+        right[..., : W - 1] = up[..., 1:]
+        right[..., W - 1] = math.inf
         other = torch.empty_like(right)
         span = 1
         while span < reach:
@@ -450,7 +457,6 @@ class SensorModel:
             for k in range(1, margin + 1):
                 grown[..., : W - k] |= shadow[..., k:]
             shadow = grown
-        shadow &= zz < math.inf
         return shadow.flip(-1) if flip else shadow
 
     def frame_effects(
@@ -470,19 +476,20 @@ class SensorModel:
             camera: the depth camera (focal length, image width).
 
         Returns:
-            the new ``(x, ok)``: at a foreground silhouette the background pixels within the
-            (jittered) widening read the foreground's value, the next one is mixed or lost with
-            the configured probabilities; the projector shadow is lost.
+            ``(x, ok)``: at a foreground silhouette the background pixels within the (jittered)
+            widening read the foreground's value, the next one is mixed or lost with the configured
+            probabilities; the projector shadow and the border band are lost. The inputs ``x`` and
+            ``ok`` are changed in place (frame-sized copies saved per call): use the returned ones.
         """
         for name, t in (("x", x), ("ok", ok)):
             check_shape(name, t, list(z.shape))
         if self.edge_effects:
             x, ok = self._silhouettes(x, ok, z, camera, generator)
-        if self.projector_shadow:
-            ok = ok & ~self.shadow_mask(z, camera)
+        ok = ok & ~self._shadow(z, camera) if self.projector_shadow else ok.clone()
         return x, self._clear_border(ok, camera)
 
     def _clear_border(self, ok: Tensor, camera: KinectV1) -> Tensor:
+        """``ok`` (a fresh tensor, changed in place) with the stream's border band lost."""
         left, right, top, bottom = (
             min(n, round(px * self._scale(camera)))
             for px, n in zip(
@@ -491,7 +498,6 @@ class SensorModel:
             )
         )
         if left or right or top or bottom:
-            ok = ok.clone()
             ok[..., :, :left] = False
             ok[..., :, ok.shape[-1] - right :] = False
             ok[..., :top, :] = False
