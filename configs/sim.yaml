@@ -31,7 +31,7 @@ sensor:                           # the Kinect v1 as measured on real captures (
   registered_border_px: [14, 33, 14, 13]  # left, right, top, bottom: no depth there in registered streams (TUM, PCL)
   raw_border_px: [0, 8, 0, 0]     # raw streams: the IR image's last 8 columns (NYU v2 raw)
   rgb_noise: true
-  rgb_noise_std: [0.0027450980392156863, 0.00392156862745098, 0.00411764705882353]  # R, G, B: 0.7, 1, 1.05 levels
+  rgb_noise_std: [0.002745098039215686, 0.00392156862745098, 0.00411764705882353]  # R, G, B: 0.7, 1, 1.05 levels
   rgb_noise_correlation_px: 0.8   # demosaicing smooths the noise (real lag-1 correlation 0.36-0.39)
   rgb_gain: 1.0                   # exposure; real captures are 0.45-0.8x as bright as these scenes
   rgb_offset: false               # true: RGB from the RGB camera 2.5 cm beside the IR camera (raw streams)
