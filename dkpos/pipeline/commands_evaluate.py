@@ -302,7 +302,7 @@ def _evaluate_group(pipeline, pipeline_cfg, seqs, length, indices):
             "frames": T,
             "skipped_frames": meta.get("skipped_frames", []),
             "status": Status(int(out.status[b])).name.lower(),
-            "target_class": int(out.target_label[b]),
+            "target_class": _class_name(int(out.target_label[b])),
             "tc_px": [round(v, 2) for v in out.tc_px[b].tolist()],
             "tc_base_mm": _mm(out.tc_base[b]),
             "last_estimated_frame": numbers[last] if last >= 0 else -1,
@@ -324,6 +324,13 @@ def _evaluate_group(pipeline, pipeline_cfg, seqs, length, indices):
             for t in range(T)
         ]
         yield i, s
+
+
+def _class_name(label: int) -> str | None:
+    """The recognised class's name (``cylinder``, ``box``, ``sphere``), ``None`` when no target was found."""
+    from dkpos.types import TARGET_CLASSES
+
+    return TARGET_CLASSES[label] if 0 <= label < len(TARGET_CLASSES) else None
 
 
 def _mm(x) -> list[float | None]:

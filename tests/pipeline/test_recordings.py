@@ -1,5 +1,6 @@
 """The pipeline runs on recordings exactly as on the in-memory sequence (issue: recordings)."""
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -65,6 +66,9 @@ def test_dkpos_run_on_a_recording(sequence, tmp_path):
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "out" / "summary.json").is_file()
     assert '"true_error_mm"' in res.stdout
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    classes = [r["target_class"] for r in summary if "target_class" in r]
+    assert classes and all(c in ("cylinder", "box", "sphere", None) for c in classes)  # names, not integers
 
 
 def test_missing_recording_is_a_clear_error(tmp_path):
