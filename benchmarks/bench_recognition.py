@@ -13,7 +13,12 @@ test checks they agree step for step). Rows:
   step rejection), to show what the exact algorithm costs over a stock optimizer;
 - trainlm epochs: Levenberg-Marquardt (what ``--ship`` trains with) on the same net and
   data against the NumPy transcription of ``tests/recognition/lm_reference.py``;
-- classify: scaler + net + decision for a batch of feature vectors.
+- classify: scaler + net + decision for a batch of feature vectors;
+- the default recognizer, per frame: the RGB-D features of the target's cluster
+  (``dkpos.recognition.features3d.rgbd_features``: primitive fits, organized normals and
+  curvatures, silhouette) and the net's decision, on simulated 640x480 organized clouds with one
+  target cluster each, at batch 1 and 8 (no peer: no library computes these features; the time is
+  dkpos's alone).
 
 Run: ``python benchmarks/bench_recognition.py [--quick] [--epochs N] [--repeat R]``.
 """
@@ -149,7 +154,45 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'work':48s} {'dkpos (ms)':>11s} {'NumPy (ms)':>11s} {'ratio':>7s}")
     for name, a, b in rows:
         print(f"{name:48s} {1e3 * a:11.1f} {1e3 * b:11.1f} {a / b:7.2f}")
+    print()
+    print(f"{'default recognizer (RGB-D), per frame':48s} {'dkpos (ms)':>11s}")
+    for name, t in rgbd_rows(repeat):
+        print(f"{name:48s} {1e3 * t:11.1f}")
     return 0
+
+
+def rgbd_frames(n: int = 8, seed: int = 4):
+    """``n`` simulated RGB-D target views pasted into full 640x480 organized clouds (NaN elsewhere): the
+    cloud, the cluster's mask, the plane, as a segmentation hands them over (objects 0.6-2.5 m away)."""
+    from dkpos.sim.views import iter_rgbd_views
+
+    cloud = torch.full((n, 480, 640, 3), float("nan"), dtype=torch.float64)
+    mask = torch.zeros(n, 1, 480, 640, dtype=torch.bool)
+    up, support = torch.zeros(n, 3, dtype=torch.float64), torch.zeros(n, dtype=torch.float64)
+    for b in iter_rgbd_views(n, seed, batch_size=n):
+        S = b["mask"].shape[-1]
+        for k, i in enumerate(b["index"].tolist()):
+            u0, v0 = b["origin"][k].tolist()
+            us, vs = slice(max(u0, 0), min(u0 + S, 640)), slice(max(v0, 0), min(v0 + S, 480))
+            wu, wv = slice(us.start - u0, us.stop - u0), slice(vs.start - v0, vs.stop - v0)
+            cloud[i, vs, us] = b["cloud"][k, wv, wu].double()
+            mask[i, :, vs, us] = b["mask"][k, :, wv, wu]
+            up[i], support[i] = b["up"][k], b["support"][k]
+    return cloud, mask, up, support
+
+
+def rgbd_rows(repeat: int) -> list[tuple[str, float]]:
+    from dkpos.recognition.rgbd import load_rgbd_classifier
+
+    clf = load_rgbd_classifier()
+    cloud, mask, up, support = rgbd_frames()
+    rows = []
+    for B in (1, 8):
+        c, m, u, s = cloud[:B], mask[:B], up[:B], support[:B]
+        clf.classify_target(m, c, u, s)  # warm-up
+        t = best_of(lambda: clf.classify_target(m, c, u, s), repeat * 3)  # noqa: B023
+        rows.append((f"features + classify, batch {B}, 640x480 frames", t / B))
+    return rows
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@ net:
   transfer: [logsig, purelin, purelin]       # paper: logarithmic sigmoid, "purelin", linear output
   init: nguyen-widrow                        # MATLAB newff's initnw; "torch" for PyTorch's default
   coding: paper                              # paper: output values 0.1 (cylinder), 0.2 (square), 1 (sphere); or onehot
-                                             #   (traingdx, seeds 0-4: paper 94.0% held out, onehot 99.0%; see --seeds)
+                                             #   (traingdx: paper 91.8% held out, seeds 0-9; onehot 99.2%, seeds 0-4; --seeds)
   class_values: [0.1, 0.2, 1.0]              # paper: "The normalized values of the output are 0.1, 0.2 and 1"
   min_score: 0.5                             # ours: score needed to count a sample as recognised
 
@@ -44,6 +44,21 @@ data:
   pipeline_scenes: 1000                      # ours: scenes per seed
   pipeline_eval_seed: 0                      # ours: held-out check on the scenes of `dkpos evaluate` seed 0 (null: skip)
   pipeline_eval_scenes: 256                  # ours: how many of them
+
+rgbd:                                        # ours: the default recognizer (train-classifier --rgbd): RGB-D features
+  sizes: [21, 32, 16, 3]                     # 21 RGB-D features (dkpos.recognition.features3d), 32 and 16 hidden, 3 classes
+  transfer: [tansig, tansig, purelin]        # two tansig hidden layers, a linear output per class (one-hot coding)
+  method: adam                               # adam (full batch, MSE, cosine-annealed lr) or traingdx (optim.* above);
+                                             #   seeds 0-4 adam: 99.67% held out, 99.51% fresh; traingdx (0-2): 99.75%, 99.42%
+  lr: 0.01                                   # Adam's initial learning rate
+  lr_final: 2.0e-4                           # Adam's learning rate at the last epoch
+  epochs: 3000                               # Adam epochs (traingdx: optim.epochs)
+  train_seed: 2000                           # sample_rgbd_views seed of the training views
+  train_views: 8000                          # training views (about 1/3 per class)
+  test_fraction: 0.1                         # held out of the training views
+  fresh_seed: 3000                           # fresh objects from another seed (null: skip)
+  fresh_views: 2000                          # how many
+  render_batch: 32                           # views rendered together (windows of similar size)
 
 seed: 0                                      # ours: seed of the initial weights (the shipped model's)
 dtype: float64                               # MATLAB computes in double

@@ -1,10 +1,13 @@
-"""``dkpos train-classifier``: train the 7-20-3-3 BP shape classifier (same as ``train/train_classifier.py``).
+"""``dkpos train-classifier``: train the shape classifiers (same as ``train/train_classifier.py``).
 
 The command joins the stages: the simulator renders the training data (``data.source``:
 ``"protocol"``, the paper's 1000-sample set, :func:`simulated_shape_features`; ``"pipeline"``, the
 targets as the positioning pipeline segments them, :func:`pipeline_view_features`), cached on disk
 under the digest of the code that renders and measures it; ``dkpos.recognition.training`` trains
 and evaluates on it; ``dkpos.viz.recognition`` draws Figures 10 and 11 (:func:`write_figures`).
+With ``--rgbd`` it trains the default recognizer instead: the RGB-D features
+(``dkpos.recognition.features3d``) of the simulator's RGB-D target views
+(:func:`rgbd_view_features`), trained by ``dkpos.recognition.rgbd_training``.
 The stage modules are imported inside the functions, so that ``--help`` loads no torch.
 """
 
@@ -22,6 +25,8 @@ __all__ = [
     "DATA_MODULES",
     "simulated_shape_features",
     "pipeline_view_features",
+    "rgbd_view_features",
+    "rgbd_data",
     "training_features",
     "fresh_scenes",
     "write_figures",
@@ -31,8 +36,10 @@ __all__ = [
 
 #: What ``--ship`` trains (before any ``--set``): the model the pipeline loads sees the pipeline's own masks
 #: (targets segmented from rendered scenes), trained by Levenberg-Marquardt (MATLAB newff's default), which
-#: fits them where traingdx's 10,000 epochs do not.
-SHIP_OVERRIDES = ("data.source=pipeline", "optim.method=trainlm")
+#: fits them where traingdx's 10,000 epochs do not, with one output per class (the one-hot coding): measured
+#: (seeds 0-2) 95.2% held out and 92.1% on the 256 evaluation scenes, against 89.8% and 82.3% (seeds 0-4)
+#: with the paper's 0.1/0.2/1.0 coding, whose cylinder and box codes lie close together.
+SHIP_OVERRIDES = ("data.source=pipeline", "optim.method=trainlm", "net.coding=onehot")
 
 #: The simulator modules that render each feature source's images: with the feature code
 #: (``dkpos.recognition.fingerprint.FEATURE_ROOTS``) they key the feature cache.
@@ -40,6 +47,7 @@ DATA_MODULES = {
     "mask": ("dkpos.sim.datasets",),
     "segmented": ("dkpos.sim.datasets",),
     "pipeline": ("dkpos.sim.views",),
+    "rgbd": ("dkpos.sim.views",),
 }
 
 
@@ -115,6 +123,48 @@ def pipeline_view_features(
         return ShapeFeatures(**target_view_features(n, seed, segment, style=style, window=window, progress=progress))
 
     return cached_features("pipeline_features", key, build, cache_dir, use_cache)
+
+
+def rgbd_view_features(
+    n: int,
+    seed: int,
+    cache_dir: str | Path | None = None,
+    use_cache: bool = True,
+    progress: bool = False,
+    batch_size: int = 32,
+):
+    """The RGB-D features of ``n`` simulated target views of ``seed``, cached.
+
+    ``dkpos.sim.views.iter_rgbd_views(n, seed)`` renders the views (the default
+    :class:`~dkpos.sim.views.RGBDViewConfig`: sizes, proportions, bottles and cartons, colours, textures,
+    lights, 0.6-2.5 m, elevations, anywhere in the frame, occluders, the sensor's depth) and
+    :func:`dkpos.recognition.features3d.rgbd_features` measures each target's cluster (its ground-truth
+    visible pixels with a reading, above the bottom cut) in the measured cloud, with the support plane
+    as a plane fit would give it. Returns a :class:`~dkpos.recognition.datamodule.ShapeFeatures` in view
+    order (``kind_id``: the view index).
+    """
+    from dkpos.recognition.datamodule import cached_features, rgbd_feature_table
+    from dkpos.recognition.fingerprint import source_digest
+    from dkpos.sim.views import RGBDViewConfig, iter_rgbd_views
+
+    ident = ("rgbd", int(n), int(seed), repr(RGBDViewConfig()), int(batch_size))
+    key = (ident, source_digest("rgbd", DATA_MODULES["rgbd"]))
+
+    def build():
+        return rgbd_feature_table(iter_rgbd_views(n, seed, batch_size=batch_size, progress=progress))
+
+    return cached_features("rgbd_features", key, build, cache_dir, use_cache)
+
+
+def rgbd_data(cfg, progress: bool | None = None):
+    """The training views' and the fresh objects' RGB-D features ``cfg.rgbd`` names (fresh: None without a seed)."""
+    r, d = cfg.rgbd, cfg.data
+    progress = cfg.progress if progress is None else progress
+    data = rgbd_view_features(r.train_views, r.train_seed, d.cache_dir, d.use_cache, progress, r.render_batch)
+    fresh = None
+    if r.fresh_seed is not None:
+        fresh = rgbd_view_features(r.fresh_views, r.fresh_seed, d.cache_dir, d.use_cache, progress, r.render_batch)
+    return data, fresh
 
 
 def _protocol(cfg) -> dict[str, Any]:
@@ -269,14 +319,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--ship",
         action="store_true",
-        help="train the shipped model (on the pipeline's own target masks, trainlm; --set still overrides) "
-        "and write it as the package default (dkpos/recognition/data)",
+        help="train the shipped model (on the pipeline's own target masks, trainlm, one-hot coding; --set still "
+        "overrides) "
+        "and write it as the package default (dkpos/recognition/data); with --rgbd, the RGB-D recognizer "
+        "(rgbd_classifier.pt)",
     )
+    parser.add_argument(
+        "--rgbd",
+        action="store_true",
+        help="train the default recognizer instead: a net on the RGB-D features of simulated target views "
+        "(config section rgbd); with --seeds, its seed study",
+    )
+
+
+def _rgbd_main(cfg, seeds: list[int] | None, ship: bool, echo: Any) -> float:
+    """``--rgbd``: one training run (shipped with ``ship``) or a seed study; returns the held-out accuracy."""
+    from dkpos.recognition.training import rgbd_seed_study, run_rgbd_training
+
+    data, fresh = rgbd_data(cfg)
+    if seeds is not None:
+        return rgbd_seed_study(cfg, seeds, data, fresh, echo=echo)["summary"]["test_mean"]
+    return run_rgbd_training(cfg, data, fresh, ship=ship, echo=echo)["test"]["accuracy"]
 
 
 def _overrides(args: argparse.Namespace) -> list[str]:
     """The config overrides the flags stand for, after ``--ship``'s and the ``--set`` ones."""
-    overrides = (list(SHIP_OVERRIDES) if args.ship else []) + list(args.overrides)
+    ship_paper = args.ship and not getattr(args, "rgbd", False)
+    overrides = (list(SHIP_OVERRIDES) if ship_paper else []) + list(args.overrides)
     if args.out is not None:
         overrides.append(f"out_dir={args.out}")
     if args.seed is not None:
@@ -328,7 +397,9 @@ def main(args: argparse.Namespace) -> int:
                 print(str(text).replace(str(tmp), str(dest)))
 
             cfg.out_dir = str(tmp)
-            if seeds is not None:
+            if getattr(args, "rgbd", False):
+                accuracy = _rgbd_main(cfg, seeds, args.ship, echo)
+            elif seeds is not None:
                 accuracy = study(cfg, seeds, echo=echo)["summary"]["test_mean"]
             else:
                 accuracy = train(cfg, ship=args.ship, echo=echo)["test"]["accuracy"]

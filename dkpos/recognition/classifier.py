@@ -2,10 +2,18 @@
 
 Inference API (what the pipeline uses)::
 
-    clf = load_default_classifier()          # the shipped model and its scaler
+    clf = load_default_classifier()          # the shipped paper-mode model (7 shape features) and its scaler
     out = clf.classify(features)             # features (B,7) -> Decision(label, score, recognised)
     out = clf.classify_masks(masks)          # masks (B,1,H,W) -> the same, features by dkpos.vision
     outputs = clf(features)                  # (B,3) raw net outputs, differentiable
+
+    rgbd = load_rgbd_classifier()            # dkpos.recognition.rgbd: the RGB-D features of the target cluster
+    out = rgbd.classify_target(mask, cloud, up, support)
+
+A classifier's ``feature_set`` (recorded in its checkpoint's metadata) names the features its net reads:
+``"paper"`` (:data:`dkpos.vision.FEATURE_NAMES`, from the mask) or ``"rgbd"``
+(:data:`dkpos.recognition.features3d.RGBD_FEATURE_NAMES`, from the cluster's organized cloud, its mask and
+the support plane); :meth:`Classifier.extract_features` computes the right ones.
 
 ``label`` indexes :data:`dkpos.types.TARGET_CLASSES` (cylinder, box,
 sphere); a sample that is not recognised (score under ``min_score``, or an
@@ -33,13 +41,16 @@ from dkpos.errors import CheckpointError, CheckpointNotFoundError
 from dkpos.recognition import fingerprint
 from dkpos.recognition.bpnet import TRANSFER_FUNCTIONS, BPNet
 from dkpos.recognition.coding import PAPER_CLASS_VALUES, Decision, OutputCoding
+from dkpos.recognition.features3d import FEATURE_SETS as _RGBD_SETS
+from dkpos.recognition.features3d import rgbd_features
 from dkpos.recognition.scaling import MinMaxScaler, NotFittedError
 from dkpos.types import TARGET_CLASSES
-from dkpos.vision import shape_features
+from dkpos.vision import FEATURE_NAMES, shape_features
 from dkpos.vision.config import SegmentConfig
 
 __all__ = [
     "Classifier",
+    "FEATURE_SETS",
     "load_default_classifier",
     "default_classifier_path",
     "CHECKPOINT_FORMAT",
@@ -51,6 +62,9 @@ __all__ = [
 CHECKPOINT_FORMAT = "dkpos.recognition.Classifier"
 CHECKPOINT_VERSION = 1
 DEFAULT_MODEL_NAME = "default_classifier.pt"
+
+#: Feature set -> the names of the features a net of that set reads, in its input order.
+FEATURE_SETS: dict[str, tuple[str, ...]] = {"paper": FEATURE_NAMES, **_RGBD_SETS}
 
 # Bounds of a checkpoint, checked before anything is built from it (the paper's net, 7-20-3-3, is ~10 kB):
 # a file is read only up to MAX_CHECKPOINT_BYTES, and its spec may not ask for more than these.
@@ -78,6 +92,9 @@ class Classifier(nn.Module):
         min_score: score needed to count as recognised (see :mod:`dkpos.recognition.coding`).
         class_names: the class names, in label order (default ``TARGET_CLASSES``).
         generator, dtype: for the net's initialisation.
+        feature_set: which features the net reads (:data:`FEATURE_SETS`: ``"paper"``, the 7 shape
+            features; ``"rgbd"``, the RGB-D features); ``sizes[0]`` must be their number. Saved in the
+            checkpoint's metadata.
     """
 
     def __init__(
@@ -91,8 +108,17 @@ class Classifier(nn.Module):
         class_names: Sequence[str] = TARGET_CLASSES,
         generator: torch.Generator | None = None,
         dtype: torch.dtype | None = None,
+        feature_set: str = "paper",
     ):
         super().__init__()
+        if feature_set not in FEATURE_SETS:
+            raise ValueError(f"feature_set: expected one of {sorted(FEATURE_SETS)}, got {feature_set!r}")
+        if sizes[0] != len(FEATURE_SETS[feature_set]):
+            raise ValueError(
+                f"sizes: the {feature_set!r} features are {len(FEATURE_SETS[feature_set])} inputs, "
+                f"got sizes[0] = {sizes[0]}"
+            )
+        self.feature_set = feature_set
         if len(class_names) != len(class_values):
             raise ValueError(
                 f"class_names: expected one name per class value ({len(class_values)}), got {len(class_names)}"
@@ -114,6 +140,11 @@ class Classifier(nn.Module):
     def is_trained(self) -> bool:
         return bool(self.trained)
 
+    @property
+    def feature_names(self) -> tuple[str, ...]:
+        """The names of the net's inputs, in order (:data:`FEATURE_SETS` of :attr:`feature_set`)."""
+        return FEATURE_SETS[self.feature_set]
+
     def spec(self) -> dict[str, Any]:
         """The constructor arguments (JSON/YAML-able), saved in the checkpoint."""
         return {
@@ -127,7 +158,7 @@ class Classifier(nn.Module):
         }
 
     def extra_repr(self) -> str:
-        return f"classes={self.class_names}, trained={self.is_trained}"
+        return f"classes={self.class_names}, features={self.feature_set!r}, trained={self.is_trained}"
 
     # -- computation -------------------------------------------------------------------------------------------------
     def _features(self, features: object, valid: Tensor | None = None) -> Tensor:
@@ -193,13 +224,56 @@ class Classifier(nn.Module):
     def classify_masks(self, masks: Tensor) -> Decision:
         """Classify target masks ``(B,1,H,W)`` (bool, or float in [0,1]); features by ``dkpos.vision.shape_features``.
 
-        An empty or degenerate mask (no valid features) comes back not recognised.
+        An empty or degenerate mask (no valid features) comes back not recognised. Paper-mode
+        classifiers only (an ``"rgbd"`` one needs the cloud: :meth:`classify_target`).
         """
         check_shape("masks", check_tensor("masks", masks), ("B", 1, "H", "W"), expected="(B,1,H,W)")
+        if self.feature_set != "paper":
+            raise ValueError(
+                f"classify_masks: this classifier reads the {self.feature_set!r} features, which need the "
+                "target's cloud; use classify_target(mask, cloud, up, support)"
+            )
         self._require_trained()
         features, valid = shape_features(masks)
         dtype = features.dtype if features.is_floating_point() else torch.float32
         return self.classify(features.to(dtype), valid.to(torch.bool))
+
+    @torch.no_grad()
+    def extract_features(
+        self, mask: Tensor, cloud: Tensor | None = None, up: Tensor | None = None, support: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """The features this classifier's net reads (its :attr:`feature_set`), of target clusters.
+
+        Args:
+            mask: ``(B,1,H,W)`` bool, the target's region / cluster.
+            cloud: ``(B,H,W,3)`` organized camera-frame cloud (m, NaN without a reading) of the same
+                pixels; needed by the ``"rgbd"`` set, ignored by ``"paper"``.
+            up: ``(3,)`` or ``(B,3)`` the support plane's upward normal in the camera frame (``"rgbd"``).
+            support: ``(B,)`` the plane's height along the unit ``up`` (m), or None / NaN for unknown.
+
+        Returns:
+            ``(features (B,F), valid (B,) bool)``.
+        """
+        check_shape("mask", check_tensor("mask", mask), ("B", 1, "H", "W"), expected="(B,1,H,W)")
+        if self.feature_set == "paper":
+            f, v = shape_features(mask)
+            return f.to(f.dtype if f.is_floating_point() else torch.float32), v.to(torch.bool)
+        if cloud is None or up is None:
+            raise ValueError(f"cloud, up: the {self.feature_set!r} features need the target's cloud and the plane")
+        return rgbd_features(cloud, mask, check_tensor("up", up), support)
+
+    @torch.no_grad()
+    def classify_target(
+        self, mask: Tensor, cloud: Tensor | None = None, up: Tensor | None = None, support: Tensor | None = None
+    ) -> Decision:
+        """Classify target clusters from what :meth:`extract_features` needs; see :meth:`classify`.
+
+        A cluster without valid features (too few points with a reading, an empty mask) comes back
+        not recognised (label -1).
+        """
+        self._require_trained()
+        features, valid = self.extract_features(mask, cloud, up, support)
+        return self.classify(features, valid)
 
     def class_value(self, features: Tensor) -> Tensor:
         """The per-sample classification value ``(B,)`` of Figure 11 (mean output for the paper coding)."""
@@ -216,6 +290,7 @@ class Classifier(nn.Module):
         meta = dict(self.metadata)
         if metadata:
             meta.update(metadata)
+        meta["feature_set"] = self.feature_set
         state = {k: v.detach().cpu().clone() for k, v in self.state_dict().items()}
         payload = {
             "format": CHECKPOINT_FORMAT,
@@ -291,7 +366,7 @@ class Classifier(nn.Module):
         spec = dict(payload["spec"])
         state = payload["state_dict"]
         dtype = state["net.layers.0.weight"].dtype
-        clf = cls(**spec, dtype=dtype)
+        clf = cls(**spec, dtype=dtype, feature_set=payload.get("metadata", {}).get("feature_set", "paper"))
         clf.load_state_dict(state)
         clf.metadata = dict(payload.get("metadata", {}))
         if require_trained and not clf.is_trained:
@@ -378,6 +453,9 @@ def check_payload(payload: Any, source: str = "payload") -> None:
     metadata = payload.get("metadata", {})
     if not isinstance(metadata, Mapping) or not all(isinstance(k, str) for k in metadata):
         raise fail("metadata", "a mapping with string keys", _Said(type(metadata).__name__))
+    feature_set = metadata.get("feature_set", "paper")
+    if not isinstance(feature_set, str) or feature_set not in FEATURE_SETS:
+        raise fail("metadata.feature_set", f"one of {sorted(FEATURE_SETS)}", feature_set)
 
     spec = payload["spec"]
     if not isinstance(spec, Mapping):
@@ -393,6 +471,8 @@ def check_payload(payload: Any, source: str = "payload") -> None:
         raise fail("spec.sizes", f"a list of 2 to {MAX_LAYERS + 1} layer sizes", sizes)
     if not all(is_int(n) and 1 <= n <= MAX_UNITS for n in sizes):
         raise fail("spec.sizes", f"ints in [1, {MAX_UNITS}]", sizes)
+    if sizes[0] != len(FEATURE_SETS[feature_set]):
+        raise fail("spec.sizes", f"{len(FEATURE_SETS[feature_set])} inputs (the {feature_set!r} features)", sizes)
     parameters = sum(a * b + b for a, b in zip(sizes[:-1], sizes[1:]))
     if parameters > MAX_PARAMETERS:
         raise fail("spec.sizes", f"at most {MAX_PARAMETERS} weights and biases", _Said(f"{sizes} ({parameters})"))
@@ -471,7 +551,7 @@ def _unshared(obj: Any) -> Any:
 
 
 def default_classifier_path() -> Path:
-    """Where the shipped default model lives (``dkpos/recognition/data/default_classifier.pt``)."""
+    """Where the shipped paper-mode model lives (``dkpos/recognition/data/default_classifier.pt``)."""
     return Path(str(resources.files("dkpos.recognition") / "data" / DEFAULT_MODEL_NAME))
 
 

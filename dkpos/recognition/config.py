@@ -23,7 +23,10 @@ from dkpos.config import (
     check_rule,
 )
 
-__all__ = ["NetConfig", "OptimConfig", "DataConfig", "ClassifierTrainConfig"]
+__all__ = ["NetConfig", "OptimConfig", "DataConfig", "RGBDConfig", "ClassifierTrainConfig"]
+
+#: The number of RGB-D features (dkpos.recognition.features3d.RGBD_FEATURE_NAMES), the RGB-D net's input size.
+RGBD_NUM_FEATURES = 21
 
 
 @dataclass
@@ -44,10 +47,10 @@ class NetConfig:
     init: Literal["nguyen-widrow", "torch"] = "nguyen-widrow"
     # paper: "The normalized values of the output are 0.1, 0.2 and 1"; "onehot" as the alternative (the paper's
     # "elements of the output vector are {cylinder, square, and spherical}" read as one output per class).
-    # Measured (train-classifier --seeds 0-4, traingdx, the paper protocol): "paper" 94.0% held out (90-98%;
-    # seed 0 is the best of 10 seeds, whose mean is 93.5%): its cylinder/box codes are 0.1 apart against 0.8 to
-    # the sphere, a direction of the MSE that gradient descent barely moves along in 10,000 epochs (the tall,
-    # narrow boxes stay cylinders, in training too); "onehot" 99.0% (98-100%)
+    # Measured (train-classifier --seeds, traingdx, the paper protocol, the rotation-invariant azimuth): "paper"
+    # 91.8% held out, the mean of seeds 0-9 (87-96%): its cylinder/box codes are 0.1 apart against 0.8 to the
+    # sphere, a direction of the MSE that gradient descent barely moves along in 10,000 epochs (the tall, narrow
+    # boxes stay cylinders, in training too); "onehot" 99.2% (seeds 0-4, 98-100%)
     coding: Literal["paper", "onehot"] = "paper"
     # paper: cylinder 0.1, square (box) 0.2, sphere 1.0 (one distinct value per class)
     class_values: Annotated[list[float], Range(), Length(3)] = field(default_factory=lambda: [0.1, 0.2, 1.0])
@@ -136,12 +139,59 @@ class DataConfig:
 
 
 @dataclass
+class RGBDConfig:
+    """The default recognizer: a net on the RGB-D features of the target cluster (``train-classifier --rgbd``).
+
+    Its data are the simulator's RGB-D target views (``dkpos.sim.views.iter_rgbd_views``: one object on
+    a table, anywhere in the Kinect's frame, 0.6-2.5 m, partly occluded, the sensor's depth), their
+    features by ``dkpos.recognition.features3d.rgbd_features`` on the ground-truth cluster. The
+    weights' seed, the dtype, the split seed, the cache and the output folder are the top-level ones.
+    """
+
+    # ours: 21 RGB-D features in, two tansig hidden layers, one linear output per class (one-hot coding)
+    sizes: Annotated[list[int], Range(ge=1, le=4096), Length(min=2, max=17)] = field(
+        default_factory=lambda: [RGBD_NUM_FEATURES, 32, 16, 3]
+    )
+    transfer: list[Literal["logsig", "tansig", "purelin"]] = field(
+        default_factory=lambda: ["tansig", "tansig", "purelin"]
+    )
+    # ours: "adam" (full batch, MSE on the one-hot codes, cosine-annealed learning rate) or "traingdx" (the paper's
+    # optimizer with its settings, optim.*). Measured on the default views: adam (seeds 0-4) 99.67% held out
+    # (min 99.50%), 99.51% on fresh objects (min 99.40%), ~30 s a seed; traingdx (seeds 0-2) 99.75% held out,
+    # 99.42% fresh (min 99.35%), ~105 s a seed
+    method: Literal["adam", "traingdx"] = "adam"
+    lr: Positive = 0.01  # ours: Adam's initial learning rate
+    lr_final: Positive = 2.0e-4  # ours: Adam's learning rate at the last epoch (cosine schedule)
+    epochs: Count = 3000  # ours: Adam epochs (traingdx: optim.epochs)
+    train_seed: Annotated[int, Range(ge=0, lt=2**32)] = 2000  # ours: sample_rgbd_views seed of the training views
+    train_views: Count = 8000  # ours: training views (about 1/3 per class)
+    test_fraction: Annotated[float, Range(ge=0, lt=1)] = 0.1  # ours: held out of the training views
+    fresh_seed: Annotated[int, Range(ge=0, lt=2**32)] | None = (
+        3000  # ours: fresh objects from another seed (None: skip)
+    )
+    fresh_views: Count = 2000  # ours: how many
+    render_batch: Count = 32  # ours: views rendered together (windows of similar size)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        check_rule(
+            self, self.sizes[0] == RGBD_NUM_FEATURES, "sizes", f"sizes[0] = {RGBD_NUM_FEATURES}, the RGB-D features"
+        )
+        check_rule(self, self.sizes[-1] == 3, "sizes", "sizes[-1] = 3, one output per class (one-hot coding)")
+        check_rule(self, len(self.transfer) == len(self.sizes) - 1, ("transfer", "sizes"), "one per layer of sizes")
+        weights = sum(a * b + b for a, b in zip(self.sizes[:-1], self.sizes[1:]))
+        check_rule(self, weights <= 1 << 22, "sizes", "at most 2^22 weights and biases")
+        check_rule(self, self.lr_final <= self.lr, ("lr_final", "lr"), "lr_final <= lr")
+
+
+@dataclass
 class ClassifierTrainConfig:
     """Everything ``train/train_classifier.py`` (``dkpos train-classifier``) needs."""
 
     net: NetConfig = field(default_factory=NetConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     data: DataConfig = field(default_factory=DataConfig)
+    rgbd: RGBDConfig = field(default_factory=RGBDConfig)  # the default recognizer (train-classifier --rgbd)
     seed: Seed = 0  # ours: seed of the initial weights (the shipped model's)
     dtype: Literal["float64", "float32"] = "float64"  # MATLAB computes in double
     engine: Literal["lightning", "plain"] = "lightning"  # ours: Lightning Trainer, or the bare train_gdx loop

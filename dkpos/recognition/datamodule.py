@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +24,7 @@ from torch import Tensor
 from torch.utils.data import DataLoader, Dataset
 
 from dkpos._checks import check_finite, check_floating, check_shape, check_tensor
+from dkpos.recognition.features3d import rgbd_features
 
 __all__ = [
     "stratified_split",
@@ -31,6 +32,7 @@ __all__ = [
     "default_cache_dir",
     "cached_features",
     "concat_features",
+    "rgbd_feature_table",
     "ShapeFeatureDataModule",
     "FullBatch",
 ]
@@ -177,6 +179,32 @@ def concat_features(parts: list[ShapeFeatures]) -> ShapeFeatures:
         torch.cat([p.valid for p in parts]),
         torch.cat(kind),
         views,
+    )
+
+
+def rgbd_feature_table(batches: Iterable[dict]) -> ShapeFeatures:
+    """The RGB-D features (:func:`~dkpos.recognition.features3d.rgbd_features`) of rendered target views.
+
+    Args:
+        batches: dicts with ``cloud (B,H,W,3)`` (m), ``mask (B,1,H,W)`` bool (the target's cluster), ``up
+            (B,3)``, ``support (B,)``, ``label (B,)`` and ``index (B,)`` (which view), e.g. the batches of
+            ``dkpos.sim.views.iter_rgbd_views``.
+
+    Returns:
+        the table in view order (float64 features; ``kind_id`` the view index).
+    """
+    feats, labels, valid, index = [], [], [], []
+    for o in batches:
+        f, v = rgbd_features(o["cloud"].to(torch.float64), o["mask"], o["up"], o["support"])
+        feats.append(f)
+        valid.append(v)
+        labels.append(o["label"].to(torch.int64))
+        index.append(o["index"].to(torch.int64))
+    if not feats:
+        raise ValueError("batches: expected at least one batch of views")
+    order = torch.argsort(torch.cat(index))
+    return ShapeFeatures(
+        torch.cat(feats)[order], torch.cat(labels)[order], torch.cat(valid)[order], torch.cat(index)[order]
     )
 
 

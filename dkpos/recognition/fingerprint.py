@@ -2,7 +2,8 @@
 
 :func:`feature_fingerprint` runs the feature extraction on fixed probe inputs (:func:`probe_masks`,
 :func:`probe_images`: closed-form silhouettes of boxes, cylinders and spheres at several sizes and
-angles, two regions, a single pixel, an empty mask) and returns their features. The training run
+angles, two regions, a single pixel, an empty mask; :func:`probe_clouds`: closed-form organized
+clouds of a ball, an upright cylinder and boxes, for the RGB-D features) and returns their features. The training run
 stores it in the checkpoint; loading the shipped model recomputes it and compares
 (:func:`fingerprint_matches`), so only an edit that changes the features counts as stale.
 
@@ -25,12 +26,14 @@ import torch
 from torch import Tensor
 
 from dkpos import vision
+from dkpos.recognition import features3d
 from dkpos.vision.config import SegmentConfig
 
 __all__ = [
     "PROBE_SIZE",
     "probe_masks",
     "probe_images",
+    "probe_clouds",
     "feature_fingerprint",
     "fingerprint_matches",
     "FEATURE_ROOTS",
@@ -119,7 +122,83 @@ def probe_images() -> Tensor:
     return (img.clamp(0, 1) * 255).round().to(torch.uint8)
 
 
-_SOURCES = ("mask", "segmented", "pipeline")
+def probe_clouds() -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The RGB-D probes: ``(cloud (K,64,64,3) float64, mask (K,1,64,64) bool, up (K,3), support (K,))``, K = 6.
+
+    Closed-form visible surfaces, one point per pixel of a pinhole camera (focal length 600 px,
+    centre (31.5, 31.5)), the table plane ``up . p = support``: a ball (r = 5 cm at 1 m), an upright
+    cylinder (r = 3 cm, h = 12 cm) and a box turned by 30 degrees (6 x 4 x 10 cm), seen level; the
+    ball and the cylinder seen from 35 degrees above with a deterministic ripple on the depth; the box
+    with its right half cut off (an occluder). Fixed: no randomness.
+    """
+    n, f, c = 64, 600.0, 31.5
+    r = torch.arange(n, dtype=torch.float64)
+    v, u = torch.meshgrid(r, r, indexing="ij")
+    ray = torch.stack([(u - c) / f, (v - c) / f, torch.ones_like(u)], -1)  # (n,n,3), z = 1
+    clouds, masks, ups, supports = [], [], [], []
+
+    def add(t: Tensor, up: Tensor, support: float, ripple: float = 0.0, keep: Tensor | None = None) -> None:
+        hit = torch.isfinite(t) if keep is None else torch.isfinite(t) & keep
+        z = torch.where(hit, t, torch.nan) + ripple * torch.sin(0.9 * u + 0.4 * v)
+        clouds.append(ray * z[..., None])
+        masks.append(hit[None])
+        ups.append(up)
+        supports.append(support)
+
+    def tilt(deg: float) -> Tensor:  # a camera looking down by deg: the world up in its frame
+        a = math.radians(deg)
+        return torch.tensor([0.0, -math.cos(a), -math.sin(a)], dtype=torch.float64)
+
+    def rotx(p: Tensor, deg: float) -> Tensor:  # camera-frame directions of a camera tilted down by deg
+        a = math.radians(deg)
+        y, z = p[..., 1], p[..., 2]
+        return torch.stack([p[..., 0], math.cos(a) * y - math.sin(a) * z, math.sin(a) * y + math.cos(a) * z], -1)
+
+    def sphere(d: Tensor, centre: Tensor, rad: float) -> Tensor:
+        b = (d * centre).sum(-1)
+        disc = b * b - (d * d).sum(-1) * ((centre * centre).sum() - rad * rad)
+        return torch.where(disc >= 0, (b - disc.clamp_min(0).sqrt()) / (d * d).sum(-1), torch.inf)
+
+    def cylinder(d: Tensor, centre: Tensor, rad: float, half: float, axis: Tensor) -> Tensor:
+        # side only (the cap is seen edge-on or from above); axis: unit, camera frame
+        dp = d - (d * axis).sum(-1, keepdim=True) * axis
+        cp = centre - (centre * axis).sum() * axis
+        a, b = (dp * dp).sum(-1), (dp * cp).sum(-1)
+        disc = b * b - a * ((cp * cp).sum() - rad * rad)
+        t = torch.where(disc >= 0, (b - disc.clamp_min(0).sqrt()) / a.clamp_min(1e-12), torch.inf)
+        along = (d * t.nan_to_num(0, 0, 0)[..., None] * torch.isfinite(t)[..., None] * axis).sum(-1)
+        along = along - (centre * axis).sum()
+        return torch.where(along.abs() <= half, t, torch.inf)
+
+    level = torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64)
+    add(sphere(ray, torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64), 0.05), level, -0.05)
+    add(cylinder(ray, torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64), 0.03, 0.06, -level), level, -0.06)
+    # a box turned by 30 degrees about the vertical, seen level: the nearest of its two front faces
+    yaw = math.radians(30.0)
+    half = (0.03, 0.02, 0.05)
+    t_box = torch.full_like(u, -torch.inf)
+    t_out = torch.full_like(u, torch.inf)
+    slabs = (
+        ((math.cos(yaw), 0.0, math.sin(yaw)), half[0]),
+        ((0.0, 1.0, 0.0), half[2]),
+        ((-math.sin(yaw), 0.0, math.cos(yaw)), half[1]),
+    )
+    for axis, hw in slabs:  # the slab method along the box's three axes
+        ax = torch.tensor(axis, dtype=torch.float64)
+        dn, on = (ray * ax).sum(-1), (torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64) * ax).sum()
+        t1, t2 = (on - hw) / dn, (on + hw) / dn
+        t_box, t_out = torch.maximum(t_box, torch.minimum(t1, t2)), torch.minimum(t_out, torch.maximum(t1, t2))
+    t_box = torch.where(t_box <= t_out, t_box, torch.inf)
+    add(t_box, level, -0.05)
+    up35 = tilt(35.0)
+    centre = 1.0 * torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    add(sphere(ray, centre, 0.05), up35, float((up35 * centre).sum()) - 0.05, ripple=0.0008)
+    add(cylinder(ray, centre, 0.03, 0.06, up35), up35, float((up35 * centre).sum()) - 0.06, ripple=0.0008)
+    add(t_box, level, -0.05, keep=u < 34)
+    return torch.stack(clouds), torch.stack(masks), torch.stack(ups), torch.tensor(supports, dtype=torch.float64)
+
+
+_SOURCES = ("mask", "segmented", "pipeline", "rgbd")
 
 
 def _segment_key(segment: SegmentConfig) -> tuple[tuple[str, object], ...]:
@@ -143,6 +222,10 @@ def _fingerprint(source: str, segment: tuple[tuple[str, object], ...] | None) ->
 
 def _measure(source: str, segment: SegmentConfig | None) -> tuple[tuple[float, ...], ...]:
     # the vision functions are looked up on the package at each call, so that a patched one is measured
+    if source == "rgbd":
+        f, valid = features3d.rgbd_features(*probe_clouds())
+        rows = torch.cat([valid.to(torch.float64)[:, None], f.to(torch.float64)], dim=1)
+        return tuple(tuple(float(x) for x in row) for row in rows.tolist())
     if source == "mask":
         mask, found = probe_masks(), None
     elif source == "segmented":  # the protocol's "segmented" source: TargetSegmenter(invert=True) of the RGB
@@ -157,13 +240,15 @@ def _measure(source: str, segment: SegmentConfig | None) -> tuple[tuple[float, .
 
 
 def feature_fingerprint(source: str = "mask", segment: SegmentConfig | None = None) -> Tensor:
-    """Features of the probe inputs under the current code: ``(K, 8)`` float64, column 0 the valid flag.
+    """Features of the probe inputs under the current code: ``(K, 1 + F)`` float64, column 0 the valid flag.
 
     Args:
         source: ``"mask"`` (``dkpos.vision.shape_features`` of :func:`probe_masks`: the paper-protocol
             model's inputs), ``"segmented"`` (the masks ``TargetSegmenter(invert=True)`` cuts from
-            :func:`probe_images`) or ``"pipeline"`` (``dkpos.vision.segment_target`` of
-            :func:`probe_images` under ``segment``, then the shape features: what the shipped model sees).
+            :func:`probe_images`), ``"pipeline"`` (``dkpos.vision.segment_target`` of
+            :func:`probe_images` under ``segment``, then the shape features: what the shipped model sees)
+            or ``"rgbd"`` (``dkpos.recognition.features3d.rgbd_features`` of :func:`probe_clouds`: the
+            RGB-D recognizer's inputs).
         segment: the segmentation settings of the ``"pipeline"`` source (required there, unused by the
             others): the positioning pipeline's, ``PipelineConfig().vision.segment``, or the
             ``features_segment`` a checkpoint records.
@@ -172,7 +257,7 @@ def feature_fingerprint(source: str = "mask", segment: SegmentConfig | None = No
     source and segmentation, on one thread (30-120 ms).
     """
     if source not in _SOURCES:
-        raise ValueError(f"source: expected 'mask', 'segmented' or 'pipeline', got {source!r}")
+        raise ValueError(f"source: expected 'mask', 'segmented', 'pipeline' or 'rgbd', got {source!r}")
     if source == "pipeline" and segment is None:
         raise ValueError(
             "segment: the 'pipeline' source segments the probe images under the pipeline's settings; pass "
@@ -203,6 +288,7 @@ FEATURE_ROOTS = {
     "mask": ("dkpos.vision.shape",),
     "segmented": ("dkpos.vision.shape", "dkpos.vision.modules"),
     "pipeline": ("dkpos.vision.shape", "dkpos.vision.target"),
+    "rgbd": ("dkpos.recognition.features3d",),
 }
 #: Stages (``dkpos.<stage>``) whose modules the walk does not enter, roots apart: imported along the way
 #: (the view renderer knows the arm) but no part of rendering a target or measuring its silhouette.

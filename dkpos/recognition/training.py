@@ -9,6 +9,9 @@ renders them with the simulator).
    ``plot``) and a JSON report; optionally ship the model as the package default.
 4. Robustness: classify the caller's fresh scenes of another seed.
 
+The RGB-D recognizer's run (:func:`run_rgbd_training`, :func:`rgbd_seed_study`) lives in
+:mod:`dkpos.recognition.rgbd_training`; it is named here too, beside the paper mode's run.
+
 Every run is deterministic for a given config (seeded generators,
 ``torch.use_deterministic_algorithms``, a fixed thread count), so the
 shipped model is regenerated bit for bit from its seeds.
@@ -38,6 +41,7 @@ from dkpos.recognition.datamodule import ShapeFeatureDataModule, ShapeFeatures
 from dkpos.recognition.evaluation import Evaluation, evaluate, format_evaluation
 from dkpos.recognition.fingerprint import feature_fingerprint, source_digest
 from dkpos.recognition.lightning import ClassifierModule, EpochProgressBar
+from dkpos.recognition.rgbd_training import rgbd_seed_study, run_rgbd_training
 from dkpos.recognition.traingdx import GDXHistory, StopRules, train_gdx
 from dkpos.recognition.trainlm import LMRules, train_lm
 from dkpos.vision.config import SegmentConfig
@@ -53,6 +57,8 @@ __all__ = [
     "write_report",
     "run_training",
     "PAPER_RESULT",
+    "run_rgbd_training",
+    "rgbd_seed_study",
 ]
 
 #: The paper's reported training result (section "Target recognition experiment").

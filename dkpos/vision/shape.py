@@ -18,10 +18,29 @@ So the number of contour points (chain steps) and the perimeter
 (``cv2.arcLength(contour, closed=True)``) are sums of 2x2 pattern counts over
 the whole batch. The outer background is found by 4-connected components of
 the complement on a canvas cropped to the union of the regions' boxes plus a
-one-pixel ring. Longest axis, azimuth and the boundary rectangle only need
-the region's convex hull, whose vertices are among the pixels that are
-extreme both in their row and in their column; those few candidates are
-compared pairwise, per image, in one batched tensor.
+one-pixel ring. Longest axis and the boundary rectangle only need the
+region's convex hull, whose vertices are among the pixels that are extreme
+both in their row and in their column; those few candidates are compared
+pairwise, per image, in one batched tensor.
+
+The azimuth (feature V). The paper defines it as the angle between the
+longest axis and the image x axis. That angle changes when the camera or the
+object turns in the image plane, and for a near-circle (a sphere's disc) the
+longest axis is any of many almost equal diameters, so the angle is arbitrary
+pixel noise. Feature V here is the paper's angle measured from the region's
+own principal axis instead of from the image x axis, weighted by how elongated
+the region is::
+
+    azimuth = e * |wrap(phi - theta)|,   e = 1 - sqrt(lambda_2 / lambda_1)
+
+``phi`` is the paper's angle of the longest axis, ``theta`` the angle of the
+major axis of the second central moments (``lambda_1 >= lambda_2`` their
+eigenvalues, the moments of the union of the pixel squares), ``wrap`` folds an
+angle difference into (-pi/2, pi/2]. So it is in [0, pi/2), 0 for a disc or a
+square (``e = 0``: no axis) and for an ellipse (the longest axis is the major
+axis), and ``(1 - r) atan(r)`` for an ``r : 1`` rectangle (the longest axis is
+a diagonal). It does not change under translation or in-plane rotation beyond
+pixelisation; the paper's angle is kept as ``axis_angle``.
 """
 
 from __future__ import annotations
@@ -37,7 +56,9 @@ from dkpos.vision.components import component_runs, connected_components, larges
 
 __all__ = ["FEATURE_NAMES", "RegionProperties", "region_properties", "shape_features", "contour_counts"]
 
-#: The paper's input vector order (features I-VII).
+#: The paper's input vector order (features I-VII). ``azimuth`` (V) is the paper's angle of the longest axis
+#: measured from the region's principal axis and weighted by its elongation (see the module docstring), so that
+#: it is invariant to in-plane rotation and carries no weight for a near-circle.
 FEATURE_NAMES: tuple[str, ...] = (
     "contour_points",
     "perimeter",
@@ -56,7 +77,12 @@ class RegionProperties(NamedTuple):
     perimeter: Tensor  #: sum of step lengths (1 side, sqrt(2) diagonal), loop closed
     area: Tensor  #: pixels of the region
     longest_axis: Tensor  #: largest distance between two boundary pixel centres
-    azimuth: Tensor  #: angle of the longest axis to the image x axis (u right, v down), in (-pi/2, pi/2]
+    #: feature V: ``elongation * |axis_angle - principal_angle|`` (folded into [0, pi/2)), rotation invariant
+    azimuth: Tensor
+    #: the paper's azimuth: angle of the longest axis to the image x axis (u right, v down), in (-pi/2, pi/2]
+    axis_angle: Tensor
+    principal_angle: Tensor  #: angle of the second moments' major axis to the image x axis, (-pi/2, pi/2]
+    elongation: Tensor  #: ``1 - sqrt(lambda_2 / lambda_1)`` of the second moments (pixel squares), in [0, 1)
     rect_length: Tensor  #: side of the boundary rectangle along the longest axis (encloses the pixel squares)
     rect_width: Tensor  #: side of the boundary rectangle perpendicular to the longest axis
     rectangle_flatness: Tensor  #: short side / long side of the boundary rectangle, in (0, 1]
@@ -151,6 +177,36 @@ def _hull_candidates(region: Tensor) -> Tensor:
     return region & row_ext & col_ext
 
 
+def _principal_axis(canvas: Tensor, area: Tensor) -> tuple[Tensor, Tensor]:
+    """Major-axis angle ``(B,)`` in (-pi/2, pi/2] and elongation ``(B,)`` in [0, 1) of each canvas region.
+
+    The second central moments of the union of the region's unit pixel squares (the pixel centres'
+    moments plus 1/12 on the diagonal), from exact int64 sums, so the result does not depend on the
+    batch or the summation order. Empty regions give (0, 0).
+    """
+    c = canvas.to(torch.int64)
+    b, hc, wc = canvas.shape
+    xs = torch.arange(wc, dtype=torch.int64, device=canvas.device)
+    ys = torch.arange(hc, dtype=torch.int64, device=canvas.device)
+    cols, rows = c.sum(1), c.sum(2)  # (B,Wc) pixels per column, (B,Hc) per row
+    n = area
+    sx, sy = (cols * xs).sum(-1), (rows * ys).sum(-1)
+    sxx, syy = (cols * xs * xs).sum(-1), (rows * ys * ys).sum(-1)
+    sxy = ((c * ys[:, None]).sum(1) * xs).sum(-1)
+    n2 = (n * n).clamp(min=1).to(torch.float64)
+    a = (n * sxx - sx * sx).to(torch.float64) / n2 + 1.0 / 12.0  # exact int64 before the one division
+    d = (n * syy - sy * sy).to(torch.float64) / n2 + 1.0 / 12.0
+    m = (n * sxy - sx * sy).to(torch.float64) / n2
+    half = 0.5 * (a - d)
+    root = torch.sqrt(half * half + m * m)
+    lam1, lam2 = 0.5 * (a + d) + root, (0.5 * (a + d) - root).clamp(min=0)
+    theta = 0.5 * torch.atan2(2.0 * m, a - d)
+    theta = torch.where(theta <= -math.pi / 2, theta + math.pi, theta)
+    elong = 1.0 - torch.sqrt(lam2 / lam1)
+    ok = n > 0
+    return torch.where(ok, theta, 0.0), torch.where(ok, elong, 0.0)
+
+
 def region_properties(mask: Tensor, largest: bool = True) -> RegionProperties:
     """Contour and shape measurements of the target region of each mask.
 
@@ -197,18 +253,23 @@ def region_properties(mask: Tensor, largest: bool = True) -> RegionProperties:
     pair_ok = present[:, :, None] & present[:, None, :]
     d2 = torch.where(pair_ok, dx * dx + dy * dy, -1)
     best = d2.amax((-2, -1), keepdim=True)
-    # azimuth of each pair, folded into (-pi/2, pi/2]; ties broken by the smallest |azimuth|, then the positive one
+    # the paper's azimuth of each pair, folded into (-pi/2, pi/2]; ties broken by the smallest |angle|, then the
+    # positive one
     az = torch.atan2(dy.to(torch.float64), dx.to(torch.float64))
     az = torch.where(az > math.pi / 2, az - math.pi, az)
     az = torch.where(az <= -math.pi / 2, az + math.pi, az)
     tie_key = torch.where(d2 == best, az.abs() - 1e-9 * (az > 0), float("inf"))
     flat_idx = tie_key.reshape(b, k * k).argmin(-1)  # sizes spelled out: -1 is ambiguous for B = 0
-    azimuth = az.reshape(b, k * k).gather(1, flat_idx[:, None])[:, 0]
+    axis_angle = az.reshape(b, k * k).gather(1, flat_idx[:, None])[:, 0]
     longest = best.reshape(b).clamp(min=0).to(torch.float64).sqrt()
-    azimuth = torch.where(valid & (longest > 0), azimuth, torch.zeros_like(azimuth))
+    axis_angle = torch.where(valid & (longest > 0), axis_angle, torch.zeros_like(axis_angle))
+    principal, elongation = _principal_axis(canvas, area_i)
+    rel = axis_angle - principal
+    rel = rel - math.pi * torch.round(rel / math.pi)  # folded into [-pi/2, pi/2]: an axis has no sign
+    feature_v = torch.where(valid, elongation * rel.abs(), torch.zeros_like(rel))
 
     # boundary rectangle along / across the longest axis, enclosing the pixel squares
-    c, sn = torch.cos(azimuth), torch.sin(azimuth)
+    c, sn = torch.cos(axis_angle), torch.sin(axis_angle)
     yf, xf = ys.to(torch.float64), xs.to(torch.float64)
     pe = xf * c[:, None] + yf * sn[:, None]
     pn = -xf * sn[:, None] + yf * c[:, None]
@@ -230,7 +291,10 @@ def region_properties(mask: Tensor, largest: bool = True) -> RegionProperties:
         perimeter=torch.where(valid, perimeter, z),
         area=area,
         longest_axis=longest.to(dt),
-        azimuth=azimuth.to(dt),
+        azimuth=feature_v.to(dt),
+        axis_angle=axis_angle.to(dt),
+        principal_angle=principal.to(dt),
+        elongation=elongation.to(dt),
         rect_length=rect_len.to(dt),
         rect_width=rect_wid.to(dt),
         rectangle_flatness=flatness.to(dt),
@@ -252,8 +316,9 @@ def shape_features(mask: Tensor, largest: bool = True) -> tuple[Tensor, Tensor]:
     Returns:
         ``(features, valid)``: ``features`` ``(B,7)`` in the paper's order
         (:data:`FEATURE_NAMES`: contour points, perimeter, area, longest axis,
-        azimuth, boundary-rectangle flatness, shape coefficient), zeros for an
-        empty mask; ``valid`` ``(B,)`` bool.
+        azimuth (the longest axis's angle to the principal axis, weighted by the
+        elongation: see the module docstring), boundary-rectangle flatness, shape
+        coefficient), zeros for an empty mask; ``valid`` ``(B,)`` bool.
     """
     props = region_properties(mask, largest=largest)
     return props.features(), props.valid

@@ -57,7 +57,9 @@ def test_figure2():
     assert props.perimeter.item() == pytest.approx(perimeter) and per == pytest.approx(perimeter)
     assert props.area.item() == 41
     assert props.longest_axis.item() == pytest.approx(8.0)
-    assert props.azimuth.item() == 0.0
+    assert props.axis_angle.item() == 0.0  # the paper's azimuth: "the azimuth is 0 in Figure 2"
+    az = _azimuth_reference(FIGURE2, 0.0)
+    assert props.azimuth.item() == pytest.approx(az, rel=1e-6)
     assert props.shape_coefficient.item() == pytest.approx(0.063984, abs=5e-7)
     # the boundary rectangle along the (horizontal) longest axis encloses the 9 x 8 pixel squares
     assert props.rect_length.item() == pytest.approx(9.0) and props.rect_width.item() == pytest.approx(8.0)
@@ -66,7 +68,20 @@ def test_figure2():
     # float32 features, each at most ~3 float32 roundings (perimeter = s + sqrt(2) d, then area / perimeter^2)
     # away from the exact value
     rtol = 4 * np.finfo(np.float32).eps
-    np.testing.assert_allclose(feats[0].numpy(), [22, perimeter, 41, 8, 0, 8 / 9, 41 / perimeter**2], rtol=rtol)
+    np.testing.assert_allclose(feats[0].numpy(), [22, perimeter, 41, 8, az, 8 / 9, 41 / perimeter**2], rtol=rtol)
+
+
+def _azimuth_reference(region, longest_axis_angle):
+    """Feature V from OpenCV's central moments (of the pixel centres; + 1/12 for the pixel squares) and the
+    longest axis's angle: elongation times the angle between the longest axis and the principal axis."""
+    m = cv2.moments(region.astype(np.uint8), binaryImage=True)
+    a, d, c = m["mu20"] / m["m00"] + 1 / 12, m["mu02"] / m["m00"] + 1 / 12, m["mu11"] / m["m00"]
+    lam1 = (a + d) / 2 + math.hypot((a - d) / 2, c)
+    lam2 = (a + d) / 2 - math.hypot((a - d) / 2, c)
+    theta = 0.5 * math.atan2(2 * c, a - d)
+    rel = longest_axis_angle - theta
+    rel -= math.pi * round(rel / math.pi)
+    return (1 - math.sqrt(lam2 / lam1)) * abs(rel)
 
 
 def test_random_blobs_match_opencv(rng):
@@ -108,7 +123,9 @@ def test_single_pixel_and_two_diagonal_pixels():
     assert p.contour_points.tolist() == [1, 2]
     assert p.perimeter[0] == 0 and p.perimeter[1].item() == pytest.approx(2 * math.sqrt(2))
     assert p.shape_coefficient[0] == 0 and p.valid.all()
-    assert p.azimuth[1].item() == pytest.approx(math.pi / 4)  # v points down: a "\" diagonal is +45 degrees
+    assert p.axis_angle[1].item() == pytest.approx(math.pi / 4)  # v points down: a "\" diagonal is +45 degrees
+    # the principal axis is that diagonal too: feature V is 0 (an axis along the longest axis)
+    assert p.principal_angle[1].item() == pytest.approx(math.pi / 4) and p.azimuth[1].item() == pytest.approx(0.0)
     assert p.rectangle_flatness[0] == 1
 
 
@@ -118,8 +135,34 @@ def test_azimuth_and_rectangle_of_a_rotated_bar():
         m[0, 15 - t // 2, 2 + t] = True
     p = region_properties(torch.from_numpy(m)[:, None])
     assert p.longest_axis.item() == pytest.approx(math.hypot(11, 5))
-    assert p.azimuth.item() == pytest.approx(math.atan2(-5, 11))
+    assert p.axis_angle.item() == pytest.approx(math.atan2(-5, 11))
     assert 0 < p.rectangle_flatness.item() < 0.3
+    assert p.azimuth.item() == pytest.approx(_azimuth_reference(m[0], math.atan2(-5, 11)), rel=1e-5)
+
+
+@pytest.mark.parametrize("length,width", [(20, 8), (31, 5), (12, 11), (40, 40), (9, 1)])
+def test_azimuth_of_an_axis_aligned_rectangle_is_closed_form(length, width):
+    # the moments of an l x w block of pixel squares are l^2/12 and w^2/12 (elongation 1 - w/l), and its longest
+    # axis joins opposite corner pixel centres: atan((w-1)/(l-1)) from the long side
+    m = torch.zeros(2, 1, 48, 48, dtype=torch.bool)
+    m[0, 0, 3 : 3 + width, 2 : 2 + length] = True
+    m[1, 0, 2 : 2 + length, 5 : 5 + width] = True  # the same block turned by 90 degrees
+    p = region_properties(m)
+    expected = (1 - width / length) * math.atan2(width - 1, length - 1)
+    assert p.azimuth.tolist() == pytest.approx([expected, expected], abs=1e-6)
+    assert p.elongation.tolist() == pytest.approx([1 - width / length] * 2, abs=1e-6)
+
+
+def test_azimuth_of_discs_carries_no_weight():
+    # a disc's longest axis is any of many near-equal diameters (the paper's angle jumps from one sub-pixel
+    # offset to the next), but its elongation is pixel noise: feature V stays near 0
+    r = torch.arange(80, dtype=torch.float64)
+    v, u = torch.meshgrid(r, r, indexing="ij")
+    offsets = torch.linspace(0, 1, 9, dtype=torch.float64)
+    m = torch.stack([(u - 39.5 - o) ** 2 + (v - 39.1 - 0.7 * o) ** 2 <= 23.5**2 for o in offsets])[:, None]
+    p = region_properties(m)
+    assert p.axis_angle.max() - p.axis_angle.min() > 0.3  # the paper's angle is arbitrary
+    assert float(p.azimuth.max()) < 0.01 and float(p.elongation.max()) < 0.02
 
 
 def test_largest_component_is_measured():
