@@ -49,7 +49,7 @@ from dkpos._checks import check_shape
 from dkpos.config import Fraction, Length, NonNegative, Range, check_fields, check_rule
 from dkpos.geometry.camera import RAW_INVALID, DepthModel, KinectV1
 
-__all__ = ["SensorModel"]
+__all__ = ["SensorModel", "correlate_noise"]
 
 #: Image width (pixels) the pixel-sized settings refer to (the Kinect's 640x480).
 REFERENCE_WIDTH = 640
@@ -84,6 +84,15 @@ def _helical_blur(x: Tensor, width: int, sigma: float) -> Tensor:
         y = torch.nn.functional.pad(y, (r * width, r * width), mode="circular")
         y = torch.nn.functional.conv1d(y, g.view(1, 1, -1), dilation=width)
     return y[:, 0]
+
+
+def correlate_noise(noise: Tensor, width: int, sigma_px: float) -> Tensor:
+    """White standard normals ``(M, H*width)`` (rows: row-major images) made spatially correlated, a
+    Gaussian of std ``sigma_px`` pixels, each value still of unit variance (:func:`_helical_blur`);
+    ``sigma_px <= 0`` returns the input."""
+    if sigma_px <= 0:
+        return noise
+    return _helical_blur(noise, int(width), float(sigma_px))
 
 
 def _normal_bank(dtype: torch.dtype, device, width: int | None = None, sigma: float = 0.0) -> Tensor:

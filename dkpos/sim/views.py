@@ -38,7 +38,7 @@ from dkpos.kinematics import paper_arm
 from dkpos.sim.primitives import intersect_box, intersect_capsule, intersect_cylinder, intersect_plane, intersect_sphere
 from dkpos.sim.renderer import Renderer
 from dkpos.sim.scene import Instance, SceneBatch, sample_scenes, scene_seed
-from dkpos.sim.sensor import SensorModel
+from dkpos.sim.sensor import REFERENCE_WIDTH, SensorModel, correlate_noise
 from dkpos.sim.texture import value_noise, value_noise_2d
 from dkpos.vision.config import SegmentConfig
 from dkpos.vision.shape import shape_features
@@ -530,19 +530,35 @@ def render_rgbd_views(
     amb = q["ambient"].to(dt)[:, None]
     img = (albedo * (amb + (1.05 - amb) * lam)[..., None]).clamp(0, 1)
     img = torch.where(hit[..., None], img, torch.zeros_like(img))
-    # depth through the sensor: raw disparity with noise, edge and grazing dropout, quantisation
+    # depth through the sensor (dkpos.sim.sensor): surface dropouts fixed to the object's surface, the
+    # correlated disparity error, silhouettes and the projector shadow, the image's border band; every
+    # draw is the view's own (a generator per view), so its pixels do not depend on the batch
     d_unit = d / d.norm(dim=-1, keepdim=True)
     cos = (nrm * d_unit).sum(-1).abs()
-    raw_c, sigma, ok = sensor.raw_parameters(z, camera.depth, cos)
-    edge = sensor.edge_candidates(z.reshape(B, 1, S, S)).reshape(B, -1)
+    speckle = sensor.speckle_field(pt, q["texture_seed"][:, None] + 97)
+    raw_c, sigma, ok = sensor.raw_parameters(z, camera.depth, cos, speckle)
     noise = torch.stack([_view_noise(seed, i, int(w), S, dt) for i, w in zip(index.tolist(), q["window"].tolist())])
-    x = raw_c + (sigma * noise[:, 0] if sensor.depth_noise else 0.0)
-    lost = edge & (noise[:, 1] < sensor.edge_dropout_prob)
-    raw = sensor.to_raw(x, ok & ~lost, camera.depth)
+    scale = camera.width / REFERENCE_WIDTH
+    n_depth = correlate_noise(noise[:, 0], S, sensor.noise_correlation_px * scale)
+    x = raw_c + (sigma * n_depth if sensor.depth_noise else 0.0)
+    windowed = replace(sensor, registered_border_px=(0, 0, 0, 0), raw_border_px=(0, 0, 0, 0))
+    for b, i in enumerate(index.tolist()):
+        g = torch.Generator().manual_seed(int(seed) * 1_000_003 + int(i) + 7)
+        _, okb = windowed.frame_effects(
+            x[b].view(1, S, S), ok[b].reshape(1, S, S).clone(), z[b].view(1, S, S), camera, g
+        )
+        ok[b] = okb.reshape(-1)
+    left, right, top, bottom = (
+        round(px * scale) for px in (sensor.raw_border_px if sensor.rgb_offset else sensor.registered_border_px)
+    )
+    band = (uu >= left) & (uu < camera.width - right) & (vv >= top) & (vv < camera.height - bottom)
+    raw = sensor.to_raw(x, ok & band.reshape(B, -1), camera.depth)
     depth = raw_to_depth(raw, camera.depth)
-    scaled = img.transpose(1, 2) * 255.0 + 0.5
-    if sensor.rgb_noise and sensor.rgb_noise_std > 0:
-        scaled = scaled + 255.0 * sensor.rgb_noise_std * noise[:, 2:]
+    scaled = img.transpose(1, 2) * (255.0 * sensor.rgb_gain) + 0.5
+    rgb_std = sensor.rgb_scale(dt, scaled.device)
+    if bool((rgb_std > 0).any()):
+        n_rgb = correlate_noise(noise[:, 2:].reshape(B * 3, -1), S, sensor.rgb_noise_correlation_px * scale)
+        scaled = scaled + rgb_std[None, :, None] * n_rgb.reshape(B, 3, -1)
     image = scaled.clamp(0, 255).to(torch.uint8).reshape(B, 3, S, S)
     # the measured cloud, the plane and the cluster
     d_cam32 = d_cam.to(dt)
