@@ -124,6 +124,7 @@ target:
     height_range_m: [0.02, 0.35] # plausible height above the plane
     max_gap_m: 0.03              # it stands on the plane if its lowest point is at most this high
     expected_radius_m: null
+  rgbd_classifier: null        # the rgbd path's recognizer (21 RGB-D features); null: the one shipped with dkpos
 
 # The end-effector particle filter (dkpos.tracking.ParticleFilterConfig); pixels, one frame per step.
 tracking:

@@ -94,6 +94,8 @@ class TargetConfig:
     #: one; :func:`dkpos.geometry.segment_tabletop` with ``tabletop``)
     segmentation: Literal["paper", "rgbd"] = "paper"
     tabletop: TabletopConfig = field(default_factory=lambda: replace(_TARGET_TABLETOP))
+    #: the RGB-D path's recognizer (checkpoint path); null: the one shipped with dkpos
+    rgbd_classifier: Annotated[str | None, NON_EMPTY] = None
 
     def __post_init__(self) -> None:
         check_fields(self)

@@ -176,6 +176,29 @@ class TabletopSegmentation(nn.Module):
         return mask, found, preprocess_gray(rgb, self.median_ksize), res
 
 
+class RGBDRecognition(nn.Module):
+    """The RGB-D recognizer (:func:`~dkpos.recognition.load_rgbd_classifier`, or the checkpoint ``path``) on the
+    tabletop cluster: ``forward(mask (B,1,H,W), depth (B,1,H,W) m, camera, result, found (B,)) -> (Decision,
+    valid (B,))``, the support plane from the tabletop ``result``. Hard only."""
+
+    def __init__(self, path: str | None = None):
+        super().__init__()
+        from dkpos.recognition import Classifier, load_rgbd_classifier
+
+        self.classifier = Classifier.load(path) if path else load_rgbd_classifier()
+        if self.classifier.feature_set != "rgbd":
+            raise ValueError(f"target.rgbd_classifier: {path!r} holds a {self.classifier.feature_set!r} classifier")
+
+    def forward(self, mask: Tensor, depth: Tensor, camera: KinectV1, result, found: Tensor):
+        cloud = backproject(depth, camera).to(torch.float64)
+        plane = result.plane.to(torch.float64)
+        up = torch.nan_to_num(plane[:, :3], nan=0.0)
+        up = torch.where(found[:, None], up, torch.tensor([0.0, -1.0, 0.0], dtype=up.dtype, device=up.device))
+        features, valid = self.classifier.extract_features(mask, cloud, up, -plane[:, 3])
+        valid = valid & found
+        return self.classifier.classify(features, valid), valid
+
+
 class Recognition(nn.Module):
     """The BP classifier on the 7 shape features: ``forward(features (B,7), valid (B,)) -> (Decision, logits)``.
 
@@ -284,6 +307,8 @@ class TargetStage(nn.Module):
             TabletopSegmentation(cfg.tabletop, vision.segment.median_ksize) if cfg.segmentation == "rgbd" else None
         )
         self.recognition = Recognition(classifier)
+        #: the default recognizer of the RGB-D path (its 21 features of the cluster's cloud and silhouette)
+        self.rgbd_recognition = RGBDRecognition(cfg.rgbd_classifier) if cfg.segmentation == "rgbd" else None
         self.localisation = TargetLocalisation(cfg)
 
     @property
@@ -302,8 +327,12 @@ class TargetStage(nn.Module):
         else:
             mask, found, gray, weights = self.segmentation(rgb)
         features, feat_ok = shape_features(mask)
-        out, logits = self.recognition(features, feat_ok & found)
-        recognised = out.recognised & feat_ok & found
+        if self.rgbd_recognition is not None:
+            out, ok3d = self.rgbd_recognition(mask, depth[:, :1], camera, candidates, found)
+            logits, recognised = None, out.recognised & ok3d & found
+        else:
+            out, logits = self.recognition(features, feat_ok & found)
+            recognised = out.recognised & feat_ok & found
         tc_px, tc_ok = target_centroid(gray, mask, polarity=self.centroid_polarity)
         with torch.no_grad():
             loc = self.localisation(mask, depth, camera, out.label, up_cam)

@@ -108,3 +108,31 @@ def test_the_pcl_cloud_target_is_one_of_its_objects(tmp_path):
     big = torch.argsort(torch.where(plausible, res.pixels[0], -1), descending=True)[:3]
     assert int(res.target[0]) in big.tolist()
     assert est.ok[0] and 0.5 < float(est.centroid[0, 2]) < 2.1  # a centroid inside the cloud's depth range
+
+
+def test_the_rgbd_recognizer_names_the_carton_a_box(tmp_path):
+    """PCL's cloud: the three largest plausible clusters (the "all" jug, the milk carton, the Clorox bottle,
+    left to right) through the shipped RGB-D recognizer, with the plane found on the carpet: the carton is a
+    box. (The jug and the bottle are none of the three primitives; their names are not checked.)"""
+    from dkpos.recognition import load_rgbd_classifier
+    from dkpos.types import TARGET_CLASSES
+
+    seq = _frames("pcl", tmp_path)
+    depth = seq.metric_depth(torch.float32)[:, 0]
+    est = _stage()(seq.rgb[:, 0], depth, seq.camera)
+    res = est.candidates
+    plausible = res.plausible[0] & res.valid[0]
+    big = torch.argsort(torch.where(plausible, res.pixels[0], -1), descending=True)[:3]
+    order = big[torch.argsort(res.centroid[0, big, 0])]  # left to right in the camera's x
+    masks = res.masks()[0, order][:, None]  # (3,1,H,W)
+    cloud = backproject(depth.double(), seq.camera).expand(3, -1, -1, -1)
+    plane = res.plane[0].double()
+    clf = load_rgbd_classifier()
+    d = clf.classify_target(masks, cloud, plane[:3].expand(3, 3), (-plane[3]).expand(3))
+    names = [TARGET_CLASSES[i] if i >= 0 else None for i in d.label.tolist()]
+    assert names[1] == "box", names
+    # and the pipeline's rgbd path names its target by the same recognizer
+    k = int(res.target[0])
+    j = order.tolist().index(k) if k in order.tolist() else None
+    if j is not None:
+        assert int(est.label[0]) == int(d.label[j])
