@@ -16,6 +16,7 @@ from dkpos.geometry.camera import (
 from dkpos.geometry.cloud import (
     camera_pose_on_arm,
     cloud_centroid,
+    cloud_extents,
     neighbour_mean_distance,
     sor_threshold,
     statistical_outlier_removal,
@@ -99,6 +100,7 @@ __all__ = [
     "average_distance_simplify",
     "target_cloud",
     "cloud_centroid",
+    "cloud_extents",
     "transform_cloud",
     "camera_pose_on_arm",
     "fit_sphere",

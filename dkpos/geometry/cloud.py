@@ -39,6 +39,8 @@ __all__ = [
     "organized_neighbour_distances",
     "target_cloud",
     "cloud_centroid",
+    "cloud_extents",
+    "masked_quantile",
     "transform_cloud",
     "camera_pose_on_arm",
 ]
@@ -490,6 +492,73 @@ def cloud_centroid(points: Tensor, valid: Tensor | None = None) -> tuple[Tensor,
     ok = s > 0
     c = (w[..., None] * p).sum(1) / torch.where(ok, s, torch.ones_like(s))[:, None]
     return torch.where(ok[:, None], c, torch.full_like(c, math.nan)), ok
+
+
+def masked_quantile(x: Tensor, mask: Tensor, q: float) -> Tensor:
+    """Per-row quantile ``q`` in [0,1] of ``x`` ``(B,N)`` over ``mask`` (nearest rank); NaN for empty rows."""
+    if x.shape[1] == 0:
+        return x.new_full((x.shape[0],), math.nan)
+    big = torch.finfo(x.dtype).max
+    xs = torch.sort(torch.where(mask, x, torch.full_like(x, big)), dim=1).values
+    n = mask.sum(1)
+    i = torch.round(q * (n - 1).clamp_min(0).to(x.dtype)).to(torch.int64)
+    v = xs.gather(1, i[:, None])[:, 0]
+    return torch.where(n > 0, v, torch.full_like(v, math.nan))
+
+
+def cloud_extents(points: Tensor, valid: Tensor, up: Tensor | None = None, trim: float = 0.02) -> tuple[Tensor, Tensor]:
+    """Trimmed extents (m) of each cloud along its principal axes: how big a segmented region is in 3-D.
+
+    The extent along a direction is the spread of the points' projections between the ``trim`` and ``1 - trim``
+    quantiles (nearest rank), so a few flying pixels do not count. Without ``up`` the directions are the
+    eigenvectors of the points' covariance; with ``up`` (the support's normal, the base frame's up axis in the
+    camera frame) they are the footprint's principal axes in the plane orthogonal to ``up`` and ``up`` itself,
+    as the tabletop segmentation measures its candidates.
+
+    Args:
+        points: ``(B,N,3)`` metres.
+        valid: ``(B,N)`` bool, the points that count.
+        up: ``(B,3)`` or ``(3,)``, need not be unit length; None: the 3-D principal axes.
+        trim: the share of the points left out at either end of each direction, in [0, 0.5).
+
+    Returns:
+        ``(extents (B,3), ok (B,))``: without ``up`` the three principal extents, largest first; with ``up``
+        ``(footprint long, footprint short, along up)``. ``ok`` where a sample has at least 3 valid finite
+        points (NaN extents elsewhere).
+    """
+    check_shape("points", points, ["B", "N", 3], expected="(B,N,3)")
+    check_floating("points", points)
+    B = points.shape[0]
+    check_shape("valid", valid, [B, points.shape[1]], expected=f"({B},{points.shape[1]})")
+    if valid.dtype != torch.bool:
+        raise TypeError(f"valid: expected a bool mask, got {valid.dtype}")
+    check_same_device("points", points, valid=valid)
+    if isinstance(trim, bool) or not isinstance(trim, (int, float)) or not 0 <= trim < 0.5:
+        raise ValueError(f"trim: expected a number in [0, 0.5), got {trim!r}")
+    use = valid & torch.isfinite(points).all(-1)
+    ok = use.sum(1) >= 3
+    w = use.to(points.dtype)
+    p = torch.where(use[..., None], points, torch.zeros_like(points))
+    n = w.sum(1).clamp_min(1)
+    mean = (p * w[..., None]).sum(1) / n[:, None]
+    d = (p - mean[:, None]) * w[..., None]
+    if up is None:
+        cov = d.transpose(1, 2) @ d / n[:, None, None]
+        axes = torch.linalg.eigh(cov).eigenvectors.flip(-1).transpose(1, 2)  # (B,3,3) rows, largest first
+    else:
+        check_same_device("points", points, up=up)
+        up = up.to(points.dtype).expand(B, 3) if up.shape == (3,) else up.to(points.dtype)
+        check_shape("up", up, [B, 3], expected=f"(3,) or ({B},3)")
+        u = up / up.norm(dim=-1, keepdim=True).clamp_min(1e-30)
+        flat = d - (d * u[:, None]).sum(-1, keepdim=True) * u[:, None]  # the footprint: d without its up part
+        cov = flat.transpose(1, 2) @ flat / n[:, None, None]
+        ev = torch.linalg.eigh(cov).eigenvectors  # the smallest is ~up, the largest the footprint's long axis
+        axes = torch.stack([ev[..., 2], torch.linalg.cross(u, ev[..., 2], dim=-1), u], 1)
+    proj = p @ axes.transpose(1, 2)  # (B,N,3)
+    ext = torch.stack(
+        [masked_quantile(proj[..., i], use, 1 - trim) - masked_quantile(proj[..., i], use, trim) for i in range(3)], -1
+    )
+    return torch.where(ok[:, None], ext, torch.full_like(ext, math.nan)), ok
 
 
 def transform_cloud(points: Tensor, T: Tensor) -> Tensor:

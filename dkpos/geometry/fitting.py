@@ -37,7 +37,7 @@ from dkpos._checks import (
     check_shape,
     valid_points,
 )
-from dkpos.geometry.cloud import cloud_centroid
+from dkpos.geometry.cloud import cloud_centroid, masked_quantile
 
 __all__ = [
     "fit_sphere",
@@ -99,18 +99,6 @@ def _degenerate(q: Tensor, w: Tensor) -> Tensor:
     ev = torch.linalg.eigvalsh(c.transpose(1, 2) @ c)
     tol = 64 * torch.finfo(q.dtype).eps * ev[:, -1]
     return bad | ~(ev[:, -1] > 0) | ~(ev[:, 0] > tol)
-
-
-def masked_quantile(x: Tensor, mask: Tensor, q: float) -> Tensor:
-    """Per-row quantile ``q`` in [0,1] of ``x`` ``(B,N)`` over ``mask`` (nearest rank); NaN for empty rows."""
-    if x.shape[1] == 0:
-        return x.new_full((x.shape[0],), math.nan)
-    big = torch.finfo(x.dtype).max
-    xs = torch.sort(torch.where(mask, x, torch.full_like(x, big)), dim=1).values
-    n = mask.sum(1)
-    i = torch.round(q * (n - 1).clamp_min(0).to(x.dtype)).to(torch.int64)
-    v = xs.gather(1, i[:, None])[:, 0]
-    return torch.where(n > 0, v, torch.full_like(v, math.nan))
 
 
 def _solve(A: Tensor, b: Tensor) -> Tensor:

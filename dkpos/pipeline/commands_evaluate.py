@@ -147,7 +147,9 @@ def run_recordings(
     Recordings are read and evaluated ``--chunk`` at a time (memory is bounded by the chunk, not by the
     number of inputs); within a chunk, those of the same image size, camera, fps and length run as one
     batch. A recording that cannot be read, or is too short for three-frame differencing, gets its own
-    status with the reason; the others are evaluated. Each gets a ``<name>_frames.json`` frame table
+    status with the reason; the others are evaluated. Each gets a ``<name>_target.png`` figure of what the
+    target stage saw in its first frame (the candidates and the chosen one; not with ``--no-figures``) and
+    a ``<name>_frames.json`` frame table
     whose rows carry the recording's own frame numbers (skipped frames leave gaps, and the motion
     window restarts after each gap). Ground truth, where the recording carries it, is used for the errors.
     ``config_text`` (the command's resolved settings) is written as ``config.yaml``, and the reader
@@ -166,6 +168,7 @@ def run_recordings(
     names = unique_names(paths)
     cmd = "dkpos evaluate" if hasattr(args, "chunk") else "dkpos run"
     chunk = getattr(args, "chunk", 8)
+    figures = not getattr(args, "no_figures", False)
     try:
         length = _parse_length(args.length)
         if chunk < 1:
@@ -198,7 +201,10 @@ def run_recordings(
                     for i, s in _evaluate_group(pipeline, pipeline_cfg, [seqs[i] for i in group], length, group):
                         s = {"recording": str(paths[i]), "name": names[i], **s}
                         rows = s.pop("rows")
+                        view = s.pop("target_view", None)
                         (out_dir / f"{names[i]}_frames.json").write_text(json.dumps(rows, indent=1))
+                        if view is not None and figures:
+                            s["target_figure"] = _target_figure(out_dir / f"{names[i]}_target.png", names[i], *view)
                         summaries[i] = s
                 del seqs
             done = [s for s in summaries if s is not None]
@@ -315,6 +321,8 @@ def _evaluate_group(pipeline, pipeline_cfg, seqs, length, indices):
             fin = eec_err[torch.isfinite(eec_err)]
             s["eec_error_mm"] = {"mean": _scalar_mm(fin.mean()), "max": _scalar_mm(fin.max())} if fin.numel() else None
             s["tc_error_mm"] = _mm(out.tc_base[b] - gt["tc_base"][b].double())
+        if out.target is not None:
+            s["target_view"] = (seq.rgb[b, 0], out.target, b)
         s["rows"] = [
             {
                 "frame": numbers[t],
@@ -324,6 +332,15 @@ def _evaluate_group(pipeline, pipeline_cfg, seqs, length, indices):
             for t in range(T)
         ]
         yield i, s
+
+
+def _target_figure(path: Path, name: str, rgb, target, index: int) -> str:
+    """Write the frame the target stage ran on with its candidates and choice (``<name>_target.png``)."""
+    from dkpos.viz.pipeline import plot_target_candidates
+
+    fig = plot_target_candidates(rgb, target, index, title=f"{name}: the target stage on frame 0")
+    fig.savefig(path, dpi=100)
+    return path.name
 
 
 def _class_name(label: int) -> str | None:

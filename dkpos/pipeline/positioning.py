@@ -54,6 +54,7 @@ class Status(IntEnum):
     TARGET_NOT_FOUND = 2  # no target segmented or recognised
     OUT_OF_REACH = 3  # the target centroid is outside the arm's workspace
     ARM_NOT_SEEN = 4  # the end-effector was never observed (no motion, out of view)
+    TARGET_IMPLAUSIBLE = 5  # something was segmented, but nothing of a target's size standing on the support
 
 
 @dataclass
@@ -467,6 +468,9 @@ class PositioningSession:
             status = torch.where(out_of_reach, torch.full_like(status, int(Status.OUT_OF_REACH)), status)
         target_ok = self.target.ok if self.target is not None else torch.zeros(B, dtype=torch.bool)
         status = torch.where(~target_ok, torch.full_like(status, int(Status.TARGET_NOT_FOUND)), status)
+        if self.target is not None and self.target.implausible is not None:
+            implausible = self.target.implausible
+            status = torch.where(implausible, torch.full_like(status, int(Status.TARGET_IMPLAUSIBLE)), status)
         tgt = self.target
         extras = {"estimated_error": self.estimated_error, "T_base_cam": self.T_base_cam}
         if len(self._est_hist) == T:

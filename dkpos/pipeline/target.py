@@ -38,6 +38,7 @@ from dkpos.geometry import (
     average_distance_simplify,
     backproject,
     cloud_centroid,
+    cloud_extents,
     primitive_centroid,
     statistical_outlier_removal,
     target_cloud,
@@ -58,6 +59,7 @@ __all__ = [
     "Recognition",
     "TargetLocalisation",
     "TargetStage",
+    "region_plausible",
 ]
 
 
@@ -75,7 +77,11 @@ class TargetEstimate:
         kept: ``(B,N)`` bool after outlier removal and simplification.
         surface_centroid: ``(B,3)`` centroid of the kept points (front surface).
         centroid: ``(B,3)`` the TC used downstream (class-aware or surface), camera frame.
-        ok: ``(B,)`` bool, everything above succeeded.
+        ok: ``(B,)`` bool, everything above succeeded (and the target is plausible).
+        implausible: ``(B,)`` bool, something was segmented but it cannot be a target: the RGB-D
+            segmentation saw clusters above the plane, none of them plausible; the paper's segmentation gave a
+            region whose cloud is larger than any plausible target (the floor, a carpet, a wall) or smaller
+            than the smallest (:func:`region_plausible`). Such a target is not positioned on.
         shape: ``(B,)`` the primitive whose fit gave ``centroid`` (index into TARGET_CLASSES; -1: the
             surface centroid).
         support: ``(B,)`` height of the table plane along ``up_cam`` (m, camera frame; NaN: not found).
@@ -98,6 +104,7 @@ class TargetEstimate:
     surface_centroid: Tensor
     centroid: Tensor
     ok: Tensor
+    implausible: Tensor | None = None
     shape: Tensor | None = None
     support: Tensor | None = None
     candidates: TabletopResult | None = None
@@ -240,14 +247,22 @@ class TargetLocalisation(nn.Module):
         """Cloud and centroid of the regions ``mask (B,1,H,W)`` in the depth ``(B,K,H,W)`` (m) of K frames.
 
         Returns a dict: ``points (B,N,3)``, ``valid``, ``kept`` ``(B,N)``, ``surface (B,3)``, ``surface_ok``,
-        ``centroid (B,3)``, ``centroid_ok (B,)``, ``shape (B,)``, ``support (B,)`` (camera frame, m).
+        ``centroid (B,3)``, ``centroid_ok (B,)``, ``shape (B,)``, ``support (B,)`` (camera frame, m) and
+        ``plausible (B,)``: the paper segmentation's region has a target's size (:func:`region_plausible`; an
+        implausible one gets no cloud); always True for the RGB-D segmentation, whose clusters were judged there.
         """
         cfg = self.cfg
         z = _target_depth(depth, mask, margin=cfg.mask_erode_px + 1)
         cloud = backproject(z, camera)
         inner = erode(mask, 2 * cfg.mask_erode_px + 1) if cfg.mask_erode_px > 0 else mask
         points, valid = target_cloud(cloud, inner)
+        plausible = torch.ones(points.shape[0], dtype=torch.bool, device=points.device)
         if self.outlier_removal:
+            # a region that cannot be a target (the floor the paper's threshold took) gets no cloud: its outlier
+            # removal would cost seconds on a frame-sized region and its centroid would be positioned on
+            plausible = region_plausible(points, valid, cfg.tabletop, up_cam)
+            if not bool(plausible.all()):
+                points, valid = target_cloud(cloud, inner & plausible[:, None, None, None])
             keep = statistical_outlier_removal(points, valid, k=cfg.sor_k, std_mul=cfg.sor_std_mul) & valid
         else:
             keep = valid
@@ -285,6 +300,7 @@ class TargetLocalisation(nn.Module):
             centroid_ok=cent_ok,
             shape=shape,
             support=support,
+            plausible=plausible,
         )
 
 
@@ -336,8 +352,12 @@ class TargetStage(nn.Module):
         tc_px, tc_ok = target_centroid(gray, mask, polarity=self.centroid_polarity)
         with torch.no_grad():
             loc = self.localisation(mask, depth, camera, out.label, up_cam)
+        if candidates is not None:
+            implausible = ~found & (candidates.status == int(TabletopStatus.NO_PLAUSIBLE))
+        else:
+            implausible = found & ~loc["plausible"]
         # An unrecognised target is still positioned on (its label is -1, so its centroid is the surface one).
-        ok = found & tc_ok & loc["surface_ok"] & loc["centroid_ok"]
+        ok = found & ~implausible & tc_ok & loc["surface_ok"] & loc["centroid_ok"]
         est = TargetEstimate(
             mask=mask,
             found=found,
@@ -352,6 +372,7 @@ class TargetStage(nn.Module):
             surface_centroid=loc["surface"],
             centroid=loc["centroid"],
             ok=ok,
+            implausible=implausible,
             shape=loc["shape"],
             support=loc["support"],
             candidates=candidates,
@@ -372,6 +393,32 @@ class TargetStage(nn.Module):
         est.centroid = hard + (surf - surf.detach())
         est.ok = valid
         est.extras.update(logits=logits, weights=w[:, None], soft_surface=surf)
+
+
+def region_plausible(points: Tensor, valid: Tensor, cfg, up_cam: Tensor | None = None, trim: float = 0.05) -> Tensor:
+    """Whether each segmented region's cloud has the size of a plausible target: ``(B,)`` bool.
+
+    The size ranges are the tabletop segmentation's (``cfg``: a :class:`~dkpos.geometry.TabletopConfig`:
+    ``width_range_m``, ``height_range_m``), so both segmentations accept the same objects. With the base frame's
+    up axis ``up_cam (B,3)`` (camera frame) the trimmed extents (:func:`~dkpos.geometry.cloud_extents`, ``trim`` of
+    the points left out at each end: the raw region's flying pixels at its rim do not count) are the
+    footprint's (long, short) and the height: the footprint's long side at most the widest plausible target,
+    the height at most the tallest. Without it, the largest principal extent at most the diagonal of the largest
+    plausible box. Either way the largest extent is at least the smallest plausible width (less the trim). The
+    visible surface of an object is never larger than the object, so only a region that is not one object (a
+    floor, a carpet, a wall, a table top) or a speck fails; a region with fewer than 3 points is not plausible.
+
+    Args:
+        points: ``(B,N,3)`` the region's camera-frame cloud (m); ``valid`` ``(B,N)`` bool.
+    """
+    (w_lo, w_hi), (_, h_hi) = cfg.width_range_m, cfg.height_range_m
+    ext, ok = cloud_extents(points, valid, None if up_cam is None else up_cam.to(points.dtype), trim)
+    largest = ext.amax(-1)
+    if up_cam is None:
+        fits = largest <= math.sqrt(2 * w_hi * w_hi + h_hi * h_hi)
+    else:
+        fits = (ext[:, 0] <= w_hi) & (ext[:, 2] <= h_hi)
+    return ok & fits & (largest >= w_lo * (1 - 2 * trim))
 
 
 def _every_nth(points: Tensor, keep: Tensor, cap: int | None) -> tuple[Tensor, Tensor]:

@@ -13,6 +13,7 @@ from dkpos.geometry import (
     backproject,
     camera_pose_on_arm,
     cloud_centroid,
+    cloud_extents,
     make_transform,
     neighbour_mean_distance,
     rot_z,
@@ -323,3 +324,58 @@ def test_transform_cloud_and_eye_in_hand_pose():
     assert torch.isnan(out[0, 0, 0]).all()
     flat = transform_cloud(pts.reshape(2, -1, 3), T)
     np.testing.assert_allclose(flat.numpy(), transform_points(T[:, None], pts.reshape(2, -1, 3)).numpy())
+
+
+def _np_extents(p, axes, trim):
+    """Nearest-rank trimmed spread of the projections of ``p (N,3)`` on each row of ``axes (3,3)`` (numpy)."""
+    out = []
+    for a in axes:
+        x = np.sort(p @ a)
+        i_lo, i_hi = round(trim * (len(x) - 1)), round((1 - trim) * (len(x) - 1))
+        out.append(x[i_hi] - x[i_lo])
+    return np.array(out)
+
+
+@pytest.mark.parametrize("with_up", [False, True])
+def test_cloud_extents_of_rotated_boxes_match_numpy_and_the_sides(with_up):
+    rng = np.random.default_rng(3)
+    sides = np.array([[0.30, 0.12, 0.05], [0.08, 0.20, 0.14], [1.5, 0.9, 0.02]])
+    N = 4000
+    valid = np.ones((len(sides), N), bool)
+    valid[0, ::7] = False  # invalid (NaN) points take no part
+    pts, ups = np.empty((len(sides), N, 3)), np.empty((len(sides), 3))
+    for b, s in enumerate(sides):
+        # a solid box, turned by a random rotation and moved 1.5 m in front of the camera; its z side along up
+        q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        pts[b] = ((rng.random((N, 3)) - 0.5) * s) @ q.T + np.array([0.1, -0.2, 1.5])
+        ups[b] = q[:, 2]
+    points = torch.tensor(np.where(valid[..., None], pts, np.nan))
+    ext, ok = cloud_extents(points, torch.tensor(valid), torch.tensor(ups) if with_up else None)
+    assert ok.all() and ext.dtype == torch.float64
+    for b, s in enumerate(sides):
+        p, up = pts[b][valid[b]], ups[b]
+        if with_up:
+            flat = (p - p.mean(0)) @ (np.eye(3) - np.outer(up, up))
+            long = np.linalg.eigh(np.cov(flat, rowvar=False, bias=True))[1][:, 2]
+            axes, expected = np.stack([long, np.cross(up, long), up]), [max(s[:2]), min(s[:2]), s[2]]
+        else:
+            axes, expected = np.linalg.eigh(np.cov(p, rowvar=False, bias=True))[1][:, ::-1].T, np.sort(s)[::-1]
+        np.testing.assert_allclose(ext[b].numpy(), _np_extents(p, axes, 0.02), rtol=0, atol=1e-9)
+        # a 2% trim at each end of a uniform spread takes 4% of each side
+        np.testing.assert_allclose(ext[b].numpy(), 0.96 * np.asarray(expected), rtol=0.03)
+
+
+def test_cloud_extents_edge_cases_and_bad_input():
+    pts = torch.zeros(3, 5, 3)
+    valid = torch.zeros(3, 5, dtype=torch.bool)
+    valid[1, :2] = True  # two points: no extents
+    valid[2] = True  # five coincident points: zero extents
+    ext, ok = cloud_extents(pts, valid)
+    assert ok.tolist() == [False, False, True]
+    assert torch.isnan(ext[:2]).all() and torch.equal(ext[2], torch.zeros(3))
+    with pytest.raises(ValueError, match="trim"):
+        cloud_extents(pts, valid, trim=0.5)
+    with pytest.raises(TypeError, match="bool"):
+        cloud_extents(pts, valid.float())
+    with pytest.raises(ValueError, match="points"):
+        cloud_extents(pts[..., :2], valid)

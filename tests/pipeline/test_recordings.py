@@ -69,6 +69,9 @@ def test_dkpos_run_on_a_recording(sequence, tmp_path):
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     classes = [r["target_class"] for r in summary if "target_class" in r]
     assert classes and all(c in ("cylinder", "box", "sphere", None) for c in classes)  # names, not integers
+    # what the target stage saw: the frame with its region, one figure per recording
+    assert [r["target_figure"] for r in summary] == ["rec_target.png"]
+    assert (tmp_path / "out" / "rec_target.png").stat().st_size > 10_000
 
 
 def test_missing_recording_is_a_clear_error(tmp_path):

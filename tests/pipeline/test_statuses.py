@@ -36,11 +36,15 @@ def test_failures_are_statuses_in_one_batch(pipeline):
     )
     # the table raised so far that the target centroid is beyond the arm's 1 m reach from J2
     high = dataclasses.replace(base, target_centroid=(0.2142, -0.0039, 1.25))
-    scenes = SceneBatch.from_scenes([away, high])
+    # a table as dark as a target: the paper's threshold takes the table top, which is no target's size
+    dark = dataclasses.replace(base, table_color=(0.05, 0.05, 0.05))
+    scenes = SceneBatch.from_scenes([away, high, dark])
     res = run_closed_loop(pipeline, Renderer(), scenes, generator=torch.Generator().manual_seed(0))
     status = res.output.status.tolist()
     assert status[0] == Status.TARGET_NOT_FOUND
     assert status[1] == Status.OUT_OF_REACH
+    assert status[2] == Status.TARGET_IMPLAUSIBLE
+    assert res.output.target.implausible.tolist() == [False, False, True]
     assert torch.isfinite(res.q).all()
     assert not res.success.any()
 

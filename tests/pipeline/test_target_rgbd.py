@@ -81,8 +81,10 @@ def test_a_real_frame_gives_a_plausible_target_or_none_never_the_floor(name, see
     assert res is not None and res.status.shape == (1,)
     floor = torch.from_numpy(_open3d_plane(depth[0, 0], seq.camera))
     mask = est.mask[0, 0]
+    # clusters above the plane, none of them plausible: the target is implausible (a status, not a target)
+    assert bool(est.implausible[0]) == (int(res.status[0]) == int(TabletopStatus.NO_PLAUSIBLE))
     if int(res.status[0]) != int(TabletopStatus.FOUND):
-        assert not est.found[0] and not mask.any()  # "none" is a status, with an empty mask
+        assert not est.found[0] and not mask.any() and not est.ok[0]  # "none" is a status, with an empty mask
         return
     k = int(res.target[0])
     assert bool(res.plausible[0, k]) and est.found[0]
@@ -136,3 +138,26 @@ def test_the_rgbd_recognizer_names_the_carton_a_box(tmp_path):
     j = order.tolist().index(k) if k in order.tolist() else None
     if j is not None:
         assert int(est.label[0]) == int(d.label[j])
+
+
+def test_the_candidates_figure_names_every_candidate_and_why_it_was_left_out(tmp_path):
+    from matplotlib.colors import to_rgb
+
+    from dkpos.viz.pipeline import plot_target_candidates
+
+    seq = _frames("pcl", tmp_path)
+    est = _stage()(seq.rgb[:, 0], seq.metric_depth(torch.float32)[:, 0], seq.camera)
+    res = est.candidates
+    fig = plot_target_candidates(seq.rgb[0, 0], est, 0, title="pcl")
+    ax = fig.axes[0]
+    texts = {t.get_text().split(":")[0]: t for t in ax.texts}
+    valid = res.valid[0].nonzero().flatten().tolist()
+    assert sorted(int(k) for k in texts) == valid  # one label per candidate, numbered by its slot
+    chosen = int(res.target[0])
+    assert np.allclose(to_rgb(texts[str(chosen)].get_bbox_patch().get_facecolor()), (0.1, 0.85, 0.2))
+    for k in valid:
+        text = texts[str(k)].get_text()
+        assert text.endswith(")") != bool(res.plausible[0, k])  # the implausible ones say why
+    assert "target = candidate" in ax.get_title() and "pcl" in ax.get_title()
+    fig.savefig(tmp_path / "c.png")
+    assert (tmp_path / "c.png").stat().st_size > 10_000
