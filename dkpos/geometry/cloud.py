@@ -449,10 +449,15 @@ def target_cloud(cloud: Tensor, mask: Tensor, max_points: int | None = None) -> 
         n = min(n, max_points)
     if H * W == 0:  # no pixel: one padding row per sample
         return cloud.new_zeros((B, n, 3)), torch.zeros((B, n), dtype=torch.bool, device=cloud.device)
-    order = torch.sort((~flat).to(torch.uint8), dim=1, stable=True).indices[:, :n]
-    valid = torch.gather(flat, 1, order)
-    pts = torch.gather(cloud.reshape(B, H * W, 3), 1, order[..., None].expand(-1, -1, 3))
-    pts = torch.where(valid[..., None], pts, torch.zeros_like(pts))
+    # each selected pixel's slot is its rank in its row's raster order (nonzero walks rows in that order): a
+    # linear pass, where sorting every pixel of the frame to move the selected ones first cost most of the time
+    b, idx = flat.nonzero(as_tuple=True)
+    slot = torch.arange(b.numel(), device=b.device) - (torch.cumsum(counts, 0) - counts)[b]
+    if max_points is not None:
+        b, idx, slot = b[slot < n], idx[slot < n], slot[slot < n]
+    pts = cloud.new_zeros((B, n, 3)).index_put((b, slot), cloud.reshape(B, H * W, 3)[b, idx])
+    valid = torch.zeros((B, n), dtype=torch.bool, device=cloud.device)
+    valid[b, slot] = True
     return pts, valid
 
 

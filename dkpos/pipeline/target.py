@@ -158,8 +158,9 @@ class TabletopSegmentation(nn.Module):
     """The target region of RGB-D frames without colour: :func:`~dkpos.geometry.segment_tabletop` (the support
     plane, the clusters standing on it, the most plausible one).
 
-    ``forward(rgb (B,3,H,W), depth (B,1,H,W) m, camera, up_cam (B,3) | None)`` returns ``(mask (B,1,H,W)
-    bool, found (B,), gray (B,1,H,W) uint8, result)``: the chosen cluster, whether there is one, the
+    ``forward(rgb (B,3,H,W), cloud (B,H,W,3) m, up_cam (B,3) | None)`` (``cloud``: the depth frame back-projected,
+    camera frame) returns ``(mask (B,1,H,W) bool, found (B,), gray (B,1,H,W) uint8, result)``: the chosen
+    cluster, whether there is one, the
     median-filtered gray the target centroid weighs, and the whole :class:`~dkpos.geometry.TabletopResult`.
     Hard only: nothing in it is a threshold of the end-to-end objective.
     """
@@ -171,10 +172,9 @@ class TabletopSegmentation(nn.Module):
         self.seed = seed
         self.soft = False
 
-    def forward(self, rgb: Tensor, depth: Tensor, camera: KinectV1, up_cam: Tensor | None):
+    def forward(self, rgb: Tensor, cloud: Tensor, up_cam: Tensor | None):
         if self.soft:
             raise ValueError("target.segmentation: the soft (end-to-end) mode needs 'paper', got 'rgbd'")
-        cloud = backproject(depth, camera)  # (B,H,W,3)
         up = None if up_cam is None else up_cam.to(cloud.dtype)
         g = torch.Generator(device=cloud.device).manual_seed(self.seed)  # the same planes on every run
         res = segment_tabletop(cloud, config=self.cfg, up=up, generator=g)
@@ -185,8 +185,8 @@ class TabletopSegmentation(nn.Module):
 
 class RGBDRecognition(nn.Module):
     """The RGB-D recognizer (:func:`~dkpos.recognition.load_rgbd_classifier`, or the checkpoint ``path``) on the
-    tabletop cluster: ``forward(mask (B,1,H,W), depth (B,1,H,W) m, camera, result, found (B,)) -> (Decision,
-    valid (B,))``, the support plane from the tabletop ``result``. Hard only."""
+    tabletop cluster: ``forward(mask (B,1,H,W), cloud (B,H,W,3) m, result, found (B,)) -> (Decision, valid
+    (B,))``, the support plane from the tabletop ``result``. Hard only."""
 
     def __init__(self, path: str | None = None):
         super().__init__()
@@ -196,8 +196,8 @@ class RGBDRecognition(nn.Module):
         if self.classifier.feature_set != "rgbd":
             raise ValueError(f"target.rgbd_classifier: {path!r} holds a {self.classifier.feature_set!r} classifier")
 
-    def forward(self, mask: Tensor, depth: Tensor, camera: KinectV1, result, found: Tensor):
-        cloud = backproject(depth, camera).to(torch.float64)
+    def forward(self, mask: Tensor, cloud: Tensor, result, found: Tensor):
+        cloud = cloud.to(torch.float64)
         plane = result.plane.to(torch.float64)
         up = torch.nan_to_num(plane[:, :3], nan=0.0)
         up = torch.where(found[:, None], up, torch.tensor([0.0, -1.0, 0.0], dtype=up.dtype, device=up.device))
@@ -338,13 +338,14 @@ class TargetStage(nn.Module):
         candidates = None
         if self.tabletop is not None:
             self.tabletop.soft = self.soft
-            mask, found, gray, candidates = self.tabletop(rgb, depth[:, :1], camera, up_cam)
+            cloud = backproject(depth[:, :1], camera)  # (B,H,W,3): the segmentation's and the recognizer's
+            mask, found, gray, candidates = self.tabletop(rgb, cloud, up_cam)
             weights = None
         else:
             mask, found, gray, weights = self.segmentation(rgb)
         features, feat_ok = shape_features(mask)
         if self.rgbd_recognition is not None:
-            out, ok3d = self.rgbd_recognition(mask, depth[:, :1], camera, candidates, found)
+            out, ok3d = self.rgbd_recognition(mask, cloud, candidates, found)
             logits, recognised = None, out.recognised & ok3d & found
         else:
             out, logits = self.recognition(features, feat_ok & found)
