@@ -149,8 +149,18 @@ def target_centroid(
             reading = fin
             g = torch.where(fin, g, torch.zeros_like(g))  # replaced before the arithmetic: no NaN in backward
     box, valid = bounding_box(mask)
-    rows = torch.arange(h, device=g.device)
-    cols = torch.arange(w, device=g.device)
+    # only the rows and columns of some sample's box take part: cut the images to their union (whole pixels
+    # only, so every sum below is the same as on the whole frame)
+    r0, r1, c0, c1 = 0, h, 0, w
+    if bool(valid.any()):
+        vb = box[valid]
+        r0, r1 = int(vb[:, 0].min()), int(vb[:, 1].max()) + 1
+        c0, c1 = int(vb[:, 2].min()), int(vb[:, 3].max()) + 1
+        g, mask = g[:, r0:r1, c0:c1], mask[..., r0:r1, c0:c1]
+        reading = None if reading is None else reading[:, r0:r1, c0:c1]
+        h, w = r1 - r0, c1 - c0
+    rows = torch.arange(r0, r1, device=g.device)
+    cols = torch.arange(c0, c1, device=g.device)
     in_r = (rows[None] >= box[:, 0:1]) & (rows[None] <= box[:, 1:2])
     in_c = (cols[None] >= box[:, 2:3]) & (cols[None] <= box[:, 3:4])
     inbox = (in_r[:, :, None] & in_c[:, None, :]) & valid[:, None, None]
