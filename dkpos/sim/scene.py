@@ -99,6 +99,11 @@ def place_camera(
     if bool((arg.abs() > 1).any()):
         raise ValueError("pixel: no camera tilt puts the point at that pixel from this eye")
     theta = torch.asin(arg) - torch.atan2(b, torch.ones_like(b))
+    # the other root, pi - asin(arg) - atan(b), is past 90 degrees whenever this one is
+    if bool((theta.abs() >= math.pi / 2).any()):
+        raise ValueError(
+            "pixel: the point is too steep below the eye to appear that high in the image (tilt >= 90 deg)"
+        )
     k = torch.cos(theta) - b * torch.sin(theta)
     psi = torch.atan2(w[..., 1], w[..., 0]) - torch.atan2(-a, k)
     ct, st, cp, sp = torch.cos(theta), torch.sin(theta), torch.cos(psi), torch.sin(psi)

@@ -4,7 +4,7 @@ import math
 
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from dkpos.geometry.camera import KinectV1
@@ -67,6 +67,19 @@ def test_paper_trajectory_approaches_and_stops_at_the_target(paper_scene):
 def test_place_camera_puts_the_point_at_the_pixel(ex, ey, ez, u, v):
     eye = torch.tensor([ex, ey, ez], dtype=torch.float64)
     point = torch.tensor([0.2, 0.0, 0.8], dtype=torch.float64)
+    # Closed form: a pixel ray (a, b, 1) of a camera without roll, tilted t below the horizon, points
+    # (b cos t + sin t) / n below it; over t in (-90, 90) deg that reaches sqrt(1 + b^2) / n for rows
+    # below the centre (b >= 0) and approaches 1 / n (t -> 90) for rows above it.
+    cam = KinectV1()
+    a, b = (u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy
+    n = math.sqrt(1 + a * a + b * b)
+    w = (point - eye) / (point - eye).norm()
+    steepest = math.sqrt(1 + b * b) / n if b >= 0 else 1 / n
+    assume(abs(-float(w[2]) - steepest) > 1e-6)
+    if -float(w[2]) > steepest:
+        with pytest.raises(ValueError, match="pixel"):
+            place_camera(eye, point, torch.tensor([u, v], dtype=torch.float64))
+        return
     T = place_camera(eye, point, torch.tensor([u, v], dtype=torch.float64))
     R = T[:3, :3]
     torch.testing.assert_close(R.T @ R, torch.eye(3, dtype=torch.float64), atol=1e-12, rtol=0)
