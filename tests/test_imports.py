@@ -95,6 +95,7 @@ LAZY_ALLOWED: dict[tuple[str, str], str] = {
     # dkpos evaluate: the recording readers
     ("dkpos/pipeline/commands_evaluate.py", "dkpos.io.cli"): "torch (dkpos.types)",
     ("dkpos/pipeline/commands_evaluate.py", "dkpos.io.api"): "torch",
+    ("dkpos/pipeline/commands_evaluate.py", "dkpos.viz.pipeline"): "matplotlib at figure time",
     ("dkpos/pipeline/commands_evaluate.py", "dkpos.types"): "torch (the class names of a recording's summary)",
     # dkpos train-classifier: the training data, the training and its figures
     ("dkpos/pipeline/commands_classifier.py", "dkpos.recognition.config"): "torch",

@@ -48,6 +48,7 @@ from dkpos.geometry.support import support_height
 from dkpos.geometry.tabletop import TabletopResult, TabletopStatus, segment_tabletop
 from dkpos.pipeline.config import TargetConfig
 from dkpos.pipeline.end_effector import frozen
+from dkpos.recognition import Classifier, load_rgbd_classifier
 from dkpos.vision import erode, segment_target, shape_features, soft_target_weights, target_centroid
 from dkpos.vision.config import SegmentConfig, VisionConfig
 from dkpos.vision.target import batch_box, preprocess_gray
@@ -190,8 +191,6 @@ class RGBDRecognition(nn.Module):
 
     def __init__(self, path: str | None = None):
         super().__init__()
-        from dkpos.recognition import Classifier, load_rgbd_classifier
-
         self.classifier = Classifier.load(path) if path else load_rgbd_classifier()
         if self.classifier.feature_set != "rgbd":
             raise ValueError(f"target.rgbd_classifier: {path!r} holds a {self.classifier.feature_set!r} classifier")

@@ -11,6 +11,8 @@ A positioning run (:mod:`dkpos.viz.pipeline`):
 - :func:`plot_approach`: the EEC approaching the TC in 3-D, true and estimated paths.
 - :func:`plot_errors`: EEC - TC per axis over the frames, against the permissible band.
 - :func:`plot_frames`: a row of RGB frames.
+- :func:`plot_target_candidates`: what the target stage saw: the candidates, the chosen one, why the others
+  were left out.
 
 Recognition (:mod:`dkpos.viz.recognition`, Figures 10 and 11):
 
@@ -33,7 +35,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # pragma: no cover
     from dkpos.viz.clouds import figure_tpc, plot_cloud, plot_mesh
-    from dkpos.viz.pipeline import plot_approach, plot_errors, plot_frames
+    from dkpos.viz.pipeline import plot_approach, plot_errors, plot_frames, plot_target_candidates
     from dkpos.viz.recognition import plot_confusion, plot_test_predictions, plot_training_mse
     from dkpos.viz.tracking import plot_tracking
 
@@ -45,6 +47,7 @@ _EXPORTS: dict[str, str] = {
     "plot_approach": "pipeline",
     "plot_errors": "pipeline",
     "plot_frames": "pipeline",
+    "plot_target_candidates": "pipeline",
     "plot_training_mse": "recognition",
     "plot_test_predictions": "recognition",
     "plot_confusion": "recognition",
@@ -58,6 +61,7 @@ __all__ = [
     "plot_approach",
     "plot_errors",
     "plot_frames",
+    "plot_target_candidates",
     "plot_training_mse",
     "plot_test_predictions",
     "plot_confusion",

@@ -8,6 +8,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from dkpos.geometry.tabletop import TabletopStatus
+from dkpos.types import TARGET_CLASSES
+
 __all__ = ["plot_approach", "plot_errors", "plot_frames", "plot_target_candidates"]
 
 
@@ -108,9 +111,6 @@ def plot_target_candidates(rgb, target, index: int = 0, title: str = "", figsize
         target: the :class:`~dkpos.pipeline.target.TargetEstimate` of the batch; ``index`` its sample.
     """
     from matplotlib.figure import Figure
-
-    from dkpos.geometry.tabletop import TabletopStatus
-    from dkpos.types import TARGET_CLASSES
 
     img = rgb.detach().to("cpu", torch.float64).permute(1, 2, 0).numpy()
     img = img if rgb.is_floating_point() else img / 255.0
