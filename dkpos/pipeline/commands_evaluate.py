@@ -100,7 +100,9 @@ def format_aggregate(agg: dict) -> str:
     lines = [
         f"scenes: {agg['scenes']}   success (true EEC vs true TC within {agg['permissible_mm']} mm): "
         f"{agg['successes']}/{agg['scenes']} = {100 * agg['success_rate']:.1f}%",
-        f"statuses: {agg['statuses']}   recognition: {100 * agg['recognition_rate']:.1f}%",
+        f"statuses: {agg['statuses']}   recognition: {100 * agg['recognition_rate']:.1f}% ("
+        + ", ".join(f"{c} {k}/{n}" for c, (k, n) in agg.get("recognition_by_class", {}).items() if n)
+        + ")",
     ]
     for key, name in (
         ("final_true_error_mm", "final |error|, true"),

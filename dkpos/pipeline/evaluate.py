@@ -27,6 +27,7 @@ from dkpos.pipeline.positioning import PipelineConfig, Status
 from dkpos.sim import Renderer, SceneBatch, sample_scenes
 from dkpos.sim.scene import scene_seed
 from dkpos.tracking import ParticleFilterConfig
+from dkpos.types import TARGET_CLASSES
 
 __all__ = [
     "EvaluationConfig",
@@ -75,6 +76,11 @@ class SceneBatches(torch.utils.data.Dataset):
         return torch.arange(start, min(start + self.batch_size, self.count))
 
 
+def _name(label: int) -> str | None:
+    """A class index's name (:data:`~dkpos.types.TARGET_CLASSES`); None for -1 (no target, not recognised)."""
+    return TARGET_CLASSES[label] if 0 <= label < len(TARGET_CLASSES) else None
+
+
 def evaluate_batch(pipeline, renderer, indices: Tensor, cfg: EvaluationConfig) -> list[dict]:
     """Closed-loop positioning of the scenes ``indices``; one result dict per scene."""
     from dkpos.pipeline.loop import run_closed_loop
@@ -93,8 +99,8 @@ def evaluate_batch(pipeline, renderer, indices: Tensor, cfg: EvaluationConfig) -
                 "index": i,
                 "success": bool(res.success[j]),
                 "status": Status(int(out.status[j])).name.lower(),
-                "true_class": int(res.true_class[j]),
-                "predicted_class": int(out.target_label[j]),
+                "true_class": _name(int(res.true_class[j])),
+                "predicted_class": _name(int(out.target_label[j])),
                 "frames": int(res.q.shape[1]),
                 "positioned_frame": int(out.positioned_frame[j]),
                 "final_true_error_m": res.final_true_error[j].tolist(),
@@ -191,7 +197,9 @@ def merge_rank_files(folder: Path) -> list[dict]:
 
 
 def aggregate(rows: list[dict], permissible_mm) -> dict:
-    """Success rate, error distribution (mean, 95th percentile, max per axis, mm), throughput."""
+    """Success rate, statuses, recognition (overall and ``recognition_by_class``: class name -> [scenes whose
+    target was recognised as that class, scenes of it]), error distribution (mean, 95th percentile, max per
+    axis, mm), throughput."""
     import numpy as np
 
     n = len(rows)
@@ -203,6 +211,10 @@ def aggregate(rows: list[dict], permissible_mm) -> dict:
     for r in rows:
         statuses[r["status"]] = statuses.get(r["status"], 0) + 1
     cls_ok = np.array([r["true_class"] == r["predicted_class"] for r in rows])
+    by_class = {c: [0, 0] for c in TARGET_CLASSES}  # class -> [recognised as it, scenes]
+    for r, ok in zip(rows, cls_ok):
+        by_class[r["true_class"]][0] += int(ok)
+        by_class[r["true_class"]][1] += 1
     walls = {}
     for r in rows:
         walls[r["batch_wall_s"], r["batch_frames"]] = None
@@ -225,6 +237,7 @@ def aggregate(rows: list[dict], permissible_mm) -> dict:
         "successes": int(success.sum()),
         "statuses": statuses,
         "recognition_rate": float(cls_ok.mean()) if n else 0.0,
+        "recognition_by_class": by_class,
         "permissible_mm": list(permissible_mm),
         "final_true_error_mm": stats(err),
         "final_estimated_error_mm": stats(est),

@@ -6,6 +6,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from dkpos.pipeline.commands_evaluate import format_aggregate
 from dkpos.pipeline.evaluate import SceneBatches, aggregate, merge_rank_files, scene_seed
 
 
@@ -28,8 +29,8 @@ def _row(i, ok, err):
         "index": i,
         "success": ok,
         "status": "positioned" if ok else "not_converged",
-        "true_class": 0,
-        "predicted_class": 0 if ok else 1,
+        "true_class": "cylinder",
+        "predicted_class": "cylinder" if ok else "box",
         "frames": 20,
         "positioned_frame": 10,
         "final_true_error_m": err,
@@ -47,6 +48,8 @@ def test_aggregate_statistics():
     assert agg["final_true_error_mm"]["max"] == [30.0, 2.0, 10.0]
     assert agg["final_true_error_mm"]["mean"] == [15.5, 1.0, 6.5]
     assert agg["recognition_rate"] == 0.5
+    assert agg["recognition_by_class"] == {"cylinder": [1, 2], "box": [0, 0], "sphere": [0, 0]}
+    assert "cylinder 1/2)" in format_aggregate(agg)
     assert agg["statuses"] == {"positioned": 1, "not_converged": 1}
     assert agg["frames_per_second"] == 20.0
 
