@@ -254,6 +254,13 @@ class TargetLocalisation(nn.Module):
         z = _target_depth(depth, mask, margin=cfg.mask_erode_px + 1)
         cloud = backproject(z, camera)
         inner = erode(mask, 2 * cfg.mask_erode_px + 1) if cfg.mask_erode_px > 0 else mask
+        if not self.outlier_removal and depth.shape[1] > 1:
+            # the RGB-D cluster was judged on the first frame's depth: a pixel whose median over the frames
+            # jumped off it (a silhouette pixel that read the target once and the background after) left the
+            # cluster, by the clustering's own depth-jump rule; no outlier removal would catch it otherwise
+            z0 = depth[:, :1]
+            tol = torch.clamp_min(cfg.tabletop.jump_rel * z0, cfg.tabletop.jump_abs_m)
+            inner = inner & ((z - z0).abs() <= tol)
         points, valid = target_cloud(cloud, inner)
         plausible = torch.ones(points.shape[0], dtype=torch.bool, device=points.device)
         if self.outlier_removal:

@@ -161,3 +161,32 @@ def test_the_candidates_figure_names_every_candidate_and_why_it_was_left_out(tmp
     assert "target = candidate" in ax.get_title() and "pcl" in ax.get_title()
     fig.savefig(tmp_path / "c.png")
     assert (tmp_path / "c.png").stat().st_size > 10_000
+
+
+def test_a_cluster_pixel_whose_median_depth_jumps_to_the_background_leaves_the_target_cloud():
+    """The RGB-D cluster is judged on the first frame; the cloud is the median over K frames. A silhouette pixel
+    that read the target in the first frame and the background after would land 30 cm behind the target (it
+    pulled a box's fitted footprint 6 cm long in one simulated scene): it is left out by the clustering's own
+    depth-jump rule, and the surface centroid is the plate's (closed form: the plate's pixels back-projected)."""
+    from dkpos.geometry.camera import KinectV1
+    from dkpos.pipeline.target import TargetLocalisation
+
+    cam = KinectV1()
+    K, H, W = 5, cam.height, cam.width
+    depth = torch.full((1, K, H, W), 1.3)
+    plate = torch.zeros(H, W, dtype=torch.bool)
+    plate[200:260, 300:340] = True
+    depth[0, :, plate] = 1.0
+    ring = torch.zeros(H, W, dtype=torch.bool)
+    ring[197:263, 297:343] = True
+    ring &= ~plate
+    depth[0, 0, ring] = 1.0  # read the target once, the background in the other four frames
+    mask = (plate | ring)[None, None]
+    cfg = replace(PipelineConfig().target, segmentation="rgbd", centroid="surface", mask_erode_px=1)
+    loc = TargetLocalisation(cfg)(mask, depth, cam, torch.tensor([1]), None)
+    # the 1 px the stage drops at the rim is the ring's; the cloud is exactly the plate's pixels (in raster
+    # order); the centroid of the half the simplification keeps lies within a millimetre of theirs
+    expected = backproject(depth[:, :1].double(), cam)[0][plate]
+    assert int(loc["valid"].sum()) == int(plate.sum())
+    torch.testing.assert_close(loc["points"][0][loc["valid"][0]].double(), expected, rtol=0, atol=1e-6)
+    assert float((loc["surface"][0].double() - expected.mean(0)).norm()) < 1e-3
