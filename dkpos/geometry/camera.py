@@ -331,10 +331,10 @@ def backproject(depth: Tensor, camera: KinectV1 = KinectV1()) -> Tensor:
         torch.arange(W, dtype=depth.dtype, device=depth.device),
         indexing="ij",
     )
-    z = depth[:, 0]
-    x = (u - camera.cx) / camera.fx * z
-    y = (v - camera.cy) / camera.fy * z
-    return torch.stack([x, y, z], dim=-1)
+    # each pixel's ray (x/z, y/z, 1) times its depth: one pass that writes the (B,H,W,3) cloud, with the same
+    # roundings as (u - cx) / fx * z
+    ray = torch.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, torch.ones_like(u)], dim=-1)
+    return depth[:, 0, :, :, None] * ray
 
 
 def depth_step(depth: Tensor, model: DepthModel | KinectV1 = DepthModel()) -> Tensor:
