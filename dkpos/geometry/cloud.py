@@ -441,14 +441,22 @@ def target_cloud(cloud: Tensor, mask: Tensor, max_points: int | None = None) -> 
     check_same_device("cloud", cloud, mask=mask)
     if max_points is not None:
         max_points = check_int("max_points", max_points, low=1)
-    sel = mask[:, 0] & torch.isfinite(cloud).all(-1)
+    if H * W == 0:  # no pixel: one padding row per sample
+        return cloud.new_zeros((B, 1, 3)), torch.zeros((B, 1), dtype=torch.bool, device=cloud.device)
+    # the rows and columns some sample's region touches, so the finiteness test and the packing read the
+    # regions' union box, not whole frames; raster order inside the box is the frame's raster order
+    m = mask[:, 0]
+    rows, cols = m.any(2).any(0).nonzero(), m.any(1).any(0).nonzero()
+    if rows.numel():
+        r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+        cloud, m = cloud[:, r0:r1, c0:c1], m[:, r0:r1, c0:c1]
+        H, W = r1 - r0, c1 - c0
+    sel = m & torch.isfinite(cloud).all(-1)
     flat = sel.reshape(B, H * W)
     counts = flat.sum(1)
-    n = max(int(counts.max()) if B and H * W else 0, 1)
+    n = max(int(counts.max()) if B else 0, 1)
     if max_points is not None:
         n = min(n, max_points)
-    if H * W == 0:  # no pixel: one padding row per sample
-        return cloud.new_zeros((B, n, 3)), torch.zeros((B, n), dtype=torch.bool, device=cloud.device)
     # each selected pixel's slot is its rank in its row's raster order (nonzero walks rows in that order): a
     # linear pass, where sorting every pixel of the frame to move the selected ones first cost most of the time
     b, idx = flat.nonzero(as_tuple=True)
