@@ -49,7 +49,8 @@ rgbd:                                        # ours: the default recognizer (tra
   sizes: [21, 32, 16, 3]                     # 21 RGB-D features (dkpos.recognition.features3d), 32 and 16 hidden, 3 classes
   transfer: [tansig, tansig, purelin]        # two tansig hidden layers, a linear output per class (one-hot coding)
   method: adam                               # adam (full batch, MSE, cosine-annealed lr) or traingdx (optim.* above);
-                                             #   seeds 0-4 adam: 99.67% held out, 99.51% fresh; traingdx (0-2): 99.75%, 99.42%
+                                             #   realistic sensor, seeds 0-4 adam: 98.92% held out (min 98.75%), 98.19% fresh
+                                             #   (min 97.95%; cylinders 97.7%, boxes 97.5%, spheres 99.4%); clean sensor: 99.67%, 99.51%
   lr: 0.01                                   # Adam's initial learning rate
   lr_final: 2.0e-4                           # Adam's learning rate at the last epoch
   epochs: 3000                               # Adam epochs (traingdx: optim.epochs)

@@ -156,9 +156,9 @@ class RGBDConfig:
         default_factory=lambda: ["tansig", "tansig", "purelin"]
     )
     # ours: "adam" (full batch, MSE on the one-hot codes, cosine-annealed learning rate) or "traingdx" (the paper's
-    # optimizer with its settings, optim.*). Measured on the default views: adam (seeds 0-4) 99.67% held out
-    # (min 99.50%), 99.51% on fresh objects (min 99.40%), ~30 s a seed; traingdx (seeds 0-2) 99.75% held out,
-    # 99.42% fresh (min 99.35%), ~105 s a seed
+    # optimizer with its settings, optim.*). Measured on the default views through the realistic sensor: adam
+    # (seeds 0-4) 98.92% held out (min 98.75%), 98.19% on fresh objects (min 97.95%), ~25 s a seed. With the
+    # clean sensor it was 99.67% / 99.51% (adam), 99.75% / 99.42% (traingdx, seeds 0-2, ~105 s a seed)
     method: Literal["adam", "traingdx"] = "adam"
     lr: Positive = 0.01  # ours: Adam's initial learning rate
     lr_final: Positive = 2.0e-4  # ours: Adam's learning rate at the last epoch (cosine schedule)

@@ -7,6 +7,13 @@ feature is a function of the object's shape and of how much of it is seen, not o
 moving the camera about its centre (pan, tilt, roll: a rigid rotation of the cloud together with the
 plane) leaves them unchanged up to sampling, and none depends on pixel coordinates.
 
+The depth features read the cluster less its **flying points** (:func:`flying_points`): the pixels that
+read another surface's depth, as the band of a target beside a nearer occluder does where the Kinect's
+correlation window lets the occluder win (and the mixed pixel past it). They are found by their depth
+alone (over 4% of the depth off the median of their 7x7 window, three passes), not by the mask; one of
+them, tens of centimetres off, moves an extreme, a fit and an RMS residual far more than the sensor's
+noise, and a cluster from a mask keeps them. The silhouette features read the mask as it is.
+
 Features, in order:
 
 - **extents** (m): ``height`` (the cluster's top above the support, 99th percentile of the heights),
@@ -52,7 +59,7 @@ from dkpos._checks import check_finite, check_floating, check_int, check_same_de
 from dkpos.geometry.fitting import fit_box, fit_cylinder, fit_sphere, masked_quantile
 from dkpos.vision.shape import region_properties
 
-__all__ = ["RGBD_FEATURE_NAMES", "FEATURE_SETS", "organized_normals", "rgbd_features", "normal_step"]
+__all__ = ["RGBD_FEATURE_NAMES", "FEATURE_SETS", "organized_normals", "rgbd_features", "normal_step", "flying_points"]
 
 RGBD_FEATURE_NAMES: tuple[str, ...] = (
     "height",
@@ -82,6 +89,7 @@ RGBD_FEATURE_NAMES: tuple[str, ...] = (
 FEATURE_SETS: dict[str, tuple[str, ...]] = {"rgbd": RGBD_FEATURE_NAMES}
 
 _MIN_POINTS = 20  # fewer valid points: no features (a few pixels of depth say nothing of a shape)
+_FLYING_RADIUS, _FLYING_TOL, _FLYING_PASSES = 3, 0.04, 3  # flying points: 7x7 median depth, 4% of it, 3 passes
 _STAT_PIXELS = 1024  # the normals', curvatures' and noise statistics are taken at up to this many pixels
 _TOP_COS, _SIDE_COS = math.cos(math.radians(26.0)), math.sin(math.radians(17.0))
 _SLANT_LO, _SLANT_HI = math.cos(math.radians(69.0)), math.cos(math.radians(31.0))
@@ -338,6 +346,53 @@ def _crop(cloud: Tensor, mask: Tensor, margin: int) -> tuple[Tensor, Tensor]:
     return c, m
 
 
+def _local_median_ok(z: Tensor, sel: Tensor, radius: int, tol: float) -> Tensor:
+    """``(B,H,W)`` bool: the ``sel`` pixels whose depth ``z (B,H,W)`` lies within ``tol`` times the median depth
+    of the ``sel`` pixels of their ``(2 radius + 1)^2`` window (themselves included); False elsewhere."""
+    B, H, W = z.shape
+    b, v, u = sel.nonzero(as_tuple=True)
+    out = torch.zeros_like(sel)
+    if b.numel() == 0:
+        return out
+    zz = torch.where(sel, z, torch.full_like(z, math.nan))
+    pad = torch.nn.functional.pad(zz, (radius, radius, radius, radius), value=math.nan)
+    k = 2 * radius + 1
+    dv = torch.arange(k, device=z.device).repeat_interleave(k)
+    du = torch.arange(k, device=z.device).repeat(k)
+    win = pad[b[:, None], v[:, None] + dv[None], u[:, None] + du[None]]  # (K, k*k): only the selected pixels
+    med = torch.nanmedian(win, dim=-1).values
+    out[b, v, u] = (z[b, v, u] - med).abs() <= tol * med
+    return out
+
+
+def flying_points(cloud: Tensor, valid: Tensor, passes: int = _FLYING_PASSES) -> Tensor:
+    """The ``valid`` pixels of an organized cloud that read another surface's depth: ``(B,H,W)`` bool.
+
+    At a depth edge the Kinect's correlation window lets the nearer surface win, so a band of 1-3 pixels of
+    a target next to a nearer occluder (and the mixed pixels beyond it) reads the occluder's depth, tens of
+    centimetres off the target's surface; a cluster taken from a mask keeps them, and a single one of them
+    moves an extreme, a fit or an RMS residual far more than the sensor's noise does. A pixel is flying
+    where its depth is farther than 4% of the median depth of the remaining valid pixels of its 7x7 window
+    from that median (a surface's own depth changes by well under 4% over 3 pixels, short of grazing,
+    where the readings are lost; an occluder is at least 15% nearer, a mixed pixel half that); ``passes``
+    times, each on what the last left (a clump of flying points can hold its own median once).
+
+    Args:
+        cloud: ``(B,H,W,3)`` camera-frame points (m); NaN where there is no reading.
+        valid: ``(B,H,W)`` bool, the cluster's pixels.
+        passes: int >= 1.
+    """
+    check_shape("cloud", cloud, ["B", "H", "W", 3], expected="(B,H,W,3)")
+    B, H, W, _ = cloud.shape
+    check_shape("valid", valid, [B, H, W], expected=f"({B},{H},{W})")
+    passes = check_int("passes", passes, low=1)
+    keep = valid & torch.isfinite(cloud).all(-1)
+    z = torch.where(keep, cloud[..., 2], torch.zeros_like(cloud[..., 2]))
+    for _ in range(passes):
+        keep = keep & _local_median_ok(z, keep, _FLYING_RADIUS, _FLYING_TOL)
+    return valid & torch.isfinite(cloud).all(-1) & ~keep
+
+
 def _check_plane(up: Tensor, support: Tensor | None, B: int, ref: Tensor) -> tuple[Tensor, Tensor]:
     check_same_device("cloud", ref, up=up)
     up = up.to(ref.dtype)
@@ -365,7 +420,8 @@ def rgbd_features(
     Args:
         cloud: ``(B,H,W,3)`` organized camera-frame cloud (m), NaN where there is no reading; a crop
             of a frame works as well as the frame (only the masked pixels and their neighbours are read).
-        mask: ``(B,1,H,W)`` bool, the target's cluster (its pixels without a reading are skipped).
+        mask: ``(B,1,H,W)`` bool, the target's cluster (its pixels without a reading and its flying points,
+            :func:`flying_points`, are skipped by the depth features).
         up: ``(3,)`` or ``(B,3)`` the support plane's normal in the camera frame (pointing up, away
             from the table; need not be unit length).
         support: ``(B,)`` the plane's height along the unit ``up`` (m; the plane is ``up . p = support``);
@@ -391,6 +447,7 @@ def rgbd_features(
     props = region_properties(m[:, None], largest=False)
     steps = normal_step(torch.minimum(props.rect_length, props.rect_width))
     sel = m & torch.isfinite(cloud).all(-1)
+    sel = sel & ~flying_points(cloud, sel)  # every depth feature reads the cluster less its flying points
     p = torch.where(sel[..., None], cloud, torch.zeros_like(cloud))
     px = _Pixels(sel, steps)
     packed, selv = _pack(p[px.b, px.v, px.u], px.b, B)  # (B,K,3): the cluster's points, sample by sample

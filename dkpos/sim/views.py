@@ -233,7 +233,8 @@ class RGBDViewConfig:
         carton_fraction: share of the boxes that are milk cartons (a square footprint, tall).
         sphere_radius_m: balls.
         occluder_prob: chance of an occluder (a capsule, like an arm link) between camera and object.
-        max_occluded: the most of the object's silhouette an occluder may hide (share; else it is left out).
+        max_occluded: the most of the object's silhouette an occluder may take the depth of, hiding it or
+            casting its projector shadow on it (share; else it is left out).
         bottom_cut_m: the cluster loses its points up to a random height in this range above the table
             (a plane segmentation takes them for the table).
         plane_noise_deg, plane_noise_m: error of the support plane handed to the features (its
@@ -472,7 +473,8 @@ def render_rgbd_views(
     pixels with a reading, above the bottom cut), ``up (B,3)`` and ``support (B,)`` the table plane as
     a plane segmentation would hand it over (with the configured error; ``up_true``, ``support_true``
     exact), ``label``, ``index (B,)``, ``origin (B,2)`` (the window's top-left pixel (u, v)) and
-    ``occluded (B,)`` (the share of the object's silhouette the occluder hides).
+    ``occluded (B,)`` (the share of the object's silhouette whose depth the occluder takes: hidden by it or
+    in its projector shadow).
     """
     camera = camera if camera is not None else KinectV1()
     sensor = sensor if sensor is not None else SensorModel()
@@ -499,6 +501,14 @@ def render_rgbd_views(
     inf = torch.full_like(t_occ, math.inf)
     full = inside & (t_obj < t_tab)
     seen = full & (t_obj < t_occ)
+    # the occluder takes the object's depth where it hides it and where its projector shadow falls on it (a
+    # near occluder's shadow, f b (1/z_occ - 1/z_obj) pixels wide, can cover a far object whole): both count
+    # against max_occluded; t is the depth along z (the rays have unit z)
+    if sensor.projector_shadow:
+        z_bare = torch.where(inside, torch.minimum(t_obj, t_tab), inf).reshape(B, S, S)
+        z_occ = torch.minimum(z_bare, torch.where(inside, t_occ, inf).reshape(B, S, S))
+        cast = (sensor.shadow_mask(z_occ, camera) & ~sensor.shadow_mask(z_bare, camera)).reshape(B, -1)
+        seen = seen & ~cast
     hidden = 1 - seen.sum(1) / full.sum(1).clamp_min(1)
     use_occ = q["occluder"] & (hidden <= q["max_occluded"])
     t_occ = torch.where(use_occ[:, None], t_occ, inf)
@@ -512,7 +522,7 @@ def render_rgbd_views(
         which == 0, int(Instance.TARGET), torch.where(which == 1, int(Instance.TABLE), int(Instance.ARM))
     )
     inst = torch.where(hit, inst, int(Instance.NONE))
-    occluded = torch.where(use_occ, 1 - (inst == int(Instance.TARGET)).sum(1) / full.sum(1).clamp_min(1), 0.0)
+    occluded = torch.where(use_occ, hidden, 0.0)
     # shading (object frame): albedo with its texture, Lambert with ambient light
     pt = o + torch.where(hit, z, torch.zeros_like(z))[..., None] * d
     tex = q["texture"][:, None]

@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from dkpos.recognition.features3d import RGBD_FEATURE_NAMES, normal_step, organized_normals, rgbd_features
+from dkpos.recognition.features3d import (
+    RGBD_FEATURE_NAMES,
+    flying_points,
+    normal_step,
+    organized_normals,
+    rgbd_features,
+)
 
 N, FOCAL, C0 = 96, 500.0, 47.5
 IDX = {n: i for i, n in enumerate(RGBD_FEATURE_NAMES)}
@@ -141,6 +147,56 @@ def test_a_turned_box_seen_from_above():
     # horizontal median at about half a cylinder's 1
     assert abs(f["curvature_horizontal"]) < 0.65 and abs(f["curvature_vertical"]) < 0.1
     assert f["top_fraction"] > 0.03 and f["slanted_fraction"] < 0.15
+
+
+def occluder_band(cloud, mask, width=2, every=1):
+    """The cloud with the first ``width`` cluster pixels of every ``every``-th row reading a nearer occluder's
+    depth (70% of the object's, as where the Kinect's correlation window lets the occluder win), and the
+    first pixel after them a mixed one (halfway); and those pixels ``(1,N,N)``."""
+    m = mask[0, 0]
+    rank = m.to(torch.int64).cumsum(1)  # 1 at each row's first cluster pixel
+    rows = (torch.arange(N) % every == 0)[:, None]
+    band = m & rows & (rank <= width)
+    mixed = m & rows & (rank == width + 1)
+    scale = torch.where(band, 0.7, torch.where(mixed, 0.85, 1.0))
+    return cloud * scale[None, ..., None], (band | mixed)[None]
+
+
+@pytest.mark.parametrize(
+    "kind,size", [("sphere", (0.05,)), ("cylinder", (0.06, 0.06, 0.15)), ("box", (0.08, 0.05, 0.12))]
+)
+def test_flying_points_are_the_pixels_that_read_an_occluders_depth(kind, size):
+    cloud, mask, _, _ = cast(kind, size, down=25.0, yaw=30.0)
+    assert not bool(flying_points(cloud, mask[:, 0]).any())  # exact surfaces: none, up to the limbs
+    # the sensor's band: 1-2 pixels of the occluder's depth (its 1 px widening, jittered) and a mixed pixel
+    for width, every in ((1, 1), (2, 1), (2, 3)):
+        dirty, band = occluder_band(cloud, mask, width=width, every=every)
+        assert torch.equal(flying_points(dirty, mask[:, 0]), band)
+    # what it cannot be: a band as wide as half the 7x7 window holds the median (it reads as a surface)
+    dirty, band = occluder_band(cloud, mask, width=3)
+    assert int((flying_points(dirty, mask[:, 0]) & band).sum()) < 0.5 * int(band.sum())
+
+
+def test_the_features_of_a_cluster_with_flying_points_are_those_of_the_object():
+    # the closed forms of the clean objects hold with a band of an occluder's depth along one side
+    cloud, mask, up, support = cast("sphere", (0.05,), down=25.0)
+    dirty, band = occluder_band(cloud, mask)
+    f = dict(zip(RGBD_FEATURE_NAMES, rgbd_features(dirty, mask, up, support)[0][0].tolist()))
+    assert int(band.sum()) > 100
+    assert f["sphere_rms"] < 1e-4 and f["sphere_rest"] == pytest.approx(1.0, abs=1e-4)
+    assert f["cylinder_rms"] > 0.02 and f["box_rms"] > 0.02
+    assert f["height"] == pytest.approx(0.10, abs=2e-3)  # the ball's top, 2r above the table
+    cloud, mask, up, support = cast("cylinder", (0.06, 0.06, 0.15), down=30.0)
+    dirty, _ = occluder_band(cloud, mask)
+    f = dict(zip(RGBD_FEATURE_NAMES, rgbd_features(dirty, mask, up, support)[0][0].tolist()))
+    assert f["height"] == pytest.approx(0.15, abs=1e-7)
+    # the fitted radius is exact; the footprint's width it is read against lost the band's 3 pixels
+    assert f["cylinder_rms"] < 1e-4 and f["cylinder_radius"] == pytest.approx(1.0, abs=0.2)
+    cloud, mask, up, support = cast("box", (0.08, 0.05, 0.12), down=25.0, yaw=30.0)
+    dirty, _ = occluder_band(cloud, mask)
+    f = dict(zip(RGBD_FEATURE_NAMES, rgbd_features(dirty, mask, up, support)[0][0].tolist()))
+    assert f["height"] == pytest.approx(0.12, abs=1e-7)
+    assert f["box_rms"] < 5e-3 and f["cylinder_rms"] > 5 * f["box_rms"]
 
 
 def test_extents_are_the_trimmed_extents_of_the_points():

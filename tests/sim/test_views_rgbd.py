@@ -149,3 +149,23 @@ def test_bottles_have_a_neck_and_cartons_are_tall():
         assert float(h.max()) <= float(p["size"][i, 2]) + step
     cartons = (p["label"] == 1) & (p["kind"] == 1)
     assert bool((p["size"][cartons, 2] >= 0.15).all()) and bool((p["size"][cartons, 0] <= 0.1).all())
+
+
+def test_an_occluders_projector_shadow_counts_against_max_occluded():
+    # views 832 and 139 of seed 3000: a capsule near the camera, beside the line of sight (it hides nothing in
+    # colour), whose projector shadow, f b (1/z_occ - 1/z_obj) ~ 30 px wide, falls on the whole of a small far ball
+    p = sample_rgbd_views(2000, seed=3000)
+    idx = torch.tensor([832, 139])
+    assert bool(p["occluder"][idx].all()) and bool((p["label"][idx] == 2).all())
+    bare = {**p, "occluder": torch.zeros_like(p["occluder"])}
+    side = int(p["window"][idx].max())
+    out = render_rgbd_views(p, idx, side, 3000, CAM)
+    free = render_rgbd_views(bare, idx, side, 3000, CAM)
+    n_out, n_free = out["mask"].sum((1, 2, 3)), free["mask"].sum((1, 2, 3))
+    assert bool((n_free > 100).all())
+    # the occluder may take the depth of at most max_occluded of the object (here it is left out)
+    assert bool((n_out >= (1 - RGBDViewConfig().max_occluded) * n_free).all())
+    assert float(out["occluded"].max()) <= RGBDViewConfig().max_occluded + 1e-9
+    # with the shadow off the occluder is kept (it hides nothing), and takes nothing
+    flat = render_rgbd_views(p, idx, side, 3000, CAM, replace(SensorModel(), projector_shadow=False))
+    assert bool((flat["ground_truth"]["instance"] == int(Instance.ARM)).any())
