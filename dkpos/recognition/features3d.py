@@ -346,12 +346,38 @@ def _crop(cloud: Tensor, mask: Tensor, margin: int) -> tuple[Tensor, Tensor]:
     return c, m
 
 
+def _window_extremes(z: Tensor, sel: Tensor, radius: int) -> tuple[Tensor, Tensor]:
+    """Smallest and largest ``z (B,H,W)`` among the ``sel`` pixels of each pixel's ``(2 radius + 1)^2`` window
+    (``+inf`` / ``-inf`` where it holds none): separable running extremes by shifted copies."""
+    lo = torch.where(sel, z, torch.full_like(z, math.inf))
+    hi = torch.where(sel, z, torch.full_like(z, -math.inf))
+    for dim in (1, 2):
+        n = z.shape[dim]
+        pad = [0, 0, 0, 0]
+        pad[2 * (2 - dim) : 2 * (2 - dim) + 2] = [radius, radius]
+        plo = torch.nn.functional.pad(lo, pad, value=math.inf)
+        phi = torch.nn.functional.pad(hi, pad, value=-math.inf)
+        lo, hi = plo.narrow(dim, 0, n), phi.narrow(dim, 0, n)
+        for k in range(1, 2 * radius + 1):
+            lo = torch.minimum(lo, plo.narrow(dim, k, n))
+            hi = torch.maximum(hi, phi.narrow(dim, k, n))
+    return lo, hi
+
+
 def _local_median_ok(z: Tensor, sel: Tensor, radius: int, tol: float) -> Tensor:
     """``(B,H,W)`` bool: the ``sel`` pixels whose depth ``z (B,H,W)`` lies within ``tol`` times the median depth
-    of the ``sel`` pixels of their ``(2 radius + 1)^2`` window (themselves included); False elsewhere."""
-    B, H, W = z.shape
-    b, v, u = sel.nonzero(as_tuple=True)
-    out = torch.zeros_like(sel)
+    of the ``sel`` pixels of their ``(2 radius + 1)^2`` window (themselves included); False elsewhere.
+
+    Certified shortcut: where every ``sel`` depth of the window lies within ``a z`` of the pixel's own ``z``,
+    ``a = tol / (1 + tol)``, so does the median ``m``, and ``|z - m| <= a z <= tol m``: the pixel passes without
+    its median (``a`` is taken 1% smaller, so that rounding cannot move a pixel across the bound). Only the
+    others (near depth edges) gather their window and take the median.
+    """
+    lo, hi = _window_extremes(z, sel, radius)
+    a = 0.99 * tol / (1 + tol)
+    sure = sel & (hi <= z * (1 + a)) & (lo >= z * (1 - a))
+    out = sure.clone()
+    b, v, u = (sel & ~sure).nonzero(as_tuple=True)
     if b.numel() == 0:
         return out
     zz = torch.where(sel, z, torch.full_like(z, math.nan))
@@ -372,7 +398,8 @@ def flying_points(cloud: Tensor, valid: Tensor, passes: int = _FLYING_PASSES) ->
     a target next to a nearer occluder (and the mixed pixels beyond it) reads the occluder's depth, tens of
     centimetres off the target's surface; a cluster taken from a mask keeps them, and a single one of them
     moves an extreme, a fit or an RMS residual far more than the sensor's noise does. A pixel is flying
-    where its depth is farther than 4% of the median depth of the remaining valid pixels of its 7x7 window
+    where its depth is farther than 4% of the median depth (the lower middle value of an even count) of the
+    remaining valid pixels of its 7x7 window
     from that median (a surface's own depth changes by well under 4% over 3 pixels, short of grazing,
     where the readings are lost; an occluder is at least 15% nearer, a mixed pixel half that); ``passes``
     times, each on what the last left (a clump of flying points can hold its own median once).

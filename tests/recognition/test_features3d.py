@@ -271,3 +271,36 @@ def test_bad_input_is_refused():
 
 def test_normal_step_grows_with_the_width():
     assert normal_step(torch.tensor([3.0, 14.0, 26.0, 400.0])).tolist() == [1, 1, 3, 8]
+
+
+def _flying_reference(z, valid, radius=3, tol=0.04, passes=3):
+    """NumPy, pixel by pixel: ``passes`` times, keep the kept pixels within ``tol`` of their window's median."""
+    keep = valid & np.isfinite(z)
+    B, H, W = z.shape
+    for _ in range(passes):
+        nxt = keep.copy()
+        for b, v, u in zip(*np.nonzero(keep)):
+            win = z[b, max(v - radius, 0) : v + radius + 1, max(u - radius, 0) : u + radius + 1]
+            ok = keep[b, max(v - radius, 0) : v + radius + 1, max(u - radius, 0) : u + radius + 1]
+            vals = np.sort(win[ok])
+            m = vals[(len(vals) - 1) // 2]  # torch's median: the lower middle value of an even count
+            nxt[b, v, u] = abs(z[b, v, u] - m) <= tol * m
+        keep = nxt
+    return valid & np.isfinite(z) & ~keep
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_flying_points_equal_a_pixel_by_pixel_median_reference(seed):
+    """The certified shortcut (a pixel whose whole window lies within a 4%-derived band passes without its median)
+    leaves the result of the plain rule unchanged: depth edges, steps of every size around the 4% bound, holes."""
+    rng = np.random.default_rng(seed)
+    B, H, W = 2, 24, 30
+    z = 1.0 + 0.01 * rng.normal(size=(B, H, W))
+    z[:, :, 12:] *= 1.0 + rng.choice([0.02, 0.038, 0.04, 0.042, 0.3])  # a step near, at and past the bound
+    odd = rng.random((B, H, W)) < 0.08  # isolated readings 0-15% off their surface, on both sides of the bound
+    z[odd] *= 1.0 + rng.uniform(-0.15, 0.15, int(odd.sum()))
+    z[rng.random((B, H, W)) < 0.1] = np.nan
+    valid = rng.random((B, H, W)) < 0.9
+    cloud = torch.tensor(np.stack([np.zeros_like(z), np.zeros_like(z), z], -1))
+    got = flying_points(cloud, torch.tensor(valid))
+    np.testing.assert_array_equal(got.numpy(), _flying_reference(z, valid))
