@@ -196,11 +196,10 @@ class RGBDRecognition(nn.Module):
             raise ValueError(f"target.rgbd_classifier: {path!r} holds a {self.classifier.feature_set!r} classifier")
 
     def forward(self, mask: Tensor, cloud: Tensor, result, found: Tensor):
-        cloud = cloud.to(torch.float64)
         plane = result.plane.to(torch.float64)
         up = torch.nan_to_num(plane[:, :3], nan=0.0)
         up = torch.where(found[:, None], up, torch.tensor([0.0, -1.0, 0.0], dtype=up.dtype, device=up.device))
-        features, valid = self.classifier.extract_features(mask, cloud, up, -plane[:, 3])
+        features, valid = self.classifier.extract_features(mask, cloud, up, -plane[:, 3], dtype=torch.float64)
         valid = valid & found
         return self.classifier.classify(features, valid), valid
 

@@ -240,7 +240,12 @@ class Classifier(nn.Module):
 
     @torch.no_grad()
     def extract_features(
-        self, mask: Tensor, cloud: Tensor | None = None, up: Tensor | None = None, support: Tensor | None = None
+        self,
+        mask: Tensor,
+        cloud: Tensor | None = None,
+        up: Tensor | None = None,
+        support: Tensor | None = None,
+        dtype: torch.dtype | None = None,
     ) -> tuple[Tensor, Tensor]:
         """The features this classifier's net reads (its :attr:`feature_set`), of target clusters.
 
@@ -250,6 +255,8 @@ class Classifier(nn.Module):
                 pixels; needed by the ``"rgbd"`` set, ignored by ``"paper"``.
             up: ``(3,)`` or ``(B,3)`` the support plane's upward normal in the camera frame (``"rgbd"``).
             support: ``(B,)`` the plane's height along the unit ``up`` (m), or None / NaN for unknown.
+            dtype: ``"rgbd"``: the dtype the features are computed in (default the cloud's; the clusters are
+                cut out before the conversion).
 
         Returns:
             ``(features (B,F), valid (B,) bool)``.
@@ -260,7 +267,7 @@ class Classifier(nn.Module):
             return f.to(f.dtype if f.is_floating_point() else torch.float32), v.to(torch.bool)
         if cloud is None or up is None:
             raise ValueError(f"cloud, up: the {self.feature_set!r} features need the target's cloud and the plane")
-        return rgbd_features(cloud, mask, check_tensor("up", up), support)
+        return rgbd_features(cloud, mask, check_tensor("up", up), support, dtype=dtype)
 
     @torch.no_grad()
     def classify_target(

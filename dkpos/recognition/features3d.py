@@ -440,7 +440,12 @@ def _check_plane(up: Tensor, support: Tensor | None, B: int, ref: Tensor) -> tup
 
 @torch.no_grad()
 def rgbd_features(
-    cloud: Tensor, mask: Tensor, up: Tensor, support: Tensor | None = None, max_points: int = 256
+    cloud: Tensor,
+    mask: Tensor,
+    up: Tensor,
+    support: Tensor | None = None,
+    max_points: int = 256,
+    dtype: torch.dtype | None = None,
 ) -> tuple[Tensor, Tensor]:
     """The default recognizer's features (:data:`RGBD_FEATURE_NAMES`) of each target cluster.
 
@@ -455,10 +460,13 @@ def rgbd_features(
             None or NaN: the lowest point of the cluster (1st percentile of the heights).
         max_points: at most this many points (every k-th in raster order) enter the primitive fits (a
             few hundred pin a residual down well; the box fit's cost grows with them).
+        dtype: the floating dtype the features are computed in (default: the cloud's). The clusters are cut
+            out of the cloud first and converted after, so a float32 frame gives the features of its float64
+            conversion without converting the whole frame.
 
     Returns:
-        ``(features (B,21), valid (B,))``: the features in the cloud's dtype; ``valid`` False (features
-        0) where the cluster has fewer than 20 points with a reading.
+        ``(features (B,21), valid (B,))``: the features in ``dtype``; ``valid`` False (features 0) where the
+        cluster has fewer than 20 points with a reading.
     """
     check_shape("cloud", cloud, ["B", "H", "W", 3], expected="(B,H,W,3)")
     check_floating("cloud", cloud)
@@ -468,9 +476,12 @@ def rgbd_features(
         raise TypeError(f"mask: expected a bool mask, got {mask.dtype}")
     check_same_device("cloud", cloud, mask=mask)
     max_points = check_int("max_points", max_points, low=8)
-    up, support = _check_plane(up, support, B, cloud)
-    dt = cloud.dtype
+    dt = cloud.dtype if dtype is None else dtype
+    if not dt.is_floating_point:
+        raise TypeError(f"dtype: expected a floating dtype, got {dt}")
     cloud, m = _crop(cloud, mask[:, 0], 1)
+    cloud = cloud.to(dt)
+    up, support = _check_plane(up, support, B, cloud)
     props = region_properties(m[:, None], largest=False)
     steps = normal_step(torch.minimum(props.rect_length, props.rect_width))
     sel = m & torch.isfinite(cloud).all(-1)

@@ -304,3 +304,16 @@ def test_flying_points_equal_a_pixel_by_pixel_median_reference(seed):
     cloud = torch.tensor(np.stack([np.zeros_like(z), np.zeros_like(z), z], -1))
     got = flying_points(cloud, torch.tensor(valid))
     np.testing.assert_array_equal(got.numpy(), _flying_reference(z, valid))
+
+
+def test_a_float32_frame_with_dtype_float64_gives_the_features_of_its_float64_conversion():
+    """``dtype`` converts the clusters after cutting them out of the frame: the same features as converting the
+    whole frame first, bit for bit (the pipeline's RGB-D recognizer reads float32 frames in float64)."""
+    cloud, mask, up, support = cast("box", (0.06, 0.04, 0.1), down=30.0)
+    cloud32 = cloud.float()
+    ref = rgbd_features(cloud32.double(), mask, up, support)
+    got = rgbd_features(cloud32, mask, up, support, dtype=torch.float64)
+    assert got[0].dtype == torch.float64
+    assert torch.equal(got[0], ref[0]) and torch.equal(got[1], ref[1])
+    with pytest.raises(TypeError, match="dtype"):
+        rgbd_features(cloud32, mask, up, support, dtype=torch.int64)
