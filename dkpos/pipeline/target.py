@@ -412,7 +412,8 @@ def region_plausible(points: Tensor, valid: Tensor, cfg, up_cam: Tensor | None =
     the height at most the tallest. Without it, the largest principal extent at most the diagonal of the largest
     plausible box. Either way the largest extent is at least the smallest plausible width (less the trim). The
     visible surface of an object is never larger than the object, so only a region that is not one object (a
-    floor, a carpet, a wall, a table top) or a speck fails; a region with fewer than 3 points is not plausible.
+    floor, a carpet, a wall, a table top) or a speck fails. A region with fewer than 3 points with a reading is
+    not judged (True): it has no cloud to be positioned on, and the stage reports its target not found.
 
     Args:
         points: ``(B,N,3)`` the region's camera-frame cloud (m); ``valid`` ``(B,N)`` bool.
@@ -424,7 +425,7 @@ def region_plausible(points: Tensor, valid: Tensor, cfg, up_cam: Tensor | None =
         fits = largest <= math.sqrt(2 * w_hi * w_hi + h_hi * h_hi)
     else:
         fits = (ext[:, 0] <= w_hi) & (ext[:, 2] <= h_hi)
-    return ok & fits & (largest >= w_lo * (1 - 2 * trim))
+    return ~ok | (fits & (largest >= w_lo * (1 - 2 * trim)))
 
 
 def _every_nth(points: Tensor, keep: Tensor, cap: int | None) -> tuple[Tensor, Tensor]:

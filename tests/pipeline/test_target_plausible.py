@@ -52,9 +52,9 @@ def test_region_plausible_takes_objects_and_rejects_surfaces_and_specks(with_up)
     valid = torch.ones(points.shape[:2], dtype=torch.bool)
     got = region_plausible(points, valid, cfg, up if with_up else None)
     assert dict(zip(cases, got.tolist())) == {k: v for k, (_, v) in cases.items()}
-    # the region with fewer than 3 points is not plausible
-    valid[0, 2:] = False
-    assert not bool(region_plausible(points[:1], valid[:1], cfg, up[:1] if with_up else None)[0])
+    # a region with fewer than 3 points is not judged: it has no cloud, and the stage says "not found"
+    valid[:, 2:] = False
+    assert region_plausible(points, valid, cfg, up if with_up else None).all()
 
 
 def _real(name, tmp_path):
