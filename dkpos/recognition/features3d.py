@@ -57,6 +57,7 @@ from torch import Tensor
 
 from dkpos._checks import check_finite, check_floating, check_int, check_same_device, check_shape
 from dkpos.geometry.fitting import fit_box, fit_cylinder, fit_sphere, masked_quantile
+from dkpos.vision import dilate, erode
 from dkpos.vision.shape import region_properties
 
 __all__ = ["RGBD_FEATURE_NAMES", "FEATURE_SETS", "organized_normals", "rgbd_features", "normal_step", "flying_points"]
@@ -346,24 +347,6 @@ def _crop(cloud: Tensor, mask: Tensor, margin: int) -> tuple[Tensor, Tensor]:
     return c, m
 
 
-def _window_extremes(z: Tensor, sel: Tensor, radius: int) -> tuple[Tensor, Tensor]:
-    """Smallest and largest ``z (B,H,W)`` among the ``sel`` pixels of each pixel's ``(2 radius + 1)^2`` window
-    (``+inf`` / ``-inf`` where it holds none): separable running extremes by shifted copies."""
-    lo = torch.where(sel, z, torch.full_like(z, math.inf))
-    hi = torch.where(sel, z, torch.full_like(z, -math.inf))
-    for dim in (1, 2):
-        n = z.shape[dim]
-        pad = [0, 0, 0, 0]
-        pad[2 * (2 - dim) : 2 * (2 - dim) + 2] = [radius, radius]
-        plo = torch.nn.functional.pad(lo, pad, value=math.inf)
-        phi = torch.nn.functional.pad(hi, pad, value=-math.inf)
-        lo, hi = plo.narrow(dim, 0, n), phi.narrow(dim, 0, n)
-        for k in range(1, 2 * radius + 1):
-            lo = torch.minimum(lo, plo.narrow(dim, k, n))
-            hi = torch.maximum(hi, phi.narrow(dim, k, n))
-    return lo, hi
-
-
 def _local_median_ok(z: Tensor, sel: Tensor, radius: int, tol: float) -> Tensor:
     """``(B,H,W)`` bool: the ``sel`` pixels whose depth ``z (B,H,W)`` lies within ``tol`` times the median depth
     of the ``sel`` pixels of their ``(2 radius + 1)^2`` window (themselves included); False elsewhere.
@@ -373,7 +356,9 @@ def _local_median_ok(z: Tensor, sel: Tensor, radius: int, tol: float) -> Tensor:
     its median (``a`` is taken 1% smaller, so that rounding cannot move a pixel across the bound). Only the
     others (near depth edges) gather their window and take the median.
     """
-    lo, hi = _window_extremes(z, sel, radius)
+    k = 2 * radius + 1  # the window's extremes over the sel pixels: grey erosion / dilation of the masked depth
+    lo = erode(torch.where(sel, z, torch.full_like(z, math.inf))[:, None], k)[:, 0]
+    hi = dilate(torch.where(sel, z, torch.full_like(z, -math.inf))[:, None], k)[:, 0]
     a = 0.99 * tol / (1 + tol)
     sure = sel & (hi <= z * (1 + a)) & (lo >= z * (1 - a))
     out = sure.clone()
@@ -382,7 +367,6 @@ def _local_median_ok(z: Tensor, sel: Tensor, radius: int, tol: float) -> Tensor:
         return out
     zz = torch.where(sel, z, torch.full_like(z, math.nan))
     pad = torch.nn.functional.pad(zz, (radius, radius, radius, radius), value=math.nan)
-    k = 2 * radius + 1
     dv = torch.arange(k, device=z.device).repeat_interleave(k)
     du = torch.arange(k, device=z.device).repeat(k)
     win = pad[b[:, None], v[:, None] + dv[None], u[:, None] + du[None]]  # (K, k*k): only the selected pixels
