@@ -5,20 +5,16 @@ tests/pipeline/test_statuses.py).
 
 The size ranges are the tabletop segmentation's (``target.tabletop.width_range_m``, ``height_range_m``)."""
 
-import shutil
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
 
 from dkpos.geometry import TabletopConfig
-from dkpos.io import read_recording
 from dkpos.pipeline.config import PipelineConfig
 from dkpos.pipeline.target import TargetStage, region_plausible
 from dkpos.recognition.classifier import load_default_classifier
 
-REAL = Path(__file__).resolve().parents[1] / "data" / "real"
+from ._real import real_frames
 
 
 def _box_surface(sides, n=3000, seed=0, up=(0.0, -0.6, -0.8)):
@@ -57,26 +53,11 @@ def test_region_plausible_takes_objects_and_rejects_surfaces_and_specks(with_up)
     assert region_plausible(points, valid, cfg, up if with_up else None).all()
 
 
-def _real(name, tmp_path):
-    if name == "pcl":
-        (tmp_path / "pcl").mkdir()
-        shutil.copy(REAL / "pcl-kinect/milk_cartoon_all_small_clorox.pcd", tmp_path / "pcl/0.pcd")
-        return read_recording(tmp_path / "pcl")
-    folder = tmp_path / "tum"
-    (folder / "rgb").mkdir(parents=True)
-    (folder / "depth").mkdir()
-    shutil.copy(REAL / "open3d-tum/TUM_color.png", folder / "rgb/1.000000.png")
-    shutil.copy(REAL / "open3d-tum/TUM_depth.png", folder / "depth/1.000000.png")
-    (folder / "rgb.txt").write_text("1.000000 rgb/1.000000.png\n")
-    (folder / "depth.txt").write_text("1.000000 depth/1.000000.png\n")
-    return read_recording(folder)
-
-
 @pytest.mark.parametrize("name", ["pcl", "tum"])
 def test_the_paper_segmentation_on_a_real_frame_never_positions_on_the_floor(name, tmp_path):
     """The paper's dark-target threshold takes the carpet (PCL) or the floor (TUM) as its region: the stage
     says so instead of handing the floor on as the target."""
-    seq = _real(name, tmp_path)
+    seq = real_frames(name, tmp_path)
     cfg = PipelineConfig()
     stage = TargetStage(cfg.vision, cfg.target, load_default_classifier())
     est = stage(seq.rgb[:, 0], seq.metric_depth(torch.float32)[:, 0], seq.camera)

@@ -5,9 +5,7 @@ The references are the captures themselves: the floor/carpet/desk is the dominan
 ``segment_plane`` on the same cloud), so a target mask that is mostly plane inliers, or a large share of the
 frame, is the failure these tests exist to catch."""
 
-import shutil
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import open3d as o3d
@@ -15,14 +13,12 @@ import pytest
 import torch
 
 from dkpos.geometry import backproject
-from dkpos.geometry.cameras import camera_preset
 from dkpos.geometry.tabletop import TabletopStatus
-from dkpos.io import read_recording
 from dkpos.pipeline.config import PipelineConfig
 from dkpos.pipeline.target import TargetStage
 from dkpos.recognition.classifier import load_default_classifier
 
-REAL = Path(__file__).resolve().parents[1] / "data" / "real"
+from ._real import real_frames
 
 
 def _stage():
@@ -30,29 +26,6 @@ def _stage():
     # real frames come without the robot, so without its up axis: the plane is the dominant one
     target = replace(cfg.target, segmentation="rgbd", tabletop=replace(cfg.target.tabletop, plane_select="dominant"))
     return TargetStage(cfg.vision, target, load_default_classifier())
-
-
-def _frames(name, tmp_path):
-    if name == "pcl":
-        folder = tmp_path / "pcl"
-        folder.mkdir()
-        shutil.copy(REAL / "pcl-kinect/milk_cartoon_all_small_clorox.pcd", folder / "0.pcd")
-        return read_recording(folder)
-    if name == "tum":
-        folder = tmp_path / "tum"
-        (folder / "rgb").mkdir(parents=True)
-        (folder / "depth").mkdir()
-        shutil.copy(REAL / "open3d-tum/TUM_color.png", folder / "rgb/1.000000.png")
-        shutil.copy(REAL / "open3d-tum/TUM_depth.png", folder / "depth/1.000000.png")
-        (folder / "rgb.txt").write_text("1.000000 rgb/1.000000.png\n")
-        (folder / "depth.txt").write_text("1.000000 depth/1.000000.png\n")
-        return read_recording(folder)
-    folder = tmp_path / "nyu"
-    folder.mkdir()
-    shutil.copy(REAL / "open3d-nyu/NYU_depth.pgm", folder / "d-1.000000-0.pgm")
-    shutil.copy(REAL / "open3d-nyu/NYU_color.ppm", folder / "r-1.000000-0.ppm")
-    (folder / "INDEX.txt").write_text("d-1.000000-0.pgm\nr-1.000000-0.ppm\n")
-    return read_recording(folder, camera=camera_preset("nyu_v2"))
 
 
 def _open3d_plane(depth, camera):
@@ -72,7 +45,7 @@ def _open3d_plane(depth, camera):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("name", ["pcl", "tum", "nyu"])
 def test_a_real_frame_gives_a_plausible_target_or_none_never_the_floor(name, seed, tmp_path):
-    seq = _frames(name, tmp_path)
+    seq = real_frames(name, tmp_path)
     depth = seq.metric_depth(torch.float32)[:, 0]  # (1,1,H,W) m
     stage = _stage()
     stage.tabletop.seed = seed
@@ -98,7 +71,7 @@ def test_a_real_frame_gives_a_plausible_target_or_none_never_the_floor(name, see
 
 
 def test_the_pcl_cloud_target_is_one_of_its_objects(tmp_path):
-    seq = _frames("pcl", tmp_path)
+    seq = real_frames("pcl", tmp_path)
     depth = seq.metric_depth(torch.float32)[:, 0]
     est = _stage()(seq.rgb[:, 0], depth, seq.camera)
     res = est.candidates
@@ -119,7 +92,7 @@ def test_the_rgbd_recognizer_names_the_carton_a_box(tmp_path):
     from dkpos.recognition import load_rgbd_classifier
     from dkpos.types import TARGET_CLASSES
 
-    seq = _frames("pcl", tmp_path)
+    seq = real_frames("pcl", tmp_path)
     depth = seq.metric_depth(torch.float32)[:, 0]
     est = _stage()(seq.rgb[:, 0], depth, seq.camera)
     res = est.candidates
@@ -145,7 +118,7 @@ def test_the_candidates_figure_names_every_candidate_and_why_it_was_left_out(tmp
 
     from dkpos.viz.pipeline import plot_target_candidates
 
-    seq = _frames("pcl", tmp_path)
+    seq = real_frames("pcl", tmp_path)
     est = _stage()(seq.rgb[:, 0], seq.metric_depth(torch.float32)[:, 0], seq.camera)
     res = est.candidates
     fig = plot_target_candidates(seq.rgb[0, 0], est, 0, title="pcl")
