@@ -200,10 +200,9 @@ def run_recordings(
 
                     pipeline = PositioningPipeline(pipeline_cfg)
                 for group in _groups(seqs, length):
-                    for i, s in _evaluate_group(pipeline, pipeline_cfg, [seqs[i] for i in group], length, group):
+                    for i, s, view in _evaluate_group(pipeline, pipeline_cfg, [seqs[i] for i in group], length, group):
                         s = {"recording": str(paths[i]), "name": names[i], **s}
                         rows = s.pop("rows")
-                        view = s.pop("target_view", None)
                         (out_dir / f"{names[i]}_frames.json").write_text(json.dumps(rows, indent=1))
                         if view is not None and figures:
                             s["target_figure"] = _target_figure(out_dir / f"{names[i]}_target.png", names[i], *view)
@@ -275,7 +274,8 @@ def _groups(seqs: dict, length) -> list[list[int]]:
 
 
 def _evaluate_group(pipeline, pipeline_cfg, seqs, length, indices):
-    """Run one batch of recordings; yields ``(index, summary with "rows")`` per recording."""
+    """Run one batch of recordings; yields ``(index, summary with "rows", view)`` per recording, ``view`` the
+    ``(first rgb frame (3,H,W), TargetEstimate, its index)`` the target figure draws (None without a run)."""
     import torch
 
     from dkpos.io.api import stack_sequences
@@ -295,6 +295,7 @@ def _evaluate_group(pipeline, pipeline_cfg, seqs, length, indices):
                     "frames": seq.num_frames,
                     "rows": [],
                 },
+                None,
             )
         return
     out = pipeline(seq, T_base_cam=T_base_cam, q=gt.get("q"))
@@ -323,8 +324,6 @@ def _evaluate_group(pipeline, pipeline_cfg, seqs, length, indices):
             fin = eec_err[torch.isfinite(eec_err)]
             s["eec_error_mm"] = {"mean": _scalar_mm(fin.mean()), "max": _scalar_mm(fin.max())} if fin.numel() else None
             s["tc_error_mm"] = _mm(out.tc_base[b] - gt["tc_base"][b].double())
-        if out.target is not None:
-            s["target_view"] = (seq.rgb[b, 0], out.target, b)
         s["rows"] = [
             {
                 "frame": numbers[t],
@@ -333,7 +332,7 @@ def _evaluate_group(pipeline, pipeline_cfg, seqs, length, indices):
             }
             for t in range(T)
         ]
-        yield i, s
+        yield i, s, (None if out.target is None else (seq.rgb[b, 0], out.target, b))
 
 
 def _target_figure(path: Path, name: str, rgb, target, index: int) -> str:
